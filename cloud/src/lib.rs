@@ -1,0 +1,25 @@
+//! The ATMAS cloud node: the server side of the system.
+//!
+//! It serves every robot of a site: each robot is registered from its state stream and its
+//! liveliness token, and freed when the token goes. The registry answers queries on
+//! `atmas/<site>/registry`.
+//!
+//! ```
+//! use atmas_cloud::Registry;
+//!
+//! let mut registry = Registry::default();
+//! registry.joined("panda-1");
+//! assert_eq!(registry.alive(), 1);
+//! registry.left("panda-1");
+//! assert!(registry.is_empty());
+//! ```
+
+mod config;
+mod error;
+mod node;
+mod registry;
+
+pub use config::CloudConfig;
+pub use error::Error;
+pub use node::run;
+pub use registry::{Registry, Robot};

@@ -1,0 +1,427 @@
+//! A small typed layer over Zenoh: publishers, subscriptions and query/queryable pairs that
+//! speak [`Message`]s.
+//!
+//! Decoding happens in Zenoh's delivery callback, so a subscription never stops on bad input:
+//! a payload that fails to decode or validate is counted in its [`SubscriptionStats`], logged,
+//! and dropped, and the next one is delivered as usual.
+
+use std::marker::PhantomData;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+use tokio::sync::mpsc;
+use zenoh::Session;
+use zenoh::key_expr::KeyExpr;
+use zenoh::query::Query;
+
+use crate::msg::{NodeKind, Refusal};
+use crate::wire::{self, Message};
+use crate::{Error, Rejection};
+
+/// Loopback port each node listens on by default, so that nodes started on one machine find one
+/// another without multicast.
+pub const fn default_port(kind: NodeKind) -> u16 {
+    match kind {
+        NodeKind::Cloud => 7447,
+        NodeKind::Edge => 7448,
+        NodeKind::Operator => 7449,
+    }
+}
+
+/// How a node reaches Zenoh (the `[zenoh]` table of a node config).
+///
+/// With `config_file` set, that Zenoh JSON5 file is used as it is (client, peer or router mode,
+/// endpoints, TLS, access control). Without it, the node is a peer with multicast scouting off,
+/// listening and connecting on the given endpoints.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZenohSettings {
+    /// A Zenoh configuration file; overrides everything else here.
+    pub config_file: Option<PathBuf>,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (retried until they answer).
+    pub connect: Vec<String>,
+}
+
+impl ZenohSettings {
+    /// The single-machine default of node `kind`: listen on its loopback port, connect to the
+    /// other two nodes' ports.
+    pub fn loopback(kind: NodeKind) -> Self {
+        let endpoint = |k: NodeKind| format!("tcp/127.0.0.1:{}", default_port(k));
+        let all = [NodeKind::Cloud, NodeKind::Edge, NodeKind::Operator];
+        Self {
+            config_file: None,
+            listen: vec![endpoint(kind)],
+            connect: all
+                .into_iter()
+                .filter(|&k| k != kind)
+                .map(endpoint)
+                .collect(),
+        }
+    }
+
+    /// The Zenoh configuration these settings describe.
+    pub fn to_config(&self) -> Result<zenoh::Config, Error> {
+        if let Some(path) = &self.config_file {
+            return zenoh::Config::from_file(path)
+                .map_err(|e| Error::Config(format!("{}: {e}", path.display())));
+        }
+        let mut config = zenoh::Config::default();
+        let set = |config: &mut zenoh::Config, key: &str, value: String| {
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| Error::Config(format!("{key} = {value}: {e}")))
+        };
+        set(&mut config, "mode", "\"peer\"".into())?;
+        set(&mut config, "scouting/multicast/enabled", "false".into())?;
+        let listen = if self.listen.is_empty() {
+            vec!["tcp/127.0.0.1:0".to_owned()]
+        } else {
+            self.listen.clone()
+        };
+        set(&mut config, "listen/endpoints", json_list(&listen))?;
+        set(&mut config, "connect/endpoints", json_list(&self.connect))?;
+        Ok(config)
+    }
+}
+
+fn json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|s| format!("{s:?}")).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+/// Opens a Zenoh session from `settings`.
+pub async fn open(settings: &ZenohSettings) -> Result<Session, Error> {
+    Ok(zenoh::open(settings.to_config()?).await?)
+}
+
+/// Closes `session`, giving up after `timeout` so a stuck peer cannot hold a shutdown.
+pub async fn close(session: &Session, timeout: Duration) {
+    match tokio::time::timeout(timeout, session.close()).await {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => tracing::warn!("closing the zenoh session: {e}"),
+        Err(_) => tracing::warn!("closing the zenoh session took over {timeout:?}; left it"),
+    }
+}
+
+/// A publisher of one message type on one key.
+#[derive(Debug)]
+pub struct Publisher<M> {
+    inner: zenoh::pubsub::Publisher<'static>,
+    _message: PhantomData<fn(&M)>,
+}
+
+impl<M: Message> Publisher<M> {
+    /// Declares a publisher of `M` on `key`.
+    pub async fn declare(session: &Session, key: String) -> Result<Self, Error> {
+        let inner = session.declare_publisher(key).await?;
+        Ok(Self {
+            inner,
+            _message: PhantomData,
+        })
+    }
+
+    /// Validates, encodes and publishes `msg`.
+    pub async fn put(&self, msg: &M) -> Result<(), Error> {
+        self.inner.put(wire::encode(msg)?).await?;
+        Ok(())
+    }
+
+    /// Whether some subscriber currently matches the key.
+    pub async fn matched(&self) -> Result<bool, Error> {
+        Ok(self.inner.matching_status().await?.matching())
+    }
+
+    /// Waits until some subscriber matches the key, up to `timeout`; `true` if one did.
+    ///
+    /// A put right after a remote subscriber is declared can be lost; wait here instead of
+    /// sleeping.
+    pub async fn wait_matched(&self, timeout: Duration) -> Result<bool, Error> {
+        let listener = self.inner.matching_listener().await?;
+        if self.matched().await? {
+            return Ok(true);
+        }
+        let waited = tokio::time::timeout(timeout, async {
+            while let Ok(status) = listener.recv_async().await {
+                if status.matching() {
+                    return true;
+                }
+            }
+            false
+        })
+        .await;
+        Ok(waited.unwrap_or(false))
+    }
+
+    /// The key published on.
+    pub fn key(&self) -> &KeyExpr<'static> {
+        self.inner.key_expr()
+    }
+}
+
+/// Counts of what a subscription or queryable received.
+#[derive(Debug, Default)]
+pub struct SubscriptionStats {
+    received: AtomicU64,
+    malformed: AtomicU64,
+    version: AtomicU64,
+    invalid: AtomicU64,
+    overflow: AtomicU64,
+}
+
+impl SubscriptionStats {
+    /// Payloads that decoded and validated.
+    pub fn received(&self) -> u64 {
+        self.received.load(Ordering::Relaxed)
+    }
+
+    /// Payloads refused for `class`.
+    pub fn rejected_as(&self, class: Rejection) -> u64 {
+        match class {
+            Rejection::Malformed => &self.malformed,
+            Rejection::Version => &self.version,
+            Rejection::Invalid => &self.invalid,
+        }
+        .load(Ordering::Relaxed)
+    }
+
+    /// Payloads refused for any reason.
+    pub fn rejected(&self) -> u64 {
+        [Rejection::Malformed, Rejection::Version, Rejection::Invalid]
+            .into_iter()
+            .map(|c| self.rejected_as(c))
+            .sum()
+    }
+
+    /// Valid messages dropped because the consumer fell behind.
+    pub fn overflow(&self) -> u64 {
+        self.overflow.load(Ordering::Relaxed)
+    }
+
+    /// Counters named `<prefix>.received`, `<prefix>.rejected.malformed` and so on.
+    pub fn counters(&self, prefix: &str) -> Vec<crate::msg::Counter> {
+        let named = [
+            ("received", self.received()),
+            ("rejected.malformed", self.rejected_as(Rejection::Malformed)),
+            ("rejected.version", self.rejected_as(Rejection::Version)),
+            ("rejected.invalid", self.rejected_as(Rejection::Invalid)),
+            ("overflow", self.overflow()),
+        ];
+        named
+            .into_iter()
+            .map(|(name, value)| crate::msg::Counter {
+                name: format!("{prefix}.{name}"),
+                value,
+            })
+            .collect()
+    }
+
+    /// Decodes `bytes`, counting the outcome; logs refusals sparsely so a flood of garbage
+    /// cannot flood the log.
+    fn decode<M: Message>(&self, key: &str, bytes: &[u8]) -> Result<M, Error> {
+        let decoded = wire::decode::<M>(bytes);
+        match &decoded {
+            Ok(_) => {
+                self.received.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => {
+                let counter = match e.rejection() {
+                    Some(Rejection::Version) => &self.version,
+                    Some(Rejection::Invalid) => &self.invalid,
+                    _ => &self.malformed,
+                };
+                let n = counter.fetch_add(1, Ordering::Relaxed) + 1;
+                if n <= 10 || n.is_power_of_two() {
+                    tracing::warn!("dropped payload #{n} on {key}: {e}");
+                }
+            }
+        }
+        decoded
+    }
+}
+
+/// One decoded message and the key it arrived on.
+#[derive(Debug, Clone)]
+pub struct Delivery<M> {
+    /// The key of the sample.
+    pub key: KeyExpr<'static>,
+    /// The message.
+    pub msg: M,
+}
+
+/// A typed subscription: valid messages arrive in order through [`Subscription::recv`].
+#[derive(Debug)]
+pub struct Subscription<M> {
+    rx: mpsc::Receiver<Delivery<M>>,
+    stats: Arc<SubscriptionStats>,
+    _inner: zenoh::pubsub::Subscriber<()>,
+}
+
+impl<M: Message> Subscription<M> {
+    /// Subscribes to `M` on `key` (wildcards allowed), buffering up to `capacity` messages;
+    /// messages beyond that are dropped and counted as overflow.
+    pub async fn declare(session: &Session, key: String, capacity: usize) -> Result<Self, Error> {
+        let (tx, rx) = mpsc::channel(capacity.max(1));
+        let stats = Arc::new(SubscriptionStats::default());
+        let counting = Arc::clone(&stats);
+        let inner = session
+            .declare_subscriber(key)
+            .callback(move |sample| {
+                let key = sample.key_expr().clone().into_owned();
+                let bytes = sample.payload().to_bytes();
+                if let Ok(msg) = counting.decode::<M>(key.as_str(), &bytes) {
+                    if tx.try_send(Delivery { key, msg }).is_err() {
+                        counting.overflow.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            })
+            .await?;
+        Ok(Self {
+            rx,
+            stats,
+            _inner: inner,
+        })
+    }
+
+    /// The next valid message; `None` once the subscription is gone.
+    pub async fn recv(&mut self) -> Option<Delivery<M>> {
+        self.rx.recv().await
+    }
+
+    /// The next valid message if one is waiting.
+    pub fn try_recv(&mut self) -> Option<Delivery<M>> {
+        self.rx.try_recv().ok()
+    }
+
+    /// Its counters, shareable with a health reporter.
+    pub fn stats(&self) -> Arc<SubscriptionStats> {
+        Arc::clone(&self.stats)
+    }
+}
+
+/// A query received by a [`Queryable`], already decoded.
+#[derive(Debug)]
+pub struct Request<Req> {
+    /// The decoded request body.
+    pub body: Req,
+    query: Query,
+}
+
+impl<Req> Request<Req> {
+    /// Answers with `reply`.
+    pub async fn reply<Rep: Message>(self, reply: &Rep) -> Result<(), Error> {
+        let bytes = wire::encode(reply)?;
+        self.query
+            .reply(self.query.key_expr().clone(), bytes)
+            .await?;
+        Ok(())
+    }
+
+    /// Answers with a refusal giving `reason`.
+    pub async fn refuse(self, reason: impl Into<String>) -> Result<(), Error> {
+        refuse(&self.query, reason.into()).await
+    }
+}
+
+async fn refuse(query: &Query, reason: String) -> Result<(), Error> {
+    let bytes = wire::encode(&Refusal { reason })?;
+    query.reply_err(bytes).await?;
+    Ok(())
+}
+
+/// A typed queryable: requests that decode arrive through [`Queryable::recv`]; those that do
+/// not are counted and refused with the decode error as the reason.
+#[derive(Debug)]
+pub struct Queryable<Req> {
+    rx: mpsc::Receiver<Request<Req>>,
+    stats: Arc<SubscriptionStats>,
+    _inner: zenoh::query::Queryable<()>,
+}
+
+impl<Req: Message> Queryable<Req> {
+    /// Declares a queryable for `Req` on `key`, buffering up to `capacity` requests; requests
+    /// beyond that are refused as "busy".
+    pub async fn declare(session: &Session, key: String, capacity: usize) -> Result<Self, Error> {
+        let (tx, rx) = mpsc::channel(capacity.max(1));
+        let stats = Arc::new(SubscriptionStats::default());
+        let counting = Arc::clone(&stats);
+        let inner = session
+            .declare_queryable(key)
+            .callback(move |query| {
+                let bytes = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
+                let key = query.key_expr().as_str().to_owned();
+                let refusal = match counting.decode::<Req>(&key, &bytes) {
+                    Ok(body) => match tx.try_send(Request { body, query }) {
+                        Ok(()) => return,
+                        Err(e) => {
+                            counting.overflow.fetch_add(1, Ordering::Relaxed);
+                            let request = e.into_inner();
+                            (request.query, "busy: too many requests waiting".to_owned())
+                        }
+                    },
+                    Err(e) => (query, e.to_string()),
+                };
+                // The callback cannot await; answer from the runtime instead.
+                let (query, reason) = refusal;
+                tokio::spawn(async move {
+                    if let Err(e) = refuse(&query, reason).await {
+                        tracing::warn!("could not send a refusal: {e}");
+                    }
+                });
+            })
+            .await?;
+        Ok(Self {
+            rx,
+            stats,
+            _inner: inner,
+        })
+    }
+
+    /// The next valid request; `None` once the queryable is gone.
+    pub async fn recv(&mut self) -> Option<Request<Req>> {
+        self.rx.recv().await
+    }
+
+    /// Its counters.
+    pub fn stats(&self) -> Arc<SubscriptionStats> {
+        Arc::clone(&self.stats)
+    }
+}
+
+/// Sends `request` to the queryable on `key` and decodes its first answer.
+///
+/// A refusal comes back as [`Error::Refused`] with the replier's reason; silence as
+/// [`Error::NoReply`].
+pub async fn query<Req: Message, Rep: Message>(
+    session: &Session,
+    key: &str,
+    request: &Req,
+    timeout: Duration,
+) -> Result<Rep, Error> {
+    let replies = session
+        .get(key)
+        .payload(wire::encode(request)?)
+        .timeout(timeout)
+        .await?;
+    let no_reply = || Error::NoReply {
+        key: key.to_owned(),
+        timeout,
+    };
+    let reply = tokio::time::timeout(timeout + Duration::from_millis(100), replies.recv_async())
+        .await
+        .map_err(|_| no_reply())?
+        .map_err(|_| no_reply())?;
+    match reply.into_result() {
+        Ok(sample) => wire::decode(&sample.payload().to_bytes()),
+        Err(err) => {
+            let refusal: Refusal = wire::decode(&err.payload().to_bytes())?;
+            Err(Error::Refused {
+                reason: refusal.reason,
+            })
+        }
+    }
+}

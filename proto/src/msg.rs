@@ -1,0 +1,790 @@
+//! Every message the nodes exchange.
+//!
+//! Positions are metres in the robot base frame, quaternions are `[x, y, z, w]`, times are Unix
+//! nanoseconds (`*_ns`) or seconds (`*_s`). Each type's `validate` is what [`crate::wire`] runs on
+//! both encode and decode.
+
+use serde::{Deserialize, Serialize};
+
+use crate::Error;
+use crate::minjerk::MinJerk;
+use crate::validate::{finite, finite_all, id, max_len, positive, text, unit_interval};
+use crate::wire::Message;
+
+/// Identifies one item (goal) on the shelf.
+pub type GoalId = u32;
+
+/// Most joints a robot state may carry.
+pub const MAX_JOINTS: usize = 32;
+/// Most goals a scene, intent or library may carry.
+pub const MAX_GOALS: usize = 64;
+/// Most obstacles in a scene.
+pub const MAX_OBSTACLES: usize = 256;
+/// Most samples in a demonstration or a rollout.
+pub const MAX_SAMPLES: usize = 100_000;
+/// Most basis functions of a DMP.
+pub const MAX_BASES: usize = 1_000;
+/// Largest camera frame payload, bytes.
+pub const MAX_FRAME_BYTES: usize = 16 * 1024 * 1024;
+/// Largest camera frame side, pixels.
+pub const MAX_FRAME_SIDE: u32 = 8192;
+/// Most counters in a health report.
+pub const MAX_COUNTERS: usize = 128;
+/// Most robots in a registry snapshot.
+pub const MAX_ROBOTS: usize = 100_000;
+
+/// A rigid pose: position and unit quaternion `[x, y, z, w]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    /// Position, metres.
+    pub position: [f64; 3],
+    /// Orientation quaternion `[x, y, z, w]`, unit length.
+    pub orientation: [f64; 4],
+}
+
+impl Pose {
+    /// A pose at `position` with no rotation.
+    pub const fn at(position: [f64; 3]) -> Self {
+        Self {
+            position,
+            orientation: [0.0, 0.0, 0.0, 1.0],
+        }
+    }
+
+    fn validate(&self, field: &'static str) -> Result<(), Error> {
+        finite_all(field, &self.position)?;
+        finite_all(field, &self.orientation)?;
+        let norm = self.orientation.iter().map(|q| q * q).sum::<f64>().sqrt();
+        // Loose enough for float32 sources (browsers), tight enough to catch a non-rotation.
+        if (norm - 1.0).abs() > 1e-3 {
+            return Err(Error::Invalid {
+                field,
+                reason: format!("orientation quaternion has norm {norm}, not 1"),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Who is moving the arm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ControlMode {
+    /// Powered, not moving, waiting for a command.
+    Idle,
+    /// Replaying a recorded trajectory.
+    Replay,
+    /// Following the operator's hand.
+    Teleop,
+    /// Executing a pick on its own (VA).
+    Autonomous,
+    /// Holding still after a watchdog fired or input was lost.
+    Hold,
+    /// Emergency-stopped; only an explicit clear releases it.
+    EStop,
+}
+
+/// Stage of an autonomous pick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PickPhase {
+    /// Moving to the pre-grasp pose in front of the item.
+    Approach,
+    /// Closing the gripper on the item.
+    Grasp,
+    /// Lifting the item and backing out of the shelf.
+    Retreat,
+    /// Carrying the item to the bin.
+    ToBin,
+    /// Opening the gripper over the bin.
+    Release,
+}
+
+/// The autonomy switch as the edge sees it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Autonomy {
+    /// The operator is in control.
+    Off,
+    /// The robot is picking `goal`.
+    Executing {
+        /// Item being picked.
+        goal: GoalId,
+        /// Where in the pick it is.
+        phase: PickPhase,
+    },
+    /// The last grant was refused, for this reason.
+    Refused {
+        /// Shown to the operator.
+        reason: String,
+    },
+}
+
+/// The gripper.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Gripper {
+    /// Opening, 0 closed to 1 fully open.
+    pub opening: f64,
+    /// The item held, if any.
+    pub holding: Option<GoalId>,
+}
+
+/// The robot's state, published by the edge at its control rate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotState {
+    /// Robot id.
+    pub robot: String,
+    /// Increases by one per state.
+    pub seq: u64,
+    /// Time of the measurement, Unix ns.
+    pub stamp_ns: u64,
+    /// Joint positions (rad or m), base to tip; empty for a driver without joints.
+    pub joints: Vec<f64>,
+    /// End-effector pose.
+    pub ee: Pose,
+    /// Gripper state.
+    pub gripper: Gripper,
+    /// Who is moving the arm.
+    pub mode: ControlMode,
+    /// The autonomy switch.
+    pub autonomy: Autonomy,
+    /// Sequence number of the last teleop command the edge accepted (0: none yet).
+    pub teleop_seq: u64,
+}
+
+impl Message for RobotState {
+    const KIND: u8 = 1;
+    const NAME: &'static str = "RobotState";
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)?;
+        max_len("joints", self.joints.len(), MAX_JOINTS)?;
+        finite_all("joints", &self.joints)?;
+        self.ee.validate("ee")?;
+        unit_interval("gripper.opening", self.gripper.opening)?;
+        if let Autonomy::Refused { reason } = &self.autonomy {
+            text("autonomy.reason", reason)?;
+        }
+        Ok(())
+    }
+}
+
+/// The operator's hand, sent to the edge.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TeleopCommand {
+    /// Robot the command is for.
+    pub robot: String,
+    /// Strictly increasing per operator session; older ones are refused.
+    pub seq: u64,
+    /// Time the hand pose was sampled, Unix ns.
+    pub stamp_ns: u64,
+    /// Hand pose in the operator's tracking frame.
+    pub hand: Pose,
+    /// Clutch / enable: the arm follows relative hand motion only while held.
+    pub clutch: bool,
+}
+
+impl Message for TeleopCommand {
+    const KIND: u8 = 2;
+    const NAME: &'static str = "TeleopCommand";
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)?;
+        self.hand.validate("hand")
+    }
+}
+
+/// What the operator asks of the autonomy switch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum AutonomyAction {
+    /// Hand control to the robot (VA).
+    Grant,
+    /// Take control back.
+    Revoke,
+    /// Stop everything now.
+    EStop,
+    /// Release an emergency stop.
+    ClearEStop,
+}
+
+/// A request to the autonomy switch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AutonomyRequest {
+    /// Robot the request is for.
+    pub robot: String,
+    /// Strictly increasing per operator session.
+    pub seq: u64,
+    /// Time of the request, Unix ns.
+    pub stamp_ns: u64,
+    /// What is asked.
+    pub action: AutonomyAction,
+}
+
+impl Message for AutonomyRequest {
+    const KIND: u8 = 3;
+    const NAME: &'static str = "AutonomyRequest";
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)
+    }
+}
+
+/// The belief in one goal.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GoalBelief {
+    /// The goal.
+    pub goal: GoalId,
+    /// Posterior probability.
+    pub probability: f64,
+    /// User cost of the last window (paper eq. 6).
+    pub cost: f64,
+}
+
+/// The cloud's inference for one robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IntentUpdate {
+    /// Robot inferred about.
+    pub robot: String,
+    /// Increases by one per update for this robot.
+    pub seq: u64,
+    /// Sequence number of the robot state this update used last.
+    pub state_seq: u64,
+    /// Stamp of that robot state, Unix ns (for latency).
+    pub state_stamp_ns: u64,
+    /// Motion-library version used.
+    pub library_version: u64,
+    /// Posterior per goal; probabilities sum to 1.
+    pub beliefs: Vec<GoalBelief>,
+    /// The most probable goal, if there is one.
+    pub predicted: Option<GoalId>,
+    /// Probability of the predicted goal.
+    pub confidence: f64,
+}
+
+impl Message for IntentUpdate {
+    const KIND: u8 = 4;
+    const NAME: &'static str = "IntentUpdate";
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)?;
+        max_len("beliefs", self.beliefs.len(), MAX_GOALS)?;
+        for b in &self.beliefs {
+            unit_interval("beliefs.probability", b.probability)?;
+            finite("beliefs.cost", b.cost)?;
+        }
+        unit_interval("confidence", self.confidence)
+    }
+}
+
+/// The assistive plan: a minimum-jerk segment to the predicted goal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    /// Robot planned for.
+    pub robot: String,
+    /// Increases by one per plan for this robot.
+    pub seq: u64,
+    /// Goal the plan leads to.
+    pub goal: GoalId,
+    /// Motion-library version the prediction used.
+    pub library_version: u64,
+    /// The segment.
+    pub segment: MinJerk,
+}
+
+impl Message for Plan {
+    const KIND: u8 = 5;
+    const NAME: &'static str = "Plan";
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)?;
+        self.segment.validate()
+    }
+}
+
+/// An axis-aligned box in the robot base frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Cuboid {
+    /// Centre, metres.
+    pub center: [f64; 3],
+    /// Half the size along x, y, z, metres.
+    pub half_extents: [f64; 3],
+}
+
+impl Cuboid {
+    fn validate(&self, field: &'static str) -> Result<(), Error> {
+        finite_all(field, &self.center)?;
+        self.half_extents
+            .iter()
+            .try_for_each(|&h| positive(field, h))
+    }
+}
+
+/// An item on the shelf the operator may reach for.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Goal {
+    /// Goal id.
+    pub id: GoalId,
+    /// Human name ("box", "bottle", ...).
+    pub name: String,
+    /// Pose of the item's centre.
+    pub pose: Pose,
+    /// Bounding-box size, metres.
+    pub size: [f64; 3],
+}
+
+/// A calibrated pinhole stereo pair.
+///
+/// The left camera's optical frame (x right, y down, z forward) sits at `pose` in the robot base
+/// frame; the right camera is `baseline_m` along the left camera's x axis. Both share intrinsics.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StereoCamera {
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Focal length along x, pixels.
+    pub fx: f64,
+    /// Focal length along y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels.
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+    /// Distance between the two optical centres, metres.
+    pub baseline_m: f64,
+    /// Left optical frame in the robot base frame.
+    pub pose: Pose,
+}
+
+/// The world the robot works in.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Scene {
+    /// Robot whose world this is.
+    pub robot: String,
+    /// The items.
+    pub goals: Vec<Goal>,
+    /// Shelf boards and side walls.
+    pub shelf: Vec<Cuboid>,
+    /// The bin items are dropped into.
+    pub bin: Cuboid,
+    /// The stereo camera watching the shelf.
+    pub camera: StereoCamera,
+}
+
+impl Message for Scene {
+    const KIND: u8 = 6;
+    const NAME: &'static str = "Scene";
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)?;
+        max_len("goals", self.goals.len(), MAX_GOALS)?;
+        for g in &self.goals {
+            text("goals.name", &g.name)?;
+            g.pose.validate("goals.pose")?;
+            g.size.iter().try_for_each(|&s| positive("goals.size", s))?;
+        }
+        max_len("shelf", self.shelf.len(), MAX_OBSTACLES)?;
+        self.shelf.iter().try_for_each(|c| c.validate("shelf"))?;
+        self.bin.validate("bin")?;
+        let cam = &self.camera;
+        for (field, side) in [("camera.width", cam.width), ("camera.height", cam.height)] {
+            if side == 0 || side > MAX_FRAME_SIDE {
+                return Err(Error::Invalid {
+                    field,
+                    reason: format!("{side} px is outside 1..={MAX_FRAME_SIDE}"),
+                });
+            }
+        }
+        positive("camera.fx", cam.fx)?;
+        positive("camera.fy", cam.fy)?;
+        finite("camera.cx", cam.cx)?;
+        finite("camera.cy", cam.cy)?;
+        positive("camera.baseline_m", cam.baseline_m)?;
+        cam.pose.validate("camera.pose")
+    }
+}
+
+/// Which eye of the stereo pair.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Eye {
+    /// Left camera (the reference of the calibration).
+    Left,
+    /// Right camera.
+    Right,
+}
+
+/// How a frame's bytes are encoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Encoding {
+    /// A baseline JPEG file.
+    Jpeg,
+    /// Raw 8-bit RGB, row-major, no padding.
+    Rgb8,
+}
+
+/// One image from one eye.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraFrame {
+    /// Robot whose camera this is.
+    pub robot: String,
+    /// Which eye.
+    pub eye: Eye,
+    /// Increases by one per frame pair; both eyes of a pair share it.
+    pub seq: u64,
+    /// Capture time, Unix ns.
+    pub stamp_ns: u64,
+    /// Encoding of `data`.
+    pub encoding: Encoding,
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// The image.
+    #[serde(with = "serde_bytes")]
+    pub data: Vec<u8>,
+}
+
+impl Message for CameraFrame {
+    const KIND: u8 = 7;
+    const NAME: &'static str = "CameraFrame";
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)?;
+        if self.width == 0
+            || self.height == 0
+            || self.width > MAX_FRAME_SIDE
+            || self.height > MAX_FRAME_SIDE
+        {
+            return Err(Error::Invalid {
+                field: "width",
+                reason: format!(
+                    "{}×{} px is not a valid frame size",
+                    self.width, self.height
+                ),
+            });
+        }
+        max_len("data", self.data.len(), MAX_FRAME_BYTES)?;
+        if self.encoding == Encoding::Rgb8 {
+            let expected = self.width as usize * self.height as usize * 3;
+            if self.data.len() != expected {
+                return Err(Error::Invalid {
+                    field: "data",
+                    reason: format!("{} bytes of RGB8, expected {expected}", self.data.len()),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One timed 3-D sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TimedPoint {
+    /// Time since the demonstration began, seconds.
+    pub t: f64,
+    /// Position, metres.
+    pub p: [f64; 3],
+}
+
+/// A human demonstration of a reach to one goal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Demonstration {
+    /// Unique id, chosen by the submitter.
+    pub id: String,
+    /// Goal reached.
+    pub goal: GoalId,
+    /// Who demonstrated.
+    pub operator: String,
+    /// The end-effector path.
+    pub samples: Vec<TimedPoint>,
+}
+
+impl Message for Demonstration {
+    const KIND: u8 = 8;
+    const NAME: &'static str = "Demonstration";
+    fn validate(&self) -> Result<(), Error> {
+        id("id", &self.id)?;
+        id("operator", &self.operator)?;
+        max_len("samples", self.samples.len(), MAX_SAMPLES)?;
+        for s in &self.samples {
+            finite("samples.t", s.t)?;
+            finite_all("samples.p", &s.p)?;
+        }
+        Ok(())
+    }
+}
+
+/// Shape of the DMP basis functions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Basis {
+    /// Gaussian radial basis functions.
+    Gaussian,
+    /// Compactly supported Wendland functions.
+    Wendland,
+}
+
+/// Parameters of one learned 3-D DMP.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DmpParams {
+    /// Spring constant K.
+    pub k: f64,
+    /// Damping D.
+    pub d: f64,
+    /// Canonical decay α.
+    pub alpha: f64,
+    /// Time scale τ, seconds.
+    pub tau: f64,
+    /// Basis shape.
+    pub basis: Basis,
+    /// Basis centres in phase s.
+    pub centers: Vec<f64>,
+    /// Basis widths.
+    pub widths: Vec<f64>,
+    /// Weights per basis, per dimension.
+    pub weights: Vec<[f64; 3]>,
+    /// Start the DMP was learned with.
+    pub x0: [f64; 3],
+    /// Goal the DMP was learned with.
+    pub goal: [f64; 3],
+}
+
+/// The learned motion for one goal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GoalPrimitive {
+    /// The goal.
+    pub goal: GoalId,
+    /// Its DMP.
+    pub dmp: DmpParams,
+    /// Its rollout from `dmp.x0` to `dmp.goal` (`y_dmp(g)` of the paper).
+    pub rollout: Vec<[f64; 3]>,
+}
+
+/// One version of the motion library.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MotionLibrary {
+    /// Task the library is for.
+    pub task: String,
+    /// Monotonic version number.
+    pub version: u64,
+    /// When it was learned, Unix ns.
+    pub created_ns: u64,
+    /// Ids of the demonstrations it was learned from.
+    pub demos: Vec<String>,
+    /// One primitive per goal.
+    pub primitives: Vec<GoalPrimitive>,
+}
+
+impl Message for MotionLibrary {
+    const KIND: u8 = 9;
+    const NAME: &'static str = "MotionLibrary";
+    fn validate(&self) -> Result<(), Error> {
+        id("task", &self.task)?;
+        max_len("demos", self.demos.len(), MAX_SAMPLES)?;
+        self.demos.iter().try_for_each(|d| id("demos", d))?;
+        max_len("primitives", self.primitives.len(), MAX_GOALS)?;
+        for p in &self.primitives {
+            let dmp = &p.dmp;
+            positive("dmp.k", dmp.k)?;
+            positive("dmp.d", dmp.d)?;
+            positive("dmp.alpha", dmp.alpha)?;
+            positive("dmp.tau", dmp.tau)?;
+            max_len("dmp.centers", dmp.centers.len(), MAX_BASES)?;
+            if dmp.widths.len() != dmp.centers.len() || dmp.weights.len() != dmp.centers.len() {
+                return Err(Error::Invalid {
+                    field: "dmp.weights",
+                    reason: "centres, widths and weights differ in count".into(),
+                });
+            }
+            finite_all("dmp.centers", &dmp.centers)?;
+            finite_all("dmp.widths", &dmp.widths)?;
+            dmp.weights
+                .iter()
+                .try_for_each(|w| finite_all("dmp.weights", w))?;
+            finite_all("dmp.x0", &dmp.x0)?;
+            finite_all("dmp.goal", &dmp.goal)?;
+            max_len("rollout", p.rollout.len(), MAX_SAMPLES)?;
+            p.rollout
+                .iter()
+                .try_for_each(|y| finite_all("rollout", y))?;
+        }
+        Ok(())
+    }
+}
+
+/// Which node a health report comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum NodeKind {
+    /// Robot side.
+    Edge,
+    /// Operator side.
+    Operator,
+    /// Server side.
+    Cloud,
+}
+
+impl NodeKind {
+    /// Lower-case name, as used in key expressions.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            NodeKind::Edge => "edge",
+            NodeKind::Operator => "operator",
+            NodeKind::Cloud => "cloud",
+        }
+    }
+}
+
+/// One named count.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counter {
+    /// Name, e.g. `teleop.rejected.stale_seq`.
+    pub name: String,
+    /// Value since the node started.
+    pub value: u64,
+}
+
+/// A node's periodic report of itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NodeHealth {
+    /// Node kind.
+    pub kind: NodeKind,
+    /// Node id (the robot id for an edge).
+    pub id: String,
+    /// Report time, Unix ns.
+    pub stamp_ns: u64,
+    /// Seconds since the node started.
+    pub uptime_s: f64,
+    /// Its counters.
+    pub counters: Vec<Counter>,
+}
+
+impl NodeHealth {
+    /// The value of counter `name`, 0 when absent.
+    pub fn counter(&self, name: &str) -> u64 {
+        self.counters
+            .iter()
+            .find(|c| c.name == name)
+            .map_or(0, |c| c.value)
+    }
+
+    /// The sum of every counter whose name starts with `prefix`.
+    pub fn counter_sum(&self, prefix: &str) -> u64 {
+        self.counters
+            .iter()
+            .filter(|c| c.name.starts_with(prefix))
+            .map(|c| c.value)
+            .sum()
+    }
+}
+
+impl Message for NodeHealth {
+    const KIND: u8 = 10;
+    const NAME: &'static str = "NodeHealth";
+    fn validate(&self) -> Result<(), Error> {
+        id("id", &self.id)?;
+        finite("uptime_s", self.uptime_s)?;
+        max_len("counters", self.counters.len(), MAX_COUNTERS)?;
+        self.counters
+            .iter()
+            .try_for_each(|c| text("counters.name", &c.name))
+    }
+}
+
+/// The error reply of a queryable: why the request was refused.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Refusal {
+    /// Human-readable reason.
+    pub reason: String,
+}
+
+impl Message for Refusal {
+    const KIND: u8 = 11;
+    const NAME: &'static str = "Refusal";
+    fn validate(&self) -> Result<(), Error> {
+        // Reasons quote the offending input, so they get more room than a name.
+        max_len("reason", self.reason.len(), 4 * 1024)
+    }
+}
+
+/// Asks the cloud which robots it serves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct RegistryRequest {}
+
+impl Message for RegistryRequest {
+    const KIND: u8 = 12;
+    const NAME: &'static str = "RegistryRequest";
+    fn validate(&self) -> Result<(), Error> {
+        Ok(())
+    }
+}
+
+/// What the cloud knows of one robot.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RobotEntry {
+    /// Robot id.
+    pub robot: String,
+    /// Its liveliness token is present.
+    pub alive: bool,
+    /// States received from it.
+    pub states: u64,
+    /// Sequence number of its latest state (0: none yet).
+    pub last_seq: u64,
+}
+
+/// The cloud's registry of robots.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct RegistrySnapshot {
+    /// One entry per robot, sorted by id.
+    pub robots: Vec<RobotEntry>,
+}
+
+impl RegistrySnapshot {
+    /// The entry for `robot`, if registered.
+    pub fn get(&self, robot: &str) -> Option<&RobotEntry> {
+        self.robots.iter().find(|r| r.robot == robot)
+    }
+}
+
+impl Message for RegistrySnapshot {
+    const KIND: u8 = 13;
+    const NAME: &'static str = "RegistrySnapshot";
+    fn validate(&self) -> Result<(), Error> {
+        max_len("robots", self.robots.len(), MAX_ROBOTS)?;
+        self.robots
+            .iter()
+            .try_for_each(|r| id("robots.robot", &r.robot))
+    }
+}
+
+/// The cloud's acknowledgement that a demonstration is durably stored.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DemoReceipt {
+    /// The demonstration's id.
+    pub id: String,
+    /// Demonstrations stored for its goal, this one included.
+    pub stored_for_goal: u64,
+}
+
+impl Message for DemoReceipt {
+    const KIND: u8 = 14;
+    const NAME: &'static str = "DemoReceipt";
+    fn validate(&self) -> Result<(), Error> {
+        id("id", &self.id)
+    }
+}
+
+/// Asks for a motion-library version: the current one, or a given one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct LibraryRequest {
+    /// `None` for the current version.
+    pub version: Option<u64>,
+}
+
+impl Message for LibraryRequest {
+    const KIND: u8 = 15;
+    const NAME: &'static str = "LibraryRequest";
+    fn validate(&self) -> Result<(), Error> {
+        Ok(())
+    }
+}
+
+/// Asks an edge for its scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct SceneRequest {}
+
+impl Message for SceneRequest {
+    const KIND: u8 = 16;
+    const NAME: &'static str = "SceneRequest";
+    fn validate(&self) -> Result<(), Error> {
+        Ok(())
+    }
+}

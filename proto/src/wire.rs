@@ -1,0 +1,73 @@
+//! The wire format: a two-byte header (format version, message kind) and a postcard body.
+//!
+//! Every payload on the bus is `[WIRE_VERSION, M::KIND, postcard(M)...]`. Decoding checks the
+//! header, refuses trailing bytes and then runs the message's own validation, so a value that
+//! comes out of [`decode`] is always finite and within its bounds.
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use crate::Error;
+
+/// The wire-format version this build writes and accepts.
+pub const WIRE_VERSION: u8 = 1;
+/// Bytes before the postcard body.
+pub const HEADER_LEN: usize = 2;
+
+/// A message type that travels on the bus.
+pub trait Message: Serialize + DeserializeOwned + Send + 'static {
+    /// Kind byte in the header; unique per type.
+    const KIND: u8;
+    /// Type name for errors and logs.
+    const NAME: &'static str;
+    /// Checks every number is finite and every length is bounded.
+    fn validate(&self) -> Result<(), Error>;
+}
+
+/// Validates `msg` and encodes it, header included.
+pub fn encode<M: Message>(msg: &M) -> Result<Vec<u8>, Error> {
+    msg.validate()?;
+    let mut out = Vec::with_capacity(64);
+    out.extend_from_slice(&[WIRE_VERSION, M::KIND]);
+    postcard::to_io(msg, &mut out).map_err(|source| Error::Encode {
+        name: M::NAME,
+        source,
+    })?;
+    Ok(out)
+}
+
+/// Decodes and validates one message of type `M`.
+pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, Error> {
+    let Some((header, body)) = bytes.split_first_chunk::<HEADER_LEN>() else {
+        return Err(Error::Truncated {
+            len: bytes.len(),
+            header: HEADER_LEN,
+        });
+    };
+    let [version, kind] = *header;
+    if version != WIRE_VERSION {
+        return Err(Error::Version {
+            found: version,
+            expected: WIRE_VERSION,
+        });
+    }
+    if kind != M::KIND {
+        return Err(Error::Kind {
+            found: kind,
+            expected: M::KIND,
+            name: M::NAME,
+        });
+    }
+    let (msg, rest) = postcard::take_from_bytes::<M>(body).map_err(|source| Error::Malformed {
+        name: M::NAME,
+        source,
+    })?;
+    if !rest.is_empty() {
+        return Err(Error::TrailingBytes {
+            name: M::NAME,
+            count: rest.len(),
+        });
+    }
+    msg.validate()?;
+    Ok(msg)
+}

@@ -1,0 +1,214 @@
+//! `atmas bench`: measurements printed as text, for BENCHMARKS.md.
+
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use atmas_proto::bus::{self, Publisher, Subscription, ZenohSettings};
+use atmas_proto::msg::{Autonomy, ControlMode, Gripper, Pose, RobotState};
+use atmas_proto::wire;
+use zenoh::Session;
+
+#[derive(Debug, clap::Subcommand)]
+pub(crate) enum Bench {
+    /// Round-trip latency of a robot state through the typed bus and through raw Zenoh, between
+    /// two peer sessions over TCP loopback, interleaved in one run.
+    Transport {
+        /// Round trips per path.
+        #[arg(long, default_value_t = 20_000)]
+        samples: usize,
+        /// Round trips per path discarded first.
+        #[arg(long, default_value_t = 2_000)]
+        warmup: usize,
+    },
+}
+
+pub(crate) async fn run(what: Bench) -> anyhow::Result<()> {
+    match what {
+        Bench::Transport { samples, warmup } => transport(samples, warmup).await,
+    }
+}
+
+fn robot_state(seq: u64) -> RobotState {
+    RobotState {
+        robot: "panda-1".into(),
+        seq,
+        stamp_ns: atmas_proto::time::now_ns(),
+        joints: vec![0.1, -0.4, 0.0, -2.1, 0.0, 1.7, 0.8],
+        ee: Pose::at([0.45, 0.02, 0.51]),
+        gripper: Gripper {
+            opening: 1.0,
+            holding: None,
+        },
+        mode: ControlMode::Teleop,
+        autonomy: Autonomy::Off,
+        teleop_seq: seq,
+    }
+}
+
+/// Two peers on loopback: `a` listens, `b` connects to it.
+async fn session_pair() -> anyhow::Result<(Session, Session)> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let a = bus::open(&ZenohSettings {
+        listen: vec![endpoint.clone()],
+        ..ZenohSettings::default()
+    })
+    .await?;
+    let b = bus::open(&ZenohSettings {
+        connect: vec![endpoint],
+        ..ZenohSettings::default()
+    })
+    .await?;
+    Ok((a, b))
+}
+
+struct Percentiles {
+    p50: f64,
+    p99: f64,
+}
+
+fn percentiles(mut us: Vec<f64>) -> Percentiles {
+    us.sort_by(f64::total_cmp);
+    let at = |q: f64| us[((us.len() - 1) as f64 * q).round() as usize];
+    Percentiles {
+        p50: at(0.50),
+        p99: at(0.99),
+    }
+}
+
+async fn transport(samples: usize, warmup: usize) -> anyhow::Result<()> {
+    anyhow::ensure!(samples > 0, "--samples must be at least 1");
+    let (a, b) = session_pair().await.context("opening two sessions")?;
+    let size = wire::encode(&robot_state(1))?.len();
+
+    // Typed path: b decodes, re-encodes and answers; a decodes the answer.
+    let bus_ping = Publisher::<RobotState>::declare(&a, "bench/bus/ping".into()).await?;
+    let mut bus_back = Subscription::<RobotState>::declare(&a, "bench/bus/pong".into(), 16).await?;
+    let mut bus_echo_in =
+        Subscription::<RobotState>::declare(&b, "bench/bus/ping".into(), 16).await?;
+    let bus_echo_out = Publisher::<RobotState>::declare(&b, "bench/bus/pong".into()).await?;
+    let bus_echo = tokio::spawn(async move {
+        while let Some(d) = bus_echo_in.recv().await {
+            if bus_echo_out.put(&d.msg).await.is_err() {
+                break;
+            }
+        }
+    });
+
+    // Raw path: the same number of bytes, Zenoh's own channel handler, no decoding.
+    let raw_ping = a
+        .declare_publisher("bench/raw/ping")
+        .await
+        .map_err(anyhow_z)?;
+    let raw_back = a
+        .declare_subscriber("bench/raw/pong")
+        .await
+        .map_err(anyhow_z)?;
+    let raw_echo_in = b
+        .declare_subscriber("bench/raw/ping")
+        .await
+        .map_err(anyhow_z)?;
+    let raw_echo_out = b
+        .declare_publisher("bench/raw/pong")
+        .await
+        .map_err(anyhow_z)?;
+    let raw_echo = tokio::spawn(async move {
+        while let Ok(sample) = raw_echo_in.recv_async().await {
+            if raw_echo_out.put(sample.payload().clone()).await.is_err() {
+                break;
+            }
+        }
+    });
+
+    let wait = Duration::from_secs(5);
+    anyhow::ensure!(bus_ping.wait_matched(wait).await?, "bus echo never matched");
+    let raw_listener = raw_ping.matching_listener().await.map_err(anyhow_z)?;
+    if !raw_ping
+        .matching_status()
+        .await
+        .map_err(anyhow_z)?
+        .matching()
+    {
+        tokio::time::timeout(wait, raw_listener.recv_async())
+            .await
+            .context("raw echo never matched")?
+            .map_err(anyhow_z)?;
+    }
+    // The reverse direction matches later than the forward one; a first round trip proves both.
+    let mut probe = robot_state(0);
+    loop {
+        bus_ping.put(&probe).await?;
+        if tokio::time::timeout(Duration::from_millis(200), bus_back.recv())
+            .await
+            .is_ok()
+        {
+            break;
+        }
+        probe.seq += 1;
+    }
+    let raw_payload = vec![0x5a_u8; size];
+    loop {
+        raw_ping.put(raw_payload.clone()).await.map_err(anyhow_z)?;
+        if tokio::time::timeout(Duration::from_millis(200), raw_back.recv_async())
+            .await
+            .is_ok()
+        {
+            break;
+        }
+    }
+
+    let mut bus_us = Vec::with_capacity(samples);
+    let mut raw_us = Vec::with_capacity(samples);
+    let block = 500;
+    let total = warmup + samples;
+    let mut seq = 1;
+    // Interleaved blocks, so that drift in the machine's load falls on both paths alike.
+    for start in (0..total).step_by(block) {
+        for i in start..(start + block).min(total) {
+            seq += 1;
+            let t = Instant::now();
+            bus_ping.put(&robot_state(seq)).await?;
+            bus_back.recv().await.context("bus echo stopped")?;
+            if i >= warmup {
+                bus_us.push(t.elapsed().as_secs_f64() * 1e6);
+            }
+        }
+        for i in start..(start + block).min(total) {
+            let t = Instant::now();
+            raw_ping.put(raw_payload.clone()).await.map_err(anyhow_z)?;
+            raw_back.recv_async().await.map_err(anyhow_z)?;
+            if i >= warmup {
+                raw_us.push(t.elapsed().as_secs_f64() * 1e6);
+            }
+        }
+    }
+    bus_echo.abort();
+    raw_echo.abort();
+    let (typed, raw) = (percentiles(bus_us), percentiles(raw_us));
+    println!(
+        "transport round trip, {size}-byte robot state, {samples} samples per path, TCP loopback, two peer sessions"
+    );
+    println!(
+        "  raw zenoh bytes  p50 {:8.1} µs   p99 {:8.1} µs",
+        raw.p50, raw.p99
+    );
+    println!(
+        "  typed bus        p50 {:8.1} µs   p99 {:8.1} µs",
+        typed.p50, typed.p99
+    );
+    println!(
+        "  bus / raw        p50 {:8.3}      p99 {:8.3}   (bus adds {:+.1} % at p50)",
+        typed.p50 / raw.p50,
+        typed.p99 / raw.p99,
+        (typed.p50 / raw.p50 - 1.0) * 100.0
+    );
+    bus::close(&a, crate::CLOSE_TIMEOUT).await;
+    bus::close(&b, crate::CLOSE_TIMEOUT).await;
+    Ok(())
+}
+
+fn anyhow_z(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}

@@ -1,0 +1,67 @@
+//! The node config file: one TOML file with a `[zenoh]` table and one table per node.
+
+use std::path::Path;
+
+use anyhow::Context;
+use atmas_cloud::CloudConfig;
+use atmas_edge::EdgeConfig;
+use atmas_operator::OperatorConfig;
+use atmas_proto::bus::ZenohSettings;
+use atmas_proto::msg::NodeKind;
+use serde::Deserialize;
+
+/// A whole config file; every table is optional.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub(crate) struct ConfigFile {
+    /// How to reach Zenoh; each node's loopback default when absent.
+    zenoh: Option<ZenohSettings>,
+    pub(crate) edge: EdgeConfig,
+    pub(crate) cloud: CloudConfig,
+    pub(crate) operator: OperatorConfig,
+}
+
+impl ConfigFile {
+    /// Reads `path`, or the defaults when there is none.
+    pub(crate) fn load(path: Option<&Path>) -> anyhow::Result<Self> {
+        let Some(path) = path else {
+            return Ok(Self::default());
+        };
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+    }
+
+    /// The Zenoh settings for a node of `kind`.
+    pub(crate) fn zenoh(&self, kind: NodeKind) -> ZenohSettings {
+        self.zenoh
+            .clone()
+            .unwrap_or_else(|| ZenohSettings::loopback(kind))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_empty_file_gives_the_defaults() {
+        let file: ConfigFile = toml::from_str("").expect("empty is valid");
+        assert_eq!(file.edge, EdgeConfig::default());
+        assert_eq!(
+            file.zenoh(NodeKind::Edge),
+            ZenohSettings::loopback(NodeKind::Edge)
+        );
+    }
+
+    #[test]
+    fn tables_override_and_typos_are_refused() {
+        let file: ConfigFile = toml::from_str(
+            "[zenoh]\nlisten = [\"tcp/127.0.0.1:9000\"]\n[edge]\nrobot = \"r2\"\n[edge.driver]\nkind = \"replay\"\nlooped = false\n",
+        )
+        .expect("valid");
+        assert_eq!(file.edge.robot, "r2");
+        assert_eq!(file.zenoh(NodeKind::Cloud).listen, ["tcp/127.0.0.1:9000"]);
+        assert!(toml::from_str::<ConfigFile>("[edge]\nrobto = \"r2\"\n").is_err());
+    }
+}

@@ -1,0 +1,114 @@
+//! `atmas`: runs the ATMAS nodes, alone or all together, and its benchmarks.
+
+mod bench;
+mod config;
+mod up;
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use atmas_proto::bus;
+use atmas_proto::msg::NodeKind;
+use clap::{Parser, Subcommand};
+
+use crate::config::ConfigFile;
+
+/// How long a node waits for Zenoh to close before it exits anyway.
+const CLOSE_TIMEOUT: Duration = Duration::from_secs(1);
+
+#[derive(Debug, Parser)]
+#[command(name = "atmas", version, about = "ATMAS assistive teleoperation")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the edge node (robot side).
+    Edge(NodeArgs),
+    /// Run the operator node.
+    Operator(NodeArgs),
+    /// Run the cloud node (motion library and inference).
+    Cloud(NodeArgs),
+    /// Run all three nodes in one process and print what flows.
+    Up(NodeArgs),
+    /// Measure the system.
+    Bench {
+        #[command(subcommand)]
+        what: bench::Bench,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+struct NodeArgs {
+    /// TOML config file (`[zenoh]`, `[edge]`, `[cloud]`, `[operator]` tables); defaults
+    /// without one.
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Edge(args) => run_node(NodeKind::Edge, args).await,
+        Command::Operator(args) => run_node(NodeKind::Operator, args).await,
+        Command::Cloud(args) => run_node(NodeKind::Cloud, args).await,
+        Command::Up(args) => up::run(ConfigFile::load(args.config.as_deref())?).await,
+        Command::Bench { what } => bench::run(what).await,
+    }
+}
+
+async fn run_node(kind: NodeKind, args: NodeArgs) -> anyhow::Result<()> {
+    let file = ConfigFile::load(args.config.as_deref())?;
+    let session = bus::open(&file.zenoh(kind))
+        .await
+        .context("opening the zenoh session")?;
+    let stop = stop_signal();
+    let result = match kind {
+        NodeKind::Edge => atmas_edge::run(session.clone(), file.edge, stop)
+            .await
+            .map_err(anyhow::Error::from),
+        NodeKind::Operator => atmas_operator::run(session.clone(), file.operator, stop)
+            .await
+            .map_err(anyhow::Error::from),
+        NodeKind::Cloud => atmas_cloud::run(session.clone(), file.cloud, stop)
+            .await
+            .map_err(anyhow::Error::from),
+    };
+    bus::close(&session, CLOSE_TIMEOUT).await;
+    result
+}
+
+/// Resolves on Ctrl-C (SIGINT) or SIGTERM.
+async fn stop_signal() {
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(e) => {
+                tracing::warn!("cannot watch SIGTERM: {e}");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    tokio::select! {
+        r = tokio::signal::ctrl_c() => {
+            if let Err(e) = r {
+                tracing::warn!("cannot watch Ctrl-C: {e}");
+                std::future::pending::<()>().await;
+            }
+        }
+        () = terminate => {}
+    }
+    tracing::info!("stopping");
+}
