@@ -9,7 +9,7 @@
 //!
 //! let mut registry = Registry::default();
 //! registry.joined("panda-1");
-//! assert_eq!(registry.alive(), 1);
+//! assert_eq!(registry.len(), 1);
 //! registry.left("panda-1");
 //! assert!(registry.is_empty());
 //! ```

@@ -39,6 +39,7 @@ pub async fn run(
 
     let mut registry = Registry::default();
     let mut key_mismatch: u64 = 0;
+    let mut unregistered: u64 = 0;
     let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
     report.set_missed_tick_behavior(MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
@@ -64,10 +65,10 @@ pub async fn run(
             }
             Some(d) = states.recv() => {
                 // A state must come from the robot it names, or one robot could pose as another.
-                if keys.robot_of(d.key.as_str()) == Some(d.msg.robot.as_str()) {
-                    registry.state(d.msg);
-                } else {
+                if keys.robot_of(d.key.as_str()) != Some(d.msg.robot.as_str()) {
                     key_mismatch += 1;
+                } else if !registry.state(d.msg) {
+                    unregistered += 1;
                 }
             }
             Some(request) = registry_requests.recv() => {
@@ -77,9 +78,9 @@ pub async fn run(
             }
             _ = report.tick() => {
                 let mut counters = vec![
-                    counter("robots.known", registry.len() as u64),
-                    counter("robots.alive", registry.alive() as u64),
+                    counter("robots.alive", registry.len() as u64),
                     counter("state.rejected.key_mismatch", key_mismatch),
+                    counter("state.ignored.no_token", unregistered),
                 ];
                 counters.extend(states.stats().counters("state"));
                 counters.extend(registry_requests.stats().counters("registry"));

@@ -5,17 +5,17 @@ use std::collections::BTreeMap;
 use atmas_proto::msg::{RegistrySnapshot, RobotEntry, RobotState};
 
 /// Per-robot bookkeeping; later capabilities hang each robot's inference state here.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Robot {
-    /// Its liveliness token is present.
-    pub alive: bool,
     /// States received.
     pub states: u64,
     /// Its latest state.
     pub latest: Option<RobotState>,
 }
 
-/// Robots by id.
+/// Robots by id. Membership is the liveliness token: a robot is registered while its token is
+/// present, and its states update it only then, so a state still in flight when the token goes
+/// cannot bring a robot back.
 #[derive(Debug, Default)]
 pub struct Registry {
     robots: BTreeMap<String, Robot>,
@@ -24,7 +24,7 @@ pub struct Registry {
 impl Registry {
     /// A robot's token appeared.
     pub fn joined(&mut self, robot: &str) {
-        self.entry(robot).alive = true;
+        self.robots.entry(robot.to_owned()).or_default();
     }
 
     /// A robot's token went: its state is freed.
@@ -32,20 +32,14 @@ impl Registry {
         self.robots.remove(robot)
     }
 
-    /// A state arrived. A robot that streams before its token is seen is registered, not
-    /// alive, until the token shows up.
-    pub fn state(&mut self, state: RobotState) {
-        let robot = self.entry(&state.robot);
+    /// A state arrived; `false` (and nothing kept) if its robot has no token.
+    pub fn state(&mut self, state: RobotState) -> bool {
+        let Some(robot) = self.robots.get_mut(&state.robot) else {
+            return false;
+        };
         robot.states += 1;
         robot.latest = Some(state);
-    }
-
-    fn entry(&mut self, robot: &str) -> &mut Robot {
-        self.robots.entry(robot.to_owned()).or_insert(Robot {
-            alive: false,
-            states: 0,
-            latest: None,
-        })
+        true
     }
 
     /// The robot `id`, if registered.
@@ -63,11 +57,6 @@ impl Registry {
         self.robots.is_empty()
     }
 
-    /// Number of robots whose token is present.
-    pub fn alive(&self) -> usize {
-        self.robots.values().filter(|r| r.alive).count()
-    }
-
     /// The registry as the protocol reports it.
     pub fn snapshot(&self) -> RegistrySnapshot {
         RegistrySnapshot {
@@ -76,7 +65,6 @@ impl Registry {
                 .iter()
                 .map(|(id, r)| RobotEntry {
                     robot: id.clone(),
-                    alive: r.alive,
                     states: r.states,
                     last_seq: r.latest.as_ref().map_or(0, |s| s.seq),
                 })
@@ -110,19 +98,15 @@ mod tests {
     #[test]
     fn join_stream_leave() {
         let mut r = Registry::default();
-        r.state(state("b", 1));
+        assert!(!r.state(state("b", 1)), "no token, no registration");
         r.joined("a");
-        r.state(state("a", 7));
+        assert!(r.state(state("a", 7)));
+        r.joined("a");
         let snap = r.snapshot();
-        assert_eq!(snap.robots.len(), 2);
-        assert_eq!(
-            snap.get("a").map(|e| (e.alive, e.last_seq)),
-            Some((true, 7))
-        );
-        assert_eq!(snap.get("b").map(|e| e.alive), Some(false));
-        assert_eq!(r.alive(), 1);
+        assert_eq!(snap.robots.len(), 1);
+        assert_eq!(snap.get("a").map(|e| (e.states, e.last_seq)), Some((1, 7)));
         assert!(r.left("a").is_some());
-        assert!(r.get("a").is_none());
-        assert_eq!(r.len(), 1);
+        assert!(!r.state(state("a", 8)), "a late state does not bring it back");
+        assert!(r.is_empty());
     }
 }

@@ -712,15 +712,13 @@ impl Message for RegistryRequest {
 pub struct RobotEntry {
     /// Robot id.
     pub robot: String,
-    /// Its liveliness token is present.
-    pub alive: bool,
     /// States received from it.
     pub states: u64,
     /// Sequence number of its latest state (0: none yet).
     pub last_seq: u64,
 }
 
-/// The cloud's registry of robots.
+/// The cloud's registry: the robots whose liveliness token is present.
 #[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct RegistrySnapshot {
     /// One entry per robot, sorted by id.

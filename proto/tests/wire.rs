@@ -188,7 +188,6 @@ fn registry() -> RegistrySnapshot {
     RegistrySnapshot {
         robots: vec![RobotEntry {
             robot: "r1".into(),
-            alive: true,
             states: 10,
             last_seq: 9,
         }],
@@ -443,7 +442,7 @@ const GOLDEN_LIBRARY: &str = "0109047069636b050701026431010300000000006890400000
 const GOLDEN_HEALTH: &str = "010a0202633108000000000000f83f010178ac02";
 const GOLDEN_REFUSAL: &str = "010b026e6f";
 const GOLDEN_REGISTRY_REQUEST: &str = "010c";
-const GOLDEN_REGISTRY: &str = "010d01027231010a09";
+const GOLDEN_REGISTRY: &str = "010d010272310a09";
 const GOLDEN_RECEIPT: &str = "010e02643104";
 const GOLDEN_LIBRARY_REQUEST: &str = "010f0103";
 const GOLDEN_SCENE_REQUEST: &str = "0110";

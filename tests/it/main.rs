@@ -1,1 +1,8 @@
+//! Integration tests across nodes, over real Zenoh sessions on loopback.
+//!
+//! One binary for every area, so the suite links once.
 
+mod bad_input;
+mod harness;
+mod one_process;
+mod processes;

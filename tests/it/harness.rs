@@ -1,0 +1,162 @@
+//! What the tests share: a mesh of loopback sessions, the nodes started on it, and waits on
+//! observable conditions instead of sleeps.
+
+use std::future::Future;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use atmas_cloud::CloudConfig;
+use atmas_edge::EdgeConfig;
+use atmas_operator::OperatorConfig;
+use atmas_proto::bus::{self, Subscription, ZenohSettings};
+use atmas_proto::keys::Keys;
+use atmas_proto::msg::{NodeHealth, NodeKind, RegistryRequest, RegistrySnapshot};
+use tokio::task::JoinHandle;
+use tokio_util::sync::{CancellationToken, WaitForCancellationFutureOwned};
+use zenoh::Session;
+
+/// How long any awaited condition may take on a loaded two-core machine.
+pub(crate) const PATIENCE: Duration = Duration::from_secs(20);
+
+/// A site name no other test uses.
+pub(crate) fn unique_site(prefix: &str) -> String {
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    format!("{prefix}-{}-{}", std::process::id(), NEXT.fetch_add(1, Ordering::Relaxed))
+}
+
+/// A loopback port that was free a moment ago.
+pub(crate) fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("the loopback interface has free ports")
+}
+
+pub(crate) fn endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// `n` peer sessions, each listening on its own port and connected to every earlier one.
+pub(crate) async fn mesh(n: usize) -> Vec<Session> {
+    let ports: Vec<u16> = (0..n).map(|_| free_port()).collect();
+    let mut sessions = Vec::with_capacity(n);
+    for i in 0..n {
+        let settings = ZenohSettings {
+            config_file: None,
+            listen: vec![endpoint(ports[i])],
+            connect: ports[..i].iter().map(|&p| endpoint(p)).collect(),
+        };
+        sessions.push(bus::open(&settings).await.expect("open a loopback session"));
+    }
+    sessions
+}
+
+/// Polls `probe` until it yields `Some`, or panics after [`PATIENCE`] naming `what`.
+pub(crate) async fn eventually<T, F, Fut>(what: &str, mut probe: F) -> T
+where
+    F: FnMut() -> Fut,
+    Fut: Future<Output = Option<T>>,
+{
+    let deadline = Instant::now() + PATIENCE;
+    loop {
+        if let Some(v) = probe().await {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// The cloud's registry, once a query to it is answered.
+pub(crate) async fn registry(session: &Session, keys: &Keys) -> Option<RegistrySnapshot> {
+    bus::query(session, &keys.registry(), &RegistryRequest {}, Duration::from_secs(1))
+        .await
+        .ok()
+}
+
+/// Watches every node's health reports of one site.
+pub(crate) struct HealthWatch {
+    sub: Subscription<NodeHealth>,
+}
+
+impl HealthWatch {
+    pub(crate) async fn new(session: &Session, keys: &Keys) -> Self {
+        let sub = Subscription::declare(session, keys.every_health(), 1024)
+            .await
+            .expect("subscribe to health");
+        Self { sub }
+    }
+
+    /// Waits for a report of node (`kind`, `id`) that satisfies `ok`, and returns it.
+    pub(crate) async fn until(
+        &mut self,
+        kind: NodeKind,
+        id: &str,
+        what: &str,
+        ok: impl Fn(&NodeHealth) -> bool,
+    ) -> NodeHealth {
+        let waited = tokio::time::timeout(PATIENCE, async {
+            loop {
+                let Some(d) = self.sub.recv().await else {
+                    panic!("health subscription closed");
+                };
+                if d.msg.kind == kind && d.msg.id == id && ok(&d.msg) {
+                    return d.msg;
+                }
+            }
+        })
+        .await;
+        waited.unwrap_or_else(|_| panic!("timed out waiting for {kind:?} {id}: {what}"))
+    }
+}
+
+/// A node running as a task, stopped by cancelling its token.
+pub(crate) struct Running {
+    stop: CancellationToken,
+    task: JoinHandle<Result<(), String>>,
+}
+
+impl Running {
+    pub(crate) async fn stop(self) {
+        self.stop.cancel();
+        let result = tokio::time::timeout(PATIENCE, self.task)
+            .await
+            .expect("node stops when asked")
+            .expect("node task did not panic");
+        result.expect("node ran without error");
+    }
+}
+
+/// Runs a node's `run` as a task: `spawn(&session, |s, stop| atmas_edge::run(s, config, stop))`.
+pub(crate) fn spawn<F, Fut, E>(session: &Session, node: F) -> Running
+where
+    F: FnOnce(Session, WaitForCancellationFutureOwned) -> Fut,
+    Fut: Future<Output = Result<(), E>> + Send + 'static,
+    E: std::fmt::Display,
+{
+    let stop = CancellationToken::new();
+    let run = node(session.clone(), stop.clone().cancelled_owned());
+    let task = tokio::spawn(async move { run.await.map_err(|e| e.to_string()) });
+    Running { stop, task }
+}
+
+/// Node configs for `site` that report health ten times a second.
+pub(crate) fn configs(site: &str) -> (EdgeConfig, CloudConfig, OperatorConfig) {
+    (
+        EdgeConfig {
+            site: site.into(),
+            health_period_s: 0.1,
+            ..EdgeConfig::default()
+        },
+        CloudConfig {
+            site: site.into(),
+            health_period_s: 0.1,
+            ..CloudConfig::default()
+        },
+        OperatorConfig {
+            site: site.into(),
+            health_period_s: 0.1,
+            ..OperatorConfig::default()
+        },
+    )
+}

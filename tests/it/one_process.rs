@@ -1,0 +1,112 @@
+//! All three nodes in one process, each on its own session, over loopback.
+
+use atmas_edge::EdgeConfig;
+use atmas_proto::bus::Subscription;
+use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::msg::{NodeKind, RobotState};
+
+use crate::harness::*;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn messages_flow_both_ways() {
+    let site = unique_site("flow");
+    let keys = Keys::new(&site).expect("valid site");
+    let s = mesh(4).await;
+    let (edge, cloud, operator) = configs(&site);
+    let observer = &s[3];
+    let mut health = HealthWatch::new(observer, &keys).await;
+    let mut states =
+        Subscription::<RobotState>::declare(observer, keys.robot("panda-1", Topic::State), 64)
+            .await
+            .expect("subscribe");
+
+    let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
+    let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, edge, stop));
+    let operator = spawn(&s[2], |s, stop| atmas_operator::run(s, operator, stop));
+
+    // State → cloud registry.
+    let entry = eventually("the cloud to register panda-1 with states", || async {
+        registry(observer, &keys)
+            .await?
+            .get("panda-1")
+            .filter(|e| e.states > 0)
+            .cloned()
+    })
+    .await;
+    assert!(entry.last_seq > 0);
+    // State → operator.
+    let op = health
+        .until(NodeKind::Operator, "operator-1", "states seen", |h| {
+            h.counter("state.received") > 0 && h.counter("robots.known") == 1
+        })
+        .await;
+    assert!(op.counter("teleop.sent") > 0);
+    // Teleop → edge: the edge reports the operator's sequence numbers back in its state.
+    let teleop_seqs = tokio::time::timeout(PATIENCE, async {
+        let mut first = None;
+        loop {
+            let seq = states.recv().await.expect("state stream").msg.teleop_seq;
+            match first {
+                None if seq > 0 => first = Some(seq),
+                Some(f) if seq > f => return (f, seq),
+                _ => {}
+            }
+        }
+    })
+    .await
+    .expect("the edge keeps accepting the operator's teleop");
+    assert!(teleop_seqs.1 > teleop_seqs.0);
+    health
+        .until(NodeKind::Edge, "panda-1", "teleop accepted", |h| {
+            h.counter("teleop.accepted") > 0 && h.counter_sum("teleop.rejected.") == 0
+        })
+        .await;
+
+    operator.stop().await;
+    edge.stop().await;
+    cloud.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_cloud_sees_robots_join_and_leave() {
+    let site = unique_site("presence");
+    let keys = Keys::new(&site).expect("valid site");
+    let s = mesh(4).await;
+    let (_, cloud, _) = configs(&site);
+    let observer = &s[3];
+    let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
+    let robot = |id: &str| EdgeConfig {
+        site: site.clone(),
+        robot: id.into(),
+        ..EdgeConfig::default()
+    };
+
+    // An edge that stops cleanly, and one whose session simply goes away.
+    let stopped = spawn(&s[1], |s, stop| atmas_edge::run(s, robot("robot-a"), stop));
+    let vanished = spawn(&s[2], |s, stop| atmas_edge::run(s, robot("robot-b"), stop));
+    eventually("both robots registered alive", || async {
+        let r = registry(observer, &keys).await?;
+        let alive = |id| r.get(id).is_some_and(|e| e.states > 0);
+        (alive("robot-a") && alive("robot-b")).then_some(())
+    })
+    .await;
+
+    stopped.stop().await;
+    eventually("robot-a freed after it stopped", || async {
+        let r = registry(observer, &keys).await?;
+        (r.get("robot-a").is_none() && r.get("robot-b").is_some()).then_some(())
+    })
+    .await;
+
+    atmas_proto::bus::close(&s[2], PATIENCE).await;
+    eventually("robot-b freed after its session closed", || async {
+        registry(observer, &keys)
+            .await?
+            .get("robot-b")
+            .is_none()
+            .then_some(())
+    })
+    .await;
+    drop(vanished);
+    cloud.stop().await;
+}

@@ -1,0 +1,136 @@
+//! The `atmas edge`, `atmas cloud` and `atmas operator` binaries as separate processes.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use atmas_proto::bus::{self, ZenohSettings};
+use atmas_proto::keys::Keys;
+use atmas_proto::msg::NodeKind;
+
+use crate::harness::*;
+
+/// A child process killed if the test ends before it does.
+struct Node {
+    name: &'static str,
+    child: Child,
+    log: PathBuf,
+}
+
+impl Node {
+    fn start(name: &'static str, dir: &Path, config: &str) -> Node {
+        let config_path = dir.join(format!("{name}.toml"));
+        std::fs::write(&config_path, config).expect("write config");
+        let log = dir.join(format!("{name}.log"));
+        let child = Command::new(env!("CARGO_BIN_EXE_atmas"))
+            .arg(name)
+            .arg("--config")
+            .arg(&config_path)
+            .env("RUST_LOG", "info,zenoh=warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).expect("create log"))
+            .spawn()
+            .expect("start atmas");
+        Node { name, child, log }
+    }
+
+    /// Sends SIGINT and returns how long the process took to exit cleanly.
+    fn interrupt(&mut self) -> Duration {
+        let sent = Instant::now();
+        let status = Command::new("kill")
+            .args(["-INT", &self.child.id().to_string()])
+            .status()
+            .expect("run kill");
+        assert!(status.success(), "kill -INT {}", self.name);
+        loop {
+            match self.child.try_wait().expect("wait") {
+                Some(exit) => {
+                    assert!(exit.success(), "{} exited with {exit}: {}", self.name, self.log());
+                    return sent.elapsed();
+                }
+                None if sent.elapsed() > Duration::from_secs(10) => {
+                    panic!("{} ignored SIGINT: {}", self.name, self.log())
+                }
+                None => std::thread::sleep(Duration::from_millis(10)),
+            }
+        }
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+            eprintln!("--- {} log ---\n{}", self.name, self.log());
+        }
+    }
+}
+
+fn config(site: &str, listen: u16, connect: &[u16], node_table: &str) -> String {
+    let connect: Vec<String> = connect.iter().map(|&p| format!("{:?}", endpoint(p))).collect();
+    format!(
+        "[zenoh]\nlisten = [{:?}]\nconnect = [{}]\n\n[{node_table}]\nsite = {site:?}\nhealth_period_s = 0.2\n",
+        endpoint(listen),
+        connect.join(", ")
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn separate_processes_find_each_other_and_stop_on_sigint() {
+    let site = unique_site("procs");
+    let keys = Keys::new(&site).expect("valid site");
+    let dir = std::env::temp_dir().join(format!("atmas-it-{site}"));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let [pc, pe, po] = [free_port(), free_port(), free_port()];
+
+    // Started in the order that makes finding each other hardest: nobody is listening yet
+    // when the operator and the edge first try to connect.
+    let mut operator = Node::start("operator", &dir, &config(&site, po, &[pc, pe], "operator"));
+    let mut edge = Node::start("edge", &dir, &config(&site, pe, &[pc, po], "edge"));
+    let mut cloud = Node::start("cloud", &dir, &config(&site, pc, &[pe, po], "cloud"));
+
+    let observer = bus::open(&ZenohSettings {
+        config_file: None,
+        listen: vec![],
+        connect: [pc, pe, po].iter().map(|&p| endpoint(p)).collect(),
+    })
+    .await
+    .expect("observer session");
+    let mut health = HealthWatch::new(&observer, &keys).await;
+
+    eventually("the cloud process to register the edge process's robot", || async {
+        registry(&observer, &keys)
+            .await?
+            .get("panda-1")
+            .filter(|e| e.states > 0)
+            .map(|_| ())
+    })
+    .await;
+    health
+        .until(NodeKind::Edge, "panda-1", "teleop from the operator process", |h| {
+            h.counter("teleop.accepted") > 0
+        })
+        .await;
+    health
+        .until(NodeKind::Operator, "operator-1", "states from the edge process", |h| {
+            h.counter("robots.known") == 1 && h.counter("state.received") > 0
+        })
+        .await;
+    bus::close(&observer, Duration::from_secs(1)).await;
+
+    for node in [&mut operator, &mut edge, &mut cloud] {
+        let took = node.interrupt();
+        assert!(
+            took < Duration::from_secs(2),
+            "{} took {took:?} to stop on SIGINT",
+            node.name
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
