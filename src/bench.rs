@@ -122,6 +122,40 @@ async fn transport(samples: usize, warmup: usize) -> anyhow::Result<()> {
         }
     });
 
+    // Raw bytes delivered the way the bus delivers: a callback into a Tokio channel. Against this
+    // path the bus's difference is its codec and validation alone.
+    let cb_ping = a
+        .declare_publisher("bench/cb/ping")
+        .await
+        .map_err(anyhow_z)?;
+    let (cb_tx, mut cb_back) = tokio::sync::mpsc::channel::<zenoh::bytes::ZBytes>(16);
+    let _cb_back_sub = a
+        .declare_subscriber("bench/cb/pong")
+        .callback(move |s| {
+            let _ = cb_tx.try_send(s.payload().clone());
+        })
+        .await
+        .map_err(anyhow_z)?;
+    let cb_echo_out = b
+        .declare_publisher("bench/cb/pong")
+        .await
+        .map_err(anyhow_z)?;
+    let (echo_tx, mut echo_rx) = tokio::sync::mpsc::channel::<zenoh::bytes::ZBytes>(16);
+    let _cb_echo_sub = b
+        .declare_subscriber("bench/cb/ping")
+        .callback(move |s| {
+            let _ = echo_tx.try_send(s.payload().clone());
+        })
+        .await
+        .map_err(anyhow_z)?;
+    let cb_echo = tokio::spawn(async move {
+        while let Some(p) = echo_rx.recv().await {
+            if cb_echo_out.put(p).await.is_err() {
+                break;
+            }
+        }
+    });
+
     let wait = Duration::from_secs(5);
     anyhow::ensure!(bus_ping.wait_matched(wait).await?, "bus echo never matched");
     let raw_listener = raw_ping.matching_listener().await.map_err(anyhow_z)?;
@@ -159,7 +193,18 @@ async fn transport(samples: usize, warmup: usize) -> anyhow::Result<()> {
         }
     }
 
+    loop {
+        cb_ping.put(raw_payload.clone()).await.map_err(anyhow_z)?;
+        if tokio::time::timeout(Duration::from_millis(200), cb_back.recv())
+            .await
+            .is_ok()
+        {
+            break;
+        }
+    }
+
     let mut bus_us = Vec::with_capacity(samples);
+    let mut cb_us = Vec::with_capacity(samples);
     let mut raw_us = Vec::with_capacity(samples);
     let block = 500;
     let total = warmup + samples;
@@ -183,27 +228,37 @@ async fn transport(samples: usize, warmup: usize) -> anyhow::Result<()> {
                 raw_us.push(t.elapsed().as_secs_f64() * 1e6);
             }
         }
+        for i in start..(start + block).min(total) {
+            let t = Instant::now();
+            cb_ping.put(raw_payload.clone()).await.map_err(anyhow_z)?;
+            cb_back.recv().await.context("callback echo stopped")?;
+            if i >= warmup {
+                cb_us.push(t.elapsed().as_secs_f64() * 1e6);
+            }
+        }
     }
     bus_echo.abort();
     raw_echo.abort();
-    let (typed, raw) = (percentiles(bus_us), percentiles(raw_us));
+    cb_echo.abort();
+    let (typed, raw, cb) = (percentiles(bus_us), percentiles(raw_us), percentiles(cb_us));
     println!(
-        "transport round trip, {size}-byte robot state, {samples} samples per path, TCP loopback, two peer sessions"
+        "transport round trip, {size}-byte robot state, {samples} samples per path, \
+         TCP loopback, two peer sessions, paths interleaved in blocks of {block}"
     );
-    println!(
-        "  raw zenoh bytes  p50 {:8.1} µs   p99 {:8.1} µs",
-        raw.p50, raw.p99
-    );
-    println!(
-        "  typed bus        p50 {:8.1} µs   p99 {:8.1} µs",
-        typed.p50, typed.p99
-    );
-    println!(
-        "  bus / raw        p50 {:8.3}      p99 {:8.3}   (bus adds {:+.1} % at p50)",
-        typed.p50 / raw.p50,
-        typed.p99 / raw.p99,
-        (typed.p50 / raw.p50 - 1.0) * 100.0
-    );
+    let row = |name: &str, p: &Percentiles| {
+        println!("  {name:<38} p50 {:8.1} µs   p99 {:8.1} µs", p.p50, p.p99);
+    };
+    row("raw zenoh, default FIFO handler", &raw);
+    row("raw zenoh, callback -> tokio channel", &cb);
+    row("typed bus (codec + validation)", &typed);
+    for (name, base) in [("default handler", &raw), ("callback", &cb)] {
+        println!(
+            "  bus / raw {name:<28} p50 {:6.3}   p99 {:6.3}   (bus adds {:+.1} % at p50)",
+            typed.p50 / base.p50,
+            typed.p99 / base.p99,
+            (typed.p50 / base.p50 - 1.0) * 100.0
+        );
+    }
     bus::close(&a, crate::CLOSE_TIMEOUT).await;
     bus::close(&b, crate::CLOSE_TIMEOUT).await;
     Ok(())

@@ -55,6 +55,19 @@ mod tests {
     }
 
     #[test]
+    fn the_example_config_is_the_defaults_spelled_out() {
+        let file: ConfigFile =
+            toml::from_str(include_str!("../config/example.toml")).expect("example parses");
+        assert_eq!(file.edge, EdgeConfig::default());
+        assert_eq!(file.cloud, CloudConfig::default());
+        assert_eq!(file.operator, OperatorConfig::default());
+        assert_eq!(
+            file.zenoh(NodeKind::Cloud),
+            ZenohSettings::loopback(NodeKind::Edge)
+        );
+    }
+
+    #[test]
     fn tables_override_and_typos_are_refused() {
         let file: ConfigFile = toml::from_str(
             "[zenoh]\nlisten = [\"tcp/127.0.0.1:9000\"]\n[edge]\nrobot = \"r2\"\n[edge.driver]\nkind = \"replay\"\nlooped = false\n",

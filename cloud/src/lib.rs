@@ -15,6 +15,7 @@
 //! ```
 
 mod config;
+pub mod dmp;
 mod error;
 mod node;
 mod registry;

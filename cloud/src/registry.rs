@@ -106,7 +106,10 @@ mod tests {
         assert_eq!(snap.robots.len(), 1);
         assert_eq!(snap.get("a").map(|e| (e.states, e.last_seq)), Some((1, 7)));
         assert!(r.left("a").is_some());
-        assert!(!r.state(state("a", 8)), "a late state does not bring it back");
+        assert!(
+            !r.state(state("a", 8)),
+            "a late state does not bring it back"
+        );
         assert!(r.is_empty());
     }
 }

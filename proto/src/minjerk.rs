@@ -103,8 +103,8 @@ mod tests {
         assert_eq!(SEG.position(at(2.0)), SEG.end);
         assert_eq!(SEG.position(at(99.0)), SEG.end);
         let mid = SEG.position(at(1.0));
-        for i in 0..3 {
-            assert!((mid[i] - 0.5 * (SEG.start[i] + SEG.end[i])).abs() < 1e-12);
+        for (i, m) in mid.iter().enumerate() {
+            assert!((m - 0.5 * (SEG.start[i] + SEG.end[i])).abs() < 1e-12);
         }
     }
 

@@ -22,7 +22,18 @@ fn unvalidated<M: Message>(msg: &M) -> Vec<u8> {
 /// Three bad payloads for type `M`, given a valid message with a NaN in it:
 /// garbage behind a good header, a wrong version, and the NaN.
 fn bad_payloads<M: Message>(with_nan: &M) -> [Vec<u8>; 3] {
-    let garbage = vec![WIRE_VERSION, M::KIND, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff];
+    let garbage = vec![
+        WIRE_VERSION,
+        M::KIND,
+        0xff,
+        0xff,
+        0xff,
+        0xff,
+        0xff,
+        0xff,
+        0xff,
+        0xff,
+    ];
     let mut old = unvalidated(with_nan);
     old[0] = WIRE_VERSION + 1;
     [garbage, old, unvalidated(with_nan)]
@@ -156,9 +167,12 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     }
 
     let e = health
-        .until(NodeKind::Edge, "panda-1", "teleop and autonomy rejections", |h| {
-            rejected_once_each(h, "teleop") && rejected_once_each(h, "autonomy")
-        })
+        .until(
+            NodeKind::Edge,
+            "panda-1",
+            "teleop and autonomy rejections",
+            |h| rejected_once_each(h, "teleop") && rejected_once_each(h, "autonomy"),
+        )
         .await;
     assert_eq!(e.counter("teleop.accepted"), 0);
     health
@@ -221,9 +235,12 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     })
     .await;
     let seen = health
-        .until(NodeKind::Operator, "operator-1", "states still flowing", |h| {
-            h.counter("state.received") > 0
-        })
+        .until(
+            NodeKind::Operator,
+            "operator-1",
+            "states still flowing",
+            |h| h.counter("state.received") > 0,
+        )
         .await
         .counter("state.received");
     health

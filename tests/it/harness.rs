@@ -21,7 +21,11 @@ pub(crate) const PATIENCE: Duration = Duration::from_secs(20);
 /// A site name no other test uses.
 pub(crate) fn unique_site(prefix: &str) -> String {
     static NEXT: AtomicU32 = AtomicU32::new(0);
-    format!("{prefix}-{}-{}", std::process::id(), NEXT.fetch_add(1, Ordering::Relaxed))
+    format!(
+        "{prefix}-{}-{}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    )
 }
 
 /// A loopback port that was free a moment ago.
@@ -69,9 +73,14 @@ where
 
 /// The cloud's registry, once a query to it is answered.
 pub(crate) async fn registry(session: &Session, keys: &Keys) -> Option<RegistrySnapshot> {
-    bus::query(session, &keys.registry(), &RegistryRequest {}, Duration::from_secs(1))
-        .await
-        .ok()
+    bus::query(
+        session,
+        &keys.registry(),
+        &RegistryRequest {},
+        Duration::from_secs(1),
+    )
+    .await
+    .ok()
 }
 
 /// Watches every node's health reports of one site.

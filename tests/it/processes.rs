@@ -46,7 +46,12 @@ impl Node {
         loop {
             match self.child.try_wait().expect("wait") {
                 Some(exit) => {
-                    assert!(exit.success(), "{} exited with {exit}: {}", self.name, self.log());
+                    assert!(
+                        exit.success(),
+                        "{} exited with {exit}: {}",
+                        self.name,
+                        self.log()
+                    );
                     return sent.elapsed();
                 }
                 None if sent.elapsed() > Duration::from_secs(10) => {
@@ -73,7 +78,10 @@ impl Drop for Node {
 }
 
 fn config(site: &str, listen: u16, connect: &[u16], node_table: &str) -> String {
-    let connect: Vec<String> = connect.iter().map(|&p| format!("{:?}", endpoint(p))).collect();
+    let connect: Vec<String> = connect
+        .iter()
+        .map(|&p| format!("{:?}", endpoint(p)))
+        .collect();
     format!(
         "[zenoh]\nlisten = [{:?}]\nconnect = [{}]\n\n[{node_table}]\nsite = {site:?}\nhealth_period_s = 0.2\n",
         endpoint(listen),
@@ -104,23 +112,32 @@ async fn separate_processes_find_each_other_and_stop_on_sigint() {
     .expect("observer session");
     let mut health = HealthWatch::new(&observer, &keys).await;
 
-    eventually("the cloud process to register the edge process's robot", || async {
-        registry(&observer, &keys)
-            .await?
-            .get("panda-1")
-            .filter(|e| e.states > 0)
-            .map(|_| ())
-    })
+    eventually(
+        "the cloud process to register the edge process's robot",
+        || async {
+            registry(&observer, &keys)
+                .await?
+                .get("panda-1")
+                .filter(|e| e.states > 0)
+                .map(|_| ())
+        },
+    )
     .await;
     health
-        .until(NodeKind::Edge, "panda-1", "teleop from the operator process", |h| {
-            h.counter("teleop.accepted") > 0
-        })
+        .until(
+            NodeKind::Edge,
+            "panda-1",
+            "teleop from the operator process",
+            |h| h.counter("teleop.accepted") > 0,
+        )
         .await;
     health
-        .until(NodeKind::Operator, "operator-1", "states from the edge process", |h| {
-            h.counter("robots.known") == 1 && h.counter("state.received") > 0
-        })
+        .until(
+            NodeKind::Operator,
+            "operator-1",
+            "states from the edge process",
+            |h| h.counter("robots.known") == 1 && h.counter("state.received") > 0,
+        )
         .await;
     bus::close(&observer, Duration::from_secs(1)).await;
 
