@@ -16,6 +16,9 @@ pub enum Error {
     /// There is nothing to learn from.
     #[error("no demonstrations to learn from")]
     NoDemos,
+    /// A motion library is unusable.
+    #[error("motion library: {0}")]
+    Library(String),
     /// DMP settings or parameters are unusable.
     #[error("DMP: {0}")]
     DmpSettings(String),

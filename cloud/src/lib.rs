@@ -17,7 +17,10 @@
 mod config;
 pub mod dmp;
 mod error;
+pub mod intent;
+pub mod library;
 mod node;
+pub mod reach;
 mod registry;
 
 pub use config::CloudConfig;

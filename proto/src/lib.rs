@@ -29,6 +29,7 @@ pub mod bus;
 mod error;
 pub mod health;
 pub mod keys;
+pub mod layout;
 pub mod minjerk;
 pub mod msg;
 pub mod table;

@@ -1,0 +1,540 @@
+//! Goal prediction: the paper's predictor (Algorithms 1–2, eqs. 4–7), its variants, and the
+//! baselines it is compared with, all behind one [`Predictor`] trait.
+//!
+//! Every predictor keeps its belief as log-probabilities normalised by log-sum-exp: `exp(−C²)`
+//! underflows to zero for every goal on ordinary inputs, and a naive `0/0` gives NaN. No
+//! predictor here can output NaN or an all-zero posterior.
+
+use std::sync::Arc;
+
+use atmas_proto::msg::{GoalId, MotionLibrary};
+
+use crate::Error;
+
+type V3 = [f64; 3];
+
+#[inline]
+fn sub(a: V3, b: V3) -> V3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+#[inline]
+fn dot(a: V3, b: V3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+#[inline]
+fn norm(a: V3) -> f64 {
+    dot(a, a).sqrt()
+}
+
+/// One goal's offline motion `y_dmp(g)`, with what the cost needs precomputed.
+#[derive(Debug, Clone)]
+pub struct GoalModel {
+    /// The goal.
+    pub id: GoalId,
+    /// `y_dmp(g)`: the DMP rollout, N samples.
+    pub rollout: Vec<V3>,
+    y0: V3,
+    yg: V3,
+    inv_extent: f64,
+    /// `‖ref‖` per rollout sample, for the absolute cosine term.
+    norms: Vec<f64>,
+    /// `ref − y0` and its norm per rollout sample, for the displacement cosine term.
+    displaced: Vec<(V3, f64)>,
+}
+
+impl GoalModel {
+    /// A model from a rollout of at least two samples whose end differs from its start.
+    pub fn new(id: GoalId, rollout: Vec<V3>) -> Result<Self, Error> {
+        let bad = |reason: &str| Error::Library(format!("goal {id}: {reason}"));
+        if rollout.len() < 2 {
+            return Err(bad("rollout has fewer than 2 samples"));
+        }
+        if rollout.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(bad("rollout is not finite"));
+        }
+        let (y0, yg) = (rollout[0], rollout[rollout.len() - 1]);
+        let extent = norm(sub(yg, y0));
+        if extent < 1e-9 {
+            return Err(bad("rollout ends where it starts"));
+        }
+        let norms = rollout.iter().map(|&r| norm(r)).collect();
+        let displaced = rollout
+            .iter()
+            .map(|&r| {
+                let d = sub(r, y0);
+                (d, norm(d))
+            })
+            .collect();
+        Ok(Self {
+            id,
+            rollout,
+            y0,
+            yg,
+            inv_extent: 1.0 / extent,
+            norms,
+            displaced,
+        })
+    }
+
+    /// Start of the offline motion, `y0`.
+    pub fn start(&self) -> V3 {
+        self.y0
+    }
+
+    /// End of the offline motion, `yg`: the goal's position.
+    pub fn end(&self) -> V3 {
+        self.yg
+    }
+
+    /// Algorithm 2: the index of the reference sample for position `y`, through the
+    /// trajectory ratio `t_r = ‖y − y0‖ / ‖yg − y0‖` (eq. 4).
+    #[inline]
+    pub fn reference_index(&self, y: V3) -> usize {
+        let n = self.rollout.len();
+        let ratio = norm(sub(y, self.y0)) * self.inv_extent;
+        if ratio >= 1.0 {
+            return n - 1;
+        }
+        // uptoIndex = ⌊t_r·N⌋; the reference is the last sample of y_dmp[0:uptoIndex], or the
+        // first sample when uptoIndex is 0.
+        let upto = (ratio * n as f64) as usize;
+        upto.saturating_sub(1).min(n - 1)
+    }
+
+    /// One sample's term of the user cost (eq. 6): angle between `y` and its reference plus
+    /// their distance. `cosine` picks absolute positions (the paper) or displacements from `y0`.
+    pub fn cost(&self, y: V3, cosine: Cosine) -> f64 {
+        self.sample_cost(y, norm(y), cosine)
+    }
+
+    #[inline]
+    fn sample_cost(&self, y: V3, y_norm: f64, cosine: Cosine) -> f64 {
+        let i = self.reference_index(y);
+        let r = self.rollout[i];
+        let cos = match cosine {
+            Cosine::Absolute => {
+                let den = y_norm * self.norms[i];
+                if den > 0.0 { dot(y, r) / den } else { 1.0 }
+            }
+            Cosine::Displacement => {
+                let (dr, dr_norm) = self.displaced[i];
+                let dy = sub(y, self.y0);
+                let den = norm(dy) * dr_norm;
+                if den > 0.0 { dot(dy, dr) / den } else { 1.0 }
+            }
+        };
+        cos.clamp(-1.0, 1.0).acos() + norm(sub(y, r))
+    }
+}
+
+/// The goals of one motion-library version, shared by every robot's predictor.
+#[derive(Debug, Clone)]
+pub struct GoalSet {
+    /// Library version the models come from.
+    pub version: u64,
+    /// One model per goal.
+    pub goals: Vec<GoalModel>,
+}
+
+impl GoalSet {
+    /// The goal models of `library`.
+    pub fn from_library(library: &MotionLibrary) -> Result<Arc<Self>, Error> {
+        let goals = library
+            .primitives
+            .iter()
+            .map(|p| GoalModel::new(p.goal, p.rollout.clone()))
+            .collect::<Result<Vec<_>, _>>()?;
+        if goals.is_empty() {
+            return Err(Error::Library(format!(
+                "library version {} has no goals",
+                library.version
+            )));
+        }
+        Ok(Arc::new(Self {
+            version: library.version,
+            goals,
+        }))
+    }
+}
+
+/// Which positions the cosine term of the cost compares.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Cosine {
+    /// Positions in the robot base frame, as the paper writes it (depends on the origin).
+    #[default]
+    Absolute,
+    /// Displacements from the DMP's start `y0` (independent of the origin).
+    Displacement,
+}
+
+/// Which predictor to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PredictorKind {
+    /// The paper: a window of K samples, reset once full.
+    #[default]
+    Paper,
+    /// The paper's cost over a sliding window of the last K samples, updated every sample.
+    Sliding,
+    /// The paper's reference [11] as the paper describes it: window likelihoods multiplied
+    /// over the whole history.
+    FullHistory,
+    /// Dragan–Srinivasa MaxEnt: `P(g|ξ) ∝ P(g) exp(β(V_g(S) − V_g(U)))`, `V` Euclidean.
+    MaxEnt,
+    /// Recursive soft-Q belief update with beliefs clipped at 0.99.
+    SoftQ,
+}
+
+impl PredictorKind {
+    /// Every kind, for comparisons.
+    pub const ALL: [PredictorKind; 5] = [
+        PredictorKind::Paper,
+        PredictorKind::Sliding,
+        PredictorKind::FullHistory,
+        PredictorKind::MaxEnt,
+        PredictorKind::SoftQ,
+    ];
+
+    /// Name as the command line spells it.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            PredictorKind::Paper => "paper",
+            PredictorKind::Sliding => "sliding",
+            PredictorKind::FullHistory => "full-history",
+            PredictorKind::MaxEnt => "maxent",
+            PredictorKind::SoftQ => "softq",
+        }
+    }
+}
+
+/// Predictor settings.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PredictorSettings {
+    /// Which predictor.
+    pub kind: PredictorKind,
+    /// Window length K, samples.
+    pub window: usize,
+    /// The cosine term's positions.
+    pub cosine: Cosine,
+    /// Rationality β of MaxEnt and soft-Q, per metre.
+    pub beta: f64,
+}
+
+impl Default for PredictorSettings {
+    fn default() -> Self {
+        Self {
+            kind: PredictorKind::Paper,
+            window: 10,
+            cosine: Cosine::Absolute,
+            beta: 30.0,
+        }
+    }
+}
+
+impl PredictorSettings {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<(), Error> {
+        if !(1..=10_000).contains(&self.window) {
+            return Err(Error::Config {
+                field: "window",
+                reason: format!("{} is outside 1..=10000", self.window),
+            });
+        }
+        if !(self.beta.is_finite() && self.beta > 0.0) {
+            return Err(Error::Config {
+                field: "beta",
+                reason: format!("{} is not positive", self.beta),
+            });
+        }
+        Ok(())
+    }
+
+    /// A predictor of this kind over `goals`, with uniform priors.
+    pub fn build(&self, goals: Arc<GoalSet>) -> Box<dyn Predictor> {
+        match self.kind {
+            PredictorKind::Paper => Box::new(WindowPredictor::new(goals, *self, false, false)),
+            PredictorKind::Sliding => Box::new(WindowPredictor::new(goals, *self, true, false)),
+            PredictorKind::FullHistory => {
+                Box::new(WindowPredictor::new(goals, *self, false, true))
+            }
+            PredictorKind::MaxEnt => Box::new(MaxEnt::new(goals, self.beta)),
+            PredictorKind::SoftQ => Box::new(SoftQ::new(goals, self.beta)),
+        }
+    }
+}
+
+/// A goal predictor fed one end-effector position at a time.
+pub trait Predictor: Send + std::fmt::Debug {
+    /// Feeds a position; `true` when the posterior was updated.
+    fn observe(&mut self, y: V3) -> bool;
+    /// Posterior per goal, in the goal set's order; sums to 1.
+    fn posterior(&self) -> &[f64];
+    /// The last user cost per goal (eq. 6) where the predictor has one, else zeros.
+    fn costs(&self) -> &[f64];
+    /// The goal set it predicts over.
+    fn goals(&self) -> &Arc<GoalSet>;
+    /// Forgets everything observed.
+    fn reset(&mut self);
+
+    /// Index of the most probable goal and its probability.
+    fn best(&self) -> (usize, f64) {
+        self.posterior()
+            .iter()
+            .copied()
+            .enumerate()
+            .fold((0, f64::MIN), |b, (i, p)| if p > b.1 { (i, p) } else { b })
+    }
+}
+
+/// Normalises log-weights in place into probabilities (`out`), by log-sum-exp.
+fn normalise(log: &[f64], out: &mut [f64]) {
+    let max = log.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !max.is_finite() {
+        // Nothing to tell the goals apart: uniform, never NaN.
+        out.fill(1.0 / out.len() as f64);
+        return;
+    }
+    let mut sum = 0.0;
+    for (o, &l) in out.iter_mut().zip(log) {
+        *o = (l - max).exp();
+        sum += *o;
+    }
+    for o in out.iter_mut() {
+        *o /= sum;
+    }
+}
+
+/// The paper's predictor and its window variants.
+#[derive(Debug)]
+pub struct WindowPredictor {
+    goals: Arc<GoalSet>,
+    settings: PredictorSettings,
+    sliding: bool,
+    accumulate: bool,
+    /// Per-sample costs of the current window, `window × goals`, row per sample.
+    ring: Vec<f64>,
+    filled: usize,
+    head: usize,
+    log_prior: Vec<f64>,
+    log_post: Vec<f64>,
+    post: Vec<f64>,
+    cost: Vec<f64>,
+}
+
+impl WindowPredictor {
+    fn new(goals: Arc<GoalSet>, settings: PredictorSettings, sliding: bool, accumulate: bool) -> Self {
+        let n = goals.goals.len();
+        let log_prior = vec![-(n as f64).ln(); n];
+        Self {
+            ring: vec![0.0; settings.window * n],
+            filled: 0,
+            head: 0,
+            log_post: log_prior.clone(),
+            post: vec![1.0 / n as f64; n],
+            cost: vec![0.0; n],
+            log_prior,
+            goals,
+            settings,
+            sliding,
+            accumulate,
+        }
+    }
+}
+
+impl Predictor for WindowPredictor {
+    fn observe(&mut self, y: V3) -> bool {
+        let n = self.goals.goals.len();
+        let k = self.settings.window;
+        let y_norm = norm(y);
+        let row = &mut self.ring[self.head * n..(self.head + 1) * n];
+        for (c, g) in row.iter_mut().zip(&self.goals.goals) {
+            *c = g.sample_cost(y, y_norm, self.settings.cosine);
+        }
+        self.head = (self.head + 1) % k;
+        self.filled = (self.filled + 1).min(k);
+        if self.filled < k {
+            return false;
+        }
+        // C_user(g) = Σ_k cost_k(g) over the window; log p(y|g) = −C².
+        self.cost.fill(0.0);
+        for sample in self.ring.chunks_exact(n) {
+            for (c, s) in self.cost.iter_mut().zip(sample) {
+                *c += s;
+            }
+        }
+        for ((lp, prior), c) in self.log_post.iter_mut().zip(&self.log_prior).zip(&self.cost) {
+            let base = if self.accumulate { *lp } else { *prior };
+            *lp = base - c * c;
+        }
+        if self.accumulate {
+            // Keep the running sum bounded; a shift of every log-weight changes nothing.
+            let max = self.log_post.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            self.log_post.iter_mut().for_each(|l| *l -= max);
+        }
+        normalise(&self.log_post, &mut self.post);
+        if !self.sliding {
+            // Algorithm 1, line 12: reset the buffer.
+            self.filled = 0;
+            self.head = 0;
+        }
+        true
+    }
+
+    fn posterior(&self) -> &[f64] {
+        &self.post
+    }
+
+    fn costs(&self) -> &[f64] {
+        &self.cost
+    }
+
+    fn goals(&self) -> &Arc<GoalSet> {
+        &self.goals
+    }
+
+    fn reset(&mut self) {
+        let n = self.goals.goals.len();
+        self.filled = 0;
+        self.head = 0;
+        self.log_post.copy_from_slice(&self.log_prior);
+        self.post.fill(1.0 / n as f64);
+        self.cost.fill(0.0);
+    }
+}
+
+/// Dragan–Srinivasa MaxEnt goal prediction with Euclidean value functions.
+#[derive(Debug)]
+pub struct MaxEnt {
+    goals: Arc<GoalSet>,
+    beta: f64,
+    start: Option<V3>,
+    log: Vec<f64>,
+    post: Vec<f64>,
+    zeros: Vec<f64>,
+}
+
+impl MaxEnt {
+    fn new(goals: Arc<GoalSet>, beta: f64) -> Self {
+        let n = goals.goals.len();
+        Self {
+            goals,
+            beta,
+            start: None,
+            log: vec![0.0; n],
+            post: vec![1.0 / n as f64; n],
+            zeros: vec![0.0; n],
+        }
+    }
+}
+
+impl Predictor for MaxEnt {
+    fn observe(&mut self, y: V3) -> bool {
+        let s = *self.start.get_or_insert(y);
+        for (l, g) in self.log.iter_mut().zip(&self.goals.goals) {
+            *l = self.beta * (norm(sub(s, g.end())) - norm(sub(y, g.end())));
+        }
+        normalise(&self.log, &mut self.post);
+        true
+    }
+
+    fn posterior(&self) -> &[f64] {
+        &self.post
+    }
+
+    fn costs(&self) -> &[f64] {
+        &self.zeros
+    }
+
+    fn goals(&self) -> &Arc<GoalSet> {
+        &self.goals
+    }
+
+    fn reset(&mut self) {
+        let n = self.post.len();
+        self.start = None;
+        self.post.fill(1.0 / n as f64);
+    }
+}
+
+/// Recursive soft-Q belief: `b(g) ∝ b(g)·exp(β(Q_g − V_g))` per step, with Euclidean costs,
+/// and no goal's belief above 0.99 so that a change of mind can still be followed.
+#[derive(Debug)]
+pub struct SoftQ {
+    goals: Arc<GoalSet>,
+    beta: f64,
+    last: Option<V3>,
+    log: Vec<f64>,
+    post: Vec<f64>,
+    zeros: Vec<f64>,
+}
+
+/// Highest belief soft-Q lets any goal reach.
+pub const SOFTQ_CLIP: f64 = 0.99;
+
+impl SoftQ {
+    fn new(goals: Arc<GoalSet>, beta: f64) -> Self {
+        let n = goals.goals.len();
+        Self {
+            goals,
+            beta,
+            last: None,
+            log: vec![-(n as f64).ln(); n],
+            post: vec![1.0 / n as f64; n],
+            zeros: vec![0.0; n],
+        }
+    }
+}
+
+impl Predictor for SoftQ {
+    fn observe(&mut self, y: V3) -> bool {
+        let Some(prev) = self.last.replace(y) else {
+            return false;
+        };
+        let step = norm(sub(y, prev));
+        for (l, g) in self.log.iter_mut().zip(&self.goals.goals) {
+            // Q_g(s, a) − V_g(s) = −(‖a‖ + V_g(s')) + V_g(s).
+            *l += self.beta * (norm(sub(prev, g.end())) - norm(sub(y, g.end())) - step);
+        }
+        normalise(&self.log, &mut self.post);
+        let (best, p) = self.best();
+        if p > SOFTQ_CLIP && self.post.len() > 1 {
+            let rest = 1.0 - p;
+            for (i, q) in self.post.iter_mut().enumerate() {
+                *q = if i == best {
+                    SOFTQ_CLIP
+                } else if rest > 0.0 {
+                    *q / rest * (1.0 - SOFTQ_CLIP)
+                } else {
+                    (1.0 - SOFTQ_CLIP) / (self.goals.goals.len() - 1) as f64
+                };
+            }
+        }
+        for (l, &q) in self.log.iter_mut().zip(&self.post) {
+            *l = q.ln();
+        }
+        true
+    }
+
+    fn posterior(&self) -> &[f64] {
+        &self.post
+    }
+
+    fn costs(&self) -> &[f64] {
+        &self.zeros
+    }
+
+    fn goals(&self) -> &Arc<GoalSet> {
+        &self.goals
+    }
+
+    fn reset(&mut self) {
+        let n = self.post.len();
+        self.last = None;
+        self.log.fill(-(n as f64).ln());
+        self.post.fill(1.0 / n as f64);
+    }
+}
