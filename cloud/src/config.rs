@@ -1,8 +1,14 @@
 //! The cloud's configuration (the `[cloud]` table of a node config file).
 
+use std::path::PathBuf;
+
+use atmas_proto::msg::{Basis, Goal};
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
+use crate::dmp::DmpSettings;
+use crate::intent::PredictorSettings;
+use crate::library::LearnSettings;
 
 /// How the cloud node runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -14,6 +20,28 @@ pub struct CloudConfig {
     pub id: String,
     /// Seconds between health reports.
     pub health_period_s: f64,
+    /// Task whose motion library this node keeps.
+    pub task: String,
+    /// The store file; `$XDG_DATA_HOME/atmas/<site>-<task>.redb` (or under
+    /// `~/.local/share`) when absent.
+    pub store: Option<PathBuf>,
+    /// The task's goals: demonstrations for other goals are refused, and an empty store is
+    /// seeded with generated reaches to these.
+    pub goals: Vec<Goal>,
+    /// Generated demonstrations per goal when seeding an empty store.
+    pub seed_demos_per_goal: usize,
+    /// Seed of the generated demonstrations.
+    pub seed: u64,
+    /// Wait this long after a new demonstration for more before learning, milliseconds.
+    pub learn_delay_ms: u64,
+    /// DMP learning.
+    pub dmp: DmpConfig,
+    /// Goal prediction.
+    pub predictor: PredictorSettings,
+    /// Robot states used for inference per second and robot; states in between are skipped.
+    pub inference_rate_hz: f64,
+    /// Mean speed the plan assumes from the end effector to the goal, m/s.
+    pub plan_speed_mps: f64,
 }
 
 impl Default for CloudConfig {
@@ -22,8 +50,67 @@ impl Default for CloudConfig {
             site: "lab".into(),
             id: "cloud-1".into(),
             health_period_s: 1.0,
+            task: "pick".into(),
+            store: None,
+            goals: atmas_proto::layout::shelf_goals(),
+            seed_demos_per_goal: 10,
+            seed: 1,
+            learn_delay_ms: 200,
+            dmp: DmpConfig::default(),
+            predictor: PredictorSettings::default(),
+            inference_rate_hz: 100.0,
+            plan_speed_mps: 0.25,
         }
     }
+}
+
+/// DMP settings as the config spells them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DmpConfig {
+    /// Spring constant K.
+    pub k: f64,
+    /// Canonical decay α.
+    pub alpha: f64,
+    /// Number of basis functions.
+    pub bases: usize,
+    /// Basis shape.
+    pub basis: Basis,
+    /// Samples of each goal's rollout.
+    pub rollout_steps: usize,
+}
+
+impl Default for DmpConfig {
+    fn default() -> Self {
+        let d = DmpSettings::default();
+        Self {
+            k: d.k,
+            alpha: d.alpha,
+            bases: d.bases,
+            basis: d.basis,
+            rollout_steps: LearnSettings::default().rollout_steps,
+        }
+    }
+}
+
+impl DmpConfig {
+    /// The learning settings.
+    pub fn learn_settings(&self) -> LearnSettings {
+        LearnSettings {
+            dmp: DmpSettings {
+                k: self.k,
+                alpha: self.alpha,
+                bases: self.bases,
+                basis: self.basis,
+                ..DmpSettings::default()
+            },
+            rollout_steps: self.rollout_steps,
+        }
+    }
+}
+
+fn config_error(field: &'static str, reason: String) -> Error {
+    Error::Config { field, reason }
 }
 
 impl CloudConfig {
@@ -31,15 +118,45 @@ impl CloudConfig {
     pub fn validate(&self) -> Result<(), Error> {
         atmas_proto::validate::id("site", &self.site)?;
         atmas_proto::validate::id("id", &self.id)?;
-        if !(self.health_period_s.is_finite() && self.health_period_s >= 0.01) {
-            return Err(Error::Config {
-                field: "health_period_s",
-                reason: format!(
-                    "{} is not a period of at least 0.01 s",
-                    self.health_period_s
-                ),
-            });
+        atmas_proto::validate::id("task", &self.task)?;
+        let period = |field, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(config_error(field, format!("{v} is not positive")))
+            }
+        };
+        period("health_period_s", self.health_period_s)?;
+        period("inference_rate_hz", self.inference_rate_hz)?;
+        period("plan_speed_mps", self.plan_speed_mps)?;
+        if self.goals.is_empty() {
+            return Err(config_error("goals", "no goals".into()));
         }
-        Ok(())
+        let mut ids: Vec<_> = self.goals.iter().map(|g| g.id).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        if ids.len() != self.goals.len() {
+            return Err(config_error("goals", "goal ids repeat".into()));
+        }
+        if self.dmp.rollout_steps < 2 || self.dmp.bases == 0 {
+            return Err(config_error(
+                "dmp",
+                "needs at least 1 basis and 2 rollout steps".into(),
+            ));
+        }
+        self.predictor.validate()
+    }
+
+    /// The store file this config names.
+    pub fn store_path(&self) -> PathBuf {
+        if let Some(path) = &self.store {
+            return path.clone();
+        }
+        let data = std::env::var_os("XDG_DATA_HOME")
+            .map(PathBuf::from)
+            .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share")))
+            .unwrap_or_else(|| PathBuf::from("."));
+        data.join("atmas")
+            .join(format!("{}-{}.redb", self.site, self.task))
     }
 }

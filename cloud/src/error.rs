@@ -16,6 +16,15 @@ pub enum Error {
     /// There is nothing to learn from.
     #[error("no demonstrations to learn from")]
     NoDemos,
+    /// The store failed.
+    #[error("store: {0}")]
+    Store(String),
+    /// A demonstration with this id is already stored.
+    #[error("demonstration id {0:?} is already stored")]
+    DuplicateDemo(String),
+    /// No library version with this number is stored.
+    #[error("no library version {0}")]
+    NoSuchVersion(u64),
     /// A motion library is unusable.
     #[error("motion library: {0}")]
     Library(String),

@@ -258,9 +258,7 @@ impl PredictorSettings {
         match self.kind {
             PredictorKind::Paper => Box::new(WindowPredictor::new(goals, *self, false, false)),
             PredictorKind::Sliding => Box::new(WindowPredictor::new(goals, *self, true, false)),
-            PredictorKind::FullHistory => {
-                Box::new(WindowPredictor::new(goals, *self, false, true))
-            }
+            PredictorKind::FullHistory => Box::new(WindowPredictor::new(goals, *self, false, true)),
             PredictorKind::MaxEnt => Box::new(MaxEnt::new(goals, self.beta)),
             PredictorKind::SoftQ => Box::new(SoftQ::new(goals, self.beta)),
         }
@@ -326,7 +324,12 @@ pub struct WindowPredictor {
 }
 
 impl WindowPredictor {
-    fn new(goals: Arc<GoalSet>, settings: PredictorSettings, sliding: bool, accumulate: bool) -> Self {
+    fn new(
+        goals: Arc<GoalSet>,
+        settings: PredictorSettings,
+        sliding: bool,
+        accumulate: bool,
+    ) -> Self {
         let n = goals.goals.len();
         let log_prior = vec![-(n as f64).ln(); n];
         Self {
@@ -366,13 +369,22 @@ impl Predictor for WindowPredictor {
                 *c += s;
             }
         }
-        for ((lp, prior), c) in self.log_post.iter_mut().zip(&self.log_prior).zip(&self.cost) {
+        for ((lp, prior), c) in self
+            .log_post
+            .iter_mut()
+            .zip(&self.log_prior)
+            .zip(&self.cost)
+        {
             let base = if self.accumulate { *lp } else { *prior };
             *lp = base - c * c;
         }
         if self.accumulate {
             // Keep the running sum bounded; a shift of every log-weight changes nothing.
-            let max = self.log_post.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let max = self
+                .log_post
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max);
             self.log_post.iter_mut().for_each(|l| *l -= max);
         }
         normalise(&self.log_post, &mut self.post);

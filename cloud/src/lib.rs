@@ -17,13 +17,16 @@
 mod config;
 pub mod dmp;
 mod error;
+pub mod inference;
 pub mod intent;
 pub mod library;
 mod node;
 pub mod reach;
 mod registry;
+mod service;
+pub mod store;
 
-pub use config::CloudConfig;
+pub use config::{CloudConfig, DmpConfig};
 pub use error::Error;
 pub use node::run;
 pub use registry::{Registry, Robot};

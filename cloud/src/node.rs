@@ -1,19 +1,47 @@
-//! The cloud node on the bus.
+//! The cloud node on the bus: robot registry, motion-library service and per-robot inference.
 
+use std::collections::HashMap;
 use std::future::Future;
+use std::sync::Arc;
 use std::time::Duration;
 
-use atmas_proto::bus::{Queryable, Subscription};
+use atmas_proto::bus::{Publisher, Queryable, Request, Subscription};
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{NodeKind, RegistryRequest, RobotState};
+use atmas_proto::msg::{
+    DemoReceipt, DemoSet, Demonstration, ExportRequest, IntentUpdate, LibraryRequest, MAX_EXPORT,
+    MotionLibrary, NodeKind, Plan, RegistryRequest, RobotState, VersionsRequest,
+};
+use tokio::sync::mpsc;
 use tokio::time::MissedTickBehavior;
 use zenoh::Session;
 use zenoh::sample::SampleKind;
 
 use crate::Error;
 use crate::config::CloudConfig;
+use crate::inference::Tracker;
+use crate::intent::GoalSet;
 use crate::registry::Registry;
+use crate::service::{self, blocking};
+use crate::store::Store;
+
+/// Counters the loop keeps besides the bus's own.
+#[derive(Debug, Default)]
+struct Counts {
+    key_mismatch: u64,
+    no_token: u64,
+    intents: u64,
+    demos_stored: u64,
+    demos_refused: u64,
+    publish_failed: u64,
+}
+
+/// A robot's intent and plan publishers.
+#[derive(Debug)]
+struct Outlets {
+    intent: Publisher<IntentUpdate>,
+    plan: Publisher<Plan>,
+}
 
 /// Runs the cloud node on `session` until `shutdown` resolves.
 pub async fn run(
@@ -23,6 +51,19 @@ pub async fn run(
 ) -> Result<(), Error> {
     config.validate()?;
     let keys = Keys::new(&config.site)?;
+    let task = config.task.clone();
+    let learn_settings = config.dmp.learn_settings();
+    let path = config.store_path();
+    let store = Arc::new(blocking(move || Store::open(&path)).await?);
+    let first = {
+        let (store, task, goals) = (Arc::clone(&store), task.clone(), config.goals.clone());
+        let (per_goal, seed) = (config.seed_demos_per_goal, config.seed);
+        blocking(move || service::prepare(&store, &task, &goals, per_goal, seed, &learn_settings))
+            .await?
+    };
+    let mut goals = GoalSet::from_library(&first)?;
+    let mut library = Arc::new(first);
+
     let mut states =
         Subscription::<RobotState>::declare(&session, keys.every_robot(Topic::State), 8192).await?;
     // History delivers the tokens of robots that were up before this node.
@@ -32,14 +73,40 @@ pub async fn run(
         .history(true)
         .await
         .map_err(atmas_proto::Error::from)?;
-    let mut registry_requests =
+    let mut registry_q =
         Queryable::<RegistryRequest>::declare(&session, keys.registry(), 64).await?;
+    let library_pub = Publisher::<MotionLibrary>::declare(&session, keys.library(&task)).await?;
+    let mut library_q =
+        Queryable::<LibraryRequest>::declare(&session, keys.library(&task), 64).await?;
+    let mut demo_q = Queryable::<Demonstration>::declare(&session, keys.demos(&task), 256).await?;
+    let mut demo_sub =
+        Subscription::<Demonstration>::declare(&session, keys.demos(&task), 256).await?;
+    let mut versions_q =
+        Queryable::<VersionsRequest>::declare(&session, keys.versions(&task), 16).await?;
+    let mut export_q =
+        Queryable::<ExportRequest>::declare(&session, keys.export(&task), 16).await?;
     let health = HealthReporter::declare(&session, &keys, NodeKind::Cloud, &config.id).await?;
-    tracing::info!(id = %config.id, site = keys.site(), "cloud running");
+
+    let (wake, wake_rx) = mpsc::channel::<()>(1);
+    let (learned_tx, mut learned) = mpsc::channel::<MotionLibrary>(4);
+    let (stored_tx, mut stored) = mpsc::channel::<bool>(256);
+    let learner = tokio::spawn(service::learner(
+        Arc::clone(&store),
+        task.clone(),
+        learn_settings,
+        Duration::from_millis(config.learn_delay_ms),
+        wake_rx,
+        learned_tx,
+    ));
+    library_pub.put(&library).await?;
+    tracing::info!(
+        id = %config.id, site = keys.site(), %task, version = library.version, "cloud running"
+    );
 
     let mut registry = Registry::default();
-    let mut key_mismatch: u64 = 0;
-    let mut unregistered: u64 = 0;
+    let mut outlets: HashMap<String, Outlets> = HashMap::new();
+    let mut counts = Counts::default();
+    let period_ns = (1e9 / config.inference_rate_hz) as u64;
     let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
     report.set_missed_tick_behavior(MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
@@ -56,38 +123,209 @@ pub async fn run(
                     SampleKind::Put => {
                         tracing::info!(%robot, "robot joined");
                         registry.joined(robot);
+                        outlets.insert(robot.to_owned(), Outlets {
+                            intent: Publisher::declare(&session, keys.robot(robot, Topic::Intent))
+                                .await?,
+                            plan: Publisher::declare(&session, keys.robot(robot, Topic::Plan))
+                                .await?,
+                        });
                     }
                     SampleKind::Delete => {
                         tracing::info!(%robot, "robot left; its state is freed");
                         registry.left(robot);
+                        outlets.remove(robot);
                     }
                 }
             }
             Some(d) = states.recv() => {
                 // A state must come from the robot it names, or one robot could pose as another.
                 if keys.robot_of(d.key.as_str()) != Some(d.msg.robot.as_str()) {
-                    key_mismatch += 1;
-                } else if !registry.state(d.msg) {
-                    unregistered += 1;
+                    counts.key_mismatch += 1;
+                    continue;
+                }
+                let robot_id = d.msg.robot.clone();
+                let Some(robot) = registry.state(d.msg) else {
+                    counts.no_token += 1;
+                    continue;
+                };
+                let tracker = robot
+                    .tracker
+                    .get_or_insert_with(|| Tracker::new(&config.predictor, Arc::clone(&goals)));
+                let Some(state) = robot.latest.as_ref() else { continue };
+                let Some(update) = tracker.observe(state, period_ns, config.plan_speed_mps) else {
+                    continue;
+                };
+                if let Some(out) = outlets.get(&robot_id) {
+                    let sent = out.intent.put(&update.intent).await;
+                    let planned = out.plan.put(&update.plan).await;
+                    if sent.is_err() || planned.is_err() {
+                        counts.publish_failed += 1;
+                    } else {
+                        counts.intents += 1;
+                    }
                 }
             }
-            Some(request) = registry_requests.recv() => {
-                if let Err(e) = request.reply(&registry.snapshot()).await {
-                    tracing::warn!("registry reply failed: {e}");
-                }
+            Some(request) = registry_q.recv() => {
+                reply(request, Ok(registry.snapshot())).await;
+            }
+            Some(request) = library_q.recv() => {
+                let answer = match request.body.version {
+                    None => Ok(MotionLibrary::clone(&library)),
+                    Some(v) if v == library.version => Ok(MotionLibrary::clone(&library)),
+                    Some(v) => {
+                        let store = Arc::clone(&store);
+                        blocking(move || store.version(v)?.ok_or(Error::NoSuchVersion(v))).await
+                    }
+                };
+                reply(request, answer).await;
+            }
+            Some(request) = demo_q.recv() => {
+                tokio::spawn(store_demo(
+                    Arc::clone(&store), config.goals.clone(), request.body.clone(),
+                    Some(request), wake.clone(), stored_tx.clone(),
+                ));
+            }
+            Some(d) = demo_sub.recv() => {
+                tokio::spawn(store_demo(
+                    Arc::clone(&store), config.goals.clone(), d.msg,
+                    None, wake.clone(), stored_tx.clone(),
+                ));
+            }
+            Some(ok) = stored.recv() => {
+                if ok { counts.demos_stored += 1 } else { counts.demos_refused += 1 }
+            }
+            Some(request) = versions_q.recv() => {
+                let rollback = request.body.rollback;
+                let s = Arc::clone(&store);
+                let result = blocking(move || {
+                    let restored = rollback.map(|v| s.rollback(v)).transpose()?;
+                    Ok((restored, service::versions(&s)?))
+                })
+                .await;
+                let answer = match result {
+                    Ok((restored, list)) => {
+                        if let Some(lib) = restored {
+                            tracing::info!(version = lib.version, "rolled the library back");
+                            swap(&mut library, &mut goals, lib, &mut registry, &config)?;
+                            library_pub.put(&library).await?;
+                        }
+                        Ok(list)
+                    }
+                    Err(e) => Err(e),
+                };
+                reply(request, answer).await;
+            }
+            Some(request) = export_q.recv() => {
+                let s = Arc::clone(&store);
+                let answer = blocking(move || {
+                    let demos = s.demos()?;
+                    if demos.len() > MAX_EXPORT {
+                        return Err(Error::Store(format!(
+                            "{} demonstrations are more than one export carries ({MAX_EXPORT})",
+                            demos.len()
+                        )));
+                    }
+                    Ok(DemoSet { demos })
+                })
+                .await;
+                reply(request, answer).await;
+            }
+            Some(lib) = learned.recv() => {
+                swap(&mut library, &mut goals, lib, &mut registry, &config)?;
+                library_pub.put(&library).await?;
             }
             _ = report.tick() => {
                 let mut counters = vec![
                     counter("robots.alive", registry.len() as u64),
-                    counter("state.rejected.key_mismatch", key_mismatch),
-                    counter("state.ignored.no_token", unregistered),
+                    counter("state.rejected.key_mismatch", counts.key_mismatch),
+                    counter("state.ignored.no_token", counts.no_token),
+                    counter("intent.published", counts.intents),
+                    counter("intent.publish_failed", counts.publish_failed),
+                    counter("library.version", library.version),
+                    counter("demos.stored", counts.demos_stored),
+                    counter("demos.refused", counts.demos_refused),
                 ];
                 counters.extend(states.stats().counters("state"));
-                counters.extend(registry_requests.stats().counters("registry"));
+                counters.extend(registry_q.stats().counters("registry"));
+                counters.extend(demo_q.stats().counters("demos.query"));
+                counters.extend(demo_sub.stats().counters("demos.put"));
+                counters.extend(library_q.stats().counters("library.query"));
                 health.publish(counters).await?;
             }
         }
     }
+    drop(wake);
+    learner.abort();
     tracing::info!(id = %config.id, "cloud stopped");
     Ok(())
+}
+
+/// Makes `next` the library in use: every robot's predictor moves to it, keeping the robot.
+fn swap(
+    library: &mut Arc<MotionLibrary>,
+    goals: &mut Arc<GoalSet>,
+    next: MotionLibrary,
+    registry: &mut Registry,
+    config: &CloudConfig,
+) -> Result<(), Error> {
+    *goals = GoalSet::from_library(&next)?;
+    *library = Arc::new(next);
+    for robot in registry.robots_mut() {
+        if let Some(t) = robot.tracker.as_mut() {
+            t.swap(&config.predictor, Arc::clone(goals));
+        }
+    }
+    Ok(())
+}
+
+/// Answers `request` with `answer`, or with the error as the refusal's reason.
+async fn reply<Req, Rep: atmas_proto::wire::Message>(
+    request: Request<Req>,
+    answer: Result<Rep, Error>,
+) {
+    let sent = match answer {
+        Ok(rep) => request.reply(&rep).await,
+        Err(e) => request.refuse(e.to_string()).await,
+    };
+    if let Err(e) = sent {
+        tracing::warn!("reply failed: {e}");
+    }
+}
+
+/// Checks and durably stores one demonstration; acknowledges only after the commit.
+async fn store_demo(
+    store: Arc<Store>,
+    goals: Vec<atmas_proto::msg::Goal>,
+    demo: Demonstration,
+    request: Option<Request<Demonstration>>,
+    wake: mpsc::Sender<()>,
+    stored: mpsc::Sender<bool>,
+) {
+    let id = demo.id.clone();
+    let result = match service::refusal(&goals, &demo) {
+        Some(reason) => Err(Error::Demo {
+            id: id.clone(),
+            reason,
+        }),
+        None => blocking(move || store.add_demo(&demo)).await,
+    };
+    let ok = result.is_ok();
+    match &result {
+        Ok(_) => {
+            // A full channel means a wake-up is already pending.
+            let _ = wake.try_send(());
+        }
+        Err(e) => tracing::warn!("demonstration refused: {e}"),
+    }
+    let _ = stored.send(ok).await;
+    if let Some(request) = request {
+        reply(
+            request,
+            result.map(|n| DemoReceipt {
+                id,
+                stored_for_goal: n,
+            }),
+        )
+        .await;
+    }
 }

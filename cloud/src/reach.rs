@@ -71,7 +71,11 @@ impl ReachModel {
                 let tau = k as f64 / (n - 1) as f64;
                 let s = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
                 let bell = 16.0 * tau * tau * (1.0 - tau) * (1.0 - tau);
-                let noise = if k == 0 || k == n - 1 { 0.0 } else { self.noise };
+                let noise = if k == 0 || k == n - 1 {
+                    0.0
+                } else {
+                    self.noise
+                };
                 TimedPoint {
                     t: tau * duration,
                     p: std::array::from_fn(|i| {

@@ -4,13 +4,17 @@ use std::collections::BTreeMap;
 
 use atmas_proto::msg::{RegistrySnapshot, RobotEntry, RobotState};
 
-/// Per-robot bookkeeping; later capabilities hang each robot's inference state here.
-#[derive(Debug, Clone, Default, PartialEq)]
+use crate::inference::Tracker;
+
+/// Per-robot bookkeeping.
+#[derive(Debug, Default)]
 pub struct Robot {
     /// States received.
     pub states: u64,
     /// Its latest state.
     pub latest: Option<RobotState>,
+    /// Its inference, once a library is there to infer with.
+    pub tracker: Option<Tracker>,
 }
 
 /// Robots by id. Membership is the liveliness token: a robot is registered while its token is
@@ -32,14 +36,17 @@ impl Registry {
         self.robots.remove(robot)
     }
 
-    /// A state arrived; `false` (and nothing kept) if its robot has no token.
-    pub fn state(&mut self, state: RobotState) -> bool {
-        let Some(robot) = self.robots.get_mut(&state.robot) else {
-            return false;
-        };
+    /// A state arrived: the robot, updated, or `None` (and nothing kept) if it has no token.
+    pub fn state(&mut self, state: RobotState) -> Option<&mut Robot> {
+        let robot = self.robots.get_mut(&state.robot)?;
         robot.states += 1;
         robot.latest = Some(state);
-        true
+        Some(robot)
+    }
+
+    /// Every robot, for a library swap.
+    pub fn robots_mut(&mut self) -> impl Iterator<Item = &mut Robot> {
+        self.robots.values_mut()
     }
 
     /// The robot `id`, if registered.
@@ -98,9 +105,12 @@ mod tests {
     #[test]
     fn join_stream_leave() {
         let mut r = Registry::default();
-        assert!(!r.state(state("b", 1)), "no token, no registration");
+        assert!(
+            r.state(state("b", 1)).is_none(),
+            "no token, no registration"
+        );
         r.joined("a");
-        assert!(r.state(state("a", 7)));
+        assert!(r.state(state("a", 7)).is_some());
         r.joined("a");
         let snap = r.snapshot();
         assert_eq!(snap.robots.len(), 1);

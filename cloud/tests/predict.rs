@@ -61,10 +61,7 @@ fn reaches_to_each_goal_are_predicted_before_60_percent() {
             for g in shelf_goals() {
                 let start = people.start();
                 let path = people.reach(start, g.pose.position);
-                let settings = PredictorSettings {
-                    kind,
-                    ..paper()
-                };
+                let settings = PredictorSettings { kind, ..paper() };
                 let at = settled_at(&predictions(&goals, settings, &path), g.id);
                 match at {
                     Some(f) => assert!(
@@ -106,7 +103,8 @@ fn switching_reach(goals: &GoalSet) -> (Vec<TimedPoint>, usize) {
             .expect("goal in the library")
     };
     let (m1, m2) = (model(1), model(2));
-    let favours_2 = |s: &TimedPoint| m2.cost(s.p, Cosine::Absolute) < m1.cost(s.p, Cosine::Absolute);
+    let favours_2 =
+        |s: &TimedPoint| m2.cost(s.p, Cosine::Absolute) < m1.cost(s.p, Cosine::Absolute);
     let last_not = path
         .iter()
         .rposition(|s| !favours_2(s))
@@ -120,12 +118,19 @@ fn a_change_of_mind_is_followed_within_two_windows() {
     let (path, diverge) = switching_reach(&goals);
     let settings = paper();
     let pred = predictions(&goals, settings, &path);
-    assert_eq!(pred[diverge - 1], Some(1), "goal 1 predicted before the turn");
+    assert_eq!(
+        pred[diverge - 1],
+        Some(1),
+        "goal 1 predicted before the turn"
+    );
     let followed = (diverge..path.len())
         .find(|&i| pred[i] == Some(2))
         .expect("goal 2 is predicted after the turn");
     let windows = (followed - diverge) as f64 / settings.window as f64;
-    assert!(windows <= 2.0, "followed {windows:.1} windows after the paths diverged");
+    assert!(
+        windows <= 2.0,
+        "followed {windows:.1} windows after the paths diverged"
+    );
     assert!(settled_at(&pred, 2).is_some(), "and it stays on goal 2");
 }
 
@@ -134,30 +139,24 @@ fn the_full_history_baseline_follows_slowly_and_never_collapses() {
     let goals = goal_set();
     let (path, diverge) = switching_reach(&goals);
     let latency = |kind| {
-        let pred = predictions(
-            &goals,
-            PredictorSettings {
-                kind,
-                ..paper()
-            },
-            &path,
-        );
+        let pred = predictions(&goals, PredictorSettings { kind, ..paper() }, &path);
         (diverge..path.len())
             .find(|&i| pred[i] == Some(2) && settled_at(&pred[i..], 2) == Some(0.0))
             .map(|i| i - diverge)
     };
     let ours = latency(PredictorKind::Paper).expect("ours follows the switch");
-    let history = latency(PredictorKind::FullHistory);
+    let history = latency(PredictorKind::FullHistory).expect("in log space it recovers");
     eprintln!(
-        "samples from divergence to following goal 2: paper {ours}, full-history {history:?}, \
+        "samples from divergence to following goal 2: paper {ours}, full-history {history}, \
          maxent {:?}, softq {:?}",
         latency(PredictorKind::MaxEnt),
         latency(PredictorKind::SoftQ)
     );
     // In log space the full history does recover, but later than the reset window.
-    if let Some(h) = history {
-        assert!(h > ours, "full history ({h}) should lag the paper's window ({ours})");
-    }
+    assert!(
+        history > 2 * ours,
+        "full history ({history}) should lag the paper's window ({ours})"
+    );
 
     // The naive product of exp(−C²) that the comparison method computes underflows: within one
     // four-second reach some goal's probability is already below the smallest normal f64, and
@@ -201,13 +200,6 @@ fn no_predictor_outputs_nan_or_all_zero_on_odd_input() {
     .map(|(i, p)| TimedPoint { t: i as f64, p: *p })
     .collect();
     for kind in PredictorKind::ALL {
-        predictions(
-            &goals,
-            PredictorSettings {
-                kind,
-                ..paper()
-            },
-            &odd,
-        );
+        predictions(&goals, PredictorSettings { kind, ..paper() }, &odd);
     }
 }

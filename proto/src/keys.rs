@@ -12,6 +12,8 @@
 //! | `atmas/<site>/robot/<robot>/alive` | liveliness token of the robot's edge |
 //! | `atmas/<site>/library/<task>` | [`MotionLibrary`](crate::msg::MotionLibrary) (also a queryable) |
 //! | `atmas/<site>/library/<task>/demos` | [`Demonstration`](crate::msg::Demonstration) in, [`DemoReceipt`](crate::msg::DemoReceipt) out (queryable) |
+//! | `atmas/<site>/library/<task>/versions` | [`VersionsRequest`](crate::msg::VersionsRequest) in, [`LibraryVersions`](crate::msg::LibraryVersions) out (queryable) |
+//! | `atmas/<site>/library/<task>/export` | [`ExportRequest`](crate::msg::ExportRequest) in, [`DemoSet`](crate::msg::DemoSet) out (queryable) |
 //! | `atmas/<site>/registry` | [`RegistrySnapshot`](crate::msg::RegistrySnapshot) (queryable) |
 //! | `atmas/<site>/health/<node>/<id>` | [`NodeHealth`](crate::msg::NodeHealth) |
 
@@ -111,6 +113,16 @@ impl Keys {
     /// `atmas/<site>/library/<task>/demos`.
     pub fn demos(&self, task: &str) -> String {
         format!("{}/demos", self.library(task))
+    }
+
+    /// `atmas/<site>/library/<task>/versions`.
+    pub fn versions(&self, task: &str) -> String {
+        format!("{}/versions", self.library(task))
+    }
+
+    /// `atmas/<site>/library/<task>/export`.
+    pub fn export(&self, task: &str) -> String {
+        format!("{}/export", self.library(task))
     }
 
     /// `atmas/<site>/registry`.

@@ -786,3 +786,77 @@ impl Message for SceneRequest {
         Ok(())
     }
 }
+
+/// Lists the library's versions, after making `rollback` current if given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct VersionsRequest {
+    /// A stored version to make current again.
+    pub rollback: Option<u64>,
+}
+
+impl Message for VersionsRequest {
+    const KIND: u8 = 17;
+    const NAME: &'static str = "VersionsRequest";
+    fn validate(&self) -> Result<(), Error> {
+        Ok(())
+    }
+}
+
+/// One stored library version.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LibraryVersion {
+    /// Version number.
+    pub version: u64,
+    /// When it was learned, Unix ns.
+    pub created_ns: u64,
+    /// Demonstrations it was learned from.
+    pub demos: u64,
+}
+
+/// The library's versions.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct LibraryVersions {
+    /// The current version, if any.
+    pub current: Option<u64>,
+    /// Every stored version, oldest first.
+    pub versions: Vec<LibraryVersion>,
+}
+
+impl Message for LibraryVersions {
+    const KIND: u8 = 18;
+    const NAME: &'static str = "LibraryVersions";
+    fn validate(&self) -> Result<(), Error> {
+        max_len("versions", self.versions.len(), MAX_SAMPLES)
+    }
+}
+
+/// Asks for every stored demonstration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct ExportRequest {}
+
+impl Message for ExportRequest {
+    const KIND: u8 = 19;
+    const NAME: &'static str = "ExportRequest";
+    fn validate(&self) -> Result<(), Error> {
+        Ok(())
+    }
+}
+
+/// Most demonstrations in one export.
+pub const MAX_EXPORT: usize = 10_000;
+
+/// Stored demonstrations.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DemoSet {
+    /// The demonstrations, by id.
+    pub demos: Vec<Demonstration>,
+}
+
+impl Message for DemoSet {
+    const KIND: u8 = 20;
+    const NAME: &'static str = "DemoSet";
+    fn validate(&self) -> Result<(), Error> {
+        max_len("demos", self.demos.len(), MAX_EXPORT)?;
+        self.demos.iter().try_for_each(Message::validate)
+    }
+}

@@ -238,6 +238,28 @@ fn golden_bytes() {
     );
     pinned(LibraryRequest { version: Some(3) }, GOLDEN_LIBRARY_REQUEST);
     pinned(SceneRequest {}, GOLDEN_SCENE_REQUEST);
+    pinned(
+        VersionsRequest { rollback: Some(2) },
+        GOLDEN_VERSIONS_REQUEST,
+    );
+    pinned(
+        LibraryVersions {
+            current: Some(2),
+            versions: vec![LibraryVersion {
+                version: 2,
+                created_ns: 9,
+                demos: 30,
+            }],
+        },
+        GOLDEN_VERSIONS,
+    );
+    pinned(ExportRequest {}, GOLDEN_EXPORT_REQUEST);
+    pinned(
+        DemoSet {
+            demos: vec![demo()],
+        },
+        GOLDEN_DEMO_SET,
+    );
 }
 
 #[test]
@@ -259,6 +281,10 @@ fn kinds_are_distinct() {
         DemoReceipt::KIND,
         LibraryRequest::KIND,
         SceneRequest::KIND,
+        VersionsRequest::KIND,
+        LibraryVersions::KIND,
+        ExportRequest::KIND,
+        DemoSet::KIND,
     ];
     kinds.sort_unstable();
     let n = kinds.len();
@@ -446,3 +472,8 @@ const GOLDEN_REGISTRY: &str = "010d010272310a09";
 const GOLDEN_RECEIPT: &str = "010e02643104";
 const GOLDEN_LIBRARY_REQUEST: &str = "010f0103";
 const GOLDEN_SCENE_REQUEST: &str = "0110";
+const GOLDEN_VERSIONS_REQUEST: &str = "01110102";
+const GOLDEN_VERSIONS: &str = "011201020102091e";
+const GOLDEN_EXPORT_REQUEST: &str = "0113";
+const GOLDEN_DEMO_SET: &str =
+    "01140102643103026f7001000000000000e03f000000000000f03f00000000000000400000000000000840";

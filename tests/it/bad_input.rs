@@ -85,8 +85,9 @@ fn rejected_once_each(h: &NodeHealth, prefix: &str) -> bool {
 async fn every_node_counts_bad_payloads_and_keeps_working() {
     let site = unique_site("bad");
     let keys = Keys::new(&site).expect("valid site");
+    let dir = tempfile::tempdir().expect("temp dir");
     let s = mesh(4).await;
-    let (edge, cloud, mut operator) = configs(&site);
+    let (edge, cloud, mut operator) = configs(&site, dir.path());
     // No scripted hand: the test is the only teleop source, so counts are exact.
     operator.input = atmas_operator::InputConfig::None;
     let observer = &s[3];

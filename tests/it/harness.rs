@@ -2,6 +2,7 @@
 //! observable conditions instead of sleeps.
 
 use std::future::Future;
+use std::path::Path;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
@@ -149,8 +150,8 @@ where
     Running { stop, task }
 }
 
-/// Node configs for `site` that report health ten times a second.
-pub(crate) fn configs(site: &str) -> (EdgeConfig, CloudConfig, OperatorConfig) {
+/// Node configs for `site` that report health ten times a second, the cloud's store in `dir`.
+pub(crate) fn configs(site: &str, dir: &Path) -> (EdgeConfig, CloudConfig, OperatorConfig) {
     (
         EdgeConfig {
             site: site.into(),
@@ -160,6 +161,7 @@ pub(crate) fn configs(site: &str) -> (EdgeConfig, CloudConfig, OperatorConfig) {
         CloudConfig {
             site: site.into(),
             health_period_s: 0.1,
+            store: Some(dir.join("cloud.redb")),
             ..CloudConfig::default()
         },
         OperatorConfig {

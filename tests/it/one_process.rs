@@ -11,8 +11,9 @@ use crate::harness::*;
 async fn messages_flow_both_ways() {
     let site = unique_site("flow");
     let keys = Keys::new(&site).expect("valid site");
+    let dir = tempfile::tempdir().expect("temp dir");
     let s = mesh(4).await;
-    let (edge, cloud, operator) = configs(&site);
+    let (edge, cloud, operator) = configs(&site, dir.path());
     let observer = &s[3];
     let mut health = HealthWatch::new(observer, &keys).await;
     let mut states =
@@ -71,8 +72,9 @@ async fn messages_flow_both_ways() {
 async fn the_cloud_sees_robots_join_and_leave() {
     let site = unique_site("presence");
     let keys = Keys::new(&site).expect("valid site");
+    let dir = tempfile::tempdir().expect("temp dir");
     let s = mesh(4).await;
-    let (_, cloud, _) = configs(&site);
+    let (_, cloud, _) = configs(&site, dir.path());
     let observer = &s[3];
     let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
     let robot = |id: &str| EdgeConfig {

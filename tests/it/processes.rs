@@ -93,15 +93,17 @@ fn config(site: &str, listen: u16, connect: &[u16], node_table: &str) -> String 
 async fn separate_processes_find_each_other_and_stop_on_sigint() {
     let site = unique_site("procs");
     let keys = Keys::new(&site).expect("valid site");
-    let dir = std::env::temp_dir().join(format!("atmas-it-{site}"));
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let dir = tmp.path();
     let [pc, pe, po] = [free_port(), free_port(), free_port()];
 
     // Started in the order that makes finding each other hardest: nobody is listening yet
     // when the operator and the edge first try to connect.
-    let mut operator = Node::start("operator", &dir, &config(&site, po, &[pc, pe], "operator"));
-    let mut edge = Node::start("edge", &dir, &config(&site, pe, &[pc, po], "edge"));
-    let mut cloud = Node::start("cloud", &dir, &config(&site, pc, &[pe, po], "cloud"));
+    let mut operator = Node::start("operator", dir, &config(&site, po, &[pc, pe], "operator"));
+    let mut edge = Node::start("edge", dir, &config(&site, pe, &[pc, po], "edge"));
+    let cloud_config =
+        config(&site, pc, &[pe, po], "cloud") + &format!("store = {:?}\n", dir.join("cloud.redb"));
+    let mut cloud = Node::start("cloud", dir, &cloud_config);
 
     let observer = bus::open(&ZenohSettings {
         config_file: None,
@@ -149,5 +151,4 @@ async fn separate_processes_find_each_other_and_stop_on_sigint() {
             node.name
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }

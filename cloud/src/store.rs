@@ -1,0 +1,204 @@
+//! The motion library's durable store: demonstrations and every library version, in one redb
+//! file.
+//!
+//! redb rather than SQLite: it is pure Rust (no C build, nothing to install), its transactions
+//! are ACID with an fsync on commit by default, and the data is plain key → bytes, which a
+//! relational schema would not improve. Values are the protocol's own wire encoding, so a stored
+//! value is validated again when it is read back.
+
+use std::path::Path;
+
+use atmas_proto::msg::{Demonstration, GoalId, MotionLibrary};
+use atmas_proto::wire;
+use redb::{Database, ReadableDatabase, ReadableTable, ReadableTableMetadata, TableDefinition};
+
+use crate::Error;
+
+const DEMOS: TableDefinition<&str, &[u8]> = TableDefinition::new("demos");
+const VERSIONS: TableDefinition<u64, &[u8]> = TableDefinition::new("versions");
+const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
+const CURRENT: &str = "current";
+
+fn store_error(e: impl Into<redb::Error>) -> Error {
+    Error::Store(e.into().to_string())
+}
+
+/// One stored library version, as listed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct VersionInfo {
+    /// Version number.
+    pub version: u64,
+    /// When it was learned, Unix ns.
+    pub created_ns: u64,
+    /// Demonstrations it was learned from.
+    pub demos: usize,
+}
+
+/// The store.
+#[derive(Debug)]
+pub struct Store {
+    db: Database,
+}
+
+impl Store {
+    /// Opens (or creates) the store at `path`.
+    pub fn open(path: &Path) -> Result<Self, Error> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .map_err(|e| Error::Store(format!("{}: {e}", dir.display())))?;
+        }
+        let db =
+            Database::create(path).map_err(|e| Error::Store(format!("{}: {e}", path.display())))?;
+        let tx = db.begin_write().map_err(store_error)?;
+        tx.open_table(DEMOS).map_err(store_error)?;
+        tx.open_table(VERSIONS).map_err(store_error)?;
+        tx.open_table(META).map_err(store_error)?;
+        tx.commit().map_err(store_error)?;
+        Ok(Self { db })
+    }
+
+    /// Stores `demo` durably; refuses an id already stored. Returns how many demonstrations
+    /// its goal now has.
+    pub fn add_demo(&self, demo: &Demonstration) -> Result<u64, Error> {
+        let bytes = wire::encode(demo)?;
+        let tx = self.db.begin_write().map_err(store_error)?;
+        {
+            let mut demos = tx.open_table(DEMOS).map_err(store_error)?;
+            if demos.get(demo.id.as_str()).map_err(store_error)?.is_some() {
+                return Err(Error::DuplicateDemo(demo.id.clone()));
+            }
+            demos
+                .insert(demo.id.as_str(), bytes.as_slice())
+                .map_err(store_error)?;
+        }
+        tx.commit().map_err(store_error)?;
+        Ok(self.demos()?.iter().filter(|d| d.goal == demo.goal).count() as u64)
+    }
+
+    /// Stores many demonstrations in one transaction (seeding); refuses any duplicate.
+    pub fn add_demos(&self, batch: &[Demonstration]) -> Result<(), Error> {
+        let tx = self.db.begin_write().map_err(store_error)?;
+        {
+            let mut demos = tx.open_table(DEMOS).map_err(store_error)?;
+            for demo in batch {
+                if demos.get(demo.id.as_str()).map_err(store_error)?.is_some() {
+                    return Err(Error::DuplicateDemo(demo.id.clone()));
+                }
+                demos
+                    .insert(demo.id.as_str(), wire::encode(demo)?.as_slice())
+                    .map_err(store_error)?;
+            }
+        }
+        tx.commit().map_err(store_error)
+    }
+
+    /// Every stored demonstration, by id.
+    pub fn demos(&self) -> Result<Vec<Demonstration>, Error> {
+        let tx = self.db.begin_read().map_err(store_error)?;
+        let table = tx.open_table(DEMOS).map_err(store_error)?;
+        let mut out = Vec::with_capacity(table.len().map_err(store_error)? as usize);
+        for row in table.iter().map_err(store_error)? {
+            let (_, value) = row.map_err(store_error)?;
+            out.push(wire::decode(value.value())?);
+        }
+        Ok(out)
+    }
+
+    /// Number of demonstrations stored for `goal`, or in all when `None`.
+    pub fn demo_count(&self, goal: Option<GoalId>) -> Result<usize, Error> {
+        Ok(self
+            .demos()?
+            .iter()
+            .filter(|d| goal.is_none_or(|g| d.goal == g))
+            .count())
+    }
+
+    /// Stores `library` as its version and makes it current, in one transaction.
+    pub fn add_version(&self, library: &MotionLibrary) -> Result<(), Error> {
+        let bytes = wire::encode(library)?;
+        let tx = self.db.begin_write().map_err(store_error)?;
+        {
+            let mut versions = tx.open_table(VERSIONS).map_err(store_error)?;
+            if versions
+                .get(library.version)
+                .map_err(store_error)?
+                .is_some()
+            {
+                return Err(Error::Store(format!(
+                    "version {} is already stored",
+                    library.version
+                )));
+            }
+            versions
+                .insert(library.version, bytes.as_slice())
+                .map_err(store_error)?;
+            let mut meta = tx.open_table(META).map_err(store_error)?;
+            meta.insert(CURRENT, library.version).map_err(store_error)?;
+        }
+        tx.commit().map_err(store_error)
+    }
+
+    /// The number the next version gets.
+    pub fn next_version(&self) -> Result<u64, Error> {
+        let tx = self.db.begin_read().map_err(store_error)?;
+        let table = tx.open_table(VERSIONS).map_err(store_error)?;
+        let last = table.last().map_err(store_error)?.map(|(k, _)| k.value());
+        Ok(last.map_or(1, |v| v + 1))
+    }
+
+    /// Library version `version`, if stored.
+    pub fn version(&self, version: u64) -> Result<Option<MotionLibrary>, Error> {
+        let tx = self.db.begin_read().map_err(store_error)?;
+        let table = tx.open_table(VERSIONS).map_err(store_error)?;
+        let value = table.get(version).map_err(store_error)?;
+        value
+            .map(|v| wire::decode(v.value()).map_err(Error::from))
+            .transpose()
+    }
+
+    /// The current version number, if any.
+    pub fn current_version(&self) -> Result<Option<u64>, Error> {
+        let tx = self.db.begin_read().map_err(store_error)?;
+        let meta = tx.open_table(META).map_err(store_error)?;
+        Ok(meta.get(CURRENT).map_err(store_error)?.map(|v| v.value()))
+    }
+
+    /// The current library, if any.
+    pub fn current(&self) -> Result<Option<MotionLibrary>, Error> {
+        match self.current_version()? {
+            Some(v) => self.version(v),
+            None => Ok(None),
+        }
+    }
+
+    /// Makes stored version `version` current again.
+    pub fn rollback(&self, version: u64) -> Result<MotionLibrary, Error> {
+        let library = self
+            .version(version)?
+            .ok_or(Error::NoSuchVersion(version))?;
+        let tx = self.db.begin_write().map_err(store_error)?;
+        {
+            let mut meta = tx.open_table(META).map_err(store_error)?;
+            meta.insert(CURRENT, version).map_err(store_error)?;
+        }
+        tx.commit().map_err(store_error)?;
+        Ok(library)
+    }
+
+    /// Every stored version, oldest first.
+    pub fn versions(&self) -> Result<Vec<VersionInfo>, Error> {
+        let tx = self.db.begin_read().map_err(store_error)?;
+        let table = tx.open_table(VERSIONS).map_err(store_error)?;
+        let mut out = Vec::new();
+        for row in table.iter().map_err(store_error)? {
+            let (_, value) = row.map_err(store_error)?;
+            let lib: MotionLibrary = wire::decode(value.value())?;
+            out.push(VersionInfo {
+                version: lib.version,
+                created_ns: lib.created_ns,
+                demos: lib.demos.len(),
+            });
+        }
+        Ok(out)
+    }
+}
