@@ -103,6 +103,9 @@ pub async fn run(
         id = %config.id, site = keys.site(), %task, version = library.version, "cloud running"
     );
 
+    // Demonstration stores in flight; awaited at shutdown so the store is closed when `run`
+    // returns and a restart can open it.
+    let mut in_flight = tokio::task::JoinSet::new();
     let mut registry = Registry::default();
     let mut outlets: HashMap<String, Outlets> = HashMap::new();
     let mut counts = Counts::default();
@@ -179,14 +182,15 @@ pub async fn run(
                 };
                 reply(request, answer).await;
             }
+            Some(_) = in_flight.join_next() => {}
             Some(request) = demo_q.recv() => {
-                tokio::spawn(store_demo(
+                in_flight.spawn(store_demo(
                     Arc::clone(&store), config.goals.clone(), request.body.clone(),
                     Some(request), wake.clone(), stored_tx.clone(),
                 ));
             }
             Some(d) = demo_sub.recv() => {
-                tokio::spawn(store_demo(
+                in_flight.spawn(store_demo(
                     Arc::clone(&store), config.goals.clone(), d.msg,
                     None, wake.clone(), stored_tx.clone(),
                 ));
@@ -255,7 +259,11 @@ pub async fn run(
         }
     }
     drop(wake);
-    learner.abort();
+    while in_flight.join_next().await.is_some() {}
+    // With every sender gone the learner ends after any learning under way.
+    if let Err(e) = learner.await {
+        tracing::warn!("the learner ended abnormally: {e}");
+    }
     tracing::info!(id = %config.id, "cloud stopped");
     Ok(())
 }

@@ -117,7 +117,7 @@ mod tests {
         assert_eq!(snap.get("a").map(|e| (e.states, e.last_seq)), Some((1, 7)));
         assert!(r.left("a").is_some());
         assert!(
-            !r.state(state("a", 8)),
+            r.state(state("a", 8)).is_none(),
             "a late state does not bring it back"
         );
         assert!(r.is_empty());

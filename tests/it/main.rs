@@ -4,5 +4,6 @@
 
 mod bad_input;
 mod harness;
+mod library;
 mod one_process;
 mod processes;
