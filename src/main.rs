@@ -2,6 +2,8 @@
 
 mod bench;
 mod config;
+mod motion;
+mod replay;
 mod up;
 
 use std::path::PathBuf;
@@ -34,6 +36,16 @@ enum Command {
     Cloud(NodeArgs),
     /// Run all three nodes in one process and print what flows.
     Up(NodeArgs),
+    /// The motion library: import, export, versions, rollback; learn and roll out offline.
+    Motion {
+        #[command(subcommand)]
+        what: motion::Motion,
+    },
+    /// Goal prediction, offline.
+    Intent {
+        #[command(subcommand)]
+        what: replay::Intent,
+    },
     /// Measure the system.
     Bench {
         #[command(subcommand)]
@@ -63,6 +75,8 @@ async fn main() -> anyhow::Result<()> {
         Command::Operator(args) => run_node(NodeKind::Operator, args).await,
         Command::Cloud(args) => run_node(NodeKind::Cloud, args).await,
         Command::Up(args) => up::run(ConfigFile::load(args.config.as_deref())?).await,
+        Command::Motion { what } => motion::run(what).await,
+        Command::Intent { what } => replay::run(what),
         Command::Bench { what } => bench::run(what).await,
     }
 }

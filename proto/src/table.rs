@@ -179,3 +179,28 @@ mod tests {
         assert!(err("t,x,y,z\n0,1,2,3\n").1.contains("at least 2"));
     }
 }
+
+/// Formats a number for the project's CSV files: shortest round-trip form, in exponent
+/// notation when it is tiny or huge, so a file stays readable and reads back exactly.
+pub fn number(v: f64) -> String {
+    let a = v.abs();
+    if a != 0.0 && !(1e-4..1e15).contains(&a) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
+}
+
+#[cfg(test)]
+mod number_tests {
+    use super::number;
+
+    #[test]
+    fn round_trips_and_stays_short() {
+        for v in [0.0, 1.5, -0.25, 5.1e-47, 1e300, 0.1 + 0.2, -3.3e-5] {
+            let s = number(v);
+            assert_eq!(s.parse::<f64>().ok(), Some(v), "{s}");
+            assert!(s.len() < 26, "{s}");
+        }
+    }
+}

@@ -3,6 +3,7 @@
 //! One binary for every area, so the suite links once.
 
 mod bad_input;
+mod cli;
 mod harness;
 mod library;
 mod one_process;

@@ -1,0 +1,107 @@
+//! `atmas intent replay`: a predictor run over a recorded trajectory, offline.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use atmas_cloud::intent::{Cosine, GoalSet, PredictorKind, PredictorSettings};
+use atmas_proto::table::number;
+
+#[derive(Debug, clap::Subcommand)]
+pub(crate) enum Intent {
+    /// Predict the goal along a `t,x,y,z` trajectory; writes `t,predicted,p_<goal>...`.
+    Replay {
+        /// Library file (from `atmas motion learn`).
+        #[arg(long)]
+        library: PathBuf,
+        /// Trajectory CSV `t,x,y,z`.
+        #[arg(long)]
+        trajectory: PathBuf,
+        /// Predictor.
+        #[arg(long, default_value = "paper", value_parser = parse_kind)]
+        predictor: PredictorKind,
+        /// Window length K.
+        #[arg(long, default_value_t = 10)]
+        window: usize,
+        /// Cosine term on absolute positions (the paper) or on displacements from the start.
+        #[arg(long, default_value = "absolute", value_parser = parse_cosine)]
+        cosine: Cosine,
+        /// Output CSV; standard output when absent.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+fn parse_kind(s: &str) -> Result<PredictorKind, String> {
+    PredictorKind::ALL
+        .into_iter()
+        .find(|k| k.as_str() == s)
+        .ok_or_else(|| {
+            let names: Vec<&str> = PredictorKind::ALL.iter().map(|k| k.as_str()).collect();
+            format!("{s:?} is not one of {}", names.join(", "))
+        })
+}
+
+fn parse_cosine(s: &str) -> Result<Cosine, String> {
+    match s {
+        "absolute" => Ok(Cosine::Absolute),
+        "displacement" => Ok(Cosine::Displacement),
+        other => Err(format!("{other:?} is not absolute or displacement")),
+    }
+}
+
+pub(crate) fn run(what: Intent) -> anyhow::Result<()> {
+    let Intent::Replay {
+        library,
+        trajectory,
+        predictor,
+        window,
+        cosine,
+        out,
+    } = what;
+    let settings = PredictorSettings {
+        kind: predictor,
+        window,
+        cosine,
+        ..PredictorSettings::default()
+    };
+    settings.validate()?;
+    let csv = replay(&library, &trajectory, &settings)?;
+    match out {
+        Some(path) => {
+            std::fs::write(&path, csv).with_context(|| format!("writing {}", path.display()))?
+        }
+        None => print!("{csv}"),
+    }
+    Ok(())
+}
+
+fn replay(
+    library: &Path,
+    trajectory: &Path,
+    settings: &PredictorSettings,
+) -> anyhow::Result<String> {
+    let lib = crate::motion::read_library(library)?;
+    let goals = GoalSet::from_library(&lib)?;
+    let text = std::fs::read_to_string(trajectory)
+        .with_context(|| format!("reading {}", trajectory.display()))?;
+    let samples =
+        atmas_proto::table::trajectory(&text).with_context(|| trajectory.display().to_string())?;
+    let mut p = settings.build(std::sync::Arc::clone(&goals));
+    let mut csv = String::from("t,predicted");
+    for g in &goals.goals {
+        csv += &format!(",p_{}", g.id);
+    }
+    csv.push('\n');
+    let mut predicted = String::new();
+    for s in &samples {
+        if p.observe(s.p) {
+            predicted = goals.goals[p.best().0].id.to_string();
+        }
+        csv += &format!("{},{predicted}", number(s.t));
+        for &q in p.posterior() {
+            csv += &format!(",{}", number(q));
+        }
+        csv.push('\n');
+    }
+    Ok(csv)
+}
