@@ -1,5 +1,7 @@
 //! `atmas bench`: measurements printed as text, for BENCHMARKS.md.
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -20,11 +22,27 @@ pub(crate) enum Bench {
         #[arg(long, default_value_t = 2_000)]
         warmup: usize,
     },
+    /// One cloud node serving N simulated robots that stream states at 100 Hz over loopback:
+    /// intent updates achieved, and latency from a state's stamp to its intent's arrival.
+    Cloud {
+        /// Robot counts to run, one after another.
+        #[arg(long, value_delimiter = ',', default_values_t = [10, 100, 1000])]
+        robots: Vec<usize>,
+        /// Seconds measured per robot count, after one second of warm-up.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+    },
 }
 
 pub(crate) async fn run(what: Bench) -> anyhow::Result<()> {
     match what {
         Bench::Transport { samples, warmup } => transport(samples, warmup).await,
+        Bench::Cloud { robots, seconds } => {
+            for n in robots {
+                cloud(n, seconds).await?;
+            }
+            Ok(())
+        }
     }
 }
 
@@ -266,4 +284,158 @@ async fn transport(samples: usize, warmup: usize) -> anyhow::Result<()> {
 
 fn anyhow_z(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("zenoh: {e}")
+}
+
+/// Robots' state rate in `bench cloud`, Hz.
+const ROBOT_RATE_HZ: f64 = 100.0;
+
+async fn cloud(robots: usize, seconds: f64) -> anyhow::Result<()> {
+    use atmas_proto::keys::{Keys, Topic};
+    use atmas_proto::msg::IntentUpdate;
+
+    anyhow::ensure!(robots > 0 && seconds > 0.0, "need robots and a duration");
+    let (a, b) = session_pair().await.context("opening two sessions")?;
+    let store = tempfile_dir()?;
+    let site = format!("bench{}", std::process::id());
+    let keys = Keys::new(&site)?;
+    let config = atmas_cloud::CloudConfig {
+        site: site.clone(),
+        store: Some(store.join("bench.redb")),
+        seed_demos_per_goal: 4,
+        ..atmas_cloud::CloudConfig::default()
+    };
+    let window = config.predictor.window;
+    let stop = tokio_util::sync::CancellationToken::new();
+    let node = tokio::spawn(atmas_cloud::run(
+        a.clone(),
+        config,
+        stop.clone().cancelled_owned(),
+    ));
+
+    // The robots: a liveliness token and a state publisher each, all on the second session.
+    let mut publishers = Vec::with_capacity(robots);
+    let mut tokens = Vec::with_capacity(robots);
+    for i in 0..robots {
+        let id = format!("r{i}");
+        tokens.push(
+            b.liveliness()
+                .declare_token(keys.robot(&id, Topic::Alive))
+                .await
+                .map_err(anyhow_z)?,
+        );
+        publishers.push((
+            id.clone(),
+            Publisher::<RobotState>::declare(&b, keys.robot(&id, Topic::State)).await?,
+        ));
+    }
+    let mut intents =
+        Subscription::<IntentUpdate>::declare(&b, keys.every_robot(Topic::Intent), 1 << 16).await?;
+    // Wait until the cloud serves every robot before measuring.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let registry: Result<atmas_proto::msg::RegistrySnapshot, _> = bus::query(
+            &b,
+            &keys.registry(),
+            &atmas_proto::msg::RegistryRequest {},
+            Duration::from_secs(2),
+        )
+        .await;
+        if registry.is_ok_and(|r| r.robots.len() == robots) {
+            break;
+        }
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "the cloud never registered {robots} robots"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+
+    let path: Vec<[f64; 3]> = {
+        let mut people = atmas_cloud::reach::ReachModel::new(7);
+        let goals = atmas_proto::layout::shelf_goals();
+        (0..6)
+            .flat_map(|i| {
+                let start = people.start();
+                people.reach(start, goals[i % 3].pose.position)
+            })
+            .map(|s| s.p)
+            .collect()
+    };
+    let period = Duration::from_secs_f64(1.0 / ROBOT_RATE_HZ);
+    let sent = Arc::new(AtomicU64::new(0));
+    let late = Arc::new(AtomicU64::new(0));
+    let (sent_by, late_by) = (Arc::clone(&sent), Arc::clone(&late));
+    let sender = tokio::spawn(async move {
+        let mut tick = tokio::time::interval(period);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        for seq in 1u64.. {
+            tick.tick().await;
+            let began = Instant::now();
+            for (i, (id, publisher)) in publishers.iter().enumerate() {
+                let mut state = robot_state(seq);
+                state.robot.clone_from(id);
+                state.ee.position = path[(seq as usize + i * 7) % path.len()];
+                if publisher.put(&state).await.is_err() {
+                    return;
+                }
+                sent_by.fetch_add(1, Ordering::Relaxed);
+            }
+            if began.elapsed() > period {
+                // This tick's states took longer than a tick to send: the robots, not the
+                // cloud, are behind.
+                late_by.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    });
+
+    let warm = Instant::now() + Duration::from_secs(1);
+    while Instant::now() < warm {
+        let _ = tokio::time::timeout(Duration::from_millis(50), intents.recv()).await;
+    }
+    let measured = Instant::now();
+    let end = measured + Duration::from_secs_f64(seconds);
+    let mut latencies_us: Vec<f64> = Vec::new();
+    while Instant::now() < end {
+        if let Ok(Some(d)) = tokio::time::timeout(Duration::from_millis(50), intents.recv()).await {
+            let now = atmas_proto::time::now_ns();
+            latencies_us.push(now.saturating_sub(d.msg.state_stamp_ns) as f64 / 1e3);
+        }
+    }
+    let elapsed = measured.elapsed().as_secs_f64();
+    sender.abort();
+    let (sent, late) = (sent.load(Ordering::Relaxed), late.load(Ordering::Relaxed));
+    stop.cancel();
+    let _ = node.await;
+    drop(tokens);
+    bus::close(&a, crate::CLOSE_TIMEOUT).await;
+    bus::close(&b, crate::CLOSE_TIMEOUT).await;
+    let _ = std::fs::remove_dir_all(&store);
+
+    let expected = robots as f64 * ROBOT_RATE_HZ / window as f64;
+    let achieved = latencies_us.len() as f64 / elapsed;
+    anyhow::ensure!(
+        !latencies_us.is_empty(),
+        "no intent update arrived with {robots} robots"
+    );
+    let p = percentiles(latencies_us);
+    println!(
+        "cloud, {robots:>5} robots at {ROBOT_RATE_HZ} Hz (window {window}): {achieved:9.0} intent updates/s \
+         of {expected:9.0} expected ({:5.1} %), state → intent p50 {:8.1} µs, p99 {:8.1} µs \
+         ({sent} states sent, {late} late sending ticks)",
+        100.0 * achieved / expected,
+        p.p50,
+        p.p99
+    );
+    Ok(())
+}
+
+/// A fresh temporary directory for a benchmark's store.
+fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {
+    let dir = std::env::temp_dir().join(format!(
+        "atmas-bench-{}-{}",
+        std::process::id(),
+        atmas_proto::time::now_ns()
+    ));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    Ok(dir)
 }

@@ -87,6 +87,42 @@ fn roto_dilatation(from: Vector3<f64>, to: Vector3<f64>) -> Matrix3<f64> {
     rotation * (lt / lf)
 }
 
+/// `exp(A h)` for `A = [[0, 1], [−K, −D]]`, by scaling and squaring a Taylor series.
+fn step_matrix(k: f64, d: f64, h: f64) -> [[f64; 2]; 2] {
+    let mul = |a: [[f64; 2]; 2], b: [[f64; 2]; 2]| -> [[f64; 2]; 2] {
+        [
+            [
+                a[0][0] * b[0][0] + a[0][1] * b[1][0],
+                a[0][0] * b[0][1] + a[0][1] * b[1][1],
+            ],
+            [
+                a[1][0] * b[0][0] + a[1][1] * b[1][0],
+                a[1][0] * b[0][1] + a[1][1] * b[1][1],
+            ],
+        ]
+    };
+    let norm = (k + d + 1.0) * h;
+    let squarings = norm.log2().ceil().max(0.0) as i32 + 1;
+    let scaled = h / 2f64.powi(squarings);
+    let m = [[0.0, scaled], [-k * scaled, -d * scaled]];
+    let mut sum = [[1.0, 0.0], [0.0, 1.0]];
+    let mut term = sum;
+    for n in 1..=18 {
+        term = mul(term, m);
+        let inv = 1.0 / n as f64;
+        term = term.map(|row| row.map(|t| t * inv));
+        for r in 0..2 {
+            for c in 0..2 {
+                sum[r][c] += term[r][c];
+            }
+        }
+    }
+    for _ in 0..squarings {
+        sum = mul(sum, sum);
+    }
+    sum
+}
+
 /// Basis centres and widths in phase `s`: centres equally spaced in time from `s = 1` to
 /// `s = e^{-α}`.
 fn basis_layout(n: usize, alpha: f64, basis: Basis) -> (Vec<f64>, Vec<f64>) {
@@ -326,27 +362,27 @@ impl Dmp {
     }
 
     /// Rolls out `steps` samples, equally spaced over the duration τ, from `start` to `goal`.
+    ///
+    /// Each step is integrated exactly for the spring-damper, with the forcing held at its
+    /// mid-step value: `x'' = −K(x − u) − D x'` with `u = g + f(s) − (g − x0)s` has the exact
+    /// discrete solution `[x − u, x'] ← Φ [x − u, x']`, `Φ = exp(A h)`, which needs neither
+    /// substeps for the stiff default K nor more than one forcing evaluation a step.
     pub fn rollout(&self, start: [f64; 3], goal: [f64; 3], steps: usize) -> Vec<[f64; 3]> {
         let p = &self.params;
         let (x0, g) = (vec3(start), vec3(goal));
         let to_new = roto_dilatation(vec3(p.goal) - vec3(p.x0), g - x0);
         let steps = steps.max(2);
-        // Substeps keep the explicit integration accurate for the stiff default K.
-        let sub = 4;
-        let h = 1.0 / ((steps - 1) * sub) as f64;
+        let h = 1.0 / (steps - 1) as f64;
+        let phi = step_matrix(p.k, p.d, h);
         let (mut x, mut v) = (x0, Vector3::zeros());
         let mut out = Vec::with_capacity(steps);
         out.push(start);
-        let mut t = 0.0;
-        for _ in 1..steps {
-            for _ in 0..sub {
-                let s = (-p.alpha * t).exp();
-                let f = to_new * self.forcing(s);
-                let a = (g - x) * p.k - v * p.d - (g - x0) * (p.k * s) + f * p.k;
-                v += a * h;
-                x += v * h;
-                t += h;
-            }
+        for i in 1..steps {
+            let s = (-p.alpha * (i as f64 - 0.5) * h).exp();
+            let u = g + to_new * self.forcing(s) - (g - x0) * s;
+            let e = x - u;
+            x = u + e * phi[0][0] + v * phi[0][1];
+            v = e * phi[1][0] + v * phi[1][1];
             out.push(x.into());
         }
         out
@@ -499,6 +535,26 @@ mod tests {
         let err = rmse(&learned.rollout(start, goal, 1000), &want);
         let extent = (vec3(goal) - vec3(start)).norm();
         assert!(err < 2e-3 * extent, "RMSE {err}");
+    }
+
+    #[test]
+    fn the_step_matrix_is_the_exact_critically_damped_solution() {
+        let (k, h) = (1050.0f64, 1e-3);
+        let w = k.sqrt();
+        let phi = step_matrix(k, 2.0 * w, h);
+        let e = (-w * h).exp();
+        let exact = [
+            [e * (1.0 + w * h), e * h],
+            [-e * w * w * h, e * (1.0 - w * h)],
+        ];
+        for r in 0..2 {
+            for c in 0..2 {
+                assert!(
+                    (phi[r][c] - exact[r][c]).abs() < 1e-12,
+                    "{phi:?} vs {exact:?}"
+                );
+            }
+        }
     }
 
     #[test]

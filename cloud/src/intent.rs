@@ -28,6 +28,24 @@ fn norm(a: V3) -> f64 {
     dot(a, a).sqrt()
 }
 
+/// `arccos` for `x ∈ [−1, 1]` to within 2·10⁻⁸ rad (Abramowitz & Stegun 4.4.46).
+///
+/// The cost takes one arccos per goal and sample; the library call is most of the predictor's
+/// time, this polynomial a fraction of it, and its error is far below any difference between
+/// two reaches.
+#[inline]
+pub fn fast_acos(x: f64) -> f64 {
+    let a = x.abs().min(1.0);
+    let poly = 1.570_796_305_0
+        + a * (-0.214_598_801_6
+            + a * (0.088_978_987_4
+                + a * (-0.050_174_304_6
+                    + a * (0.030_891_881_0
+                        + a * (-0.017_088_125_6 + a * (0.006_670_090_1 - a * 0.001_262_491_1))))));
+    let r = (1.0 - a).sqrt() * poly;
+    if x < 0.0 { std::f64::consts::PI - r } else { r }
+}
+
 /// One goal's offline motion `y_dmp(g)`, with what the cost needs precomputed.
 #[derive(Debug, Clone)]
 pub struct GoalModel {
@@ -38,8 +56,8 @@ pub struct GoalModel {
     y0: V3,
     yg: V3,
     inv_extent: f64,
-    /// `‖ref‖` per rollout sample, for the absolute cosine term.
-    norms: Vec<f64>,
+    /// `1/‖ref‖` per rollout sample (0 for a zero vector), for the absolute cosine term.
+    inv_norms: Vec<f64>,
     /// `ref − y0` and its norm per rollout sample, for the displacement cosine term.
     displaced: Vec<(V3, f64)>,
 }
@@ -59,7 +77,8 @@ impl GoalModel {
         if extent < 1e-9 {
             return Err(bad("rollout ends where it starts"));
         }
-        let norms = rollout.iter().map(|&r| norm(r)).collect();
+        let inv = |n: f64| if n > 0.0 { 1.0 / n } else { 0.0 };
+        let inv_norms = rollout.iter().map(|&r| inv(norm(r))).collect();
         let displaced = rollout
             .iter()
             .map(|&r| {
@@ -73,7 +92,7 @@ impl GoalModel {
             y0,
             yg,
             inv_extent: 1.0 / extent,
-            norms,
+            inv_norms,
             displaced,
         })
     }
@@ -106,17 +125,20 @@ impl GoalModel {
     /// One sample's term of the user cost (eq. 6): angle between `y` and its reference plus
     /// their distance. `cosine` picks absolute positions (the paper) or displacements from `y0`.
     pub fn cost(&self, y: V3, cosine: Cosine) -> f64 {
-        self.sample_cost(y, norm(y), cosine)
+        let n = norm(y);
+        self.sample_cost(y, if n > 0.0 { 1.0 / n } else { 0.0 }, cosine)
     }
 
+    /// [`GoalModel::cost`] with `1/‖y‖` (0 for the origin) computed once for every goal.
     #[inline]
-    fn sample_cost(&self, y: V3, y_norm: f64, cosine: Cosine) -> f64 {
+    fn sample_cost(&self, y: V3, inv_y_norm: f64, cosine: Cosine) -> f64 {
         let i = self.reference_index(y);
         let r = self.rollout[i];
         let cos = match cosine {
             Cosine::Absolute => {
-                let den = y_norm * self.norms[i];
-                if den > 0.0 { dot(y, r) / den } else { 1.0 }
+                let scale = inv_y_norm * self.inv_norms[i];
+                // A zero vector has no direction: count it as aligned rather than NaN.
+                if scale > 0.0 { dot(y, r) * scale } else { 1.0 }
             }
             Cosine::Displacement => {
                 let (dr, dr_norm) = self.displaced[i];
@@ -125,7 +147,7 @@ impl GoalModel {
                 if den > 0.0 { dot(dy, dr) / den } else { 1.0 }
             }
         };
-        cos.clamp(-1.0, 1.0).acos() + norm(sub(y, r))
+        fast_acos(cos.clamp(-1.0, 1.0)) + norm(sub(y, r))
     }
 }
 
@@ -353,9 +375,10 @@ impl Predictor for WindowPredictor {
         let n = self.goals.goals.len();
         let k = self.settings.window;
         let y_norm = norm(y);
+        let inv = if y_norm > 0.0 { 1.0 / y_norm } else { 0.0 };
         let row = &mut self.ring[self.head * n..(self.head + 1) * n];
         for (c, g) in row.iter_mut().zip(&self.goals.goals) {
-            *c = g.sample_cost(y, y_norm, self.settings.cosine);
+            *c = g.sample_cost(y, inv, self.settings.cosine);
         }
         self.head = (self.head + 1) % k;
         self.filled = (self.filled + 1).min(k);
@@ -548,5 +571,19 @@ impl Predictor for SoftQ {
         self.last = None;
         self.log.fill(-(n as f64).ln());
         self.post.fill(1.0 / n as f64);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_acos_is_within_its_bound() {
+        let worst = (0..=200_000)
+            .map(|i| -1.0 + i as f64 / 100_000.0)
+            .map(|x: f64| (fast_acos(x) - x.acos()).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 3e-8, "worst error {worst}");
     }
 }
