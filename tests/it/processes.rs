@@ -152,3 +152,87 @@ async fn separate_processes_find_each_other_and_stop_on_sigint() {
         );
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_cloud_keeps_every_acknowledged_demonstration() {
+    use atmas_proto::msg::{
+        DemoReceipt, DemoSet, Demonstration, ExportRequest, LibraryRequest, MotionLibrary,
+        TimedPoint,
+    };
+
+    let site = unique_site("kill");
+    let keys = Keys::new(&site).expect("valid site");
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let dir = tmp.path();
+    let port = free_port();
+    let cloud_config = config(&site, port, &[], "cloud")
+        + &format!(
+            "store = {:?}\nseed_demos_per_goal = 2\nlearn_delay_ms = 0\n",
+            dir.join("cloud.redb")
+        );
+    let mut cloud = Node::start("cloud", dir, &cloud_config);
+    let observer = bus::open(&ZenohSettings {
+        config_file: None,
+        listen: vec![],
+        connect: vec![endpoint(port)],
+    })
+    .await
+    .expect("observer session");
+    let ask_library = || async {
+        bus::query::<_, MotionLibrary>(
+            &observer,
+            &keys.library("pick"),
+            &LibraryRequest::default(),
+            Duration::from_secs(1),
+        )
+        .await
+        .ok()
+    };
+    eventually("the cloud process's library", ask_library).await;
+
+    let demo = |i: usize| Demonstration {
+        id: format!("acked-{i}"),
+        goal: 2,
+        operator: "tester".into(),
+        samples: (0..50)
+            .map(|k| TimedPoint {
+                t: k as f64 * 0.04,
+                p: [0.3 + 0.0065 * k as f64, 0.0, 0.45 - 0.001 * k as f64],
+            })
+            .collect(),
+    };
+    for i in 0..5 {
+        let receipt: DemoReceipt = bus::query(
+            &observer,
+            &keys.demos("pick"),
+            &demo(i),
+            Duration::from_secs(10),
+        )
+        .await
+        .expect("acknowledged");
+        assert_eq!(receipt.id, format!("acked-{i}"));
+    }
+    let learned = eventually("a version learned from the new demonstrations", || async {
+        ask_library()
+            .await
+            .filter(|l| l.demos.iter().any(|d| d == "acked-4"))
+    })
+    .await;
+
+    // No shutdown: the process dies where it stands.
+    cloud.child.kill().expect("SIGKILL");
+    cloud.child.wait().expect("reaped");
+    let _cloud = Node::start("cloud", dir, &cloud_config);
+    let after = eventually("the restarted cloud process's library", ask_library).await;
+    assert_eq!(after.version, learned.version);
+    let set: DemoSet = bus::query(&observer, &keys.export("pick"), &ExportRequest {}, PATIENCE)
+        .await
+        .expect("export");
+    for i in 0..5 {
+        assert!(
+            set.demos.iter().any(|d| d.id == format!("acked-{i}")),
+            "acked-{i} lost"
+        );
+    }
+    bus::close(&observer, Duration::from_secs(1)).await;
+}
