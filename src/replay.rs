@@ -23,7 +23,7 @@ pub(crate) enum Intent {
         #[arg(long, default_value_t = 10)]
         window: usize,
         /// Cosine term on absolute positions (the paper) or on displacements from the start.
-        #[arg(long, default_value = "absolute", value_parser = parse_cosine)]
+        #[arg(long, default_value = "displacement", value_parser = parse_cosine)]
         cosine: Cosine,
         /// Output CSV; standard output when absent.
         #[arg(long)]

@@ -182,13 +182,17 @@ impl GoalSet {
 }
 
 /// Which positions the cosine term of the cost compares.
+///
+/// The default is `Displacement`: on `atmas bench intent` it is as often right at 50 % of the
+/// motion as the paper's absolute form, settles earlier, and does not depend on where the robot
+/// base happens to be (BENCHMARKS.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Cosine {
     /// Positions in the robot base frame, as the paper writes it (depends on the origin).
-    #[default]
     Absolute,
     /// Displacements from the DMP's start `y0` (independent of the origin).
+    #[default]
     Displacement,
 }
 
@@ -251,7 +255,7 @@ impl Default for PredictorSettings {
         Self {
             kind: PredictorKind::Paper,
             window: 10,
-            cosine: Cosine::Absolute,
+            cosine: Cosine::default(),
             beta: 30.0,
         }
     }

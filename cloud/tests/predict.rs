@@ -48,15 +48,24 @@ fn settled_at(pred: &[Option<GoalId>], goal: GoalId) -> Option<f64> {
     }
 }
 
+/// The paper's predictor exactly as written: reset window, cosine on absolute positions.
 fn paper() -> PredictorSettings {
-    PredictorSettings::default()
+    PredictorSettings {
+        kind: PredictorKind::Paper,
+        cosine: Cosine::Absolute,
+        ..PredictorSettings::default()
+    }
 }
 
 #[test]
 fn reaches_to_each_goal_are_predicted_before_60_percent() {
     let goals = goal_set();
     let mut people = ReachModel::new(777);
-    for kind in [PredictorKind::Paper, PredictorKind::Sliding] {
+    for (kind, cosine) in [
+        (PredictorKind::Paper, Cosine::Absolute),
+        (PredictorKind::Paper, Cosine::Displacement),
+        (PredictorKind::Sliding, Cosine::Absolute),
+    ] {
         for trial in 0..5 {
             for g in shelf_goals() {
                 let start = people.start();
