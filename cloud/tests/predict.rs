@@ -70,12 +70,16 @@ fn reaches_to_each_goal_are_predicted_before_60_percent() {
             for g in shelf_goals() {
                 let start = people.start();
                 let path = people.reach(start, g.pose.position);
-                let settings = PredictorSettings { kind, ..paper() };
+                let settings = PredictorSettings {
+                    kind,
+                    cosine,
+                    ..paper()
+                };
                 let at = settled_at(&predictions(&goals, settings, &path), g.id);
                 match at {
                     Some(f) => assert!(
                         f < 0.6,
-                        "{kind:?} trial {trial}: goal {} settled only at {:.0} %",
+                        "{kind:?} {cosine:?} trial {trial}: goal {} settled only at {:.0} %",
                         g.id,
                         f * 100.0
                     ),
