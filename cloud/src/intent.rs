@@ -58,7 +58,8 @@ pub struct GoalModel {
     inv_extent: f64,
     /// `1/‖ref‖` per rollout sample (0 for a zero vector), for the absolute cosine term.
     inv_norms: Vec<f64>,
-    /// `ref − y0` and its norm per rollout sample, for the displacement cosine term.
+    /// `ref − y0` and `1/‖ref − y0‖` (0 for a zero vector) per rollout sample, for the
+    /// displacement cosine term.
     displaced: Vec<(V3, f64)>,
 }
 
@@ -83,7 +84,7 @@ impl GoalModel {
             .iter()
             .map(|&r| {
                 let d = sub(r, y0);
-                (d, norm(d))
+                (d, inv(norm(d)))
             })
             .collect();
         Ok(Self {
@@ -111,8 +112,14 @@ impl GoalModel {
     /// trajectory ratio `t_r = ‖y − y0‖ / ‖yg − y0‖` (eq. 4).
     #[inline]
     pub fn reference_index(&self, y: V3) -> usize {
+        self.index_at(norm(sub(y, self.y0)))
+    }
+
+    /// [`GoalModel::reference_index`] from `‖y − y0‖`.
+    #[inline]
+    fn index_at(&self, distance_from_start: f64) -> usize {
         let n = self.rollout.len();
-        let ratio = norm(sub(y, self.y0)) * self.inv_extent;
+        let ratio = distance_from_start * self.inv_extent;
         if ratio >= 1.0 {
             return n - 1;
         }
@@ -132,19 +139,21 @@ impl GoalModel {
     /// [`GoalModel::cost`] with `1/‖y‖` (0 for the origin) computed once for every goal.
     #[inline]
     fn sample_cost(&self, y: V3, inv_y_norm: f64, cosine: Cosine) -> f64 {
-        let i = self.reference_index(y);
+        // ‖y − y0‖ serves both the trajectory ratio and the displacement cosine.
+        let dy = sub(y, self.y0);
+        let dy_norm = norm(dy);
+        let i = self.index_at(dy_norm);
         let r = self.rollout[i];
+        // A zero vector has no direction: count it as aligned rather than NaN.
         let cos = match cosine {
             Cosine::Absolute => {
                 let scale = inv_y_norm * self.inv_norms[i];
-                // A zero vector has no direction: count it as aligned rather than NaN.
                 if scale > 0.0 { dot(y, r) * scale } else { 1.0 }
             }
             Cosine::Displacement => {
-                let (dr, dr_norm) = self.displaced[i];
-                let dy = sub(y, self.y0);
-                let den = norm(dy) * dr_norm;
-                if den > 0.0 { dot(dy, dr) / den } else { 1.0 }
+                let (dr, inv_dr_norm) = self.displaced[i];
+                let den = dy_norm * inv_dr_norm;
+                if den > 0.0 { dot(dy, dr) * (inv_dr_norm / dy_norm) } else { 1.0 }
             }
         };
         fast_acos(cos.clamp(-1.0, 1.0)) + norm(sub(y, r))
