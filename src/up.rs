@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use atmas_proto::bus::{self, Subscription};
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{NodeHealth, NodeKind, RobotState};
+use atmas_proto::msg::{IntentUpdate, NodeHealth, NodeKind, RobotState};
 use tokio::task::JoinSet;
 use tokio_util::sync::CancellationToken;
 
@@ -80,6 +80,10 @@ async fn monitor(
     let mut states =
         Subscription::<RobotState>::declare(session, keys.every_robot(Topic::State), 4096).await?;
     let mut health = Subscription::<NodeHealth>::declare(session, keys.every_health(), 256).await?;
+    let mut intents =
+        Subscription::<IntentUpdate>::declare(session, keys.every_robot(Topic::Intent), 4096)
+            .await?;
+    let mut beliefs: BTreeMap<String, IntentUpdate> = BTreeMap::new();
     let started = Instant::now();
     let mut robots: BTreeMap<String, RobotState> = BTreeMap::new();
     let mut nodes: BTreeMap<(u8, String), NodeHealth> = BTreeMap::new();
@@ -89,14 +93,30 @@ async fn monitor(
             () = stop.cancelled() => return Ok(()),
             Some(d) = states.recv() => { robots.insert(d.msg.robot.clone(), d.msg); }
             Some(d) = health.recv() => { nodes.insert((d.msg.kind as u8, d.msg.id.clone()), d.msg); }
+            Some(d) = intents.recv() => { beliefs.insert(d.msg.robot.clone(), d.msg); }
             _ = tick.tick() => {
                 let mut line = format!("[{:>6.1} s]", started.elapsed().as_secs_f64());
                 for s in robots.values() {
                     let [x, y, z] = s.ee.position;
                     line += &format!(
-                        " {} #{} {:?} ee=({x:.3},{y:.3},{z:.3}) |",
+                        " {} #{} {:?} ee=({x:.3},{y:.3},{z:.3})",
                         s.robot, s.seq, s.mode
                     );
+                    if let Some(i) = beliefs.get(&s.robot) {
+                        let p: Vec<String> = i
+                            .beliefs
+                            .iter()
+                            .map(|b| format!("{}:{:.2}", b.goal, b.probability))
+                            .collect();
+                        line += &format!(
+                            " goal {} ({:.0} %) [{}] lib v{}",
+                            i.predicted.map_or("-".into(), |g| g.to_string()),
+                            i.confidence * 100.0,
+                            p.join(" "),
+                            i.library_version
+                        );
+                    }
+                    line += " |";
                 }
                 for h in nodes.values() {
                     line += &format!(" {}", summary(h));

@@ -153,7 +153,11 @@ impl GoalModel {
             Cosine::Displacement => {
                 let (dr, inv_dr_norm) = self.displaced[i];
                 let den = dy_norm * inv_dr_norm;
-                if den > 0.0 { dot(dy, dr) * (inv_dr_norm / dy_norm) } else { 1.0 }
+                if den > 0.0 {
+                    dot(dy, dr) * (inv_dr_norm / dy_norm)
+                } else {
+                    1.0
+                }
             }
         };
         fast_acos(cos.clamp(-1.0, 1.0)) + norm(sub(y, r))
