@@ -552,8 +552,23 @@ fn intent(reaches: usize, seed: u64) {
             }
             lags.sort_by(f64::total_cmp);
             let median = lags.get(lags.len() / 2).copied().unwrap_or(f64::NAN);
+            // Time per sample over every straight reach, best of five passes.
+            let all: Vec<[f64; 3]> = straight
+                .iter()
+                .flat_map(|(_, p)| p.iter().map(|s| s.p))
+                .collect();
+            let mut p = settings.build(std::sync::Arc::clone(&goals));
+            let best = (0..5)
+                .map(|_| {
+                    let t = Instant::now();
+                    for &y in &all {
+                        std::hint::black_box(p.observe(std::hint::black_box(y)));
+                    }
+                    t.elapsed().as_secs_f64() * 1e9 / all.len() as f64
+                })
+                .fold(f64::INFINITY, f64::min);
             println!(
-                "  {:<20} {:<13} {:>10.1} %  {:>16.1} %  {:>10.0} samples, {never} never",
+                "  {:<20} {:<13} {:>10.1} %  {:>16.1} %  {:>10.0} samples, {never} never   {best:6.1} ns/sample",
                 kind.as_str(),
                 format!("{cosine:?}").to_lowercase(),
                 100.0 * correct as f64 / straight.len() as f64,

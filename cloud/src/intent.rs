@@ -116,7 +116,7 @@ impl GoalModel {
     }
 
     /// [`GoalModel::reference_index`] from `‖y − y0‖`.
-    #[inline]
+    #[inline(always)]
     fn index_at(&self, distance_from_start: f64) -> usize {
         let n = self.rollout.len();
         let ratio = distance_from_start * self.inv_extent;
@@ -137,7 +137,8 @@ impl GoalModel {
     }
 
     /// [`GoalModel::cost`] with `1/‖y‖` (0 for the origin) computed once for every goal.
-    #[inline]
+    // Inlined into the per-goal loop so the goals' independent sqrt chains can overlap.
+    #[inline(always)]
     fn sample_cost(&self, y: V3, inv_y_norm: f64, cosine: Cosine) -> f64 {
         // ‖y − y0‖ serves both the trajectory ratio and the displacement cosine.
         let dy = sub(y, self.y0);
@@ -360,8 +361,10 @@ pub struct WindowPredictor {
     settings: PredictorSettings,
     sliding: bool,
     accumulate: bool,
-    /// Per-sample costs of the current window, `window × goals`, row per sample.
+    /// Sliding window: per-sample costs of the last K samples, `window × goals`, row per sample.
     ring: Vec<f64>,
+    /// Reset window: the cost sums of the window being filled.
+    partial: Vec<f64>,
     filled: usize,
     head: usize,
     log_prior: Vec<f64>,
@@ -380,7 +383,12 @@ impl WindowPredictor {
         let n = goals.goals.len();
         let log_prior = vec![-(n as f64).ln(); n];
         Self {
-            ring: vec![0.0; settings.window * n],
+            ring: if sliding {
+                vec![0.0; settings.window * n]
+            } else {
+                Vec::new()
+            },
+            partial: vec![0.0; n],
             filled: 0,
             head: 0,
             log_post: log_prior.clone(),
@@ -401,22 +409,42 @@ impl Predictor for WindowPredictor {
         let k = self.settings.window;
         let y_norm = norm(y);
         let inv = if y_norm > 0.0 { 1.0 / y_norm } else { 0.0 };
-        let row = &mut self.ring[self.head * n..(self.head + 1) * n];
-        for (c, g) in row.iter_mut().zip(&self.goals.goals) {
-            *c = g.sample_cost(y, inv, self.settings.cosine);
-        }
-        self.head = (self.head + 1) % k;
-        self.filled = (self.filled + 1).min(k);
-        if self.filled < k {
-            return false;
-        }
-        // C_user(g) = Σ_k cost_k(g) over the window; log p(y|g) = −C².
-        self.cost.fill(0.0);
-        for sample in self.ring.chunks_exact(n) {
-            for (c, s) in self.cost.iter_mut().zip(sample) {
-                *c += s;
+        let cosine = self.settings.cosine;
+        if self.sliding {
+            let row = &mut self.ring[self.head * n..(self.head + 1) * n];
+            for (c, g) in row.iter_mut().zip(&self.goals.goals) {
+                *c = g.sample_cost(y, inv, cosine);
             }
+            self.head += 1;
+            if self.head == k {
+                self.head = 0;
+            }
+            self.filled = (self.filled + 1).min(k);
+            if self.filled < k {
+                return false;
+            }
+            // C_user(g) = Σ_k cost_k(g) over the last K samples.
+            self.cost.fill(0.0);
+            for sample in self.ring.chunks_exact(n) {
+                for (c, s) in self.cost.iter_mut().zip(sample) {
+                    *c += s;
+                }
+            }
+        } else {
+            // The reset window needs no buffer of costs, only their running sums.
+            for (acc, g) in self.partial.iter_mut().zip(&self.goals.goals) {
+                *acc += g.sample_cost(y, inv, cosine);
+            }
+            self.filled += 1;
+            if self.filled < k {
+                return false;
+            }
+            self.cost.copy_from_slice(&self.partial);
+            // Algorithm 1, line 12: reset the buffer.
+            self.partial.fill(0.0);
+            self.filled = 0;
         }
+        // log p(y|g) = −C².
         for ((lp, prior), c) in self
             .log_post
             .iter_mut()
@@ -436,11 +464,6 @@ impl Predictor for WindowPredictor {
             self.log_post.iter_mut().for_each(|l| *l -= max);
         }
         normalise(&self.log_post, &mut self.post);
-        if !self.sliding {
-            // Algorithm 1, line 12: reset the buffer.
-            self.filled = 0;
-            self.head = 0;
-        }
         true
     }
 
@@ -460,6 +483,7 @@ impl Predictor for WindowPredictor {
         let n = self.goals.goals.len();
         self.filled = 0;
         self.head = 0;
+        self.partial.fill(0.0);
         self.log_post.copy_from_slice(&self.log_prior);
         self.post.fill(1.0 / n as f64);
         self.cost.fill(0.0);
