@@ -17,7 +17,9 @@ const MIN_PLAN_S: f64 = 0.2;
 #[derive(Debug)]
 pub struct Tracker {
     predictor: Box<dyn Predictor>,
-    last_used_ns: Option<u64>,
+    /// When the next state is due for inference, on a fixed schedule so that jitter in the
+    /// robot's clock neither drops states nor lets extra ones through.
+    next_due_ns: Option<u64>,
     seq: u64,
 }
 
@@ -35,7 +37,7 @@ impl Tracker {
     pub fn new(settings: &PredictorSettings, goals: Arc<GoalSet>) -> Self {
         Self {
             predictor: settings.build(goals),
-            last_used_ns: None,
+            next_due_ns: None,
             seq: 0,
         }
     }
@@ -45,16 +47,23 @@ impl Tracker {
         self.predictor = settings.build(goals);
     }
 
-    /// Feeds `state` (if at least `period_ns` after the last state used) and returns the update
-    /// when the posterior changed.
+    /// Feeds `state` if it is due (states come in at the robot's rate, inference runs at one
+    /// state per `period_ns`) and returns the update when the posterior changed.
     pub fn observe(&mut self, state: &RobotState, period_ns: u64, speed: f64) -> Option<Update> {
-        if self
-            .last_used_ns
-            .is_some_and(|t| state.stamp_ns < t.saturating_add(period_ns))
-        {
+        let t = state.stamp_ns;
+        let due = *self.next_due_ns.get_or_insert(t);
+        // Up to half a period early still counts: a 100 Hz robot's jitter must not halve the
+        // rate, and the schedule, not the last stamp, keeps the average at one per period.
+        if t.saturating_add(period_ns / 2) < due {
             return None;
         }
-        self.last_used_ns = Some(state.stamp_ns);
+        // Behind by more than a period (a gap in the stream): start the schedule afresh.
+        let next = due.saturating_add(period_ns);
+        self.next_due_ns = Some(if next + period_ns < t {
+            t + period_ns
+        } else {
+            next
+        });
         let y = state.ee.position;
         if !self.predictor.observe(y) {
             return None;
@@ -100,5 +109,63 @@ impl Tracker {
                 },
             },
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use atmas_proto::msg::{Autonomy, ControlMode, Gripper, Pose};
+
+    fn tracker() -> Tracker {
+        let demos =
+            crate::reach::ReachModel::new(1).demonstrations(&atmas_proto::layout::shelf_goals(), 2);
+        let lib = crate::library::learn("pick", 1, 0, &demos, &Default::default()).expect("learns");
+        let settings = PredictorSettings {
+            window: 1,
+            ..PredictorSettings::default()
+        };
+        Tracker::new(&settings, GoalSet::from_library(&lib).expect("usable"))
+    }
+
+    fn state(stamp_ns: u64) -> RobotState {
+        RobotState {
+            robot: "r".into(),
+            seq: 1,
+            stamp_ns,
+            joints: vec![],
+            ee: Pose::at([0.4, 0.05, 0.42]),
+            gripper: Gripper {
+                opening: 1.0,
+                holding: None,
+            },
+            mode: ControlMode::Teleop,
+            autonomy: Autonomy::Off,
+            teleop_seq: 0,
+        }
+    }
+
+    fn used(stamps_ms: impl Iterator<Item = f64>) -> usize {
+        let mut t = tracker();
+        stamps_ms
+            .filter(|ms| {
+                t.observe(&state((ms * 1e6) as u64), 10_000_000, 0.25)
+                    .is_some()
+            })
+            .count()
+    }
+
+    #[test]
+    fn inference_runs_at_its_rate_whatever_the_robot_sends() {
+        // 500 Hz in for a second, 100 Hz used (the first state and one every 10 ms after).
+        assert!((100..=101).contains(&used((0..500).map(|i| i as f64 * 2.0))));
+        // 100 Hz with ±1.5 ms jitter: every state used.
+        let jittered = (0..100).map(|i| i as f64 * 10.0 + if i % 2 == 0 { 1.5 } else { -1.5 });
+        assert_eq!(used(jittered.map(|t| t.max(0.0))), 100);
+        // A gap does not make it rush to catch up: 18 ms after it, two or three states.
+        let gap = (0..10)
+            .map(|i| i as f64 * 10.0)
+            .chain((0..10).map(|i| 1000.0 + i as f64 * 2.0));
+        assert!((12..=13).contains(&used(gap)));
     }
 }

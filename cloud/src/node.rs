@@ -66,11 +66,18 @@ pub async fn run(
 
     let mut states =
         Subscription::<RobotState>::declare(&session, keys.every_robot(Topic::State), 8192).await?;
-    // History delivers the tokens of robots that were up before this node.
-    let presence = session
+    // History delivers the tokens of robots that were up before this node, all at once while
+    // the subscriber is being declared: a bounded channel nobody drains yet would stall that
+    // declaration once a site has more robots than the channel holds. Presence changes are as
+    // many as robots come and go, so an unbounded channel fed by the callback is safe.
+    let (presence_tx, mut presence) = mpsc::unbounded_channel::<(String, SampleKind)>();
+    let _presence = session
         .liveliness()
         .declare_subscriber(keys.every_robot(Topic::Alive))
         .history(true)
+        .callback(move |sample| {
+            let _ = presence_tx.send((sample.key_expr().as_str().to_owned(), sample.kind()));
+        })
         .await
         .map_err(atmas_proto::Error::from)?;
     let mut registry_q =
@@ -109,20 +116,18 @@ pub async fn run(
     let mut registry = Registry::default();
     let mut outlets: HashMap<String, Outlets> = HashMap::new();
     let mut counts = Counts::default();
-    let period_ns = (1e9 / config.inference_rate_hz) as u64;
     let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
     report.set_missed_tick_behavior(MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
             () = &mut shutdown => break,
-            Ok(sample) = presence.recv_async() => {
-                let key = sample.key_expr().as_str();
-                let Some(robot) = keys.robot_of(key) else {
+            Some((key, kind)) = presence.recv() => {
+                let Some(robot) = keys.robot_of(&key) else {
                     tracing::warn!("liveliness token on unexpected key {key}");
                     continue;
                 };
-                match sample.kind() {
+                match kind {
                     SampleKind::Put => {
                         tracing::info!(%robot, "robot joined");
                         registry.joined(robot);
@@ -140,32 +145,24 @@ pub async fn run(
                     }
                 }
             }
-            Some(d) = states.recv() => {
-                // A state must come from the robot it names, or one robot could pose as another.
-                if keys.robot_of(d.key.as_str()) != Some(d.msg.robot.as_str()) {
-                    counts.key_mismatch += 1;
-                    continue;
-                }
-                let robot_id = d.msg.robot.clone();
-                let Some(robot) = registry.state(d.msg) else {
-                    counts.no_token += 1;
-                    continue;
-                };
-                let tracker = robot
-                    .tracker
-                    .get_or_insert_with(|| Tracker::new(&config.predictor, Arc::clone(&goals)));
-                let Some(state) = robot.latest.as_ref() else { continue };
-                let Some(update) = tracker.observe(state, period_ns, config.plan_speed_mps) else {
-                    continue;
-                };
-                if let Some(out) = outlets.get(&robot_id) {
-                    let sent = out.intent.put(&update.intent).await;
-                    let planned = out.plan.put(&update.plan).await;
-                    if sent.is_err() || planned.is_err() {
-                        counts.publish_failed += 1;
-                    } else {
-                        counts.intents += 1;
+            Some(first) = states.recv() => {
+                // Drain what has queued up before going back to select: at a thousand robots
+                // the per-wake-up cost, not the inference, is what falls behind.
+                let mut next = Some(first);
+                for _ in 0..STATE_BATCH {
+                    let Some(d) = next.take() else { break };
+                    if let Some(update) = infer(&keys, &mut registry, &mut counts, &config, &goals, d) {
+                        if let Some(out) = outlets.get(&update.intent.robot) {
+                            let sent = out.intent.put(&update.intent).await;
+                            let planned = out.plan.put(&update.plan).await;
+                            if sent.is_err() || planned.is_err() {
+                                counts.publish_failed += 1;
+                            } else {
+                                counts.intents += 1;
+                            }
+                        }
                     }
+                    next = states.try_recv();
                 }
             }
             Some(request) = registry_q.recv() => {
@@ -266,6 +263,35 @@ pub async fn run(
     }
     tracing::info!(id = %config.id, "cloud stopped");
     Ok(())
+}
+
+/// Most states handled per wake-up of the loop.
+const STATE_BATCH: usize = 256;
+
+/// Registers one state and runs its robot's inference on it.
+fn infer(
+    keys: &Keys,
+    registry: &mut Registry,
+    counts: &mut Counts,
+    config: &CloudConfig,
+    goals: &Arc<GoalSet>,
+    d: atmas_proto::bus::Delivery<RobotState>,
+) -> Option<crate::inference::Update> {
+    // A state must come from the robot it names, or one robot could pose as another.
+    if keys.robot_of(d.key.as_str()) != Some(d.msg.robot.as_str()) {
+        counts.key_mismatch += 1;
+        return None;
+    }
+    let Some(robot) = registry.state(d.msg) else {
+        counts.no_token += 1;
+        return None;
+    };
+    let tracker = robot
+        .tracker
+        .get_or_insert_with(|| Tracker::new(&config.predictor, Arc::clone(goals)));
+    let state = robot.latest.as_ref()?;
+    let period_ns = (1e9 / config.inference_rate_hz) as u64;
+    tracker.observe(state, period_ns, config.plan_speed_mps)
 }
 
 /// Makes `next` the library in use: every robot's predictor moves to it, keeping the robot.
