@@ -2,6 +2,7 @@
 
 mod bench;
 mod config;
+mod kinematics;
 mod motion;
 mod replay;
 mod up;
@@ -46,6 +47,13 @@ enum Command {
         #[command(subcommand)]
         what: replay::Intent,
     },
+    /// Forward kinematics: the tip pose of a serial chain at given joint positions.
+    Fk(kinematics::Fk),
+    /// Inverse kinematics.
+    Ik {
+        #[command(subcommand)]
+        what: kinematics::Ik,
+    },
     /// Measure the system.
     Bench {
         #[command(subcommand)]
@@ -78,6 +86,8 @@ async fn main() -> anyhow::Result<()> {
         Command::Motion { what } => motion::run(what).await,
         Command::Intent { what } => replay::run(what),
         Command::Bench { what } => bench::run(what).await,
+        Command::Fk(args) => kinematics::fk(args),
+        Command::Ik { what } => kinematics::ik(what),
     }
 }
 

@@ -31,4 +31,54 @@ pub enum Error {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// A robot description could not be parsed.
+    #[error("URDF: {reason}")]
+    Urdf {
+        /// What the parser said.
+        reason: String,
+    },
+    /// A named link is not in the robot description.
+    #[error("URDF has no link `{link}`")]
+    UnknownLink {
+        /// The link asked for.
+        link: String,
+    },
+    /// The tip link does not hang below the base link.
+    #[error("URDF: no serial chain of joints leads from link `{base}` down to link `{tip}`")]
+    NotSerialChain {
+        /// The base link asked for.
+        base: String,
+        /// The tip link asked for.
+        tip: String,
+    },
+    /// A joint on the chain has no usable limits or axis.
+    #[error("URDF joint `{joint}`: {reason}")]
+    JointLimits {
+        /// The joint.
+        joint: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A joint on the chain is of a type the kinematics does not handle.
+    #[error("URDF joint `{joint}` is {kind}; only revolute, continuous, prismatic and fixed joints are supported")]
+    UnsupportedJoint {
+        /// The joint.
+        joint: String,
+        /// Its type.
+        kind: String,
+    },
+    /// A joint vector has the wrong length for the chain.
+    #[error("{got} joint value(s) given for a chain of {expected} joint(s)")]
+    JointCount {
+        /// The chain's joint count.
+        expected: usize,
+        /// The values given.
+        got: usize,
+    },
+    /// A kinematics input contains NaN or infinity.
+    #[error("{what} must be finite")]
+    NonFinite {
+        /// Which input.
+        what: &'static str,
+    },
 }

@@ -16,16 +16,20 @@
 //! # Ok::<(), atmas_proto::Error>(())
 //! ```
 
+mod chain;
 mod config;
 mod controller;
 mod driver;
 mod error;
+mod ik;
 mod node;
 mod replay;
 
+pub use chain::{Chain, ChainJoint, JointKind, PANDA_BASE, PANDA_HAND, SHIPPED_PANDA};
 pub use config::{DriverConfig, EdgeConfig};
 pub use controller::{Controller, GateCounts, Refused};
 pub use driver::{Driver, Measurement};
 pub use error::Error;
+pub use ik::{Goal, Outcome, Residual, Solver, SolverOptions, Tolerance};
 pub use node::run;
 pub use replay::{Replay, SHIPPED_REACH};

@@ -1,0 +1,346 @@
+//! A serial kinematic chain read from a URDF: forward kinematics and the geometric Jacobian.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use nalgebra::{Isometry3, Matrix6xX, Translation3, Unit, UnitQuaternion, Vector3};
+
+use crate::error::Error;
+
+/// The project's own Franka Emika Panda description, written from Franka's published
+/// Denavit–Hartenberg parameters and datasheet limits (links `panda_link0` … `panda_link8`,
+/// `panda_hand`, `panda_tcp`).
+pub const SHIPPED_PANDA: &str = include_str!("../../assets/robots/panda.urdf");
+
+/// The base link of the shipped Panda.
+pub const PANDA_BASE: &str = "panda_link0";
+
+/// The gripper base of the shipped Panda, the default tip.
+pub const PANDA_HAND: &str = "panda_hand";
+
+/// How a moving joint of a chain moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum JointKind {
+    /// Rotation about the axis, within limits.
+    Revolute,
+    /// Rotation about the axis, unbounded.
+    Continuous,
+    /// Translation along the axis, within limits.
+    Prismatic,
+}
+
+/// One moving joint of a [`Chain`], with every fixed transform since the previous moving joint
+/// folded into its origin.
+#[derive(Debug, Clone)]
+pub struct ChainJoint {
+    name: String,
+    kind: JointKind,
+    origin: Isometry3<f64>,
+    axis: Unit<Vector3<f64>>,
+    lower: f64,
+    upper: f64,
+    velocity: f64,
+}
+
+impl ChainJoint {
+    /// The joint's name in the URDF.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// How it moves.
+    pub fn kind(&self) -> JointKind {
+        self.kind
+    }
+
+    /// Lowest position (rad or m); negative infinity for a continuous joint.
+    pub fn lower(&self) -> f64 {
+        self.lower
+    }
+
+    /// Highest position (rad or m); infinity for a continuous joint.
+    pub fn upper(&self) -> f64 {
+        self.upper
+    }
+
+    /// Velocity limit from the URDF (rad/s or m/s).
+    pub fn velocity(&self) -> f64 {
+        self.velocity
+    }
+
+    /// Whether `q` is within the limits.
+    pub fn admits(&self, q: f64) -> bool {
+        q >= self.lower && q <= self.upper
+    }
+
+    /// The transform of the joint's motion at position `q`.
+    #[inline]
+    fn motion(&self, q: f64) -> Isometry3<f64> {
+        match self.kind {
+            JointKind::Revolute | JointKind::Continuous => Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_axis_angle(&self.axis, q),
+            ),
+            JointKind::Prismatic => Isometry3::from_parts(
+                Translation3::from(self.axis.into_inner() * q),
+                UnitQuaternion::identity(),
+            ),
+        }
+    }
+}
+
+/// The serial chain of joints from a base link to a tip link of a robot.
+#[derive(Debug, Clone)]
+pub struct Chain {
+    base: String,
+    tip: String,
+    joints: Vec<ChainJoint>,
+    /// Fixed joints after the last moving one.
+    tip_offset: Isometry3<f64>,
+}
+
+impl Chain {
+    /// The shipped Panda from `panda_link0` to `tip`.
+    pub fn panda(tip: &str) -> Result<Self, Error> {
+        Self::from_urdf(SHIPPED_PANDA, PANDA_BASE, tip)
+    }
+
+    /// The chain from `base` to `tip` of a URDF file.
+    pub fn from_urdf_file(path: &Path, base: &str, tip: &str) -> Result<Self, Error> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_urdf(&text, base, tip)
+    }
+
+    /// The chain from `base` to `tip` of a URDF document.
+    pub fn from_urdf(urdf: &str, base: &str, tip: &str) -> Result<Self, Error> {
+        let robot = urdf_rs::read_from_string(urdf).map_err(|e| Error::Urdf {
+            reason: e.to_string(),
+        })?;
+        for link in [base, tip] {
+            if !robot.links.iter().any(|l| l.name == link) {
+                return Err(Error::UnknownLink { link: link.into() });
+            }
+        }
+        let mut parent_joint: HashMap<&str, &urdf_rs::Joint> = HashMap::new();
+        for joint in &robot.joints {
+            if parent_joint.insert(&joint.child.link, joint).is_some() {
+                return Err(Error::Urdf {
+                    reason: format!(
+                        "link `{}` is the child of more than one joint",
+                        joint.child.link
+                    ),
+                });
+            }
+        }
+        // Walk up from the tip: in a tree every link has one parent, so the base is on this
+        // path if and only if the two are joined by a serial chain with the base above.
+        let mut path = Vec::new();
+        let mut link = tip;
+        while link != base {
+            let Some(joint) = parent_joint.get(link) else {
+                return Err(Error::NotSerialChain {
+                    base: base.into(),
+                    tip: tip.into(),
+                });
+            };
+            if path.len() > robot.joints.len() {
+                return Err(Error::Urdf {
+                    reason: format!("the joints above link `{tip}` form a loop"),
+                });
+            }
+            path.push(*joint);
+            link = &joint.parent.link;
+        }
+        path.reverse();
+
+        let mut joints = Vec::new();
+        let mut pending = Isometry3::identity();
+        for joint in path {
+            pending *= origin(&joint.origin);
+            let kind = match joint.joint_type {
+                urdf_rs::JointType::Fixed => continue,
+                urdf_rs::JointType::Revolute => JointKind::Revolute,
+                urdf_rs::JointType::Continuous => JointKind::Continuous,
+                urdf_rs::JointType::Prismatic => JointKind::Prismatic,
+                ref other => {
+                    return Err(Error::UnsupportedJoint {
+                        joint: joint.name.clone(),
+                        kind: format!("{other:?}").to_lowercase(),
+                    });
+                }
+            };
+            let axis = Vector3::from(joint.axis.xyz.0);
+            let axis = Unit::try_new(axis, 1e-12).ok_or_else(|| Error::JointLimits {
+                joint: joint.name.clone(),
+                reason: "the axis has zero length".into(),
+            })?;
+            let (lower, upper) = match kind {
+                JointKind::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
+                _ => limits(joint)?,
+            };
+            joints.push(ChainJoint {
+                name: joint.name.clone(),
+                kind,
+                origin: pending,
+                axis,
+                lower,
+                upper,
+                velocity: joint.limit.velocity,
+            });
+            pending = Isometry3::identity();
+        }
+        Ok(Self {
+            base: base.into(),
+            tip: tip.into(),
+            joints,
+            tip_offset: pending,
+        })
+    }
+
+    /// The base link.
+    pub fn base(&self) -> &str {
+        &self.base
+    }
+
+    /// The tip link.
+    pub fn tip(&self) -> &str {
+        &self.tip
+    }
+
+    /// The moving joints, base first.
+    pub fn joints(&self) -> &[ChainJoint] {
+        &self.joints
+    }
+
+    /// The number of moving joints.
+    pub fn dof(&self) -> usize {
+        self.joints.len()
+    }
+
+    /// The middle of every joint's range (zero for a continuous joint).
+    pub fn mid_range(&self) -> Vec<f64> {
+        self.joints
+            .iter()
+            .map(|j| match j.kind {
+                JointKind::Continuous => 0.0,
+                _ => 0.5 * (j.lower + j.upper),
+            })
+            .collect()
+    }
+
+    /// The pose of the tip in the base frame at joint positions `q`.
+    pub fn forward(&self, q: &[f64]) -> Result<Isometry3<f64>, Error> {
+        self.check(q)?;
+        Ok(self.forward_unchecked(q))
+    }
+
+    /// The tip pose and the 6×n geometric Jacobian at `q`, written into `jacobian`: rows 0–2
+    /// map joint velocities to the tip's linear velocity, rows 3–5 to its angular velocity,
+    /// both in the base frame. `jacobian` is resized only if it has the wrong column count.
+    pub fn jacobian(
+        &self,
+        q: &[f64],
+        jacobian: &mut Matrix6xX<f64>,
+    ) -> Result<Isometry3<f64>, Error> {
+        self.check(q)?;
+        if jacobian.ncols() != self.dof() {
+            *jacobian = Matrix6xX::zeros(self.dof());
+        }
+        Ok(self.jacobian_unchecked(q, jacobian))
+    }
+
+    fn check(&self, q: &[f64]) -> Result<(), Error> {
+        if q.len() != self.dof() {
+            return Err(Error::JointCount {
+                expected: self.dof(),
+                got: q.len(),
+            });
+        }
+        if q.iter().any(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: "joints" });
+        }
+        Ok(())
+    }
+
+    #[inline]
+    pub(crate) fn forward_unchecked(&self, q: &[f64]) -> Isometry3<f64> {
+        let mut pose = Isometry3::identity();
+        for (joint, &qi) in self.joints.iter().zip(q) {
+            pose = pose * joint.origin * joint.motion(qi);
+        }
+        pose * self.tip_offset
+    }
+
+    /// `q` and `jacobian` must match the chain's joint count.
+    #[inline]
+    pub(crate) fn jacobian_unchecked(
+        &self,
+        q: &[f64],
+        jacobian: &mut Matrix6xX<f64>,
+    ) -> Isometry3<f64> {
+        let mut pose = Isometry3::identity();
+        // First pass: each column holds its joint's position (rows 0–2) and world axis
+        // (rows 3–5); the linear part needs the tip position, known only at the end.
+        for (c, (joint, &qi)) in self.joints.iter().zip(q).enumerate() {
+            pose *= joint.origin;
+            let axis = pose.rotation * joint.axis.into_inner();
+            let mut column = jacobian.fixed_view_mut::<6, 1>(0, c);
+            column
+                .fixed_rows_mut::<3>(0)
+                .copy_from(&pose.translation.vector);
+            column.fixed_rows_mut::<3>(3).copy_from(&axis);
+            pose *= joint.motion(qi);
+        }
+        let pose = pose * self.tip_offset;
+        let tip = pose.translation.vector;
+        for (c, joint) in self.joints.iter().enumerate() {
+            let mut column = jacobian.fixed_view_mut::<6, 1>(0, c);
+            let axis: Vector3<f64> = column.fixed_rows::<3>(3).into_owned();
+            match joint.kind {
+                JointKind::Revolute | JointKind::Continuous => {
+                    let at: Vector3<f64> = column.fixed_rows::<3>(0).into_owned();
+                    column.fixed_rows_mut::<3>(0).copy_from(&axis.cross(&(tip - at)));
+                }
+                JointKind::Prismatic => {
+                    column.fixed_rows_mut::<3>(0).copy_from(&axis);
+                    column.fixed_rows_mut::<3>(3).fill(0.0);
+                }
+            }
+        }
+        pose
+    }
+}
+
+fn origin(pose: &urdf_rs::Pose) -> Isometry3<f64> {
+    let [x, y, z] = pose.xyz.0;
+    let [roll, pitch, yaw] = pose.rpy.0;
+    // URDF rpy is fixed-axis X, then Y, then Z: R = Rz(yaw) Ry(pitch) Rx(roll), which is
+    // what nalgebra's from_euler_angles builds.
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+    )
+}
+
+fn limits(joint: &urdf_rs::Joint) -> Result<(f64, f64), Error> {
+    let (lower, upper) = (joint.limit.lower, joint.limit.upper);
+    let fail = |reason: &str| Error::JointLimits {
+        joint: joint.name.clone(),
+        reason: reason.into(),
+    };
+    // urdf-rs fills a missing <limit> with 0..0, which would freeze the joint.
+    if lower == 0.0 && upper == 0.0 {
+        return Err(fail("no <limit lower upper> given (required for revolute and prismatic joints)"));
+    }
+    if !lower.is_finite() || !upper.is_finite() {
+        return Err(fail("the limits must be finite"));
+    }
+    if lower > upper {
+        return Err(fail("lower limit above upper limit"));
+    }
+    Ok((lower, upper))
+}
