@@ -63,6 +63,12 @@ pub(crate) enum Ik {
         /// Tolerance: distance (m) and rotation angle (rad) from the target.
         #[arg(long, default_value_t = 1e-5)]
         tolerance: f64,
+        /// Iterations from one start before a random restart.
+        #[arg(long, default_value_t = SolverOptions::default().attempt_iterations)]
+        attempt_iterations: u32,
+        /// Consecutive iterations that fail to halve the squared error before a restart.
+        #[arg(long, default_value_t = SolverOptions::default().patience)]
+        patience: u32,
     },
 }
 
@@ -87,7 +93,16 @@ pub(crate) fn ik(what: Ik) -> anyhow::Result<()> {
             seed,
             budget_ms,
             tolerance,
-        } => bench(&chain, samples, seed, budget_ms, tolerance),
+            attempt_iterations,
+            patience,
+        } => bench(
+            &chain,
+            samples,
+            seed,
+            budget_ms,
+            tolerance,
+            (attempt_iterations, patience),
+        ),
     }
 }
 
@@ -97,6 +112,7 @@ fn bench(
     seed: u64,
     budget_ms: f64,
     tolerance: f64,
+    (attempt_iterations, patience): (u32, u32),
 ) -> anyhow::Result<()> {
     anyhow::ensure!(samples > 0, "--samples must be at least 1");
     anyhow::ensure!(
@@ -135,6 +151,8 @@ fn bench(
                 rotation: tolerance,
             },
             budget: std::time::Duration::from_secs_f64(budget_ms / 1e3),
+            attempt_iterations,
+            patience,
             seed,
             ..SolverOptions::default()
         },

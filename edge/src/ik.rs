@@ -47,8 +47,13 @@ pub struct SolverOptions {
     pub tolerance: Tolerance,
     /// Wall-clock time one solve may take before it returns its best configuration.
     pub budget: Duration,
-    /// Iterations from one start before a random restart.
+    /// Iterations over all attempts before a solve returns its best configuration, however
+    /// much of the budget is left: a bound that does not depend on the machine's speed.
+    pub max_iterations: u32,
+    /// Iterations from one start before a random restart, at most.
     pub attempt_iterations: u32,
+    /// Consecutive iterations that fail to halve the squared error before a random restart.
+    pub patience: u32,
     /// Seed of the restarts' random configurations.
     pub seed: u64,
 }
@@ -58,7 +63,9 @@ impl Default for SolverOptions {
         Self {
             tolerance: Tolerance::default(),
             budget: Duration::from_millis(5),
+            max_iterations: u32::MAX,
             attempt_iterations: 60,
+            patience: 1,
             seed: 0,
         }
     }
@@ -208,6 +215,8 @@ impl Solver {
         };
         let mut best_cost = f64::INFINITY;
         let mut attempt_iterations = 0;
+        let mut previous_cost = f64::INFINITY;
+        let mut stalled = 0;
         let mut iterations = 0;
         let mut restarts = 0;
         loop {
@@ -235,15 +244,23 @@ impl Solver {
                     restarts,
                 }));
             }
-            if started.elapsed() >= self.options.budget {
+            if iterations >= self.options.max_iterations || started.elapsed() >= self.options.budget
+            {
                 best.iterations = iterations;
                 best.restarts = restarts;
                 return Ok(Outcome::NotSolved(best));
             }
             iterations += 1;
             attempt_iterations += 1;
-            if attempt_iterations > self.options.attempt_iterations {
+            // Near a solution the error falls quadratically; an attempt that stops halving it
+            // is stuck at a joint limit or in a local minimum, and a fresh start is cheaper.
+            stalled = if cost > 0.5 * previous_cost { stalled + 1 } else { 0 };
+            previous_cost = cost;
+            if attempt_iterations > self.options.attempt_iterations || stalled > self.options.patience
+            {
                 attempt_iterations = 0;
+                stalled = 0;
+                previous_cost = f64::INFINITY;
                 restarts += 1;
                 for i in 0..n {
                     self.q[i] = self.rng.random_range(self.sample_lower[i]..=self.sample_upper[i]);
