@@ -4,7 +4,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
-use atmas_edge::{Chain, Goal, JointKind, PANDA_BASE, PANDA_HAND, Solver, SolverOptions, Tolerance};
+use atmas_edge::{
+    Chain, Goal, JointKind, PANDA_BASE, PANDA_HAND, Solver, SolverOptions, Tolerance,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -38,7 +40,12 @@ pub(crate) struct Fk {
     #[command(flatten)]
     chain: ChainArgs,
     /// Joint positions (rad for revolute, m for prismatic), base first, comma-separated.
-    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, required = true)]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_negative_numbers = true,
+        required = true
+    )]
     joints: Vec<f64>,
 }
 

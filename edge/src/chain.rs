@@ -303,7 +303,9 @@ impl Chain {
             match joint.kind {
                 JointKind::Revolute | JointKind::Continuous => {
                     let at: Vector3<f64> = column.fixed_rows::<3>(0).into_owned();
-                    column.fixed_rows_mut::<3>(0).copy_from(&axis.cross(&(tip - at)));
+                    column
+                        .fixed_rows_mut::<3>(0)
+                        .copy_from(&axis.cross(&(tip - at)));
                 }
                 JointKind::Prismatic => {
                     column.fixed_rows_mut::<3>(0).copy_from(&axis);
@@ -334,7 +336,9 @@ fn limits(joint: &urdf_rs::Joint) -> Result<(f64, f64), Error> {
     };
     // urdf-rs fills a missing <limit> with 0..0, which would freeze the joint.
     if lower == 0.0 && upper == 0.0 {
-        return Err(fail("no <limit lower upper> given (required for revolute and prismatic joints)"));
+        return Err(fail(
+            "no <limit lower upper> given (required for revolute and prismatic joints)",
+        ));
     }
     if !lower.is_finite() || !upper.is_finite() {
         return Err(fail("the limits must be finite"));

@@ -60,7 +60,9 @@ pub enum Error {
         reason: String,
     },
     /// A joint on the chain is of a type the kinematics does not handle.
-    #[error("URDF joint `{joint}` is {kind}; only revolute, continuous, prismatic and fixed joints are supported")]
+    #[error(
+        "URDF joint `{joint}` is {kind}; only revolute, continuous, prismatic and fixed joints are supported"
+    )]
     UnsupportedJoint {
         /// The joint.
         joint: String,

@@ -133,7 +133,11 @@ impl Solver {
     /// A solver for `chain`.
     pub fn new(chain: Chain, options: SolverOptions) -> Self {
         let n = chain.dof();
-        let (lower, upper) = chain.joints().iter().map(|j| (j.lower(), j.upper())).unzip();
+        let (lower, upper) = chain
+            .joints()
+            .iter()
+            .map(|j| (j.lower(), j.upper()))
+            .unzip();
         let (sample_lower, sample_upper) = chain
             .joints()
             .iter()
@@ -203,8 +207,13 @@ impl Solver {
             Goal::Position => 0.0,
         };
 
-        for i in 0..n {
-            self.q[i] = seed[i].clamp(self.lower[i], self.upper[i]);
+        for ((q, s), (lo, hi)) in self
+            .q
+            .iter_mut()
+            .zip(seed)
+            .zip(self.lower.iter().zip(&self.upper))
+        {
+            *q = s.clamp(*lo, *hi);
         }
         self.best.copy_from_slice(&self.q);
         let mut best = Residual {
@@ -254,16 +263,23 @@ impl Solver {
             attempt_iterations += 1;
             // Near a solution the error falls quadratically; an attempt that stops halving it
             // is stuck at a joint limit or in a local minimum, and a fresh start is cheaper.
-            stalled = if cost > 0.5 * previous_cost { stalled + 1 } else { 0 };
+            stalled = if cost > 0.5 * previous_cost {
+                stalled + 1
+            } else {
+                0
+            };
             previous_cost = cost;
-            if attempt_iterations > self.options.attempt_iterations || stalled > self.options.patience
+            if attempt_iterations > self.options.attempt_iterations
+                || stalled > self.options.patience
             {
                 attempt_iterations = 0;
                 stalled = 0;
                 previous_cost = f64::INFINITY;
                 restarts += 1;
                 for i in 0..n {
-                    self.q[i] = self.rng.random_range(self.sample_lower[i]..=self.sample_upper[i]);
+                    self.q[i] = self
+                        .rng
+                        .random_range(self.sample_lower[i]..=self.sample_upper[i]);
                 }
                 continue;
             }
@@ -295,7 +311,11 @@ impl Solver {
 /// The twist that moves `pose` onto `target`: position difference and the rotation vector of
 /// `R_target · R_poseᵀ`, both in the base frame; the rotation part scaled by `rotation_weight`.
 #[inline]
-fn pose_error(pose: &Isometry3<f64>, target: &Isometry3<f64>, rotation_weight: f64) -> Vector6<f64> {
+fn pose_error(
+    pose: &Isometry3<f64>,
+    target: &Isometry3<f64>,
+    rotation_weight: f64,
+) -> Vector6<f64> {
     let dp = target.translation.vector - pose.translation.vector;
     let dr = if rotation_weight == 0.0 {
         Vector3::zeros()

@@ -2,7 +2,9 @@
 //!
 //! It runs the control loop over a robot [`Driver`], admits the operator's teleop commands and
 //! autonomy requests only for its own robot and in sequence, publishes the robot state at the
-//! control rate, and holds the robot's liveliness token.
+//! control rate, and holds the robot's liveliness token. Its kinematics reads serial chains
+//! from URDF ([`Chain`], with the Panda shipped as [`SHIPPED_PANDA`]) and solves inverse
+//! kinematics without allocating ([`Solver`]).
 //!
 //! ```
 //! use atmas_edge::{Controller, Replay, SHIPPED_REACH};
@@ -14,6 +16,20 @@
 //! assert_eq!(state.mode, ControlMode::Replay);
 //! assert_eq!(state.seq, 1);
 //! # Ok::<(), atmas_proto::Error>(())
+//! ```
+//!
+//! ```
+//! use atmas_edge::{Chain, Goal, PANDA_HAND, Solver, SolverOptions};
+//!
+//! let panda = Chain::panda(PANDA_HAND)?;
+//! let target = panda.forward(&[0.3, -0.5, 0.2, -2.0, 0.4, 1.8, 0.6])?;
+//! let mut solver = Solver::new(panda.clone(), SolverOptions::default());
+//! let outcome = solver.solve(&target, Goal::Pose, &panda.mid_range())?;
+//! if outcome.is_solved() {
+//!     let reached = panda.forward(solver.joints())?;
+//!     assert!((reached.translation.vector - target.translation.vector).norm() <= 1e-5);
+//! }
+//! # Ok::<(), atmas_edge::Error>(())
 //! ```
 
 mod chain;

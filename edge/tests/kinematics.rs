@@ -28,8 +28,14 @@ fn random_within(rng: &mut ChaCha8Rng, chains: &[&Chain]) -> Vec<f64> {
     let n = chains[0].dof();
     (0..n)
         .map(|i| {
-            let lo = chains.iter().map(|c| c.joints()[i].lower()).fold(f64::MIN, f64::max);
-            let hi = chains.iter().map(|c| c.joints()[i].upper()).fold(f64::MAX, f64::min);
+            let lo = chains
+                .iter()
+                .map(|c| c.joints()[i].lower())
+                .fold(f64::MIN, f64::max);
+            let hi = chains
+                .iter()
+                .map(|c| c.joints()[i].upper())
+                .fold(f64::MAX, f64::min);
             rng.random_range(lo.max(-std::f64::consts::PI)..=hi.min(std::f64::consts::PI))
         })
         .collect()
@@ -86,15 +92,23 @@ fn shipped_panda_matches_both_reference_descriptions() {
 #[test]
 fn shipped_panda_has_datasheet_limits_and_tcp() {
     let chain = Chain::panda("panda_tcp").expect("TCP link");
-    let lower = [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973];
+    let lower = [
+        -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
+    ];
     let upper = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
     let velocity = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
     for (i, j) in chain.joints().iter().enumerate() {
         assert_eq!(j.kind(), JointKind::Revolute);
-        assert_eq!((j.lower(), j.upper(), j.velocity()), (lower[i], upper[i], velocity[i]));
+        assert_eq!(
+            (j.lower(), j.upper(), j.velocity()),
+            (lower[i], upper[i], velocity[i])
+        );
     }
     let q = [0.1, -0.3, 0.2, -2.0, 0.1, 1.6, 0.4];
-    let hand = Chain::panda(PANDA_HAND).expect("hand").forward(&q).expect("7");
+    let hand = Chain::panda(PANDA_HAND)
+        .expect("hand")
+        .forward(&q)
+        .expect("7");
     let tcp = chain.forward(&q).expect("7");
     let offset = hand.inverse() * tcp;
     assert!((offset.translation.vector - nalgebra::Vector3::new(0.0, 0.0, 0.1034)).norm() < 1e-12);
@@ -116,7 +130,10 @@ fn jacobian_matches_finite_differences() {
         let w = (moved.rotation * pose.rotation.inverse()).scaled_axis() / h;
         for r in 0..3 {
             assert!((jacobian[(r, c)] - v[r]).abs() < 1e-6, "linear ({r}, {c})");
-            assert!((jacobian[(r + 3, c)] - w[r]).abs() < 1e-6, "angular ({r}, {c})");
+            assert!(
+                (jacobian[(r + 3, c)] - w[r]).abs() < 1e-6,
+                "angular ({r}, {c})"
+            );
         }
     }
 }
@@ -163,7 +180,9 @@ fn ik_from_a_singular_start_stays_finite() {
         .forward(&[0.2, 0.3, -0.1, -1.5, 0.2, 1.5, 0.3])
         .expect("7 joints");
     let mut solver = Solver::new(chain, untimed());
-    let outcome = solver.solve(&target, Goal::Pose, &singular).expect("finite");
+    let outcome = solver
+        .solve(&target, Goal::Pose, &singular)
+        .expect("finite");
     assert!(outcome.is_solved(), "{outcome:?}");
     assert!(solver.joints().iter().all(|v| v.is_finite()));
 }
@@ -185,9 +204,15 @@ fn unreachable_target_is_a_typed_failure_with_the_closest_configuration() {
         panic!("a point 2 m away cannot be reached: {outcome:?}");
     };
     // The Panda reaches about 0.855 m from the shoulder (0.333 m up), so the best is stretched.
-    assert!(residual.position > 1.0 && residual.position < 1.3, "{residual:?}");
+    assert!(
+        residual.position > 1.0 && residual.position < 1.3,
+        "{residual:?}"
+    );
     let reached = chain.forward(solver.joints()).expect("7 joints");
-    assert!(((reached.translation.vector - far.translation.vector).norm() - residual.position).abs() < 1e-12);
+    assert!(
+        ((reached.translation.vector - far.translation.vector).norm() - residual.position).abs()
+            < 1e-12
+    );
     for (j, v) in chain.joints().iter().zip(solver.joints()) {
         assert!(j.admits(*v));
     }
@@ -199,16 +224,31 @@ fn non_finite_or_misshapen_input_is_an_error() {
     let start = chain.mid_range();
     let mut solver = Solver::new(chain.clone(), SolverOptions::default());
     let good = chain.forward(&start).expect("7 joints");
-    let nan = Isometry3::from_parts(Translation3::new(f64::NAN, 0.0, 0.0), UnitQuaternion::identity());
-    assert!(matches!(solver.solve(&nan, Goal::Pose, &start), Err(Error::NonFinite { .. })));
+    let nan = Isometry3::from_parts(
+        Translation3::new(f64::NAN, 0.0, 0.0),
+        UnitQuaternion::identity(),
+    );
+    assert!(matches!(
+        solver.solve(&nan, Goal::Pose, &start),
+        Err(Error::NonFinite { .. })
+    ));
     let mut bad_seed = start.clone();
     bad_seed[2] = f64::INFINITY;
-    assert!(matches!(solver.solve(&good, Goal::Pose, &bad_seed), Err(Error::NonFinite { .. })));
+    assert!(matches!(
+        solver.solve(&good, Goal::Pose, &bad_seed),
+        Err(Error::NonFinite { .. })
+    ));
     assert!(matches!(
         solver.solve(&good, Goal::Pose, &start[..6]),
-        Err(Error::JointCount { expected: 7, got: 6 })
+        Err(Error::JointCount {
+            expected: 7,
+            got: 6
+        })
     ));
-    assert!(matches!(chain.forward(&[0.0; 3]), Err(Error::JointCount { .. })));
+    assert!(matches!(
+        chain.forward(&[0.0; 3]),
+        Err(Error::JointCount { .. })
+    ));
 }
 
 const TWO_LINK: &str = r#"<robot name="t">
@@ -234,11 +274,15 @@ fn continuous_and_prismatic_joints_move_the_tip() {
     let chain = Chain::from_urdf(&two_link("continuous", ""), "base", "b").expect("chain");
     assert_eq!(chain.joints()[0].kind(), JointKind::Continuous);
     assert_eq!(chain.joints()[1].kind(), JointKind::Prismatic);
-    let pose = chain.forward(&[std::f64::consts::FRAC_PI_2, 0.1]).expect("2 joints");
+    let pose = chain
+        .forward(&[std::f64::consts::FRAC_PI_2, 0.1])
+        .expect("2 joints");
     assert!((pose.translation.vector - nalgebra::Vector3::new(0.0, 0.4, 0.5)).norm() < 1e-12);
     let mut solver = Solver::new(chain.clone(), untimed());
     let target = chain.forward(&[-2.5, 0.15]).expect("2 joints");
-    let outcome = solver.solve(&target, Goal::Position, &[0.0, 0.0]).expect("finite");
+    let outcome = solver
+        .solve(&target, Goal::Position, &[0.0, 0.0])
+        .expect("finite");
     assert!(outcome.is_solved(), "{outcome:?}");
 }
 
@@ -248,7 +292,10 @@ fn bad_robot_descriptions_are_clear_errors() {
     assert!(Chain::from_urdf(&ok, "base", "b").is_ok());
 
     let err = Chain::from_urdf(&ok, "base", "hand").expect_err("no such link");
-    assert!(matches!(&err, Error::UnknownLink { link } if link == "hand"), "{err}");
+    assert!(
+        matches!(&err, Error::UnknownLink { link } if link == "hand"),
+        "{err}"
+    );
 
     // `side` hangs off the base on another branch: no chain from it down to `b`.
     let err = Chain::from_urdf(&ok, "side", "b").expect_err("branches");
@@ -259,11 +306,17 @@ fn bad_robot_descriptions_are_clear_errors() {
     assert!(matches!(&err, Error::NotSerialChain { .. }), "{err}");
 
     let err = Chain::from_urdf(&two_link("revolute", ""), "base", "b").expect_err("no limits");
-    assert!(matches!(&err, Error::JointLimits { joint, .. } if joint == "j1"), "{err}");
+    assert!(
+        matches!(&err, Error::JointLimits { joint, .. } if joint == "j1"),
+        "{err}"
+    );
     assert!(err.to_string().contains("limit"), "{err}");
 
     let err = Chain::from_urdf(&two_link("floating", ""), "base", "b").expect_err("floating");
-    assert!(matches!(&err, Error::UnsupportedJoint { joint, .. } if joint == "j1"), "{err}");
+    assert!(
+        matches!(&err, Error::UnsupportedJoint { joint, .. } if joint == "j1"),
+        "{err}"
+    );
 
     let err = Chain::from_urdf("<robot name=\"t\"><link name=\"a\"", "a", "a").expect_err("XML");
     assert!(matches!(err, Error::Urdf { .. }), "{err}");

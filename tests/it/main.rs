@@ -5,6 +5,7 @@
 mod bad_input;
 mod cli;
 mod harness;
+mod kinematics;
 mod library;
 mod one_process;
 mod processes;
