@@ -31,7 +31,8 @@ pub struct Tolerance {
 }
 
 impl Default for Tolerance {
-    /// 10 µm and 10 µrad, as in the TRAC-IK benchmarks.
+    /// 10 µm and 10 µrad: the 1e-5 of the TRAC-IK benchmarks, here bounding the norms, which
+    /// is stricter than TRAC-IK's bound on each twist component.
     fn default() -> Self {
         Self {
             position: 1e-5,
