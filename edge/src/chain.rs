@@ -74,18 +74,18 @@ impl ChainJoint {
         q >= self.lower && q <= self.upper
     }
 
-    /// The transform of the joint's motion at position `q`.
+    /// Applies the joint's motion at position `q` to `frame`, the joint's frame at zero.
     #[inline]
-    fn motion(&self, q: f64) -> Isometry3<f64> {
+    fn apply(&self, frame: &mut Isometry3<f64>, q: f64) {
+        // A revolute motion leaves the origin in place and a prismatic one the orientation,
+        // so each needs half of a full isometry product.
         match self.kind {
-            JointKind::Revolute | JointKind::Continuous => Isometry3::from_parts(
-                Translation3::identity(),
-                UnitQuaternion::from_axis_angle(&self.axis, q),
-            ),
-            JointKind::Prismatic => Isometry3::from_parts(
-                Translation3::from(self.axis.into_inner() * q),
-                UnitQuaternion::identity(),
-            ),
+            JointKind::Revolute | JointKind::Continuous => {
+                frame.rotation *= UnitQuaternion::from_axis_angle(&self.axis, q);
+            }
+            JointKind::Prismatic => {
+                frame.translation.vector += frame.rotation * (self.axis.into_inner() * q);
+            }
         }
     }
 }
@@ -270,7 +270,8 @@ impl Chain {
     pub(crate) fn forward_unchecked(&self, q: &[f64]) -> Isometry3<f64> {
         let mut pose = Isometry3::identity();
         for (joint, &qi) in self.joints.iter().zip(q) {
-            pose = pose * joint.origin * joint.motion(qi);
+            pose *= joint.origin;
+            joint.apply(&mut pose, qi);
         }
         pose * self.tip_offset
     }
@@ -293,7 +294,7 @@ impl Chain {
                 .fixed_rows_mut::<3>(0)
                 .copy_from(&pose.translation.vector);
             column.fixed_rows_mut::<3>(3).copy_from(&axis);
-            pose *= joint.motion(qi);
+            joint.apply(&mut pose, qi);
         }
         let pose = pose * self.tip_offset;
         let tip = pose.translation.vector;
