@@ -185,6 +185,15 @@ fn ik_from_a_singular_start_stays_finite() {
         .expect("finite");
     assert!(outcome.is_solved(), "{outcome:?}");
     assert!(solver.joints().iter().all(|v| v.is_finite()));
+
+    // And the other way round: a target at the singular configuration itself.
+    let target = solver.chain().forward(&singular).expect("7 joints");
+    let start = solver.chain().mid_range();
+    for goal in [Goal::Pose, Goal::Position] {
+        let outcome = solver.solve(&target, goal, &start).expect("finite");
+        assert!(outcome.is_solved(), "{goal:?}: {outcome:?}");
+        assert!(solver.joints().iter().all(|v| v.is_finite()));
+    }
 }
 
 #[test]
