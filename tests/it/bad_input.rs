@@ -141,6 +141,24 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     )
     .await;
 
+    // The cloud also takes demonstrations as plain puts on the library's demos key.
+    let bad_demo = Demonstration {
+        id: "bad".into(),
+        goal: 1,
+        operator: "tester".into(),
+        samples: vec![
+            TimedPoint {
+                t: 0.0,
+                p: [0.3, 0.0, 0.4],
+            },
+            TimedPoint {
+                t: f64::NAN,
+                p: [0.4, 0.0, 0.4],
+            },
+        ],
+    };
+    publish_raw(observer, &keys.demos("pick"), &bad_payloads(&bad_demo)).await;
+
     // A garbage query to the registry is refused with the reason.
     let garbage_query = observer
         .get(keys.registry())
@@ -178,7 +196,9 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     assert_eq!(e.counter("teleop.accepted"), 0);
     health
         .until(NodeKind::Cloud, "cloud-1", "state rejections", |h| {
-            rejected_once_each(h, "state") && h.counter("registry.rejected.malformed") == 1
+            rejected_once_each(h, "state")
+                && rejected_once_each(h, "demos.put")
+                && h.counter("registry.rejected.malformed") == 1
         })
         .await;
     health
