@@ -1,7 +1,6 @@
 //! The `atmas motion` and `atmas intent` commands, as a user scripts them.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
 use atmas_cloud::library::demos_to_csv;
 use atmas_cloud::reach::ReachModel;
@@ -9,30 +8,6 @@ use atmas_proto::layout::shelf_goals;
 use atmas_proto::table::Table;
 
 use crate::harness::*;
-
-fn atmas(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_atmas"))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("run atmas")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = atmas(args);
-    assert!(
-        out.status.success(),
-        "atmas {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn failing(args: &[&str]) -> String {
-    let out = atmas(args);
-    assert!(!out.status.success(), "atmas {args:?} should fail");
-    String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout)
-}
 
 fn path(dir: &Path, name: &str) -> String {
     dir.join(name).display().to_string()

@@ -171,3 +171,30 @@ pub(crate) fn configs(site: &str, dir: &Path) -> (EdgeConfig, CloudConfig, Opera
         },
     )
 }
+
+/// Runs the `atmas` binary with `args`.
+pub(crate) fn atmas(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_atmas"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("run atmas")
+}
+
+/// Runs `atmas` with `args`, requires success, and returns its standard output.
+pub(crate) fn ok(args: &[&str]) -> String {
+    let out = atmas(args);
+    assert!(
+        out.status.success(),
+        "atmas {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Runs `atmas` with `args`, requires failure, and returns what it printed.
+pub(crate) fn failing(args: &[&str]) -> String {
+    let out = atmas(args);
+    assert!(!out.status.success(), "atmas {args:?} should fail");
+    String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout)
+}

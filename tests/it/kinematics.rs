@@ -1,24 +1,6 @@
 //! `atmas fk` and `atmas ik bench` on the shipped Panda and on a URDF file.
 
-use std::process::{Command, Output};
-
-fn atmas(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_atmas"))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("run atmas")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = atmas(args);
-    assert!(
-        out.status.success(),
-        "atmas {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
+use crate::harness::{atmas, ok};
 
 /// The numbers after `label` on the line that starts with it.
 fn numbers(text: &str, label: &str) -> Vec<f64> {
