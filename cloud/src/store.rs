@@ -17,6 +17,8 @@ use crate::Error;
 const DEMOS: TableDefinition<&str, &[u8]> = TableDefinition::new("demos");
 const VERSIONS: TableDefinition<u64, &[u8]> = TableDefinition::new("versions");
 const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
+/// Demonstrations stored per goal, kept with them so an acknowledgement need not count.
+const PER_GOAL: TableDefinition<u32, u64> = TableDefinition::new("per_goal");
 const CURRENT: &str = "current";
 
 fn store_error(e: impl Into<redb::Error>) -> Error {
@@ -53,43 +55,69 @@ impl Store {
         tx.open_table(DEMOS).map_err(store_error)?;
         tx.open_table(VERSIONS).map_err(store_error)?;
         tx.open_table(META).map_err(store_error)?;
+        tx.open_table(PER_GOAL).map_err(store_error)?;
         tx.commit().map_err(store_error)?;
-        Ok(Self { db })
+        let store = Self { db };
+        store.recount()?;
+        Ok(store)
+    }
+
+    /// Rebuilds the per-goal counts if a store written before they existed lacks them.
+    fn recount(&self) -> Result<(), Error> {
+        let demos = self.demos()?;
+        let tx = self.db.begin_write().map_err(store_error)?;
+        {
+            let mut per_goal = tx.open_table(PER_GOAL).map_err(store_error)?;
+            if !per_goal.is_empty().map_err(store_error)? || demos.is_empty() {
+                return Ok(());
+            }
+            let mut counts = std::collections::BTreeMap::<GoalId, u64>::new();
+            for d in &demos {
+                *counts.entry(d.goal).or_default() += 1;
+            }
+            for (goal, n) in counts {
+                per_goal.insert(goal, n).map_err(store_error)?;
+            }
+        }
+        tx.commit().map_err(store_error)
     }
 
     /// Stores `demo` durably; refuses an id already stored. Returns how many demonstrations
     /// its goal now has.
     pub fn add_demo(&self, demo: &Demonstration) -> Result<u64, Error> {
-        let bytes = wire::encode(demo)?;
         let tx = self.db.begin_write().map_err(store_error)?;
-        {
-            let mut demos = tx.open_table(DEMOS).map_err(store_error)?;
-            if demos.get(demo.id.as_str()).map_err(store_error)?.is_some() {
-                return Err(Error::DuplicateDemo(demo.id.clone()));
-            }
-            demos
-                .insert(demo.id.as_str(), bytes.as_slice())
-                .map_err(store_error)?;
-        }
+        let count = Self::insert(&tx, std::slice::from_ref(demo))?;
         tx.commit().map_err(store_error)?;
-        Ok(self.demos()?.iter().filter(|d| d.goal == demo.goal).count() as u64)
+        Ok(count)
     }
 
     /// Stores many demonstrations in one transaction (seeding); refuses any duplicate.
     pub fn add_demos(&self, batch: &[Demonstration]) -> Result<(), Error> {
         let tx = self.db.begin_write().map_err(store_error)?;
-        {
-            let mut demos = tx.open_table(DEMOS).map_err(store_error)?;
-            for demo in batch {
-                if demos.get(demo.id.as_str()).map_err(store_error)?.is_some() {
-                    return Err(Error::DuplicateDemo(demo.id.clone()));
-                }
-                demos
-                    .insert(demo.id.as_str(), wire::encode(demo)?.as_slice())
-                    .map_err(store_error)?;
-            }
-        }
+        Self::insert(&tx, batch)?;
         tx.commit().map_err(store_error)
+    }
+
+    /// Inserts `batch` in `tx`, keeping the per-goal counts; returns the last one's goal count.
+    fn insert(tx: &redb::WriteTransaction, batch: &[Demonstration]) -> Result<u64, Error> {
+        let mut demos = tx.open_table(DEMOS).map_err(store_error)?;
+        let mut per_goal = tx.open_table(PER_GOAL).map_err(store_error)?;
+        let mut count = 0;
+        for demo in batch {
+            if demos.get(demo.id.as_str()).map_err(store_error)?.is_some() {
+                return Err(Error::DuplicateDemo(demo.id.clone()));
+            }
+            demos
+                .insert(demo.id.as_str(), wire::encode(demo)?.as_slice())
+                .map_err(store_error)?;
+            count = per_goal
+                .get(demo.goal)
+                .map_err(store_error)?
+                .map_or(0, |v| v.value())
+                + 1;
+            per_goal.insert(demo.goal, count).map_err(store_error)?;
+        }
+        Ok(count)
     }
 
     /// Every stored demonstration, by id.
@@ -105,12 +133,22 @@ impl Store {
     }
 
     /// Number of demonstrations stored for `goal`, or in all when `None`.
-    pub fn demo_count(&self, goal: Option<GoalId>) -> Result<usize, Error> {
-        Ok(self
-            .demos()?
-            .iter()
-            .filter(|d| goal.is_none_or(|g| d.goal == g))
-            .count())
+    pub fn demo_count(&self, goal: Option<GoalId>) -> Result<u64, Error> {
+        let tx = self.db.begin_read().map_err(store_error)?;
+        let per_goal = tx.open_table(PER_GOAL).map_err(store_error)?;
+        match goal {
+            Some(g) => Ok(per_goal
+                .get(g)
+                .map_err(store_error)?
+                .map_or(0, |v| v.value())),
+            None => {
+                let mut total = 0;
+                for row in per_goal.iter().map_err(store_error)? {
+                    total += row.map_err(store_error)?.1.value();
+                }
+                Ok(total)
+            }
+        }
     }
 
     /// Stores `library` as its version and makes it current, in one transaction.

@@ -25,10 +25,9 @@
 //! let target = panda.forward(&[0.3, -0.5, 0.2, -2.0, 0.4, 1.8, 0.6])?;
 //! let mut solver = Solver::new(panda.clone(), SolverOptions::default());
 //! let outcome = solver.solve(&target, Goal::Pose, &panda.mid_range())?;
-//! if outcome.is_solved() {
-//!     let reached = panda.forward(solver.joints())?;
-//!     assert!((reached.translation.vector - target.translation.vector).norm() <= 1e-5);
-//! }
+//! assert!(outcome.is_solved());
+//! let reached = panda.forward(solver.joints())?;
+//! assert!((reached.translation.vector - target.translation.vector).norm() <= 1e-5);
 //! # Ok::<(), atmas_edge::Error>(())
 //! ```
 
