@@ -76,7 +76,18 @@ fn fk_reads_any_urdf_and_reports_bad_ones() {
 
 #[test]
 fn ik_bench_solves_and_prints_the_rate() {
-    let out = ok(&["ik", "bench", "--samples", "200", "--seed", "3"]);
+    // A budget far above any solve's time keeps the count independent of how fast (debug build,
+    // loaded machine) this runs; the 5 ms protocol figure is a benchmark, not a test.
+    let out = ok(&[
+        "ik",
+        "bench",
+        "--samples",
+        "200",
+        "--seed",
+        "3",
+        "--budget-ms",
+        "2000",
+    ]);
     let line = out
         .lines()
         .find(|l| l.starts_with("solved "))
@@ -86,7 +97,6 @@ fn ik_bench_solves_and_prints_the_rate() {
         .next()
         .and_then(|v| v.parse().ok())
         .expect("solved count");
-    // The rate is a benchmark figure; here the command must only work and solve most targets.
-    assert!(solved >= 150, "{out}");
+    assert!(solved >= 198, "{out}");
     assert!(out.contains("p99"), "{out}");
 }
