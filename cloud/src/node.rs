@@ -55,11 +55,15 @@ pub async fn run(
     let learn_settings = config.dmp.learn_settings();
     let path = config.store_path();
     let store = Arc::new(blocking(move || Store::open(&path)).await?);
-    let first = {
+    let (first, due) = {
         let (store, task, goals) = (Arc::clone(&store), task.clone(), config.goals.clone());
         let (per_goal, seed) = (config.seed_demos_per_goal, config.seed);
-        blocking(move || service::prepare(&store, &task, &goals, per_goal, seed, &learn_settings))
-            .await?
+        blocking(move || {
+            let first = service::prepare(&store, &task, &goals, per_goal, seed, &learn_settings)?;
+            let due = service::learning_due(&store, &first)?;
+            Ok((first, due))
+        })
+        .await?
     };
     let mut goals = GoalSet::from_library(&first)?;
     let mut library = Arc::new(first);
@@ -105,6 +109,10 @@ pub async fn run(
         wake_rx,
         learned_tx,
     ));
+    if due {
+        tracing::info!("demonstrations arrived after the newest version; learning again");
+        let _ = wake.try_send(());
+    }
     library_pub.put(&library).await?;
     tracing::info!(
         id = %config.id, site = keys.site(), %task, version = library.version, "cloud running"

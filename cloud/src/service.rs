@@ -84,6 +84,16 @@ pub(crate) fn prepare(
     }
 }
 
+/// Whether demonstrations were acknowledged after the newest version was learned (a stop
+/// between the acknowledgement and the learning): then learning is due. A current version older
+/// than the newest is a deliberate rollback, which a restart must not undo.
+pub(crate) fn learning_due(store: &Store, current: &MotionLibrary) -> Result<bool, Error> {
+    if store.next_version()? != current.version + 1 {
+        return Ok(false);
+    }
+    Ok(store.demo_count(None)? != current.demos.len() as u64)
+}
+
 /// The learner: after each wake-up (and a pause for more demonstrations) learns a new version
 /// and sends it on. Runs until `wake` closes.
 pub(crate) async fn learner(
@@ -95,8 +105,16 @@ pub(crate) async fn learner(
     learned: mpsc::Sender<MotionLibrary>,
 ) {
     while wake.recv().await.is_some() {
-        tokio::time::sleep(delay).await;
-        while wake.try_recv().is_ok() {}
+        // Gather the wake-ups of `delay`; a closed channel is a shutdown, which ends the learner
+        // at once (what it leaves unlearned, the next start learns: `learning_due`).
+        let deadline = tokio::time::Instant::now() + delay;
+        loop {
+            match tokio::time::timeout_at(deadline, wake.recv()).await {
+                Err(_) => break,
+                Ok(Some(())) => {}
+                Ok(None) => return,
+            }
+        }
         let (store, task) = (Arc::clone(&store), task.clone());
         match blocking(move || learn_version(&store, &task, &settings)).await {
             Ok(library) => {

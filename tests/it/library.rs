@@ -316,3 +316,72 @@ async fn inference_follows_a_new_library_version() {
     edge.stop().await;
     cloud.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn demonstrations_acknowledged_before_a_stop_are_learned_at_the_next_start() {
+    let site = unique_site("pending");
+    let keys = Keys::new(&site).expect("valid site");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let s = mesh(2).await;
+    let observer = &s[1];
+    // A learner that would wait a minute: the stop comes first.
+    let slow = CloudConfig {
+        learn_delay_ms: 60_000,
+        ..cloud_config(&site, dir.path())
+    };
+    let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, slow, stop));
+    let first = eventually("the seeded library", || async {
+        bus::query::<_, MotionLibrary>(
+            observer,
+            &keys.library(TASK),
+            &LibraryRequest::default(),
+            Duration::from_secs(1),
+        )
+        .await
+        .ok()
+    })
+    .await;
+    submit(observer, &keys, &reach("late-1", 1, 100))
+        .await
+        .expect("acknowledged");
+    cloud.stop().await;
+
+    let quick = cloud_config(&site, dir.path());
+    let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, quick, stop));
+    let learned = eventually(
+        "the pending demonstration learned after the restart",
+        || async {
+            bus::query::<_, MotionLibrary>(
+                observer,
+                &keys.library(TASK),
+                &LibraryRequest::default(),
+                Duration::from_secs(1),
+            )
+            .await
+            .ok()
+            .filter(|l| l.demos.iter().any(|d| d == "late-1"))
+        },
+    )
+    .await;
+    assert_eq!(learned.version, first.version + 1);
+
+    // After a rollback, a restart keeps the rolled-back version instead of learning again.
+    versions(observer, &keys, Some(first.version)).await;
+    cloud.stop().await;
+    let again = cloud_config(&site, dir.path());
+    let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, again, stop));
+    let after = eventually("the restarted library", || async {
+        bus::query::<_, MotionLibrary>(
+            observer,
+            &keys.library(TASK),
+            &LibraryRequest::default(),
+            Duration::from_secs(1),
+        )
+        .await
+        .ok()
+    })
+    .await;
+    assert_eq!(after.version, first.version);
+    assert_eq!(versions(observer, &keys, None).await.versions.len(), 2);
+    cloud.stop().await;
+}
