@@ -68,6 +68,15 @@ mod tests {
     }
 
     #[test]
+    fn predictor_names_match_the_command_line() {
+        for kind in atmas_cloud::intent::PredictorKind::ALL {
+            let text = format!("[cloud.predictor]\nkind = {:?}\n", kind.as_str());
+            let file: ConfigFile = toml::from_str(&text).expect("a predictor name");
+            assert_eq!(file.cloud.predictor.kind, kind);
+        }
+    }
+
+    #[test]
     fn tables_override_and_typos_are_refused() {
         let file: ConfigFile = toml::from_str(
             "[zenoh]\nlisten = [\"tcp/127.0.0.1:9000\"]\n[edge]\nrobot = \"r2\"\n[edge.driver]\nkind = \"replay\"\nlooped = false\n",

@@ -210,9 +210,9 @@ pub enum Cosine {
     Displacement,
 }
 
-/// Which predictor to run.
+/// Which predictor to run; configs spell them as the command line does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "lowercase")]
 pub enum PredictorKind {
     /// The paper: a window of K samples, reset once full.
     #[default]
@@ -221,6 +221,7 @@ pub enum PredictorKind {
     Sliding,
     /// The paper's reference [11] as the paper describes it: window likelihoods multiplied
     /// over the whole history.
+    #[serde(rename = "full-history")]
     FullHistory,
     /// Dragan–Srinivasa MaxEnt: `P(g|ξ) ∝ P(g) exp(β(V_g(S) − V_g(U)))`, `V` Euclidean.
     MaxEnt,
