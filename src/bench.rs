@@ -344,6 +344,13 @@ async fn cloud(robots: usize, seconds: f64) -> anyhow::Result<()> {
     }
     let mut intents =
         Subscription::<IntentUpdate>::declare(&b, keys.every_robot(Topic::Intent), 1 << 16).await?;
+    // The cloud's own counters tell whether states reach it and intents leave it.
+    let mut health = Subscription::<atmas_proto::msg::NodeHealth>::declare(
+        &b,
+        keys.health(atmas_proto::msg::NodeKind::Cloud, "cloud-1"),
+        64,
+    )
+    .await?;
     // Wait until the cloud serves every robot before measuring.
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
@@ -407,6 +414,11 @@ async fn cloud(robots: usize, seconds: f64) -> anyhow::Result<()> {
         let _ = tokio::time::timeout(Duration::from_millis(50), intents.recv()).await;
     }
     let measured = Instant::now();
+    let mut last_health = None;
+    while let Some(d) = health.try_recv() {
+        last_health = Some(d.msg);
+    }
+    let health_before = last_health.clone();
     let end = measured + Duration::from_secs_f64(seconds);
     let mut latencies_us: Vec<f64> = Vec::new();
     while Instant::now() < end {
@@ -416,6 +428,9 @@ async fn cloud(robots: usize, seconds: f64) -> anyhow::Result<()> {
         }
     }
     let elapsed = measured.elapsed().as_secs_f64();
+    while let Some(d) = health.try_recv() {
+        last_health = Some(d.msg);
+    }
     sender.abort();
     let (sent, late) = (sent.load(Ordering::Relaxed), late.load(Ordering::Relaxed));
     stop.cancel();
@@ -432,6 +447,18 @@ async fn cloud(robots: usize, seconds: f64) -> anyhow::Result<()> {
         "no intent update arrived with {robots} robots"
     );
     let p = percentiles(latencies_us);
+    if let (Some(before), Some(after)) = (&health_before, &last_health) {
+        let rate = |name: &str| {
+            let span = (after.uptime_s - before.uptime_s).max(1e-9);
+            (after.counter(name).saturating_sub(before.counter(name))) as f64 / span
+        };
+        println!(
+            "  cloud counters over the run: {:.0} states/s received, {:.0}/s dropped on its full queue, {:.0} intents/s published",
+            rate("state.received"),
+            rate("state.overflow"),
+            rate("intent.published"),
+        );
+    }
     println!(
         "cloud, {robots:>5} robots at {ROBOT_RATE_HZ} Hz (window {window}): {achieved:9.0} intent updates/s \
          of {expected:9.0} expected ({:5.1} %), state → intent p50 {:8.1} µs, p99 {:8.1} µs \
