@@ -77,6 +77,23 @@ mod tests {
     }
 
     #[test]
+    fn bad_settings_name_the_setting() {
+        let file: ConfigFile = toml::from_str(
+            "[edge]\nrate_hz = 0.0\n[cloud]\ngoals = []\n[operator]\nrobot = \"a/b\"\n",
+        )
+        .expect("parses");
+        let edge = file.edge.validate().expect_err("rate 0").to_string();
+        assert!(edge.contains("rate_hz"), "{edge}");
+        let cloud = file.cloud.validate().expect_err("no goals").to_string();
+        assert!(cloud.contains("goals"), "{cloud}");
+        let operator = file.operator.validate().expect_err("bad id").to_string();
+        assert!(operator.contains("robot"), "{operator}");
+        let window: ConfigFile = toml::from_str("[cloud.predictor]\nwindow = 0\n").expect("parses");
+        let err = window.cloud.validate().expect_err("window 0").to_string();
+        assert!(err.contains("window"), "{err}");
+    }
+
+    #[test]
     fn tables_override_and_typos_are_refused() {
         let file: ConfigFile = toml::from_str(
             "[zenoh]\nlisten = [\"tcp/127.0.0.1:9000\"]\n[edge]\nrobot = \"r2\"\n[edge.driver]\nkind = \"replay\"\nlooped = false\n",

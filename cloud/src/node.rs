@@ -121,6 +121,7 @@ pub async fn run(
     // Demonstration stores in flight; awaited at shutdown so the store is closed when `run`
     // returns and a restart can open it.
     let mut in_flight = tokio::task::JoinSet::new();
+    let period_ns = (1e9 / config.inference_rate_hz) as u64;
     let mut registry = Registry::default();
     let mut outlets: HashMap<String, Outlets> = HashMap::new();
     let mut counts = Counts::default();
@@ -159,7 +160,7 @@ pub async fn run(
                 let mut next = Some(first);
                 for _ in 0..STATE_BATCH {
                     let Some(d) = next.take() else { break };
-                    if let Some(update) = infer(&keys, &mut registry, &mut counts, &config, &goals, d) {
+                    if let Some(update) = infer(&keys, &mut registry, &mut counts, &config, &goals, period_ns, d) {
                         if let Some(out) = outlets.get(&update.intent.robot) {
                             let sent = out.intent.put(&update.intent).await;
                             let planned = out.plan.put(&update.plan).await;
@@ -283,6 +284,7 @@ fn infer(
     counts: &mut Counts,
     config: &CloudConfig,
     goals: &Arc<GoalSet>,
+    period_ns: u64,
     d: atmas_proto::bus::Delivery<RobotState>,
 ) -> Option<crate::inference::Update> {
     // A state must come from the robot it names, or one robot could pose as another.
@@ -298,7 +300,6 @@ fn infer(
         .tracker
         .get_or_insert_with(|| Tracker::new(&config.predictor, Arc::clone(goals)));
     let state = robot.latest.as_ref()?;
-    let period_ns = (1e9 / config.inference_rate_hz) as u64;
     tracker.observe(state, period_ns, config.plan_speed_mps)
 }
 

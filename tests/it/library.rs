@@ -93,6 +93,27 @@ async fn current(session: &Session, keys: &Keys) -> MotionLibrary {
     .expect("library")
 }
 
+/// The current library once it satisfies `ok`, asked until it does.
+async fn library_when(
+    session: &Session,
+    keys: &Keys,
+    what: &str,
+    ok: impl Fn(&MotionLibrary) -> bool,
+) -> MotionLibrary {
+    eventually(what, || async {
+        bus::query::<_, MotionLibrary>(
+            session,
+            &keys.library(TASK),
+            &LibraryRequest::default(),
+            Duration::from_secs(1),
+        )
+        .await
+        .ok()
+        .filter(|l| ok(l))
+    })
+    .await
+}
+
 fn cloud_config(site: &str, dir: &std::path::Path) -> CloudConfig {
     let (_, mut cloud, _) = configs(site, dir);
     // Few seeded demonstrations keep learning quick in tests.
@@ -119,17 +140,7 @@ async fn demonstrations_are_checked_stored_learned_and_survive_a_restart() {
     let observer = &s[1];
 
     // A fresh store seeds itself and learns version 1, which a late joiner can ask for.
-    let first = eventually("the seeded library", || async {
-        bus::query::<_, MotionLibrary>(
-            observer,
-            &keys.library(TASK),
-            &LibraryRequest::default(),
-            Duration::from_secs(1),
-        )
-        .await
-        .ok()
-    })
-    .await;
+    let first = library_when(observer, &keys, "the seeded library", |_| true).await;
     assert_eq!(first.version, 1);
     assert_eq!(first.primitives.len(), 3);
     assert_eq!(first.demos.len(), 9);
@@ -228,17 +239,7 @@ async fn demonstrations_are_checked_stored_learned_and_survive_a_restart() {
     // Kill and restart: the version and every acknowledged demonstration are still there.
     cloud.stop().await;
     let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, config, stop));
-    let after = eventually("the restarted cloud's library", || async {
-        bus::query::<_, MotionLibrary>(
-            observer,
-            &keys.library(TASK),
-            &LibraryRequest::default(),
-            Duration::from_secs(1),
-        )
-        .await
-        .ok()
-    })
-    .await;
+    let after = library_when(observer, &keys, "the restarted cloud's library", |_| true).await;
     assert_eq!(after.version, 1, "the rollback survived the restart");
     let mut again = stored_ids(observer, &keys).await;
     again.sort();
@@ -330,17 +331,7 @@ async fn demonstrations_acknowledged_before_a_stop_are_learned_at_the_next_start
         ..cloud_config(&site, dir.path())
     };
     let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, slow, stop));
-    let first = eventually("the seeded library", || async {
-        bus::query::<_, MotionLibrary>(
-            observer,
-            &keys.library(TASK),
-            &LibraryRequest::default(),
-            Duration::from_secs(1),
-        )
-        .await
-        .ok()
-    })
-    .await;
+    let first = library_when(observer, &keys, "the seeded library", |_| true).await;
     submit(observer, &keys, &reach("late-1", 1, 100))
         .await
         .expect("acknowledged");
@@ -348,19 +339,11 @@ async fn demonstrations_acknowledged_before_a_stop_are_learned_at_the_next_start
 
     let quick = cloud_config(&site, dir.path());
     let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, quick, stop));
-    let learned = eventually(
+    let learned = library_when(
+        observer,
+        &keys,
         "the pending demonstration learned after the restart",
-        || async {
-            bus::query::<_, MotionLibrary>(
-                observer,
-                &keys.library(TASK),
-                &LibraryRequest::default(),
-                Duration::from_secs(1),
-            )
-            .await
-            .ok()
-            .filter(|l| l.demos.iter().any(|d| d == "late-1"))
-        },
+        |l| l.demos.iter().any(|d| d == "late-1"),
     )
     .await;
     assert_eq!(learned.version, first.version + 1);
@@ -370,17 +353,7 @@ async fn demonstrations_acknowledged_before_a_stop_are_learned_at_the_next_start
     cloud.stop().await;
     let again = cloud_config(&site, dir.path());
     let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, again, stop));
-    let after = eventually("the restarted library", || async {
-        bus::query::<_, MotionLibrary>(
-            observer,
-            &keys.library(TASK),
-            &LibraryRequest::default(),
-            Duration::from_secs(1),
-        )
-        .await
-        .ok()
-    })
-    .await;
+    let after = library_when(observer, &keys, "the restarted library", |_| true).await;
     assert_eq!(after.version, first.version);
     assert_eq!(versions(observer, &keys, None).await.versions.len(), 2);
     cloud.stop().await;
