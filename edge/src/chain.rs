@@ -6,6 +6,7 @@ use std::path::Path;
 use nalgebra::{Isometry3, Matrix6xX, Translation3, Unit, UnitQuaternion, Vector3};
 
 use crate::error::Error;
+use crate::geometry::{Shape, Solid};
 
 /// The project's own Franka Emika Panda description, written from Franka's published
 /// Denavit–Hartenberg parameters and datasheet limits (links `panda_link0` … `panda_link8`,
@@ -90,6 +91,30 @@ impl ChainJoint {
     }
 }
 
+/// A link on a [`Chain`] and its collision shapes.
+#[derive(Debug, Clone)]
+pub struct ChainLink {
+    name: String,
+    /// How many moving joints lie between the base and this link.
+    after: usize,
+    /// The link frame in the frame of the last moving joint above it.
+    offset: Isometry3<f64>,
+    /// Collision shapes in the link frame.
+    shapes: Vec<Solid>,
+}
+
+impl ChainLink {
+    /// The link's name in the URDF.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Its collision shapes, in its own frame.
+    pub fn shapes(&self) -> &[Solid] {
+        &self.shapes
+    }
+}
+
 /// The serial chain of joints from a base link to a tip link of a robot.
 #[derive(Debug, Clone)]
 pub struct Chain {
@@ -98,6 +123,10 @@ pub struct Chain {
     joints: Vec<ChainJoint>,
     /// Fixed joints after the last moving one.
     tip_offset: Isometry3<f64>,
+    /// Every link from the base to the tip.
+    links: Vec<ChainLink>,
+    /// Collision meshes skipped: the world checks primitives only.
+    meshes_skipped: usize,
 }
 
 impl Chain {
@@ -157,12 +186,45 @@ impl Chain {
         }
         path.reverse();
 
+        let shapes_of = |name: &str, skipped: &mut usize| -> Vec<Solid> {
+            let Some(link) = robot.links.iter().find(|l| l.name == name) else {
+                return Vec::new();
+            };
+            link.collision
+                .iter()
+                .filter_map(|c| {
+                    let shape = shape(&c.geometry);
+                    if shape.is_none() {
+                        *skipped += 1;
+                    }
+                    Some(Solid {
+                        shape: shape?,
+                        pose: origin(&c.origin),
+                    })
+                })
+                .collect()
+        };
+        let mut meshes_skipped = 0;
+        let mut links = vec![ChainLink {
+            name: base.into(),
+            after: 0,
+            offset: Isometry3::identity(),
+            shapes: shapes_of(base, &mut meshes_skipped),
+        }];
         let mut joints = Vec::new();
         let mut pending = Isometry3::identity();
         for joint in path {
             pending *= origin(&joint.origin);
             let kind = match joint.joint_type {
-                urdf_rs::JointType::Fixed => continue,
+                urdf_rs::JointType::Fixed => {
+                    links.push(ChainLink {
+                        name: joint.child.link.clone(),
+                        after: joints.len(),
+                        offset: pending,
+                        shapes: shapes_of(&joint.child.link, &mut meshes_skipped),
+                    });
+                    continue;
+                }
                 urdf_rs::JointType::Revolute => JointKind::Revolute,
                 urdf_rs::JointType::Continuous => JointKind::Continuous,
                 urdf_rs::JointType::Prismatic => JointKind::Prismatic,
@@ -192,13 +254,59 @@ impl Chain {
                 velocity: joint.limit.velocity,
             });
             pending = Isometry3::identity();
+            links.push(ChainLink {
+                name: joint.child.link.clone(),
+                after: joints.len(),
+                offset: pending,
+                shapes: shapes_of(&joint.child.link, &mut meshes_skipped),
+            });
         }
         Ok(Self {
             base: base.into(),
             tip: tip.into(),
             joints,
             tip_offset: pending,
+            links,
+            meshes_skipped,
         })
+    }
+
+    /// Every link from the base to the tip, base first.
+    pub fn links(&self) -> &[ChainLink] {
+        &self.links
+    }
+
+    /// How many collision meshes the description has on this chain; they are not checked.
+    pub fn meshes_skipped(&self) -> usize {
+        self.meshes_skipped
+    }
+
+    /// The collision shapes of every link at `q`, in the base frame, written into `out`
+    /// together with the index of the link each belongs to.
+    pub fn bodies(&self, q: &[f64], out: &mut Vec<(usize, Solid)>) -> Result<(), Error> {
+        self.check(q)?;
+        out.clear();
+        let mut frame = Isometry3::identity();
+        let mut applied = 0;
+        for (index, link) in self.links.iter().enumerate() {
+            while applied < link.after {
+                let joint = &self.joints[applied];
+                frame *= joint.origin;
+                joint.apply(&mut frame, q[applied]);
+                applied += 1;
+            }
+            let link_frame = frame * link.offset;
+            out.extend(link.shapes.iter().map(|s| {
+                (
+                    index,
+                    Solid {
+                        shape: s.shape,
+                        pose: link_frame * s.pose,
+                    },
+                )
+            }));
+        }
+        Ok(())
     }
 
     /// The base link.
@@ -327,6 +435,24 @@ fn origin(pose: &urdf_rs::Pose) -> Isometry3<f64> {
         Translation3::new(x, y, z),
         UnitQuaternion::from_euler_angles(roll, pitch, yaw),
     )
+}
+
+/// The primitive for a URDF geometry; `None` for a mesh.
+fn shape(geometry: &urdf_rs::Geometry) -> Option<Shape> {
+    match *geometry {
+        urdf_rs::Geometry::Box { ref size } => Some(Shape::Box {
+            half: size.0.map(|v| 0.5 * v),
+        }),
+        // A cylinder is checked as the capsule around it: conservative by at most its radius
+        // at each end, where the shipped descriptions put spheres anyway.
+        urdf_rs::Geometry::Cylinder { radius, length }
+        | urdf_rs::Geometry::Capsule { radius, length } => Some(Shape::Capsule {
+            radius,
+            half_length: 0.5 * length,
+        }),
+        urdf_rs::Geometry::Sphere { radius } => Some(Shape::Sphere { radius }),
+        urdf_rs::Geometry::Mesh { .. } => None,
+    }
 }
 
 fn limits(joint: &urdf_rs::Joint) -> Result<(f64, f64), Error> {
