@@ -193,11 +193,11 @@
       <geometry><box size="0.06 0.2 0.07"/></geometry>
     </collision>
     <collision>
-      <origin xyz="0 0.03 0.0834" rpy="0 0 0"/>
+      <origin xyz="0 0.05 0.0834" rpy="0 0 0"/>
       <geometry><box size="0.02 0.02 0.05"/></geometry>
     </collision>
     <collision>
-      <origin xyz="0 -0.03 0.0834" rpy="0 0 0"/>
+      <origin xyz="0 -0.05 0.0834" rpy="0 0 0"/>
       <geometry><box size="0.02 0.02 0.05"/></geometry>
     </collision>
   </link>

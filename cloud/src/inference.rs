@@ -142,6 +142,7 @@ mod tests {
             mode: ControlMode::Teleop,
             autonomy: Autonomy::Off,
             teleop_seq: 0,
+            world: None,
         }
     }
 

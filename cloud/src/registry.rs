@@ -99,6 +99,7 @@ mod tests {
             mode: ControlMode::Idle,
             autonomy: Autonomy::Off,
             teleop_seq: 0,
+            world: None,
         }
     }
 

@@ -5,8 +5,14 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
+use crate::chain::{Chain, PANDA_BASE, SHIPPED_PANDA};
+use crate::controller::ControlConfig;
 use crate::driver::Driver;
+use crate::executor::grasp_orientation;
+use crate::ik::{Goal, Solver, SolverOptions};
 use crate::replay::{Replay, SHIPPED_REACH};
+use crate::sim::Simulator;
+use crate::world::World;
 
 /// How the edge node runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -22,6 +28,8 @@ pub struct EdgeConfig {
     pub health_period_s: f64,
     /// The robot driver.
     pub driver: DriverConfig,
+    /// Teleop mapping, watchdogs and the autonomous pick.
+    pub control: ControlConfig,
 }
 
 impl Default for EdgeConfig {
@@ -32,6 +40,7 @@ impl Default for EdgeConfig {
             rate_hz: 500.0,
             health_period_s: 1.0,
             driver: DriverConfig::default(),
+            control: ControlConfig::default(),
         }
     }
 }
@@ -40,6 +49,22 @@ impl Default for EdgeConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum DriverConfig {
+    /// The kinematic simulator in the default shelf world.
+    Sim {
+        /// A URDF file; the shipped Panda when absent.
+        #[serde(default)]
+        urdf: Option<PathBuf>,
+        /// Base link of the arm.
+        #[serde(default = "default_base")]
+        base: String,
+        /// Tool link of the arm: the point that grasps.
+        #[serde(default = "default_tip")]
+        tip: String,
+        /// Joints at start; by default the ready pose, the tool at the layout's start point
+        /// pointing into the shelf.
+        #[serde(default)]
+        start: Option<Vec<f64>>,
+    },
     /// Replay a recorded end-effector trajectory.
     Replay {
         /// A `t,x,y,z` CSV file; the shipped reach when absent.
@@ -55,19 +80,83 @@ fn yes() -> bool {
     true
 }
 
+fn default_base() -> String {
+    PANDA_BASE.into()
+}
+
+fn default_tip() -> String {
+    "panda_tcp".into()
+}
+
 impl Default for DriverConfig {
     fn default() -> Self {
-        DriverConfig::Replay {
-            file: None,
-            looped: true,
+        DriverConfig::Sim {
+            urdf: None,
+            base: default_base(),
+            tip: default_tip(),
+            start: None,
         }
     }
 }
 
+/// Elbow up, the arm in the vertical plane through x, the fingers opening along y: seeds the
+/// search for the start pose.
+const READY_SEED: [f64; 7] = [0.0, -0.4, 0.0, -2.2, 0.0, 1.9, -2.356];
+
+/// Joints that put the tool of `chain` at the layout's start point in the grasp orientation.
+fn ready_joints(chain: &Chain, pitch: f64) -> Result<Vec<f64>, Error> {
+    let seed = if chain.dof() == READY_SEED.len() {
+        READY_SEED.to_vec()
+    } else {
+        chain.mid_range()
+    };
+    let target = nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::from(nalgebra::Vector3::from(atmas_proto::layout::READY)),
+        grasp_orientation(pitch),
+    );
+    let mut solver = Solver::new(
+        chain.clone(),
+        SolverOptions {
+            budget: std::time::Duration::from_secs(1),
+            ..SolverOptions::default()
+        },
+    );
+    if !solver.solve(&target, Goal::Pose, &seed)?.is_solved() {
+        return Err(Error::Config {
+            field: "driver.start",
+            reason: "the arm cannot reach the ready pose; give start joints".into(),
+        });
+    }
+    Ok(solver.joints().to_vec())
+}
+
 impl DriverConfig {
-    /// Builds the driver.
-    pub fn build(&self) -> Result<Box<dyn Driver>, Error> {
+    /// Builds the driver for `robot`; a simulated arm starts with its tool pitched down by
+    /// `tool_pitch` (rad), the way the autonomous pick holds it.
+    pub fn build(&self, robot: &str, tool_pitch: f64) -> Result<Box<dyn Driver>, Error> {
         match self {
+            DriverConfig::Sim {
+                urdf,
+                base,
+                tip,
+                start,
+            } => {
+                let chain = match urdf {
+                    Some(path) => Chain::from_urdf_file(path, base, tip)?,
+                    None => Chain::from_urdf(SHIPPED_PANDA, base, tip)?,
+                };
+                if chain.meshes_skipped() > 0 {
+                    tracing::warn!(
+                        meshes = chain.meshes_skipped(),
+                        "collision meshes are not checked; only primitive shapes count"
+                    );
+                }
+                let q = match start {
+                    Some(q) => q.clone(),
+                    None => ready_joints(&chain, tool_pitch)?,
+                };
+                Ok(Box::new(Simulator::new(chain, q, World::shelf(robot))?))
+            }
             DriverConfig::Replay { file: None, looped } => Ok(Box::new(
                 Replay::from_csv(SHIPPED_REACH, *looped).map_err(|source| Error::Trajectory {
                     path: "<shipped reach>".into(),

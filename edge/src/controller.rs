@@ -1,11 +1,22 @@
-//! The edge's decision logic, free of I/O: which commands are accepted, which mode the arm is in,
-//! and the state it reports each tick.
+//! The edge's decision logic, free of I/O: which commands are accepted, who moves the arm,
+//! the watchdogs, and the state it reports each tick.
+//!
+//! Data flows one way through a tick: commands queued since the last tick are admitted, the
+//! watchdogs run, the mode decides the tool target (the operator's hand, the autonomous pick,
+//! or none), the servo turns it into joint targets within limits, and the driver moves.
 
 use atmas_proto::msg::{
-    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, RobotState, TeleopCommand,
+    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, HoldReason, IntentUpdate, Plan,
+    RobotState, TeleopCommand,
 };
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
 
 use crate::driver::Driver;
+use crate::executor::{Pick, PickConfig};
+use crate::ik::Goal;
+use crate::servo::{Servo, ServoOptions};
+use crate::teleop::{Rejected, Teleop, TeleopConfig};
 
 /// Why a command was refused; each has its own counter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -14,6 +25,8 @@ pub enum Refused {
     WrongRobot,
     /// Its sequence number is not above the last accepted one.
     StaleSeq,
+    /// The hand maps to a target far outside the workspace.
+    OutsideWorkspace,
 }
 
 impl Refused {
@@ -22,6 +35,7 @@ impl Refused {
         match self {
             Refused::WrongRobot => "wrong_robot",
             Refused::StaleSeq => "stale_seq",
+            Refused::OutsideWorkspace => "outside_workspace",
         }
     }
 }
@@ -35,6 +49,8 @@ pub struct GateCounts {
     pub wrong_robot: u64,
     /// Refused for an old sequence number.
     pub stale_seq: u64,
+    /// Refused for a target outside the workspace.
+    pub outside_workspace: u64,
 }
 
 /// Admits commands for one robot in strictly increasing sequence order.
@@ -58,11 +74,60 @@ impl Gate {
                 self.last_seq = seq;
                 self.counts.accepted += 1;
             }
-            Err(Refused::WrongRobot) => self.counts.wrong_robot += 1,
-            Err(Refused::StaleSeq) => self.counts.stale_seq += 1,
+            Err(why) => self.refuse(why),
         }
         verdict
     }
+
+    fn refuse(&mut self, why: Refused) {
+        match why {
+            Refused::WrongRobot => self.counts.wrong_robot += 1,
+            Refused::StaleSeq => self.counts.stale_seq += 1,
+            Refused::OutsideWorkspace => self.counts.outside_workspace += 1,
+        }
+    }
+}
+
+/// How the controller behaves (part of the `[edge]` config table).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// No operator input for this long stops the arm, s.
+    pub deadman_s: f64,
+    /// No plan for this long during a pick holds the arm, s.
+    pub plan_timeout_s: f64,
+    /// The hand-to-tool mapping.
+    pub teleop: TeleopConfig,
+    /// The autonomous pick.
+    pub pick: PickConfig,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self {
+            deadman_s: 0.2,
+            plan_timeout_s: 0.1,
+            teleop: TeleopConfig::default(),
+            pick: PickConfig::default(),
+        }
+    }
+}
+
+/// Counts of what the controller did, for health reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ControlCounts {
+    /// Ticks the servo could not step towards the target.
+    pub ik_failures: u64,
+    /// Autonomy grants refused.
+    pub grants_refused: u64,
+    /// Picks started.
+    pub picks_started: u64,
+    /// Picks finished.
+    pub picks_done: u64,
+    /// Picks stopped by the operator.
+    pub takeovers: u64,
+    /// Watchdog holds.
+    pub holds: u64,
 }
 
 /// One robot's control state.
@@ -70,30 +135,113 @@ impl Gate {
 pub struct Controller {
     robot: String,
     driver: Box<dyn Driver>,
+    config: ControlConfig,
+    servo: Option<Servo>,
+    joints_out: Vec<f64>,
     seq: u64,
+    /// Seconds since start, advanced by each tick.
+    clock: f64,
     estopped: bool,
     autonomy: Autonomy,
+    hold: Option<HoldReason>,
     teleop: Gate,
     requests: Gate,
+    mapping: Teleop,
+    grip: bool,
+    clutch: bool,
+    pick: Option<Pick>,
+    /// When the operator was last heard from.
+    last_input: Option<f64>,
+    intent: Option<(f64, IntentUpdate)>,
+    plan: Option<(f64, Plan)>,
+    /// The tool pose measured at the last tick.
+    tool: Isometry3<f64>,
+    counts: ControlCounts,
 }
 
 impl Controller {
     /// A controller for `robot` driving `driver`.
-    pub fn new(robot: String, driver: Box<dyn Driver>) -> Self {
+    pub fn new(robot: String, mut driver: Box<dyn Driver>, config: ControlConfig) -> Self {
+        let servo = driver
+            .arm()
+            .map(|arm| Servo::new(arm.chain().clone(), ServoOptions::default()));
+        let (joints_out, tool) = match driver.arm() {
+            Some(arm) => (
+                arm.joints().to_vec(),
+                arm.chain().forward(arm.joints()).unwrap_or_default(),
+            ),
+            None => (Vec::new(), Isometry3::identity()),
+        };
         Self {
             robot,
             driver,
+            mapping: Teleop::new(config.teleop),
+            config,
+            servo,
+            joints_out,
             seq: 0,
+            clock: 0.0,
             estopped: false,
             autonomy: Autonomy::Off,
+            hold: None,
             teleop: Gate::default(),
             requests: Gate::default(),
+            grip: false,
+            clutch: false,
+            pick: None,
+            last_input: None,
+            intent: None,
+            plan: None,
+            tool,
+            counts: ControlCounts::default(),
         }
     }
 
     /// Takes a teleop command, or says why not.
     pub fn teleop(&mut self, cmd: &TeleopCommand) -> Result<(), Refused> {
-        self.teleop.admit(&self.robot, &cmd.robot, cmd.seq)
+        self.teleop.admit(&self.robot, &cmd.robot, cmd.seq)?;
+        self.last_input = Some(self.clock);
+        if self.hold == Some(HoldReason::Deadman) {
+            tracing::info!(robot = %self.robot, "operator input is back");
+            self.hold = None;
+        }
+        let pressed = cmd.clutch && !self.clutch;
+        self.clutch = cmd.clutch;
+        if let Some(pick) = &self.pick {
+            // Pressing the clutch takes the arm back; a clutch held through the grant does
+            // not, or the operator could never let go of the arm.
+            if !pressed {
+                return Ok(());
+            }
+            tracing::info!(robot = %self.robot, goal = pick.goal(), phase = ?pick.phase(), "operator took over");
+            self.counts.takeovers += 1;
+            self.pick = None;
+            self.autonomy = Autonomy::Off;
+        }
+        if pressed && self.hold == Some(HoldReason::StalePlan) {
+            self.hold = None;
+        }
+        self.grip = cmd.grip;
+        self.mapping
+            .hand(&cmd.hand, cmd.clutch, &self.tool)
+            .map_err(|Rejected::OutsideWorkspace| {
+                self.teleop.refuse(Refused::OutsideWorkspace);
+                Refused::OutsideWorkspace
+            })
+    }
+
+    /// Takes the latest prediction for this robot.
+    pub fn intent(&mut self, update: IntentUpdate) {
+        if update.robot == self.robot {
+            self.intent = Some((self.clock, update));
+        }
+    }
+
+    /// Takes the latest plan for this robot.
+    pub fn plan(&mut self, plan: Plan) {
+        if plan.robot == self.robot {
+            self.plan = Some((self.clock, plan));
+        }
     }
 
     /// Takes an autonomy request, or says why not.
@@ -102,7 +250,7 @@ impl Controller {
         match req.action {
             AutonomyAction::EStop => {
                 self.estopped = true;
-                self.autonomy = Autonomy::Off;
+                self.stop_pick();
                 tracing::warn!(robot = %self.robot, "emergency stop");
             }
             AutonomyAction::ClearEStop => {
@@ -111,27 +259,114 @@ impl Controller {
                 }
                 self.estopped = false;
             }
-            AutonomyAction::Revoke => self.autonomy = Autonomy::Off,
+            AutonomyAction::Revoke => {
+                if let Some(pick) = &self.pick {
+                    tracing::info!(robot = %self.robot, goal = pick.goal(), "autonomy revoked");
+                    self.counts.takeovers += 1;
+                }
+                self.stop_pick();
+            }
             AutonomyAction::Grant => {
-                let reason = if self.estopped {
-                    "the robot is emergency-stopped"
-                } else if !self.driver.commandable() {
-                    "this robot driver replays a recording and cannot execute a pick"
-                } else {
-                    "no autonomous executor runs on this edge"
-                };
-                tracing::info!(robot = %self.robot, "autonomy refused: {reason}");
-                self.autonomy = Autonomy::Refused {
-                    reason: reason.into(),
-                };
+                if self.pick.is_some() {
+                    return Ok(());
+                }
+                match self.start_pick() {
+                    Ok(pick) => {
+                        tracing::info!(
+                            robot = %self.robot, goal = pick.goal(),
+                            seconds = pick.duration(), "autonomous pick started"
+                        );
+                        self.counts.picks_started += 1;
+                        self.autonomy = Autonomy::Executing {
+                            goal: pick.goal(),
+                            phase: pick.phase(),
+                        };
+                        self.hold = None;
+                        self.mapping.release();
+                        self.pick = Some(pick);
+                    }
+                    Err(reason) => {
+                        tracing::info!(robot = %self.robot, "autonomy refused: {reason}");
+                        self.counts.grants_refused += 1;
+                        self.autonomy = Autonomy::Refused { reason };
+                    }
+                }
             }
         }
         Ok(())
     }
 
-    /// Advances the arm by `dt` seconds (frozen while emergency-stopped) and reports its state.
+    fn stop_pick(&mut self) {
+        self.pick = None;
+        self.autonomy = Autonomy::Off;
+    }
+
+    /// The pick a grant would start now, or the reason there is none.
+    fn start_pick(&mut self) -> Result<Pick, String> {
+        if self.estopped {
+            return Err("the robot is emergency-stopped".into());
+        }
+        let (Some(arm), Some(servo)) = (self.driver.arm(), self.servo.as_mut()) else {
+            return Err("this robot driver replays a recording and cannot execute a pick".into());
+        };
+        let max_age = self.config.pick.max_prediction_age_s;
+        let Some((heard, intent)) = &self.intent else {
+            return Err("no prediction has arrived from the cloud".into());
+        };
+        let age = self.clock - heard;
+        if age > max_age {
+            return Err(format!("the prediction is stale ({age:.2} s old)"));
+        }
+        let Some(goal) = intent.predicted else {
+            return Err("the cloud predicts no goal yet".into());
+        };
+        if intent.confidence < self.config.pick.min_confidence {
+            return Err(format!(
+                "the prediction is not confident enough ({:.0} % < {:.0} %)",
+                intent.confidence * 100.0,
+                self.config.pick.min_confidence * 100.0
+            ));
+        }
+        match &self.plan {
+            None => return Err("no plan has arrived from the cloud".into()),
+            Some((heard, _)) if self.clock - heard > max_age => {
+                return Err(format!(
+                    "the plan is stale ({:.2} s old)",
+                    self.clock - heard
+                ));
+            }
+            Some((_, plan)) if plan.goal != goal => {
+                return Err(format!(
+                    "the plan (goal {}) disagrees with the prediction (goal {goal})",
+                    plan.goal
+                ));
+            }
+            Some(_) => {}
+        }
+        let tool = arm
+            .chain()
+            .forward(arm.joints())
+            .map_err(|e| e.to_string())?;
+        let pick = Pick::plan(arm.world(), goal, &tool, &self.config.pick)?;
+        let dt = 0.002;
+        pick.validate(servo, arm.joints(), arm.world(), dt)?;
+        Ok(pick)
+    }
+
+    /// Advances the arm by `dt` seconds and reports its state at `now_ns`.
     pub fn tick(&mut self, dt: f64, now_ns: u64) -> RobotState {
-        let m = self.driver.step(if self.estopped { 0.0 } else { dt });
+        self.clock += dt;
+        let dt = if self.estopped { 0.0 } else { dt };
+        if !self.estopped {
+            self.watchdogs();
+            self.command(dt);
+        }
+        let m = self.driver.step(dt);
+        if let Some(arm) = self.driver.arm() {
+            if let Ok(tool) = arm.chain().forward(arm.joints()) {
+                self.tool = tool;
+            }
+        }
         self.seq += 1;
         RobotState {
             robot: self.robot.clone(),
@@ -140,14 +375,105 @@ impl Controller {
             joints: m.joints,
             ee: m.ee,
             gripper: m.gripper,
-            mode: if self.estopped {
-                ControlMode::EStop
-            } else {
-                self.driver.mode()
-            },
+            mode: self.mode(),
             autonomy: self.autonomy.clone(),
             teleop_seq: self.teleop.last_seq,
+            world: m.world,
         }
+    }
+
+    fn mode(&self) -> ControlMode {
+        if self.estopped {
+            ControlMode::EStop
+        } else if self.servo.is_none() {
+            self.driver.mode()
+        } else if self.pick.is_some() {
+            ControlMode::Autonomous
+        } else if let Some(reason) = self.hold {
+            ControlMode::Hold(reason)
+        } else if self.mapping.engaged() {
+            ControlMode::Teleop
+        } else {
+            ControlMode::Idle
+        }
+    }
+
+    fn watchdogs(&mut self) {
+        if self.servo.is_none() {
+            return;
+        }
+        let silent = self
+            .last_input
+            .is_some_and(|t| self.clock - t > self.config.deadman_s);
+        if silent && self.hold != Some(HoldReason::Deadman) {
+            tracing::warn!(robot = %self.robot, "no operator input: stopping (deadman)");
+            self.counts.holds += 1;
+            self.hold = Some(HoldReason::Deadman);
+            self.stop_pick();
+            self.mapping.release();
+        }
+        if self.pick.is_some() {
+            let stale = self
+                .plan
+                .as_ref()
+                .is_none_or(|(t, _)| self.clock - t > self.config.plan_timeout_s);
+            if stale {
+                tracing::warn!(robot = %self.robot, "no fresh plan from the cloud: holding");
+                self.counts.holds += 1;
+                self.hold = Some(HoldReason::StalePlan);
+                self.stop_pick();
+            }
+        }
+    }
+
+    /// Sends the driver this tick's joint targets.
+    fn command(&mut self, dt: f64) {
+        let (Some(arm), Some(servo)) = (self.driver.arm(), self.servo.as_mut()) else {
+            return;
+        };
+        let (target, close) = if let Some(pick) = self.pick.as_mut() {
+            match pick.advance(dt) {
+                Some(w) => {
+                    self.autonomy = Autonomy::Executing {
+                        goal: pick.goal(),
+                        phase: w.phase,
+                    };
+                    (Some(w.target), w.close)
+                }
+                None => {
+                    tracing::info!(robot = %self.robot, goal = pick.goal(), "pick done: control back to the operator");
+                    self.counts.picks_done += 1;
+                    self.pick = None;
+                    self.autonomy = Autonomy::Off;
+                    (None, false)
+                }
+            }
+        } else if self.hold == Some(HoldReason::Deadman) {
+            (None, self.grip)
+        } else {
+            (self.mapping.advance(dt), self.grip)
+        };
+        let q = arm.joints();
+        self.joints_out.copy_from_slice(q);
+        if let Some(target) = target {
+            match servo.step(q, &target, Goal::Pose, dt, &mut self.joints_out) {
+                Ok(t) if !t.stuck => {
+                    if self.hold == Some(HoldReason::IkFailed) {
+                        self.hold = None;
+                    }
+                }
+                outcome => {
+                    // Hold the last safe configuration rather than chase an unreachable target.
+                    self.joints_out.copy_from_slice(arm.joints());
+                    if self.hold != Some(HoldReason::IkFailed) {
+                        tracing::warn!(robot = %self.robot, ?outcome, "no IK step towards the target: holding");
+                        self.counts.ik_failures += 1;
+                        self.hold = Some(HoldReason::IkFailed);
+                    }
+                }
+            }
+        }
+        arm.command(&self.joints_out, close);
     }
 
     /// Teleop command counts.
@@ -159,6 +485,16 @@ impl Controller {
     pub fn request_counts(&self) -> GateCounts {
         self.requests.counts
     }
+
+    /// What the controller did.
+    pub fn counts(&self) -> ControlCounts {
+        self.counts
+    }
+
+    /// The arm's collision bodies and the world, for rendering; `None` for a replay.
+    pub fn driver(&mut self) -> &mut dyn Driver {
+        self.driver.as_mut()
+    }
 }
 
 #[cfg(test)]
@@ -169,7 +505,7 @@ mod tests {
 
     fn controller() -> Controller {
         let replay = Replay::from_csv(SHIPPED_REACH, true).expect("shipped asset");
-        Controller::new("r1".into(), Box::new(replay))
+        Controller::new("r1".into(), Box::new(replay), ControlConfig::default())
     }
 
     fn teleop(robot: &str, seq: u64) -> TeleopCommand {
@@ -179,6 +515,7 @@ mod tests {
             stamp_ns: 0,
             hand: Pose::at([0.0; 3]),
             clutch: true,
+            grip: false,
         }
     }
 
@@ -204,6 +541,7 @@ mod tests {
             (counts.accepted, counts.wrong_robot, counts.stale_seq),
             (2, 1, 2)
         );
+        assert_eq!(counts.outside_workspace, 0);
         assert_eq!(c.tick(0.002, 1).teleop_seq, 9);
     }
 

@@ -30,6 +30,22 @@ pub enum Shape {
     },
 }
 
+impl Shape {
+    /// Radius of the smallest ball about the shape's origin that holds it.
+    pub fn bounding_radius(&self) -> f64 {
+        match *self {
+            Shape::Sphere { radius } => radius,
+            Shape::Capsule {
+                radius,
+                half_length,
+            } => radius + half_length,
+            Shape::Box { half } => {
+                (half[0] * half[0] + half[1] * half[1] + half[2] * half[2]).sqrt()
+            }
+        }
+    }
+}
+
 /// A shape placed in the robot base frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Solid {
@@ -101,6 +117,10 @@ impl Aabb {
 impl Solid {
     /// Whether the solid touches or overlaps `obstacle`.
     pub fn touches(&self, obstacle: &Aabb) -> bool {
+        // Most bodies are nowhere near most obstacles; the bounding ball says so cheaply.
+        if obstacle.distance(&self.pose.translation.vector) > self.shape.bounding_radius() {
+            return false;
+        }
         match self.shape {
             Shape::Sphere { radius } => obstacle.distance(&self.pose.translation.vector) <= radius,
             Shape::Capsule {

@@ -312,7 +312,7 @@ impl Solver {
 /// The twist that moves `pose` onto `target`: position difference and the rotation vector of
 /// `R_target · R_poseᵀ`, both in the base frame; the rotation part scaled by `rotation_weight`.
 #[inline]
-fn pose_error(
+pub(crate) fn pose_error(
     pose: &Isometry3<f64>,
     target: &Isometry3<f64>,
     rotation_weight: f64,

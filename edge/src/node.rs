@@ -3,23 +3,72 @@
 use std::future::Future;
 use std::time::{Duration, Instant};
 
-use atmas_proto::bus::{Publisher, Subscription};
+use atmas_proto::bus::{Publisher, Queryable, Subscription};
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{AutonomyRequest, Counter, NodeKind, RobotState, TeleopCommand};
+use atmas_proto::msg::{
+    AutonomyRequest, Counter, GoalId, IntentUpdate, NodeKind, Plan, RobotState, Scene,
+    SceneRequest, TeleopCommand,
+};
 use atmas_proto::time::now_ns;
 use tokio::time::MissedTickBehavior;
 use zenoh::Session;
 
 use crate::config::EdgeConfig;
-use crate::controller::{Controller, GateCounts};
+use crate::controller::{ControlCounts, Controller, GateCounts};
+use crate::world::World;
 use crate::{Error, Refused};
+
+/// How late control ticks start, for health reports and `atmas bench edge`.
+#[derive(Debug, Default)]
+struct Timing {
+    ticks: u64,
+    /// Ticks whose work ended after the next tick was due.
+    misses: u64,
+    /// Lateness of each tick's start in µs since the last report.
+    late_us: Vec<u32>,
+}
+
+impl Timing {
+    fn record(&mut self, due: tokio::time::Instant, period: Duration) {
+        let now = tokio::time::Instant::now();
+        let late = now.saturating_duration_since(due);
+        self.ticks += 1;
+        if late > period {
+            self.misses += 1;
+        }
+        self.late_us
+            .push(u32::try_from(late.as_micros()).unwrap_or(u32::MAX));
+    }
+
+    /// Counters for the ticks since the last report, then forgets their lateness.
+    fn counters(&mut self) -> Vec<Counter> {
+        self.late_us.sort_unstable();
+        let at = |q: f64| {
+            let n = self.late_us.len();
+            if n == 0 {
+                return 0;
+            }
+            u64::from(self.late_us[((n - 1) as f64 * q).round() as usize])
+        };
+        let counters = vec![
+            counter("control.ticks", self.ticks),
+            counter("control.deadline_misses", self.misses),
+            counter("control.late_us.p50", at(0.5)),
+            counter("control.late_us.p99", at(0.99)),
+            counter("control.late_us.max", at(1.0)),
+        ];
+        self.late_us.clear();
+        counters
+    }
+}
 
 /// Runs the edge node on `session` until `shutdown` resolves.
 ///
-/// Each control tick drains the teleop and autonomy queues through the controller's checks,
-/// advances the driver and publishes the robot state; the robot's liveliness token lives as long
-/// as this function runs.
+/// Each control tick drains the teleop, autonomy, intent and plan queues into the controller,
+/// advances it and publishes the robot state; the scene is published when an item changes
+/// hands and answered to queries; the robot's liveliness token lives as long as this function
+/// runs.
 pub async fn run(
     session: Session,
     config: EdgeConfig,
@@ -28,15 +77,27 @@ pub async fn run(
     config.validate()?;
     let keys = Keys::new(&config.site)?;
     let robot = config.robot.as_str();
-    let mut controller = Controller::new(robot.to_owned(), config.driver.build()?);
+    let mut controller = Controller::new(
+        robot.to_owned(),
+        config.driver.build(robot, config.control.pick.tool_pitch)?,
+        config.control,
+    );
 
     let state = Publisher::<RobotState>::declare(&session, keys.robot(robot, Topic::State)).await?;
+    let scene_key = keys.robot(robot, Topic::Scene);
+    let scenes = Publisher::<Scene>::declare(&session, scene_key.clone()).await?;
+    let mut scene_queries = Queryable::<SceneRequest>::declare(&session, scene_key, 16).await?;
     let mut teleop =
         Subscription::<TeleopCommand>::declare(&session, keys.robot(robot, Topic::Teleop), 1024)
             .await?;
     let mut requests =
         Subscription::<AutonomyRequest>::declare(&session, keys.robot(robot, Topic::Autonomy), 64)
             .await?;
+    let mut intents =
+        Subscription::<IntentUpdate>::declare(&session, keys.robot(robot, Topic::Intent), 64)
+            .await?;
+    let mut plans =
+        Subscription::<Plan>::declare(&session, keys.robot(robot, Topic::Plan), 64).await?;
     let health = HealthReporter::declare(&session, &keys, NodeKind::Edge, robot).await?;
     let token = session
         .liveliness()
@@ -45,17 +106,30 @@ pub async fn run(
         .map_err(atmas_proto::Error::from)?;
     tracing::info!(%robot, site = keys.site(), rate_hz = config.rate_hz, "edge running");
 
-    let mut control = tokio::time::interval(Duration::from_secs_f64(1.0 / config.rate_hz));
+    let scene_of = |c: &mut Controller| -> Scene {
+        match c.driver().arm() {
+            Some(arm) => arm.world().scene(),
+            // A replay records a reach to the default shelf; that is the scene it plays in.
+            None => World::shelf(robot).scene(),
+        }
+    };
+    scenes.put(&scene_of(&mut controller)).await?;
+
+    let period = Duration::from_secs_f64(1.0 / config.rate_hz);
+    let mut control = tokio::time::interval(period);
     control.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
     report.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut published: u64 = 0;
+    let mut scene_replies: u64 = 0;
+    let mut timing = Timing::default();
     let mut last_tick = Instant::now();
+    let mut hands: (Option<GoalId>, usize) = (None, 0);
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
             () = &mut shutdown => break,
-            _ = control.tick() => {
+            due = control.tick() => {
                 while let Some(d) = teleop.try_recv() {
                     if let Err(why) = controller.teleop(&d.msg) {
                         tracing::debug!(seq = d.msg.seq, "teleop refused: {}", why.as_str());
@@ -69,18 +143,48 @@ pub async fn run(
                         ),
                     }
                 }
+                while let Some(d) = intents.try_recv() {
+                    controller.intent(d.msg);
+                }
+                while let Some(d) = plans.try_recv() {
+                    controller.plan(d.msg);
+                }
                 let now = Instant::now();
                 let dt = now.duration_since(last_tick).as_secs_f64();
                 last_tick = now;
-                state.put(&controller.tick(dt, now_ns())).await?;
+                let s = controller.tick(dt, now_ns());
+                let moved = (
+                    s.gripper.holding,
+                    s.world.as_ref().map_or(0, |w| w.in_bin.len()),
+                );
+                state.put(&s).await?;
                 published += 1;
+                if moved != hands {
+                    hands = moved;
+                    scenes.put(&scene_of(&mut controller)).await?;
+                }
+                timing.record(due, period);
+            }
+            Some(request) = scene_queries.recv() => {
+                if let Err(e) = request.reply(&scene_of(&mut controller)).await {
+                    tracing::warn!("scene reply failed: {e}");
+                } else {
+                    scene_replies += 1;
+                }
             }
             _ = report.tick() => {
-                let mut counters = vec![counter("state.published", published)];
+                let mut counters = vec![
+                    counter("state.published", published),
+                    counter("scene.replies", scene_replies),
+                ];
+                counters.extend(timing.counters());
                 counters.extend(teleop.stats().counters("teleop"));
                 counters.extend(gate_counters("teleop", controller.teleop_counts()));
                 counters.extend(requests.stats().counters("autonomy"));
                 counters.extend(gate_counters("autonomy", controller.request_counts()));
+                counters.extend(intents.stats().counters("intent"));
+                counters.extend(plans.stats().counters("plan"));
+                counters.extend(control_counters(controller.counts()));
                 health.publish(counters).await?;
             }
         }
@@ -90,16 +194,23 @@ pub async fn run(
     Ok(())
 }
 
-fn gate_counters(topic: &str, c: GateCounts) -> [Counter; 3] {
+fn gate_counters(topic: &str, c: GateCounts) -> [Counter; 4] {
+    let rejected = |why: Refused| format!("{topic}.rejected.{}", why.as_str());
     [
         counter(format!("{topic}.accepted"), c.accepted),
-        counter(
-            format!("{topic}.rejected.{}", Refused::WrongRobot.as_str()),
-            c.wrong_robot,
-        ),
-        counter(
-            format!("{topic}.rejected.{}", Refused::StaleSeq.as_str()),
-            c.stale_seq,
-        ),
+        counter(rejected(Refused::WrongRobot), c.wrong_robot),
+        counter(rejected(Refused::StaleSeq), c.stale_seq),
+        counter(rejected(Refused::OutsideWorkspace), c.outside_workspace),
+    ]
+}
+
+fn control_counters(c: ControlCounts) -> [Counter; 6] {
+    [
+        counter("control.ik_failures", c.ik_failures),
+        counter("control.holds", c.holds),
+        counter("autonomy.refused", c.grants_refused),
+        counter("autonomy.picks_started", c.picks_started),
+        counter("autonomy.picks_done", c.picks_done),
+        counter("autonomy.takeovers", c.takeovers),
     ]
 }

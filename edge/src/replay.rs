@@ -75,11 +75,12 @@ impl Driver for Replay {
                 opening: 1.0,
                 holding: None,
             },
+            world: None,
         }
     }
 
-    fn commandable(&self) -> bool {
-        false
+    fn arm(&mut self) -> Option<&mut dyn crate::driver::Arm> {
+        None
     }
 }
 

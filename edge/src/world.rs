@@ -14,6 +14,9 @@ use nalgebra::{Isometry3, Rotation3, UnitQuaternion, Vector3};
 
 use crate::geometry::{Aabb, Solid};
 
+/// How far beyond the tool point the closing fingertips take hold, m.
+const FINGERTIP_REACH: f64 = 0.01;
+
 /// Top of the board the items stand on, m.
 const BOARD_TOP: f64 = 0.32;
 
@@ -295,14 +298,16 @@ impl World {
         began
     }
 
-    /// Closes the gripper at `tcp`: takes the item whose box holds the tool point, if any.
+    /// Closes the gripper at `tcp`: takes the item within the fingertips' reach of the tool
+    /// point, if any.
     pub fn grasp(&mut self, tcp: &Isometry3<f64>) -> Option<GoalId> {
         if self.held.is_some() {
             return self.holding();
         }
         let point = tcp.translation.vector;
         let index = self.items.iter().position(|i| {
-            matches!(i.state, ItemState::OnShelf | ItemState::Dropped) && i.aabb().contains(&point)
+            matches!(i.state, ItemState::OnShelf | ItemState::Dropped)
+                && i.aabb().inflated(FINGERTIP_REACH).contains(&point)
         })?;
         let item = &mut self.items[index];
         item.state = ItemState::Held;

@@ -103,6 +103,7 @@ pub async fn run(
                             stamp_ns: now_ns(),
                             hand: sample.hand,
                             clutch: sample.clutch,
+                            grip: false,
                         })
                         .await?;
                     sent += 1;

@@ -15,6 +15,7 @@
 //!     mode: ControlMode::Idle,
 //!     autonomy: Autonomy::Off,
 //!     teleop_seq: 0,
+//!     world: None,
 //! };
 //! let bytes = wire::encode(&state)?;
 //! assert_eq!(wire::decode::<RobotState>(&bytes)?, state);

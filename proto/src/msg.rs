@@ -78,9 +78,29 @@ pub enum ControlMode {
     /// Executing a pick on its own (VA).
     Autonomous,
     /// Holding still after a watchdog fired or input was lost.
-    Hold,
+    Hold(HoldReason),
     /// Emergency-stopped; only an explicit clear releases it.
     EStop,
+}
+
+/// Why the arm holds still.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum HoldReason {
+    /// No operator input within the deadman timeout.
+    Deadman,
+    /// The plan went stale (or the cloud was lost) during an autonomous pick.
+    StalePlan,
+    /// Inverse kinematics found no safe step towards the target.
+    IkFailed,
+}
+
+/// What the simulated world reports with each state; a real robot has none.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WorldReport {
+    /// Contact events between robot links and obstacles so far (the paper's collision count).
+    pub collisions: u64,
+    /// Items in the bin.
+    pub in_bin: Vec<GoalId>,
 }
 
 /// Stage of an autonomous pick.
@@ -147,6 +167,8 @@ pub struct RobotState {
     pub autonomy: Autonomy,
     /// Sequence number of the last teleop command the edge accepted (0: none yet).
     pub teleop_seq: u64,
+    /// The simulated world's counts, when a simulator runs.
+    pub world: Option<WorldReport>,
 }
 
 impl Message for RobotState {
@@ -160,6 +182,9 @@ impl Message for RobotState {
         unit_interval("gripper.opening", self.gripper.opening)?;
         if let Autonomy::Refused { reason } = &self.autonomy {
             text("autonomy.reason", reason)?;
+        }
+        if let Some(world) = &self.world {
+            max_len("world.in_bin", world.in_bin.len(), MAX_GOALS)?;
         }
         Ok(())
     }
@@ -178,6 +203,8 @@ pub struct TeleopCommand {
     pub hand: Pose,
     /// Clutch / enable: the arm follows relative hand motion only while held.
     pub clutch: bool,
+    /// Close the gripper (held) or open it (released).
+    pub grip: bool,
 }
 
 impl Message for TeleopCommand {

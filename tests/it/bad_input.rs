@@ -72,6 +72,7 @@ fn state(robot: &str) -> RobotState {
         mode: ControlMode::Idle,
         autonomy: Autonomy::Off,
         teleop_seq: 0,
+        world: None,
     }
 }
 
@@ -111,6 +112,7 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
         stamp_ns: 0,
         hand,
         clutch: true,
+        grip: false,
     };
     publish_raw(observer, &teleop_key, &bad_payloads(&bad_teleop)).await;
 

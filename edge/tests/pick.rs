@@ -1,0 +1,274 @@
+//! The autonomous pick and the watchdogs, on the simulator, without a bus.
+
+use atmas_edge::{ControlConfig, Controller, DriverConfig};
+use atmas_proto::minjerk::MinJerk;
+use atmas_proto::msg::{
+    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, GoalId, HoldReason, IntentUpdate, Plan,
+    Pose, RobotState, TeleopCommand,
+};
+
+const DT: f64 = 0.002;
+
+fn controller() -> Controller {
+    let driver = DriverConfig::default()
+        .build("r1", ControlConfig::default().pick.tool_pitch)
+        .expect("the default simulator");
+    Controller::new("r1".into(), driver, ControlConfig::default())
+}
+
+/// What the cloud would send about `goal`.
+fn predict(c: &mut Controller, goal: GoalId, confidence: f64, seq: u64) {
+    c.intent(IntentUpdate {
+        robot: "r1".into(),
+        seq,
+        state_seq: seq,
+        state_stamp_ns: 0,
+        library_version: 1,
+        beliefs: Vec::new(),
+        predicted: Some(goal),
+        confidence,
+    });
+    c.plan(Plan {
+        robot: "r1".into(),
+        seq,
+        goal,
+        library_version: 1,
+        segment: MinJerk {
+            start: [0.3, 0.0, 0.45],
+            end: [0.6, 0.0, 0.4],
+            duration_s: 1.0,
+            start_ns: 0,
+        },
+    });
+}
+
+fn hand(seq: u64, clutch: bool) -> TeleopCommand {
+    TeleopCommand {
+        robot: "r1".into(),
+        seq,
+        stamp_ns: 0,
+        hand: Pose::at([0.0, 0.0, 1.0]),
+        clutch,
+        grip: false,
+    }
+}
+
+fn grant(c: &mut Controller, seq: u64, action: AutonomyAction) {
+    c.autonomy(&AutonomyRequest {
+        robot: "r1".into(),
+        seq,
+        stamp_ns: 0,
+        action,
+    })
+    .expect("admitted");
+}
+
+/// Ticks with the operator present and the cloud predicting `goal`, until `done` or 20 s.
+fn run(c: &mut Controller, goal: GoalId, mut done: impl FnMut(&RobotState) -> bool) -> RobotState {
+    let mut state = c.tick(DT, 0);
+    for tick in 1..10_000u64 {
+        if tick % 5 == 0 {
+            predict(c, goal, 0.9, tick);
+            c.teleop(&hand(tick, false)).expect("admitted");
+        }
+        state = c.tick(DT, tick);
+        if done(&state) {
+            break;
+        }
+    }
+    state
+}
+
+#[test]
+fn each_item_is_picked_into_the_bin_without_a_collision() {
+    for goal in 1..=3 {
+        let mut c = controller();
+        predict(&mut c, goal, 0.9, 1);
+        c.teleop(&hand(1, false)).expect("admitted");
+        grant(&mut c, 1, AutonomyAction::Grant);
+        let first = c.tick(DT, 0);
+        assert!(
+            matches!(first.autonomy, Autonomy::Executing { goal: g, .. } if g == goal),
+            "goal {goal}: {:?}",
+            first.autonomy
+        );
+        assert_eq!(first.mode, ControlMode::Autonomous);
+        let end = run(&mut c, goal, |s| s.autonomy == Autonomy::Off);
+        let world = end.world.expect("the simulator reports its world");
+        assert_eq!(world.in_bin, vec![goal], "goal {goal}");
+        assert_eq!(world.collisions, 0, "goal {goal}");
+        assert_eq!(
+            end.mode,
+            ControlMode::Idle,
+            "control is back with the operator"
+        );
+        assert_eq!(c.counts().picks_done, 1);
+    }
+}
+
+#[test]
+fn pressing_the_clutch_takes_over_within_the_tick() {
+    let mut c = controller();
+    predict(&mut c, 2, 0.9, 1);
+    c.teleop(&hand(1, false)).expect("admitted");
+    grant(&mut c, 1, AutonomyAction::Grant);
+    let mut state = c.tick(DT, 0);
+    for tick in 1..300u64 {
+        predict(&mut c, 2, 0.9, tick + 1);
+        c.teleop(&hand(tick + 1, false)).expect("admitted");
+        state = c.tick(DT, tick);
+    }
+    assert_eq!(state.mode, ControlMode::Autonomous);
+    let before = state.joints.clone();
+    c.teleop(&hand(400, true)).expect("admitted");
+    let after = c.tick(DT, 400);
+    assert_eq!(after.mode, ControlMode::Teleop, "the operator has the arm");
+    assert_eq!(after.autonomy, Autonomy::Off);
+    assert_eq!(c.counts().takeovers, 1);
+    // The arm holds where the operator took it: no more autonomous motion after the tick.
+    let next = c.tick(DT, 401);
+    let drift: f64 = next
+        .joints
+        .iter()
+        .zip(&before)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(drift < 0.02, "the arm kept moving by {drift} rad");
+}
+
+#[test]
+fn a_stale_plan_mid_pick_holds_the_arm() {
+    let mut c = controller();
+    predict(&mut c, 3, 0.9, 1);
+    c.teleop(&hand(1, false)).expect("admitted");
+    grant(&mut c, 1, AutonomyAction::Grant);
+    let mut ticks_to_hold = None;
+    for tick in 1..500u64 {
+        // The cloud goes silent after 0.2 s; the operator stays.
+        if tick < 100 {
+            predict(&mut c, 3, 0.9, tick + 1);
+        }
+        c.teleop(&hand(tick + 1, false)).expect("admitted");
+        let state = c.tick(DT, tick);
+        if state.mode == ControlMode::Hold(HoldReason::StalePlan) {
+            ticks_to_hold = Some(tick - 99);
+            assert_eq!(state.autonomy, Autonomy::Off);
+            break;
+        }
+    }
+    let ticks = ticks_to_hold.expect("the arm holds");
+    assert!(ticks as f64 * DT <= 0.1 + DT, "held after {ticks} ticks");
+}
+
+#[test]
+fn silence_from_the_operator_stops_the_arm() {
+    let mut c = controller();
+    c.teleop(&hand(1, true)).expect("admitted");
+    let mut state = c.tick(DT, 0);
+    assert_eq!(state.mode, ControlMode::Teleop);
+    let mut ticks = 0;
+    while state.mode == ControlMode::Teleop {
+        state = c.tick(DT, 0);
+        ticks += 1;
+        assert!(ticks < 1000, "never stopped");
+    }
+    assert_eq!(state.mode, ControlMode::Hold(HoldReason::Deadman));
+    assert!(ticks as f64 * DT <= 0.2 + DT, "stopped after {ticks} ticks");
+    // Input returning releases the hold.
+    c.teleop(&hand(2, false)).expect("admitted");
+    assert_eq!(c.tick(DT, 0).mode, ControlMode::Idle);
+}
+
+#[test]
+fn grants_without_a_fresh_confident_prediction_are_refused_with_the_reason() {
+    let refusal = |c: &mut Controller, seq| {
+        grant(c, seq, AutonomyAction::Grant);
+        match c.tick(DT, 0).autonomy {
+            Autonomy::Refused { reason } => reason,
+            other => panic!("expected a refusal, got {other:?}"),
+        }
+    };
+    let mut c = controller();
+    assert!(refusal(&mut c, 1).contains("no prediction"));
+    predict(&mut c, 1, 0.3, 1);
+    assert!(refusal(&mut c, 2).contains("not confident"));
+    predict(&mut c, 1, 0.9, 2);
+    for _ in 0..300 {
+        c.tick(DT, 0);
+    }
+    assert!(refusal(&mut c, 3).contains("stale"));
+    assert_eq!(c.counts().grants_refused, 3);
+    assert_eq!(c.counts().picks_started, 0);
+}
+
+/// Moves the operator's hand from `at` through `waypoints` (offsets from where the clutch
+/// engaged) at 0.2 m/s with the clutch held, from sequence number `seq` on, the cloud
+/// predicting `goal` all along; returns the last state and the next free sequence number.
+fn drive(
+    c: &mut Controller,
+    goal: GoalId,
+    mut seq: u64,
+    mut at: [f64; 3],
+    waypoints: &[[f64; 3]],
+) -> (RobotState, u64) {
+    let mut state = c.tick(DT, 0);
+    for w in waypoints {
+        let d = ((w[0] - at[0]).powi(2) + (w[1] - at[1]).powi(2) + (w[2] - at[2]).powi(2)).sqrt();
+        let steps = (d / (0.2 * DT)).ceil().max(1.0) as u64;
+        for k in 1..=steps + 100 {
+            let f = (k as f64 / steps as f64).min(1.0);
+            let p: Vec<f64> = (0..3).map(|i| at[i] + f * (w[i] - at[i])).collect();
+            seq += 1;
+            c.teleop(&TeleopCommand {
+                hand: Pose::at([p[0], p[1], 1.0 + p[2]]),
+                ..hand(seq, true)
+            })
+            .expect("admitted");
+            predict(c, goal, 0.9, seq);
+            state = c.tick(DT, seq);
+        }
+        at = *w;
+    }
+    (state, seq + 1)
+}
+
+#[test]
+fn teleop_follows_the_hand_and_counts_collisions_with_the_shelf() {
+    let mut c = controller();
+    let start = c.tick(DT, 0).ee.position;
+    // 10 cm forward and 5 cm down, in free space: the tool follows to the millimetre.
+    let (state, seq) = drive(&mut c, 2, 1, [0.0; 3], &[[0.10, 0.0, -0.05]]);
+    assert_eq!(state.mode, ControlMode::Teleop);
+    let moved = [0.10, 0.0, -0.05];
+    for i in 0..3 {
+        assert!(
+            (state.ee.position[i] - start[i] - moved[i]).abs() < 1e-3,
+            "{state:?}"
+        );
+    }
+    assert_eq!(state.world.as_ref().expect("simulated").collisions, 0);
+    // On into the bottle: one contact event per link that touches it, not one per tick.
+    let (state, _) = drive(&mut c, 2, seq, [0.10, 0.0, -0.05], &[[0.32, 0.0, -0.05]]);
+    let collisions = state.world.expect("simulated").collisions;
+    assert!((1..20).contains(&collisions), "{collisions} contact events");
+}
+
+#[test]
+fn a_path_through_the_shelf_is_refused() {
+    // Under the item board, inside the shelf: the way out to the pre-grasp pose crosses it.
+    let mut c = controller();
+    let (_, seq) = drive(
+        &mut c,
+        2,
+        1,
+        [0.0; 3],
+        &[[0.15, 0.0, -0.23], [0.32, 0.0, -0.23]],
+    );
+    c.teleop(&hand(seq, false)).expect("admitted");
+    predict(&mut c, 2, 0.9, seq);
+    grant(&mut c, seq, AutonomyAction::Grant);
+    match c.tick(DT, 0).autonomy {
+        Autonomy::Refused { reason } => assert!(reason.contains("collides"), "{reason}"),
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+}
