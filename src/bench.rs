@@ -42,6 +42,16 @@ pub(crate) enum Bench {
         #[arg(long, default_value_t = 5.0)]
         seconds: f64,
     },
+    /// The edge node's control loop on the simulator, teleoperated at 100 Hz over loopback:
+    /// how late ticks start and how many miss their deadline.
+    Edge {
+        /// Seconds measured, after one second of warm-up.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Control rate, Hz.
+        #[arg(long, default_value_t = 500.0)]
+        rate_hz: f64,
+    },
 }
 
 pub(crate) async fn run(what: Bench) -> anyhow::Result<()> {
@@ -56,6 +66,10 @@ pub(crate) async fn run(what: Bench) -> anyhow::Result<()> {
                 cloud(n, seconds).await?;
             }
             Ok(())
+        }
+        Bench::Edge { seconds, rate_hz } => {
+            let (a, b) = session_pair().await?;
+            crate::edge_bench::run(a, b, seconds, rate_hz).await
         }
     }
 }
@@ -79,7 +93,7 @@ fn robot_state(seq: u64) -> RobotState {
 }
 
 /// Two peers on loopback: `a` listens, `b` connects to it.
-async fn session_pair() -> anyhow::Result<(Session, Session)> {
+pub(crate) async fn session_pair() -> anyhow::Result<(Session, Session)> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();

@@ -2,6 +2,7 @@
 
 mod bench;
 mod config;
+mod edge_bench;
 mod kinematics;
 mod motion;
 mod replay;

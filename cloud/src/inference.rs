@@ -4,7 +4,7 @@
 use std::sync::Arc;
 
 use atmas_proto::minjerk::MinJerk;
-use atmas_proto::msg::{GoalBelief, IntentUpdate, Plan, RobotState};
+use atmas_proto::msg::{ControlMode, GoalBelief, IntentUpdate, Plan, RobotState};
 
 use crate::intent::{GoalSet, Predictor, PredictorSettings};
 
@@ -48,7 +48,8 @@ impl Tracker {
     }
 
     /// Feeds `state` if it is due (states come in at the robot's rate, inference runs at one
-    /// state per `period_ns`) and returns the update when the posterior changed.
+    /// state per `period_ns`) and returns the update when the posterior changed, or on every
+    /// due state while the robot runs an autonomous pick.
     pub fn observe(&mut self, state: &RobotState, period_ns: u64, speed: f64) -> Option<Update> {
         let t = state.stamp_ns;
         let due = *self.next_due_ns.get_or_insert(t);
@@ -65,7 +66,10 @@ impl Tracker {
             next
         });
         let y = state.ee.position;
-        if !self.predictor.observe(y) {
+        // A robot picking on its own holds still unless its plan stays fresh, so it gets one on
+        // every inference tick, not only when a window completes.
+        let changed = self.predictor.observe(y);
+        if !changed && state.mode != ControlMode::Autonomous {
             return None;
         }
         self.seq += 1;
@@ -115,7 +119,7 @@ impl Tracker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use atmas_proto::msg::{Autonomy, ControlMode, Gripper, Pose};
+    use atmas_proto::msg::{Autonomy, Gripper, Pose};
 
     fn tracker() -> Tracker {
         let demos =
@@ -168,5 +172,31 @@ mod tests {
             .map(|i| i as f64 * 10.0)
             .chain((0..10).map(|i| 1000.0 + i as f64 * 2.0));
         assert!((12..=13).contains(&used(gap)));
+    }
+
+    #[test]
+    fn a_robot_picking_on_its_own_gets_a_plan_every_tick() {
+        let demos =
+            crate::reach::ReachModel::new(1).demonstrations(&atmas_proto::layout::shelf_goals(), 2);
+        let lib = crate::library::learn("pick", 1, 0, &demos, &Default::default()).expect("learns");
+        let goals = GoalSet::from_library(&lib).expect("usable");
+        let mut t = Tracker::new(&PredictorSettings::default(), goals);
+        let period = 10_000_000;
+        let mut updates = |mode| {
+            (0..50u64)
+                .filter(|i| {
+                    let s = RobotState {
+                        mode,
+                        ..state(
+                            i * period + 1_000_000_000 * (mode == ControlMode::Autonomous) as u64,
+                        )
+                    };
+                    t.observe(&s, period, 0.25).is_some()
+                })
+                .count()
+        };
+        // The paper's window of 10 updates once per 10 states; a pick needs every one.
+        assert_eq!(updates(ControlMode::Teleop), 5);
+        assert_eq!(updates(ControlMode::Autonomous), 50);
     }
 }

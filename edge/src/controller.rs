@@ -17,6 +17,7 @@ use crate::executor::{Pick, PickConfig};
 use crate::ik::Goal;
 use crate::servo::{Servo, ServoOptions};
 use crate::teleop::{Rejected, Teleop, TeleopConfig};
+use crate::world::World;
 
 /// Why a command was refused; each has its own counter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -70,10 +71,8 @@ impl Gate {
             Ok(())
         };
         match verdict {
-            Ok(()) => {
-                self.last_seq = seq;
-                self.counts.accepted += 1;
-            }
+            // Counted as accepted only once every later check has passed too.
+            Ok(()) => self.last_seq = seq,
             Err(why) => self.refuse(why),
         }
         verdict
@@ -130,6 +129,48 @@ pub struct ControlCounts {
     pub holds: u64,
 }
 
+/// A grant's pick, to be checked against the world off the control loop.
+#[derive(Debug)]
+pub struct PickCheck {
+    pick: Pick,
+    servo: Servo,
+    joints: Vec<f64>,
+    world: World,
+    dt: f64,
+}
+
+impl PickCheck {
+    /// Runs the whole pick through the servo against the world.
+    pub fn run(mut self) -> CheckedPick {
+        let result = self
+            .pick
+            .validate(&mut self.servo, &self.joints, &self.world, self.dt)
+            .map(|()| self.pick);
+        CheckedPick {
+            result,
+            joints: self.joints,
+        }
+    }
+}
+
+/// The outcome of a [`PickCheck`].
+#[derive(Debug)]
+pub struct CheckedPick {
+    result: Result<Pick, String>,
+    /// The joints the pick starts from.
+    joints: Vec<f64>,
+}
+
+fn max_difference(a: &[f64], b: &[f64]) -> f64 {
+    if a.len() != b.len() {
+        return f64::INFINITY;
+    }
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
 /// One robot's control state.
 #[derive(Debug)]
 pub struct Controller {
@@ -150,6 +191,12 @@ pub struct Controller {
     grip: bool,
     clutch: bool,
     pick: Option<Pick>,
+    /// A grant's pick is being checked off the loop.
+    checking: bool,
+    /// When the running pick started.
+    pick_started: f64,
+    /// The control period the pick is checked at, s.
+    period: f64,
     /// When the operator was last heard from.
     last_input: Option<f64>,
     intent: Option<(f64, IntentUpdate)>,
@@ -189,6 +236,9 @@ impl Controller {
             grip: false,
             clutch: false,
             pick: None,
+            checking: false,
+            pick_started: 0.0,
+            period: 0.002,
             last_input: None,
             intent: None,
             plan: None,
@@ -201,6 +251,16 @@ impl Controller {
     pub fn teleop(&mut self, cmd: &TeleopCommand) -> Result<(), Refused> {
         self.teleop.admit(&self.robot, &cmd.robot, cmd.seq)?;
         self.last_input = Some(self.clock);
+        let verdict = self.follow(cmd);
+        match verdict {
+            Ok(()) => self.teleop.counts.accepted += 1,
+            Err(why) => self.teleop.refuse(why),
+        }
+        verdict
+    }
+
+    /// Acts on an admitted teleop command.
+    fn follow(&mut self, cmd: &TeleopCommand) -> Result<(), Refused> {
         if self.hold == Some(HoldReason::Deadman) {
             tracing::info!(robot = %self.robot, "operator input is back");
             self.hold = None;
@@ -224,10 +284,14 @@ impl Controller {
         self.grip = cmd.grip;
         self.mapping
             .hand(&cmd.hand, cmd.clutch, &self.tool)
-            .map_err(|Rejected::OutsideWorkspace| {
-                self.teleop.refuse(Refused::OutsideWorkspace);
-                Refused::OutsideWorkspace
-            })
+            .map_err(|Rejected::OutsideWorkspace| Refused::OutsideWorkspace)
+    }
+
+    /// Sets the control period autonomous picks are checked at (the loop's tick), s.
+    pub fn set_period(&mut self, period: f64) {
+        if period.is_finite() && period > 0.0 {
+            self.period = period;
+        }
     }
 
     /// Takes the latest prediction for this robot.
@@ -245,8 +309,14 @@ impl Controller {
     }
 
     /// Takes an autonomy request, or says why not.
-    pub fn autonomy(&mut self, req: &AutonomyRequest) -> Result<(), Refused> {
+    ///
+    /// A grant that passes the quick checks returns the collision check of its pick, which
+    /// takes milliseconds, too long for a control tick: run it off the loop
+    /// ([`PickCheck::run`]) and hand the outcome to [`Controller::checked`]. The arm stays
+    /// where it is meanwhile.
+    pub fn autonomy(&mut self, req: &AutonomyRequest) -> Result<Option<PickCheck>, Refused> {
         self.requests.admit(&self.robot, &req.robot, req.seq)?;
+        self.requests.counts.accepted += 1;
         match req.action {
             AutonomyAction::EStop => {
                 self.estopped = true;
@@ -267,33 +337,60 @@ impl Controller {
                 self.stop_pick();
             }
             AutonomyAction::Grant => {
-                if self.pick.is_some() {
-                    return Ok(());
+                if self.pick.is_some() || self.checking {
+                    return Ok(None);
                 }
-                match self.start_pick() {
-                    Ok(pick) => {
-                        tracing::info!(
-                            robot = %self.robot, goal = pick.goal(),
-                            seconds = pick.duration(), "autonomous pick started"
-                        );
-                        self.counts.picks_started += 1;
-                        self.autonomy = Autonomy::Executing {
-                            goal: pick.goal(),
-                            phase: pick.phase(),
-                        };
-                        self.hold = None;
-                        self.mapping.release();
-                        self.pick = Some(pick);
+                match self.plan_pick() {
+                    Ok(check) => {
+                        self.checking = true;
+                        return Ok(Some(check));
                     }
-                    Err(reason) => {
-                        tracing::info!(robot = %self.robot, "autonomy refused: {reason}");
-                        self.counts.grants_refused += 1;
-                        self.autonomy = Autonomy::Refused { reason };
-                    }
+                    Err(reason) => self.refuse_grant(reason),
                 }
             }
         }
-        Ok(())
+        Ok(None)
+    }
+
+    /// Starts the pick whose check came back clean, or refuses the grant with the reason.
+    pub fn checked(&mut self, outcome: CheckedPick) {
+        self.checking = false;
+        let result = outcome.result.and_then(|pick| {
+            if self.estopped {
+                return Err("the robot was emergency-stopped while its path was checked".into());
+            }
+            let moved = self.driver.arm().map_or(f64::INFINITY, |arm| {
+                max_difference(arm.joints(), &outcome.joints)
+            });
+            if moved > 1e-3 {
+                return Err("the arm moved while its path was checked".into());
+            }
+            Ok(pick)
+        });
+        match result {
+            Ok(pick) => {
+                tracing::info!(
+                    robot = %self.robot, goal = pick.goal(),
+                    seconds = pick.duration(), "autonomous pick started"
+                );
+                self.counts.picks_started += 1;
+                self.autonomy = Autonomy::Executing {
+                    goal: pick.goal(),
+                    phase: pick.phase(),
+                };
+                self.hold = None;
+                self.mapping.release();
+                self.pick = Some(pick);
+                self.pick_started = self.clock;
+            }
+            Err(reason) => self.refuse_grant(reason),
+        }
+    }
+
+    fn refuse_grant(&mut self, reason: String) {
+        tracing::info!(robot = %self.robot, "autonomy refused: {reason}");
+        self.counts.grants_refused += 1;
+        self.autonomy = Autonomy::Refused { reason };
     }
 
     fn stop_pick(&mut self) {
@@ -301,8 +398,8 @@ impl Controller {
         self.autonomy = Autonomy::Off;
     }
 
-    /// The pick a grant would start now, or the reason there is none.
-    fn start_pick(&mut self) -> Result<Pick, String> {
+    /// The pick a grant would start now, still to be checked, or the reason there is none.
+    fn plan_pick(&mut self) -> Result<PickCheck, String> {
         if self.estopped {
             return Err("the robot is emergency-stopped".into());
         }
@@ -348,9 +445,13 @@ impl Controller {
             .forward(arm.joints())
             .map_err(|e| e.to_string())?;
         let pick = Pick::plan(arm.world(), goal, &tool, &self.config.pick)?;
-        let dt = 0.002;
-        pick.validate(servo, arm.joints(), arm.world(), dt)?;
-        Ok(pick)
+        Ok(PickCheck {
+            pick,
+            servo: servo.clone(),
+            joints: arm.joints().to_vec(),
+            world: arm.world().clone(),
+            dt: self.period,
+        })
     }
 
     /// Advances the arm by `dt` seconds and reports its state at `now_ns`.
@@ -413,10 +514,13 @@ impl Controller {
             self.mapping.release();
         }
         if self.pick.is_some() {
-            let stale = self
+            // The cloud sends plans at its window's rate until it sees the pick begin, then on
+            // every tick: it gets one timeout from the start to catch up.
+            let heard = self
                 .plan
                 .as_ref()
-                .is_none_or(|(t, _)| self.clock - t > self.config.plan_timeout_s);
+                .map_or(self.pick_started, |(t, _)| t.max(self.pick_started));
+            let stale = self.clock - heard > self.config.plan_timeout_s;
             if stale {
                 tracing::warn!(robot = %self.robot, "no fresh plan from the cloud: holding");
                 self.counts.holds += 1;

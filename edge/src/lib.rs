@@ -48,7 +48,9 @@ mod world;
 
 pub use chain::{Chain, ChainJoint, ChainLink, JointKind, PANDA_BASE, PANDA_HAND, SHIPPED_PANDA};
 pub use config::{DriverConfig, EdgeConfig};
-pub use controller::{ControlConfig, ControlCounts, Controller, GateCounts, Refused};
+pub use controller::{
+    CheckedPick, ControlConfig, ControlCounts, Controller, GateCounts, PickCheck, Refused,
+};
 pub use driver::{Arm, Driver, Measurement};
 pub use error::Error;
 pub use executor::{Pick, PickConfig, Waypoint, grasp_orientation};

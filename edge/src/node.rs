@@ -116,6 +116,9 @@ pub async fn run(
     scenes.put(&scene_of(&mut controller)).await?;
 
     let period = Duration::from_secs_f64(1.0 / config.rate_hz);
+    controller.set_period(period.as_secs_f64());
+    // At most one grant is checked at a time.
+    let (checked_tx, mut checked) = tokio::sync::mpsc::channel(1);
     let mut control = tokio::time::interval(period);
     control.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
@@ -137,11 +140,23 @@ pub async fn run(
                 }
                 while let Some(d) = requests.try_recv() {
                     match controller.autonomy(&d.msg) {
-                        Ok(()) => tracing::info!(action = ?d.msg.action, "autonomy request"),
+                        Ok(check) => {
+                            tracing::info!(action = ?d.msg.action, "autonomy request");
+                            if let Some(check) = check {
+                                let done = checked_tx.clone();
+                                tokio::task::spawn_blocking(move || {
+                                    // The loop is gone only if the node is stopping.
+                                    let _ = done.blocking_send(check.run());
+                                });
+                            }
+                        }
                         Err(why) => tracing::warn!(
                             seq = d.msg.seq, "autonomy request refused: {}", why.as_str()
                         ),
                     }
+                }
+                while let Ok(outcome) = checked.try_recv() {
+                    controller.checked(outcome);
                 }
                 while let Some(d) = intents.try_recv() {
                     controller.intent(d.msg);

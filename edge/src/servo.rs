@@ -57,7 +57,7 @@ pub struct Tracking {
 
 /// A damped least-squares tracker for one chain; it owns its buffers, so a tick does not
 /// allocate.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct Servo {
     chain: Chain,
     options: ServoOptions,

@@ -53,14 +53,19 @@ fn hand(seq: u64, clutch: bool) -> TeleopCommand {
     }
 }
 
+/// Sends `action`, running a grant's path check at once, as the node does off its loop.
 fn grant(c: &mut Controller, seq: u64, action: AutonomyAction) {
-    c.autonomy(&AutonomyRequest {
-        robot: "r1".into(),
-        seq,
-        stamp_ns: 0,
-        action,
-    })
-    .expect("admitted");
+    let check = c
+        .autonomy(&AutonomyRequest {
+            robot: "r1".into(),
+            seq,
+            stamp_ns: 0,
+            action,
+        })
+        .expect("admitted");
+    if let Some(check) = check {
+        c.checked(check.run());
+    }
 }
 
 /// Ticks with the operator present and the cloud predicting `goal`, until `done` or 20 s.

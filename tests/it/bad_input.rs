@@ -229,13 +229,19 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
             seq: 9,
             ..good.clone()
         },
+        // Five metres from where the clutch engaged: a glitch, not a reach.
+        TeleopCommand {
+            seq: 12,
+            hand: Pose::at([5.1, 0.2, 0.3]),
+            ..good.clone()
+        },
     ] {
         teleop.put(&cmd).await.expect("put");
     }
     assert!(matches!(
         teleop
             .put(&TeleopCommand {
-                seq: 12,
+                seq: 13,
                 ..bad_teleop.clone()
             })
             .await,
@@ -246,6 +252,7 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
             h.counter("teleop.accepted") == 1
                 && h.counter("teleop.rejected.wrong_robot") == 1
                 && h.counter("teleop.rejected.stale_seq") == 1
+                && h.counter("teleop.rejected.outside_workspace") == 1
         })
         .await;
     let before = registry(observer, &keys)

@@ -2,6 +2,7 @@
 //!
 //! One binary for every area, so the suite links once.
 
+mod autonomy;
 mod bad_input;
 mod cli;
 mod harness;
