@@ -2,11 +2,13 @@
 
 use std::path::PathBuf;
 
+use atmas_proto::msg::{MAX_FRAME_SIDE, StereoCamera};
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
 use crate::driver::Driver;
 use crate::replay::{Replay, SHIPPED_REACH};
+use crate::world::default_camera;
 
 /// How the edge node runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -22,6 +24,8 @@ pub struct EdgeConfig {
     pub health_period_s: f64,
     /// The robot driver.
     pub driver: DriverConfig,
+    /// The stereo camera.
+    pub camera: CameraConfig,
 }
 
 impl Default for EdgeConfig {
@@ -32,7 +36,81 @@ impl Default for EdgeConfig {
             rate_hz: 500.0,
             health_period_s: 1.0,
             driver: DriverConfig::default(),
+            camera: CameraConfig::default(),
         }
+    }
+}
+
+/// The edge's stereo camera (the simulated one, for now).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    /// Whether to capture and publish frames at all.
+    pub enabled: bool,
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Stereo pairs per second.
+    pub rate_hz: f64,
+    /// JPEG quality, 1 to 100.
+    pub jpeg_quality: u8,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        let camera = default_camera();
+        Self {
+            enabled: true,
+            width: camera.width,
+            height: camera.height,
+            rate_hz: 30.0,
+            jpeg_quality: 80,
+        }
+    }
+}
+
+impl CameraConfig {
+    /// The default camera's calibration at this image size: the same field of view, so the
+    /// focal lengths and the principal point scale with the sides.
+    pub fn calibration(&self) -> StereoCamera {
+        let camera = default_camera();
+        let sx = f64::from(self.width) / f64::from(camera.width);
+        let sy = f64::from(self.height) / f64::from(camera.height);
+        StereoCamera {
+            width: self.width,
+            height: self.height,
+            fx: camera.fx * sx,
+            fy: camera.fy * sy,
+            cx: camera.cx * sx,
+            cy: camera.cy * sy,
+            ..camera
+        }
+    }
+
+    fn validate(&self) -> Result<(), Error> {
+        for (field, side) in [("camera.width", self.width), ("camera.height", self.height)] {
+            // Also keeps within JPEG's 65535 px.
+            if side == 0 || side > MAX_FRAME_SIDE {
+                return Err(Error::Config {
+                    field,
+                    reason: format!("{side} px is outside 1..={MAX_FRAME_SIDE}"),
+                });
+            }
+        }
+        if !(self.rate_hz.is_finite() && (0.1..=120.0).contains(&self.rate_hz)) {
+            return Err(Error::Config {
+                field: "camera.rate_hz",
+                reason: format!("{} is outside 0.1..=120 Hz", self.rate_hz),
+            });
+        }
+        if !(1..=100).contains(&self.jpeg_quality) {
+            return Err(Error::Config {
+                field: "camera.jpeg_quality",
+                reason: format!("{} is outside 1..=100", self.jpeg_quality),
+            });
+        }
+        Ok(())
     }
 }
 
@@ -113,6 +191,78 @@ impl EdgeConfig {
                 ),
             });
         }
-        Ok(())
+        self.camera.validate()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_camera_config_gives_the_default_calibration() {
+        let config = EdgeConfig::default();
+        config.validate().expect("the defaults are valid");
+        assert_eq!(config.camera.calibration(), default_camera());
+    }
+
+    #[test]
+    fn the_calibration_scales_with_the_image_size() {
+        let half = CameraConfig {
+            width: 320,
+            height: 240,
+            ..CameraConfig::default()
+        };
+        let (full, small) = (default_camera(), half.calibration());
+        assert_eq!((small.width, small.height), (320, 240));
+        assert_eq!(
+            [small.fx, small.fy, small.cx, small.cy],
+            [full.fx, full.fy, full.cx, full.cy].map(|v| v / 2.0)
+        );
+        assert_eq!((small.pose, small.baseline_m), (full.pose, full.baseline_m));
+    }
+
+    #[test]
+    fn bad_camera_settings_name_the_setting() {
+        let bad = [
+            (
+                CameraConfig {
+                    width: 0,
+                    ..CameraConfig::default()
+                },
+                "camera.width",
+            ),
+            (
+                CameraConfig {
+                    height: MAX_FRAME_SIDE + 1,
+                    ..CameraConfig::default()
+                },
+                "camera.height",
+            ),
+            (
+                CameraConfig {
+                    rate_hz: f64::NAN,
+                    ..CameraConfig::default()
+                },
+                "camera.rate_hz",
+            ),
+            (
+                CameraConfig {
+                    jpeg_quality: 0,
+                    ..CameraConfig::default()
+                },
+                "camera.jpeg_quality",
+            ),
+        ];
+        for (camera, name) in bad {
+            let config = EdgeConfig {
+                camera,
+                ..EdgeConfig::default()
+            };
+            match config.validate() {
+                Err(Error::Config { field, .. }) => assert_eq!(field, name),
+                other => panic!("{name}: {other:?}"),
+            }
+        }
     }
 }

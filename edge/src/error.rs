@@ -83,4 +83,10 @@ pub enum Error {
         /// Which input.
         what: &'static str,
     },
+    /// The camera could not produce a frame.
+    #[error("camera: {reason}")]
+    Camera {
+        /// Why.
+        reason: String,
+    },
 }

@@ -31,6 +31,7 @@
 //! # Ok::<(), atmas_edge::Error>(())
 //! ```
 
+mod camera;
 mod chain;
 mod config;
 mod controller;
@@ -39,11 +40,13 @@ mod error;
 mod geometry;
 mod ik;
 mod node;
+mod render;
 mod replay;
 mod world;
 
+pub use camera::{Camera, SimCamera, View};
 pub use chain::{Chain, ChainJoint, ChainLink, JointKind, PANDA_BASE, PANDA_HAND, SHIPPED_PANDA};
-pub use config::{DriverConfig, EdgeConfig};
+pub use config::{CameraConfig, DriverConfig, EdgeConfig};
 pub use controller::{Controller, GateCounts, Refused};
 pub use driver::{Driver, Measurement};
 pub use error::Error;

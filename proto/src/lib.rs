@@ -26,6 +26,7 @@
 //! ```
 
 pub mod bus;
+pub mod camera;
 mod error;
 pub mod health;
 pub mod keys;
