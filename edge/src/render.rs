@@ -4,9 +4,12 @@
 //! Boxes and the sides of capsules are triangles, filled row by row between their edges;
 //! spheres, and the capsules' rounded ends, are drawn as shaded discs with the depth of the
 //! sphere's surface at each pixel. The floor, the shelf and the bin do not move, so they are
-//! drawn once per eye, depths included, and copied in at the start of every frame. Pixels
+//! drawn once per eye, depths included, and each frame starts from them, restored only where
+//! the last frame drew over them. Pixels
 //! follow [`atmas_proto::camera`]: pixel (i, j) is sampled at its centre (i + 0.5, j + 0.5), so
 //! a rendered point lies where `project` puts it.
+
+use std::ops::Range;
 
 use atmas_proto::msg::{Cuboid, Eye, GoalId, Pose, Scene, StereoCamera};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
@@ -139,14 +142,17 @@ pub(crate) struct Renderer {
     /// Towards the light, optical frame.
     light: Vector3<f32>,
     floor: Vec<u8>,
-    /// The shelf and the bin that `background` shows: they do not move, so they are drawn
-    /// over the floor once, with their depths, and copied in as every frame's start.
+    /// The shelf and the bin that `background` shows over the floor, with their depths in
+    /// `background_depth`.
     fixtures: Option<(Vec<Cuboid>, Cuboid)>,
     background: Vec<u8>,
     background_depth: Vec<f32>,
     rgb: Vec<u8>,
     /// 1 / depth per pixel, 0 where nothing is drawn: larger is nearer.
     inv_depth: Vec<f32>,
+    /// Per row, the columns drawn over the background since it was last copied in: the
+    /// arm and the items cover a fraction of the image, and only that is copied back.
+    dirty: Vec<Range<usize>>,
     /// The spheres drawn this frame (optical frame): URDF descriptions round their cylinders
     /// with spheres, where the capsules' own ends are too, and each is drawn once.
     spheres: Vec<(Vector3<f64>, f64)>,
@@ -177,6 +183,7 @@ impl Renderer {
             background_depth: vec![0.0; width * height],
             rgb: vec![0; width * height * 3],
             inv_depth: vec![0.0; width * height],
+            dirty: vec![0..0; height],
             spheres: Vec::new(),
         };
         renderer.draw_floor(camera, &eye_to_base);
@@ -187,11 +194,11 @@ impl Renderer {
     pub(crate) fn render(&mut self, scene: &Scene, arm: &[(usize, Solid)]) -> &[u8] {
         let unchanged = matches!(&self.fixtures,
             Some((shelf, bin)) if *shelf == scene.shelf && *bin == scene.bin);
-        if !unchanged {
+        if unchanged {
+            self.restore_background();
+        } else {
             self.draw_fixtures(&scene.shelf, &scene.bin);
         }
-        self.rgb.copy_from_slice(&self.background);
-        self.inv_depth.copy_from_slice(&self.background_depth);
         self.spheres.clear();
         for item in &scene.goals {
             let half = item.size.map(|s| 0.5 * s);
@@ -213,7 +220,17 @@ impl Renderer {
         self.cuboid(&at(bin), bin.half_extents, BIN, true);
         self.background.copy_from_slice(&self.rgb);
         self.background_depth.copy_from_slice(&self.inv_depth);
+        self.dirty.fill(0..0);
         self.fixtures = Some((shelf.to_vec(), *bin));
+    }
+
+    fn restore_background(&mut self) {
+        for (row, cols) in self.dirty.iter_mut().enumerate() {
+            let (start, end) = (row * self.width + cols.start, row * self.width + cols.end);
+            self.rgb[3 * start..3 * end].copy_from_slice(&self.background[3 * start..3 * end]);
+            self.inv_depth[start..end].copy_from_slice(&self.background_depth[start..end]);
+            *cols = 0..0;
+        }
     }
 
     /// The floor (z = 0), a checkerboard, and above the horizon the sky: each pixel's ray
@@ -477,8 +494,14 @@ impl Renderer {
         }
     }
 
-    /// The depths and RGB pixels of `cols` in `row`.
-    fn row(&mut self, row: usize, cols: std::ops::Range<usize>) -> (&mut [f32], &mut [u8]) {
+    /// The depths and RGB pixels of `cols` in `row`, to draw on.
+    fn row(&mut self, row: usize, cols: Range<usize>) -> (&mut [f32], &mut [u8]) {
+        let dirty = &mut self.dirty[row];
+        if dirty.start == dirty.end {
+            *dirty = cols.clone();
+        } else if cols.start < cols.end {
+            *dirty = dirty.start.min(cols.start)..dirty.end.max(cols.end);
+        }
         let (start, end) = (row * self.width + cols.start, row * self.width + cols.end);
         (
             &mut self.inv_depth[start..end],
@@ -488,7 +511,7 @@ impl Renderer {
 }
 
 /// The pixels whose centres lie between `lo` and `hi`, within `0..len`.
-fn span(lo: f32, hi: f32, len: usize) -> std::ops::Range<usize> {
+fn span(lo: f32, hi: f32, len: usize) -> Range<usize> {
     // Float-to-int casts saturate (NaN to 0), so any span off the image comes out empty.
     let start = ((lo - 0.5).ceil().max(0.0) as usize).min(len);
     let end = ((hi - 0.5).floor() + 1.0).max(0.0) as usize;
@@ -586,6 +609,25 @@ mod tests {
         // Beside the can, the bin's floor.
         let floor = [bin.center[0], bin.center[1] + 0.07, 0.001];
         assert!(shade_of(pixel_at(&rgb, &cam, floor), BIN));
+    }
+
+    #[test]
+    fn a_frame_keeps_nothing_of_the_one_before() {
+        let cam = default_camera();
+        let scene = World::shelf("r1").scene();
+        let panda = crate::Chain::panda("panda_tcp").expect("shipped Panda");
+        let mut arm = Vec::new();
+        panda
+            .bodies(&panda.mid_range(), &mut arm)
+            .expect("7 joints");
+        let mut moved = scene.clone();
+        moved.goals[1].pose.position[2] += 0.2;
+
+        let mut used = Renderer::new(&cam, Eye::Right);
+        used.render(&moved, &arm);
+        let again = used.render(&scene, &[]).to_vec();
+        let fresh = Renderer::new(&cam, Eye::Right).render(&scene, &[]).to_vec();
+        assert!(again == fresh);
     }
 
     #[test]
