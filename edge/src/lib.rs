@@ -31,6 +31,7 @@
 //! # Ok::<(), atmas_edge::Error>(())
 //! ```
 
+mod camera;
 mod chain;
 mod config;
 mod controller;
@@ -40,14 +41,16 @@ mod executor;
 mod geometry;
 mod ik;
 mod node;
+mod render;
 mod replay;
 mod servo;
 mod sim;
 mod teleop;
 mod world;
 
+pub use camera::{Camera, SimCamera, View};
 pub use chain::{Chain, ChainJoint, ChainLink, JointKind, PANDA_BASE, PANDA_HAND, SHIPPED_PANDA};
-pub use config::{DriverConfig, EdgeConfig};
+pub use config::{CameraConfig, DriverConfig, EdgeConfig};
 pub use controller::{
     CheckedPick, ControlConfig, ControlCounts, Controller, GateCounts, PickCheck, Refused,
 };

@@ -7,15 +7,17 @@ use atmas_proto::bus::{Publisher, Queryable, Subscription};
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    AutonomyRequest, Counter, GoalId, IntentUpdate, NodeKind, Plan, RobotState, Scene,
+    AutonomyRequest, CameraFrame, Counter, GoalId, IntentUpdate, NodeKind, Plan, RobotState, Scene,
     SceneRequest, TeleopCommand,
 };
 use atmas_proto::time::now_ns;
 use tokio::time::MissedTickBehavior;
 use zenoh::Session;
 
+use crate::camera::{Camera, SimCamera, View};
 use crate::config::EdgeConfig;
 use crate::controller::{ControlCounts, Controller, GateCounts};
+use crate::geometry::Solid;
 use crate::world::World;
 use crate::{Error, Refused};
 
@@ -63,6 +65,103 @@ impl Timing {
     }
 }
 
+/// What the camera sees at one instant.
+#[derive(Debug)]
+struct Snapshot {
+    scene: Scene,
+    arm: Vec<(usize, Solid)>,
+    stamp_ns: u64,
+}
+
+/// Renders and publishes camera frames off the control loop: rendering a stereo pair takes
+/// milliseconds, several control ticks.
+#[derive(Debug)]
+struct CameraTask {
+    snapshots: tokio::sync::mpsc::Sender<Snapshot>,
+    stats: std::sync::Arc<CameraStats>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+#[derive(Debug, Default)]
+struct CameraStats {
+    published: std::sync::atomic::AtomicU64,
+    /// Snapshots offered while the last one was still rendering.
+    skipped: std::sync::atomic::AtomicU64,
+    failed: std::sync::atomic::AtomicU64,
+}
+
+impl CameraTask {
+    fn start(mut camera: Box<dyn Camera>, eyes: [Publisher<CameraFrame>; 2]) -> Self {
+        let (snapshots, mut rx) = tokio::sync::mpsc::channel::<Snapshot>(1);
+        let stats = std::sync::Arc::new(CameraStats::default());
+        let counts = std::sync::Arc::clone(&stats);
+        let task = tokio::spawn(async move {
+            use std::sync::atomic::Ordering::Relaxed;
+            while let Some(snap) = rx.recv().await {
+                let rendered = tokio::task::spawn_blocking(move || {
+                    let view = View {
+                        scene: &snap.scene,
+                        arm: &snap.arm,
+                        stamp_ns: snap.stamp_ns,
+                    };
+                    let frames = camera.capture(&view);
+                    (camera, frames)
+                })
+                .await;
+                let Ok((back, frames)) = rendered else {
+                    tracing::error!("the camera renderer panicked; no more frames");
+                    return;
+                };
+                camera = back;
+                match frames {
+                    Ok(frames) => {
+                        for (eye, frame) in eyes.iter().zip(&frames) {
+                            if let Err(e) = eye.put(frame).await {
+                                tracing::warn!("camera frame not published: {e}");
+                                counts.failed.fetch_add(1, Relaxed);
+                            }
+                        }
+                        counts.published.fetch_add(1, Relaxed);
+                    }
+                    Err(e) => {
+                        tracing::warn!("camera frame not rendered: {e}");
+                        counts.failed.fetch_add(1, Relaxed);
+                    }
+                }
+            }
+        });
+        Self {
+            snapshots,
+            stats,
+            task,
+        }
+    }
+
+    /// Hands the renderer a snapshot, unless it is still busy with the last one.
+    fn offer(&self, snapshot: Snapshot) {
+        if self.snapshots.try_send(snapshot).is_err() {
+            self.stats
+                .skipped
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+
+    fn counters(&self) -> [Counter; 3] {
+        use std::sync::atomic::Ordering::Relaxed;
+        [
+            counter("camera.pairs_published", self.stats.published.load(Relaxed)),
+            counter("camera.skipped", self.stats.skipped.load(Relaxed)),
+            counter("camera.failed", self.stats.failed.load(Relaxed)),
+        ]
+    }
+
+    async fn stop(self) {
+        drop(self.snapshots);
+        // A frame in flight finishes; nothing else is waited for.
+        let _ = self.task.await;
+    }
+}
+
 /// Runs the edge node on `session` until `shutdown` resolves.
 ///
 /// Each control tick drains the teleop, autonomy, intent and plan queues into the controller,
@@ -77,11 +176,7 @@ pub async fn run(
     config.validate()?;
     let keys = Keys::new(&config.site)?;
     let robot = config.robot.as_str();
-    let mut controller = Controller::new(
-        robot.to_owned(),
-        config.driver.build(robot, config.control.pick.tool_pitch)?,
-        config.control,
-    );
+    let mut controller = Controller::new(robot.to_owned(), config.build_driver()?, config.control);
 
     let state = Publisher::<RobotState>::declare(&session, keys.robot(robot, Topic::State)).await?;
     let scene_key = keys.robot(robot, Topic::Scene);
@@ -99,6 +194,18 @@ pub async fn run(
     let mut plans =
         Subscription::<Plan>::declare(&session, keys.robot(robot, Topic::Plan), 64).await?;
     let health = HealthReporter::declare(&session, &keys, NodeKind::Edge, robot).await?;
+    let camera = if config.camera.enabled {
+        let eyes = [
+            Publisher::<CameraFrame>::declare(&session, keys.robot(robot, Topic::CameraLeft))
+                .await?,
+            Publisher::<CameraFrame>::declare(&session, keys.robot(robot, Topic::CameraRight))
+                .await?,
+        ];
+        let cam = SimCamera::new(config.camera.calibration(), config.camera.jpeg_quality);
+        Some(CameraTask::start(Box::new(cam), eyes))
+    } else {
+        None
+    };
     let token = session
         .liveliness()
         .declare_token(keys.robot(robot, Topic::Alive))
@@ -121,6 +228,8 @@ pub async fn run(
     let (checked_tx, mut checked) = tokio::sync::mpsc::channel(1);
     let mut control = tokio::time::interval(period);
     control.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut shutter = tokio::time::interval(Duration::from_secs_f64(1.0 / config.camera.rate_hz));
+    shutter.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
     report.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut published: u64 = 0;
@@ -180,6 +289,18 @@ pub async fn run(
                 }
                 timing.record(due, period);
             }
+            _ = shutter.tick(), if camera.is_some() => {
+                if let (Some(camera), Some(arm)) = (camera.as_ref(), controller.driver().arm()) {
+                    let mut bodies = Vec::new();
+                    if arm.chain().bodies(arm.joints(), &mut bodies).is_ok() {
+                        camera.offer(Snapshot {
+                            scene: arm.world().scene(),
+                            arm: bodies,
+                            stamp_ns: now_ns(),
+                        });
+                    }
+                }
+            }
             Some(request) = scene_queries.recv() => {
                 if let Err(e) = request.reply(&scene_of(&mut controller)).await {
                     tracing::warn!("scene reply failed: {e}");
@@ -200,9 +321,15 @@ pub async fn run(
                 counters.extend(intents.stats().counters("intent"));
                 counters.extend(plans.stats().counters("plan"));
                 counters.extend(control_counters(controller.counts()));
+                if let Some(camera) = &camera {
+                    counters.extend(camera.counters());
+                }
                 health.publish(counters).await?;
             }
         }
+    }
+    if let Some(camera) = camera {
+        camera.stop().await;
     }
     token.undeclare().await.map_err(atmas_proto::Error::from)?;
     tracing::info!(%robot, "edge stopped");

@@ -7,7 +7,7 @@
 //! slows smoothly in the direction it cannot move instead of stopping: the false singularity
 //! stops that users of other servo loops complain about cannot happen here.
 
-use nalgebra::{Cholesky, Isometry3, Matrix3, Matrix6, Matrix6xX};
+use nalgebra::{Cholesky, Isometry3, Matrix3, Matrix6, Matrix6xX, Vector6};
 
 use crate::chain::Chain;
 use crate::error::Error;
@@ -26,16 +26,23 @@ pub struct ServoOptions {
     pub velocity_scale: f64,
     /// Position error above which a step that makes no progress is a failure, m.
     pub tolerance: f64,
+    /// Fastest the tool is steered towards its target, m/s: far from the target (the arm
+    /// lagging at the edge of its reach) a full step would swing the joints wildly.
+    pub max_tool_speed: f64,
+    /// Fastest the tool is turned towards its target, rad/s.
+    pub max_tool_turn_rate: f64,
 }
 
 impl Default for ServoOptions {
     fn default() -> Self {
         Self {
             max_damping: 0.05,
-            manipulability_threshold: 0.02,
+            manipulability_threshold: 0.04,
             iterations: 2,
             velocity_scale: 0.8,
             tolerance: 0.01,
+            max_tool_speed: 1.0,
+            max_tool_turn_rate: 3.0,
         }
     }
 }
@@ -118,7 +125,7 @@ impl Servo {
         let manipulability = self.manipulability(goal);
         self.work.copy_from_slice(q);
         for iteration in 0..self.options.iterations {
-            let error = if iteration == 0 {
+            let mut error = if iteration == 0 {
                 start_error
             } else {
                 let pose = self
@@ -126,6 +133,13 @@ impl Servo {
                     .jacobian_unchecked(&self.work, &mut self.jacobian);
                 pose_error(&pose, target, weight)
             };
+            let per_iteration = dt / self.options.iterations as f64;
+            clamp_norm(&mut error, 0, self.options.max_tool_speed * per_iteration);
+            clamp_norm(
+                &mut error,
+                3,
+                self.options.max_tool_turn_rate * per_iteration,
+            );
             if weight == 0.0 {
                 self.jacobian.fixed_rows_mut::<3>(3).fill(0.0);
             }
@@ -193,5 +207,14 @@ impl Servo {
             }
         };
         det.max(0.0).sqrt()
+    }
+}
+
+/// Shortens the 3 rows of `v` from `start` to at most `limit` long, keeping their direction.
+fn clamp_norm(v: &mut Vector6<f64>, start: usize, limit: f64) {
+    let mut rows = v.fixed_rows_mut::<3>(start);
+    let norm = rows.norm();
+    if norm > limit {
+        rows *= limit / norm;
     }
 }

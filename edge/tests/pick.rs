@@ -1,6 +1,6 @@
 //! The autonomous pick and the watchdogs, on the simulator, without a bus.
 
-use atmas_edge::{ControlConfig, Controller, DriverConfig};
+use atmas_edge::{ControlConfig, Controller, EdgeConfig};
 use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{
     Autonomy, AutonomyAction, AutonomyRequest, ControlMode, GoalId, HoldReason, IntentUpdate, Plan,
@@ -10,9 +10,12 @@ use atmas_proto::msg::{
 const DT: f64 = 0.002;
 
 fn controller() -> Controller {
-    let driver = DriverConfig::default()
-        .build("r1", ControlConfig::default().pick.tool_pitch)
-        .expect("the default simulator");
+    let driver = EdgeConfig {
+        robot: "r1".into(),
+        ..EdgeConfig::default()
+    }
+    .build_driver()
+    .expect("the default simulator");
     Controller::new("r1".into(), driver, ControlConfig::default())
 }
 

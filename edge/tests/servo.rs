@@ -41,8 +41,10 @@ fn reaching_to_full_extension_slows_smoothly_and_never_jumps() {
             .expect("valid joints")
             .translation
             .vector;
+        // Catching up after slowing, the tool may outpace its target, but never by a jump: a
+        // change of IK branch would move it centimetres in a tick.
         assert!(
-            (tool - previous_tool).norm() <= 0.0015,
+            (tool - previous_tool).norm() <= 1.0 * DT,
             "tick {tick}: the tool jumped {} m",
             (tool - previous_tool).norm()
         );

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use atmas_cloud::CloudConfig;
-use atmas_edge::EdgeConfig;
+use atmas_edge::{CameraConfig, EdgeConfig};
 use atmas_operator::OperatorConfig;
 use atmas_proto::bus::{self, Subscription, ZenohSettings};
 use atmas_proto::keys::Keys;
@@ -156,6 +156,12 @@ pub(crate) fn configs(site: &str, dir: &Path) -> (EdgeConfig, CloudConfig, Opera
         EdgeConfig {
             site: site.into(),
             health_period_s: 0.1,
+            // A debug build renders a frame in a good part of a second: cameras only where a
+            // test looks at them.
+            camera: CameraConfig {
+                enabled: false,
+                ..CameraConfig::default()
+            },
             ..EdgeConfig::default()
         },
         CloudConfig {

@@ -1,9 +1,9 @@
 //! All three nodes in one process, each on its own session, over loopback.
 
-use atmas_edge::EdgeConfig;
+use atmas_edge::{CameraConfig, EdgeConfig};
 use atmas_proto::bus::Subscription;
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{NodeKind, RobotState};
+use atmas_proto::msg::{CameraFrame, Encoding, Eye, NodeKind, RobotState};
 
 use crate::harness::*;
 
@@ -80,6 +80,10 @@ async fn the_cloud_sees_robots_join_and_leave() {
     let robot = |id: &str| EdgeConfig {
         site: site.clone(),
         robot: id.into(),
+        camera: CameraConfig {
+            enabled: false,
+            ..CameraConfig::default()
+        },
         ..EdgeConfig::default()
     };
 
@@ -111,4 +115,49 @@ async fn the_cloud_sees_robots_join_and_leave() {
     .await;
     drop(vanished);
     cloud.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_edge_streams_stereo_frames_of_its_scene() {
+    let site = unique_site("camera");
+    let keys = Keys::new(&site).expect("valid site");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let s = mesh(2).await;
+    let (edge, _, _) = configs(&site, dir.path());
+    let edge = EdgeConfig {
+        camera: CameraConfig {
+            enabled: true,
+            width: 160,
+            height: 120,
+            rate_hz: 5.0,
+            ..CameraConfig::default()
+        },
+        ..edge
+    };
+    let observer = &s[1];
+    let subscribe =
+        |topic| Subscription::<CameraFrame>::declare(observer, keys.robot("panda-1", topic), 8);
+    let mut left = subscribe(Topic::CameraLeft).await.expect("subscribe");
+    let mut right = subscribe(Topic::CameraRight).await.expect("subscribe");
+    let started = atmas_proto::time::now_ns();
+    let edge = spawn(&s[0], |s, stop| atmas_edge::run(s, edge, stop));
+    let (l, r) = (next_frame(&mut left).await, next_frame(&mut right).await);
+    assert_eq!((l.eye, r.eye), (Eye::Left, Eye::Right));
+    assert_eq!(
+        l.seq, r.seq,
+        "both eyes of a pair share the sequence number"
+    );
+    assert_eq!(l.stamp_ns, r.stamp_ns, "and the capture time");
+    assert!(l.stamp_ns >= started);
+    assert_eq!((l.width, l.height, l.encoding), (160, 120, Encoding::Jpeg));
+    assert_eq!(&l.data[..2], &[0xff, 0xd8], "a JPEG");
+    edge.stop().await;
+}
+
+async fn next_frame(sub: &mut Subscription<CameraFrame>) -> CameraFrame {
+    tokio::time::timeout(PATIENCE, sub.recv())
+        .await
+        .expect("a frame in time")
+        .expect("frame stream")
+        .msg
 }
