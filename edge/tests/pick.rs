@@ -280,3 +280,23 @@ fn a_path_through_the_shelf_is_refused() {
         other => panic!("expected a refusal, got {other:?}"),
     }
 }
+
+#[test]
+fn a_target_out_of_reach_holds_the_last_safe_configuration() {
+    let mut c = controller();
+    // Up and out to the workspace's far corner, a metre from the shoulder: past the reach.
+    let (state, seq) = drive(&mut c, 2, 1, [0.0; 3], &[[0.55, 0.0, 0.45]]);
+    assert_eq!(state.mode, ControlMode::Hold(HoldReason::IkFailed), "{state:?}");
+    assert!(c.counts().ik_failures >= 1);
+    let held = state.joints.clone();
+    c.teleop(&TeleopCommand {
+        hand: Pose::at([0.55, 0.0, 1.45]),
+        ..hand(seq, true)
+    })
+    .expect("admitted");
+    let after = c.tick(DT, seq);
+    assert_eq!(after.joints, held, "the arm stays where it was safe");
+    // Back within reach, the arm follows again.
+    let (state, _) = drive(&mut c, 2, seq + 1, [0.55, 0.0, 0.45], &[[0.1, 0.0, 0.0]]);
+    assert_eq!(state.mode, ControlMode::Teleop, "{state:?}");
+}
