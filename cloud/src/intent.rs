@@ -28,7 +28,15 @@ fn norm(a: V3) -> f64 {
     dot(a, a).sqrt()
 }
 
-/// `arccos` for `x ∈ [−1, 1]` to within 2·10⁻⁸ rad (Abramowitz & Stegun 4.4.46).
+/// `1/‖a‖`, 0 for the zero vector.
+#[inline]
+fn inv_norm(a: V3) -> f64 {
+    let n = norm(a);
+    if n > 0.0 { 1.0 / n } else { 0.0 }
+}
+
+/// `arccos` for `x ∈ [−1, 1]` to within 2·10⁻⁸ rad (Abramowitz & Stegun 4.4.46); outside it,
+/// the value at the nearer end (0 or π), and 0 for NaN.
 ///
 /// The cost takes one arccos per goal and sample; the library call is most of the predictor's
 /// time, this polynomial a fraction of it, and its error is far below any difference between
@@ -36,12 +44,13 @@ fn norm(a: V3) -> f64 {
 #[inline]
 pub fn fast_acos(x: f64) -> f64 {
     let a = x.abs().min(1.0);
-    let poly = 1.570_796_305_0
-        + a * (-0.214_598_801_6
-            + a * (0.088_978_987_4
-                + a * (-0.050_174_304_6
-                    + a * (0.030_891_881_0
-                        + a * (-0.017_088_125_6 + a * (0.006_670_090_1 - a * 0.001_262_491_1))))));
+    // The polynomial in Estrin's form: three dependent steps instead of Horner's seven, which
+    // bounded how many costs the processor could overlap.
+    let (a2, a4) = (a * a, (a * a) * (a * a));
+    let poly = (1.570_796_305_0 + a * -0.214_598_801_6)
+        + a2 * (0.088_978_987_4 + a * -0.050_174_304_6)
+        + a4 * ((0.030_891_881_0 + a * -0.017_088_125_6)
+            + a2 * (0.006_670_090_1 + a * -0.001_262_491_1));
     let r = (1.0 - a).sqrt() * poly;
     if x < 0.0 { std::f64::consts::PI - r } else { r }
 }
@@ -56,11 +65,26 @@ pub struct GoalModel {
     y0: V3,
     yg: V3,
     inv_extent: f64,
-    /// `1/‖ref‖` per rollout sample (0 for a zero vector), for the absolute cosine term.
-    inv_norms: Vec<f64>,
-    /// `ref − y0` and `1/‖ref − y0‖` (0 for a zero vector) per rollout sample, for the
-    /// displacement cosine term.
-    displaced: Vec<(V3, f64)>,
+    /// N, the number of rollout samples.
+    len: f64,
+    /// The reference sample for each `uptoIndex` in `0..=N` (Algorithm 2): the last sample of
+    /// `y_dmp[0:uptoIndex]`, or the first when `uptoIndex` is 0; indexed by `uptoIndex`, it
+    /// needs no further arithmetic on the index.
+    references: Vec<Reference>,
+}
+
+/// One rollout sample `r` as the cost uses it, in one cache line: the cost reads a single
+/// sample per goal and position, at an index that depends on both.
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(64))]
+struct Reference {
+    r: V3,
+    /// `1/‖r‖` (0 for a zero vector), for the absolute cosine.
+    inv_r: f64,
+    /// `r − y0`, for the displacement cosine.
+    dr: V3,
+    /// `1/‖r − y0‖` (0 for a zero vector).
+    inv_dr: f64,
 }
 
 impl GoalModel {
@@ -78,23 +102,26 @@ impl GoalModel {
         if extent < 1e-9 {
             return Err(bad("rollout ends where it starts"));
         }
-        let inv = |n: f64| if n > 0.0 { 1.0 / n } else { 0.0 };
-        let inv_norms = rollout.iter().map(|&r| inv(norm(r))).collect();
-        let displaced = rollout
-            .iter()
+        let references = std::iter::once(&y0)
+            .chain(&rollout)
             .map(|&r| {
-                let d = sub(r, y0);
-                (d, inv(norm(d)))
+                let dr = sub(r, y0);
+                Reference {
+                    r,
+                    inv_r: inv_norm(r),
+                    dr,
+                    inv_dr: inv_norm(dr),
+                }
             })
             .collect();
         Ok(Self {
             id,
+            len: rollout.len() as f64,
             rollout,
             y0,
             yg,
             inv_extent: 1.0 / extent,
-            inv_norms,
-            displaced,
+            references,
         })
     }
 
@@ -112,56 +139,154 @@ impl GoalModel {
     /// trajectory ratio `t_r = ‖y − y0‖ / ‖yg − y0‖` (eq. 4).
     #[inline]
     pub fn reference_index(&self, y: V3) -> usize {
-        self.index_at(norm(sub(y, self.y0)))
+        self.upto_index(norm(sub(y, self.y0))).saturating_sub(1)
     }
 
-    /// [`GoalModel::reference_index`] from `‖y − y0‖`.
+    /// `uptoIndex = ⌊t_r·N⌋` (N when `t_r ≥ 1`) from `‖y − y0‖`.
     #[inline(always)]
-    fn index_at(&self, distance_from_start: f64) -> usize {
-        let n = self.rollout.len();
+    fn upto_index(&self, distance_from_start: f64) -> usize {
         let ratio = distance_from_start * self.inv_extent;
-        if ratio >= 1.0 {
-            return n - 1;
-        }
-        // uptoIndex = ⌊t_r·N⌋; the reference is the last sample of y_dmp[0:uptoIndex], or the
-        // first sample when uptoIndex is 0.
-        let upto = (ratio * n as f64) as usize;
-        upto.saturating_sub(1).min(n - 1)
+        // A select rather than an early return keeps this branch-free. Through i64 because x86
+        // converts to signed integers in one instruction (exact below 2^63; NaN gives 0).
+        let upto = if ratio >= 1.0 {
+            self.len
+        } else {
+            ratio * self.len
+        } as i64 as usize;
+        // ⌊t_r·N⌋ ≤ N already; the bound only spares the indexing its check.
+        upto.min(self.references.len() - 1)
     }
 
     /// One sample's term of the user cost (eq. 6): angle between `y` and its reference plus
     /// their distance. `cosine` picks absolute positions (the paper) or displacements from `y0`.
     pub fn cost(&self, y: V3, cosine: Cosine) -> f64 {
-        let n = norm(y);
-        self.sample_cost(y, if n > 0.0 { 1.0 / n } else { 0.0 }, cosine)
+        lane_costs([self; LANES], &y.map(|c| [c; LANES]), cosine)[0]
     }
+}
 
-    /// [`GoalModel::cost`] with `1/‖y‖` (0 for the origin) computed once for every goal.
-    // Inlined into the per-goal loop so the goals' independent sqrt chains can overlap.
-    #[inline(always)]
-    fn sample_cost(&self, y: V3, inv_y_norm: f64, cosine: Cosine) -> f64 {
-        // ‖y − y0‖ serves both the trajectory ratio and the displacement cosine.
-        let dy = sub(y, self.y0);
-        let dy_norm = norm(dy);
-        let i = self.index_at(dy_norm);
-        let r = self.rollout[i];
-        // A zero vector has no direction: count it as aligned rather than NaN.
-        let cos = match cosine {
-            Cosine::Absolute => {
-                let scale = inv_y_norm * self.inv_norms[i];
-                if scale > 0.0 { dot(y, r) * scale } else { 1.0 }
+/// Pairs of a position and a goal whose costs are computed together: the cost runs on arrays
+/// of this many, one array per quantity, which the compiler turns into vector instructions (an
+/// SSE2 register holds two `f64`).
+const LANES: usize = 2;
+
+/// One quantity for each lane.
+type Lanes = [f64; LANES];
+
+/// Positions, one array per coordinate.
+type Positions = [Lanes; 3];
+
+/// The cost (eq. 6) of position `y[·][l]` for goal `models[l]`, for each lane `l`.
+///
+/// Each lane evaluates the scalar expression of eqs. 4–6 in the same order, so a cost does not
+/// depend on the lane or on what shares the call with it.
+// Inlined so that a goal repeated over the lanes is loaded once and the lanes stay in
+// registers.
+#[inline(always)]
+fn lane_costs(models: [&GoalModel; LANES], y: &Positions, cosine: Cosine) -> Lanes {
+    match cosine {
+        Cosine::Absolute => {
+            let mut inv_y_norm = [0.0; LANES];
+            for (l, inv) in inv_y_norm.iter_mut().enumerate() {
+                *inv = inv_norm([y[0][l], y[1][l], y[2][l]]);
             }
-            Cosine::Displacement => {
-                let (dr, inv_dr_norm) = self.displaced[i];
-                let den = dy_norm * inv_dr_norm;
-                if den > 0.0 {
-                    dot(dy, dr) * (inv_dr_norm / dy_norm)
-                } else {
-                    1.0
-                }
-            }
+            lane_costs_with::<false>(models, y, &inv_y_norm)
+        }
+        Cosine::Displacement => lane_costs_with::<true>(models, y, &[0.0; LANES]),
+    }
+}
+
+/// [`lane_costs`] with the cosine as a constant; `inv_y_norm`, `1/‖y‖` (0 for the origin), is
+/// only read by the absolute one.
+// The lane loops are plain index loops, which the compiler vectorises reliably.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn lane_costs_with<const DISPLACED: bool>(
+    models: [&GoalModel; LANES],
+    y: &Positions,
+    inv_y_norm: &Lanes,
+) -> Lanes {
+    // ‖y − y0‖ serves both the trajectory ratio and the displacement cosine.
+    let mut dy = [[0.0; LANES]; 3];
+    let mut dy_norm = [0.0; LANES];
+    for l in 0..LANES {
+        for a in 0..3 {
+            dy[a][l] = y[a][l] - models[l].y0[a];
+        }
+        dy_norm[l] = (dy[0][l] * dy[0][l] + dy[1][l] * dy[1][l] + dy[2][l] * dy[2][l]).sqrt();
+    }
+    // The one step that stays scalar: each lane reads its own reference sample `r`; `q` is the
+    // vector the cosine compares with.
+    let mut r = [[0.0; LANES]; 3];
+    let mut q = [[0.0; LANES]; 3];
+    let mut inv_q = [0.0; LANES];
+    for l in 0..LANES {
+        let m = models[l];
+        let s = &m.references[m.upto_index(dy_norm[l])];
+        [r[0][l], r[1][l], r[2][l]] = s.r;
+        if DISPLACED {
+            [q[0][l], q[1][l], q[2][l]] = s.dr;
+            inv_q[l] = s.inv_dr;
+        } else {
+            [q[0][l], q[1][l], q[2][l]] = s.r;
+            inv_q[l] = s.inv_r;
+        }
+    }
+    let mut cost = [0.0; LANES];
+    for l in 0..LANES {
+        // A zero vector has no direction: count it as aligned rather than NaN. The quotient is
+        // computed before the test so that the test is a select, not a branch around a
+        // division, which would keep the loop scalar.
+        let cos = if DISPLACED {
+            let den = dy_norm[l] * inv_q[l];
+            let dot = dy[0][l] * q[0][l] + dy[1][l] * q[1][l] + dy[2][l] * q[2][l];
+            let cos = dot * (inv_q[l] / dy_norm[l]);
+            if den > 0.0 { cos } else { 1.0 }
+        } else {
+            let scale = inv_y_norm[l] * inv_q[l];
+            let dot = y[0][l] * q[0][l] + y[1][l] * q[1][l] + y[2][l] * q[2][l];
+            if scale > 0.0 { dot * scale } else { 1.0 }
         };
-        fast_acos(cos.clamp(-1.0, 1.0)) + norm(sub(y, r))
+        let e = [y[0][l] - r[0][l], y[1][l] - r[1][l], y[2][l] - r[2][l]];
+        // fast_acos saturates outside [−1, 1], as a clamp would.
+        cost[l] = fast_acos(cos) + norm(e);
+    }
+    cost
+}
+
+/// Sets `out`, per goal, to `Σ_k cost(y_k)` over the first `len` positions of `buffer`, added
+/// in order. Lanes hold consecutive positions, one goal at a time.
+fn window_costs(
+    goals: &[GoalModel],
+    cosine: Cosine,
+    buffer: &[Positions],
+    len: usize,
+    out: &mut [f64],
+) {
+    // Only the last group of positions may be partly filled.
+    fn add_group(goals: &[GoalModel], cosine: Cosine, y: &Positions, n: usize, out: &mut [f64]) {
+        for (sum, g) in out.iter_mut().zip(goals) {
+            for c in &lane_costs([g; LANES], y, cosine)[..n] {
+                *sum += c;
+            }
+        }
+    }
+    out.fill(0.0);
+    let (full, rest) = (len / LANES, len % LANES);
+    for y in buffer.iter().take(full) {
+        add_group(goals, cosine, y, LANES, out);
+    }
+    if let (Some(y), 1..) = (buffer.get(full), rest) {
+        add_group(goals, cosine, y, rest, out);
+    }
+}
+
+/// Sets `out`, per goal, to the cost of `y`. Lanes hold consecutive goals.
+fn sample_costs(goals: &[GoalModel], cosine: Cosine, y: V3, out: &mut [f64]) {
+    let y = y.map(|c| [c; LANES]);
+    for (models, out) in goals.chunks(LANES).zip(out.chunks_mut(LANES)) {
+        // A short last group repeats its last goal; that lane's cost is dropped.
+        let lanes: [&GoalModel; LANES] = std::array::from_fn(|l| &models[l.min(models.len() - 1)]);
+        out.copy_from_slice(&lane_costs(lanes, &y, cosine)[..out.len()]);
     }
 }
 
@@ -347,7 +472,8 @@ fn normalise(log: &[f64], out: &mut [f64]) {
     }
     let mut sum = 0.0;
     for (o, &l) in out.iter_mut().zip(log) {
-        *o = (l - max).exp();
+        // exp(0) = 1 exactly; the best goal needs no call.
+        *o = if l == max { 1.0 } else { (l - max).exp() };
         sum += *o;
     }
     for o in out.iter_mut() {
@@ -362,10 +488,11 @@ pub struct WindowPredictor {
     settings: PredictorSettings,
     sliding: bool,
     accumulate: bool,
+    /// Reset window: the samples of the window being filled (Algorithm 1's buffer), whose
+    /// costs are computed together once it is full.
+    buffer: Vec<Positions>,
     /// Sliding window: per-sample costs of the last K samples, `window × goals`, row per sample.
     ring: Vec<f64>,
-    /// Reset window: the cost sums of the window being filled.
-    partial: Vec<f64>,
     filled: usize,
     head: usize,
     log_prior: Vec<f64>,
@@ -384,12 +511,16 @@ impl WindowPredictor {
         let n = goals.goals.len();
         let log_prior = vec![-(n as f64).ln(); n];
         Self {
+            buffer: if sliding {
+                Vec::new()
+            } else {
+                vec![[[0.0; LANES]; 3]; settings.window.div_ceil(LANES)]
+            },
             ring: if sliding {
                 vec![0.0; settings.window * n]
             } else {
                 Vec::new()
             },
-            partial: vec![0.0; n],
             filled: 0,
             head: 0,
             log_post: log_prior.clone(),
@@ -402,49 +533,47 @@ impl WindowPredictor {
             accumulate,
         }
     }
-}
 
-impl Predictor for WindowPredictor {
-    fn observe(&mut self, y: V3) -> bool {
+    /// The sliding window's step: the new sample's costs, then the window's.
+    // Kept out of `observe`, whose reset-window path only stores the sample.
+    #[inline(never)]
+    fn slide(&mut self, y: V3) -> bool {
         let n = self.goals.goals.len();
         let k = self.settings.window;
-        let y_norm = norm(y);
-        let inv = if y_norm > 0.0 { 1.0 / y_norm } else { 0.0 };
-        let cosine = self.settings.cosine;
-        if self.sliding {
-            let row = &mut self.ring[self.head * n..(self.head + 1) * n];
-            for (c, g) in row.iter_mut().zip(&self.goals.goals) {
-                *c = g.sample_cost(y, inv, cosine);
-            }
-            self.head += 1;
-            if self.head == k {
-                self.head = 0;
-            }
-            self.filled = (self.filled + 1).min(k);
-            if self.filled < k {
-                return false;
-            }
-            // C_user(g) = Σ_k cost_k(g) over the last K samples.
-            self.cost.fill(0.0);
-            for sample in self.ring.chunks_exact(n) {
-                for (c, s) in self.cost.iter_mut().zip(sample) {
-                    *c += s;
-                }
-            }
-        } else {
-            // The reset window needs no buffer of costs, only their running sums.
-            for (acc, g) in self.partial.iter_mut().zip(&self.goals.goals) {
-                *acc += g.sample_cost(y, inv, cosine);
-            }
-            self.filled += 1;
-            if self.filled < k {
-                return false;
-            }
-            self.cost.copy_from_slice(&self.partial);
-            // Algorithm 1, line 12: reset the buffer.
-            self.partial.fill(0.0);
-            self.filled = 0;
+        let row = &mut self.ring[self.head * n..(self.head + 1) * n];
+        sample_costs(&self.goals.goals, self.settings.cosine, y, row);
+        self.head += 1;
+        if self.head == k {
+            self.head = 0;
         }
+        self.filled = (self.filled + 1).min(k);
+        if self.filled < k {
+            return false;
+        }
+        // C_user(g) = Σ_k cost_k(g) over the last K samples.
+        self.cost.fill(0.0);
+        for sample in self.ring.chunks_exact(n) {
+            for (c, s) in self.cost.iter_mut().zip(sample) {
+                *c += s;
+            }
+        }
+        self.update();
+        true
+    }
+
+    /// A full reset window: its costs, the posterior, and an empty buffer.
+    // Kept out of `observe`, which for K − 1 samples in K only stores the sample.
+    #[inline(never)]
+    fn close_window(&mut self) {
+        let (goals, cosine) = (&self.goals.goals, self.settings.cosine);
+        window_costs(goals, cosine, &self.buffer, self.filled, &mut self.cost);
+        // Algorithm 1, line 12: reset the buffer.
+        self.filled = 0;
+        self.update();
+    }
+
+    /// The posterior from `cost`.
+    fn update(&mut self) {
         // log p(y|g) = −C².
         for ((lp, prior), c) in self
             .log_post
@@ -465,6 +594,23 @@ impl Predictor for WindowPredictor {
             self.log_post.iter_mut().for_each(|l| *l -= max);
         }
         normalise(&self.log_post, &mut self.post);
+    }
+}
+
+impl Predictor for WindowPredictor {
+    fn observe(&mut self, y: V3) -> bool {
+        if self.sliding {
+            return self.slide(y);
+        }
+        if let Some(group) = self.buffer.get_mut(self.filled / LANES) {
+            let l = self.filled % LANES;
+            [group[0][l], group[1][l], group[2][l]] = y;
+        }
+        self.filled += 1;
+        if self.filled < self.settings.window {
+            return false;
+        }
+        self.close_window();
         true
     }
 
@@ -484,7 +630,6 @@ impl Predictor for WindowPredictor {
         let n = self.goals.goals.len();
         self.filled = 0;
         self.head = 0;
-        self.partial.fill(0.0);
         self.log_post.copy_from_slice(&self.log_prior);
         self.post.fill(1.0 / n as f64);
         self.cost.fill(0.0);
@@ -613,5 +758,176 @@ mod tests {
             .map(|x: f64| (fast_acos(x) - x.acos()).abs())
             .fold(0.0, f64::max);
         assert!(worst < 3e-8, "worst error {worst}");
+    }
+
+    #[test]
+    fn fast_acos_saturates_outside_its_domain() {
+        for (x, end) in [
+            (1.5, 1.0),
+            (f64::INFINITY, 1.0),
+            (-1.5, -1.0),
+            (-1e300, -1.0),
+        ] {
+            assert_eq!(fast_acos(x), fast_acos(end));
+        }
+        assert_eq!(fast_acos(f64::NAN), 0.0);
+    }
+
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Eqs. 4–6 and Algorithm 2 as the paper writes them, from the rollout alone.
+    fn paper_cost(rollout: &[V3], y: V3, cosine: Cosine) -> f64 {
+        let n = rollout.len();
+        let (y0, yg) = (rollout[0], rollout[n - 1]);
+        let t_r = norm(sub(y, y0)) / norm(sub(yg, y0));
+        let r = if t_r >= 1.0 {
+            rollout[n - 1]
+        } else {
+            let upto = (t_r * n as f64).floor() as usize;
+            rollout[upto.saturating_sub(1).min(n - 1)]
+        };
+        let (u, v) = match cosine {
+            Cosine::Absolute => (y, r),
+            Cosine::Displacement => (sub(y, y0), sub(r, y0)),
+        };
+        let den = norm(u) * norm(v);
+        let cos = if den > 0.0 { dot(u, v) / den } else { 1.0 };
+        fast_acos(cos.clamp(-1.0, 1.0)) + norm(sub(y, r))
+    }
+
+    /// Eq. 7: `p(g) ∝ p(g) exp(−C²)`, from summed log-likelihoods.
+    fn paper_posterior(log: &[f64]) -> Vec<f64> {
+        let max = log.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let w: Vec<f64> = log.iter().map(|l| (l - max).exp()).collect();
+        let sum: f64 = w.iter().sum();
+        w.iter().map(|w| w / sum).collect()
+    }
+
+    fn point(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> V3 {
+        std::array::from_fn(|_| lo + (hi - lo) * rng.random::<f64>())
+    }
+
+    /// Five goals (not a multiple of the lanes) with bowed rollouts of different lengths,
+    /// down to the shortest a model accepts.
+    fn random_goals(rng: &mut ChaCha8Rng) -> Arc<GoalSet> {
+        let goals = [2, 37, 200, 1000, 999]
+            .iter()
+            .enumerate()
+            .map(|(id, &n)| {
+                let (y0, yg, bow) = (
+                    point(rng, 0.2, 0.4),
+                    point(rng, 0.4, 0.8),
+                    point(rng, -0.1, 0.1),
+                );
+                let rollout = (0..n)
+                    .map(|i| {
+                        let t = i as f64 / (n - 1) as f64;
+                        let s = t * t * (3.0 - 2.0 * t);
+                        let b = (std::f64::consts::PI * t).sin();
+                        std::array::from_fn(|a| y0[a] + (yg[a] - y0[a]) * s + bow[a] * b)
+                    })
+                    .collect();
+                GoalModel::new(id as GoalId, rollout).expect("a usable rollout")
+            })
+            .collect();
+        Arc::new(GoalSet { version: 1, goals })
+    }
+
+    /// Positions around and beyond the goals.
+    fn random_path(rng: &mut ChaCha8Rng, len: usize) -> Vec<V3> {
+        (0..len).map(|_| point(rng, -0.5, 1.5)).collect()
+    }
+
+    #[test]
+    fn the_vectorised_cost_is_the_papers() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let goals = random_goals(&mut rng);
+        let odd: Vec<V3> = goals
+            .goals
+            .iter()
+            .flat_map(|g| [g.start(), g.end()])
+            .collect();
+        for (y, tolerance) in random_path(&mut rng, 2000)
+            .into_iter()
+            .map(|y| (y, 1e-9))
+            // On a reference sample the cosine is 1 up to rounding, where arccos turns one ulp
+            // into √(2·2⁻⁵²) ≈ 1.5·10⁻⁸.
+            .chain(odd.into_iter().chain([[0.0; 3]]).map(|y| (y, 1e-7)))
+        {
+            for g in &goals.goals {
+                for cosine in [Cosine::Absolute, Cosine::Displacement] {
+                    let (ours, paper) = (g.cost(y, cosine), paper_cost(&g.rollout, y, cosine));
+                    assert!(
+                        (ours - paper).abs() < tolerance,
+                        "{y:?} {cosine:?}: {ours} vs {paper}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn window_predictors_agree_with_the_paper_on_random_paths() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let goals = random_goals(&mut rng);
+        let path = random_path(&mut rng, 500);
+        let n = goals.goals.len();
+        for kind in [
+            PredictorKind::Paper,
+            PredictorKind::Sliding,
+            PredictorKind::FullHistory,
+        ] {
+            for cosine in [Cosine::Absolute, Cosine::Displacement] {
+                // Windows shorter than, equal to, not a multiple of and longer than the lanes.
+                for window in [1, 2, 7, 10] {
+                    let settings = PredictorSettings {
+                        kind,
+                        window,
+                        cosine,
+                        ..PredictorSettings::default()
+                    };
+                    let mut p = settings.build(Arc::clone(&goals));
+                    let mut log = vec![-(n as f64).ln(); n];
+                    let mut since_update = 0;
+                    for (k, &y) in path.iter().enumerate() {
+                        since_update += 1;
+                        let updated = p.observe(y);
+                        let expected = match kind {
+                            PredictorKind::Sliding => k + 1 >= window,
+                            _ => since_update == window,
+                        };
+                        assert_eq!(updated, expected, "{kind:?} K={window} sample {k}");
+                        if !updated {
+                            continue;
+                        }
+                        since_update = 0;
+                        let samples = &path[k + 1 - window..=k];
+                        for (g, (model, &ours)) in goals.goals.iter().zip(p.costs()).enumerate() {
+                            let paper: f64 = samples
+                                .iter()
+                                .map(|&y| paper_cost(&model.rollout, y, cosine))
+                                .sum();
+                            assert!(
+                                (ours - paper).abs() < 1e-9,
+                                "{kind:?} {cosine:?} K={window} sample {k} goal {g}: {ours} vs {paper}"
+                            );
+                            let prior = if kind == PredictorKind::FullHistory {
+                                log[g]
+                            } else {
+                                -(n as f64).ln()
+                            };
+                            log[g] = prior - paper * paper;
+                        }
+                        for (ours, paper) in p.posterior().iter().zip(paper_posterior(&log)) {
+                            assert!(
+                                (ours - paper).abs() < 1e-9,
+                                "{kind:?} K={window}: {ours} vs {paper}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 }
