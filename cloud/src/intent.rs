@@ -160,7 +160,8 @@ impl GoalModel {
     /// One sample's term of the user cost (eq. 6): angle between `y` and its reference plus
     /// their distance. `cosine` picks absolute positions (the paper) or displacements from `y0`.
     pub fn cost(&self, y: V3, cosine: Cosine) -> f64 {
-        lane_costs([self; LANES], &y.map(|c| [c; LANES]), cosine)[0]
+        let y = y.map(|c| [c; LANES]);
+        lane_costs([self; LANES], &y, &inv_norms(&y, cosine), cosine)[0]
     }
 }
 
@@ -175,28 +176,38 @@ type Lanes = [f64; LANES];
 /// Positions, one array per coordinate.
 type Positions = [Lanes; 3];
 
-/// The cost (eq. 6) of position `y[·][l]` for goal `models[l]`, for each lane `l`.
+/// `1/‖y‖` (0 for the origin) of each position, which only the absolute cosine reads.
+fn inv_norms(y: &Positions, cosine: Cosine) -> Lanes {
+    let mut inv = [0.0; LANES];
+    if cosine == Cosine::Absolute {
+        for (l, inv) in inv.iter_mut().enumerate() {
+            *inv = inv_norm([y[0][l], y[1][l], y[2][l]]);
+        }
+    }
+    inv
+}
+
+/// The cost (eq. 6) of position `y[·][l]` for goal `models[l]`, for each lane `l`, given the
+/// positions' [`inv_norms`].
 ///
 /// Each lane evaluates the scalar expression of eqs. 4–6 in the same order, so a cost does not
 /// depend on the lane or on what shares the call with it.
 // Inlined so that a goal repeated over the lanes is loaded once and the lanes stay in
 // registers.
 #[inline(always)]
-fn lane_costs(models: [&GoalModel; LANES], y: &Positions, cosine: Cosine) -> Lanes {
+fn lane_costs(
+    models: [&GoalModel; LANES],
+    y: &Positions,
+    inv_y_norm: &Lanes,
+    cosine: Cosine,
+) -> Lanes {
     match cosine {
-        Cosine::Absolute => {
-            let mut inv_y_norm = [0.0; LANES];
-            for (l, inv) in inv_y_norm.iter_mut().enumerate() {
-                *inv = inv_norm([y[0][l], y[1][l], y[2][l]]);
-            }
-            lane_costs_with::<false>(models, y, &inv_y_norm)
-        }
-        Cosine::Displacement => lane_costs_with::<true>(models, y, &[0.0; LANES]),
+        Cosine::Absolute => lane_costs_with::<false>(models, y, inv_y_norm),
+        Cosine::Displacement => lane_costs_with::<true>(models, y, inv_y_norm),
     }
 }
 
-/// [`lane_costs`] with the cosine as a constant; `inv_y_norm`, `1/‖y‖` (0 for the origin), is
-/// only read by the absolute one.
+/// [`lane_costs`] with the cosine as a constant.
 // The lane loops are plain index loops, which the compiler vectorises reliably.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
@@ -264,8 +275,9 @@ fn window_costs(
 ) {
     // Only the last group of positions may be partly filled.
     fn add_group(goals: &[GoalModel], cosine: Cosine, y: &Positions, n: usize, out: &mut [f64]) {
+        let inv_y_norm = inv_norms(y, cosine);
         for (sum, g) in out.iter_mut().zip(goals) {
-            for c in &lane_costs([g; LANES], y, cosine)[..n] {
+            for c in &lane_costs([g; LANES], y, &inv_y_norm, cosine)[..n] {
                 *sum += c;
             }
         }
@@ -283,10 +295,11 @@ fn window_costs(
 /// Sets `out`, per goal, to the cost of `y`. Lanes hold consecutive goals.
 fn sample_costs(goals: &[GoalModel], cosine: Cosine, y: V3, out: &mut [f64]) {
     let y = y.map(|c| [c; LANES]);
+    let inv_y_norm = inv_norms(&y, cosine);
     for (models, out) in goals.chunks(LANES).zip(out.chunks_mut(LANES)) {
         // A short last group repeats its last goal; that lane's cost is dropped.
         let lanes: [&GoalModel; LANES] = std::array::from_fn(|l| &models[l.min(models.len() - 1)]);
-        out.copy_from_slice(&lane_costs(lanes, &y, cosine)[..out.len()]);
+        out.copy_from_slice(&lane_costs(lanes, &y, &inv_y_norm, cosine)[..out.len()]);
     }
 }
 
