@@ -160,146 +160,136 @@ impl GoalModel {
     /// One sample's term of the user cost (eq. 6): angle between `y` and its reference plus
     /// their distance. `cosine` picks absolute positions (the paper) or displacements from `y0`.
     pub fn cost(&self, y: V3, cosine: Cosine) -> f64 {
-        let y = y.map(|c| [c; LANES]);
-        lane_costs([self; LANES], &y, &inv_norms(&y, cosine), cosine)[0]
+        let mut block = [[0.0; BLOCK]; 3];
+        [block[0][0], block[1][0], block[2][0]] = y;
+        let mut terms = [Terms::default()];
+        block_costs(std::slice::from_ref(self), cosine, &block, 1, &mut terms);
+        terms[0].cost[0]
     }
 }
 
-/// Pairs of a position and a goal whose costs are computed together: the cost runs on arrays
-/// of this many, one array per quantity, which the compiler turns into vector instructions (an
-/// SSE2 register holds two `f64`).
-const LANES: usize = 2;
+/// Samples whose costs are computed together, at most.
+const BLOCK: usize = 16;
 
-/// One quantity for each lane.
-type Lanes = [f64; LANES];
+/// A block of samples, one array per coordinate.
+type Block = [[f64; BLOCK]; 3];
 
-/// Positions, one array per coordinate.
-type Positions = [Lanes; 3];
+/// One goal's terms of the cost (eqs. 4–6) for a block of samples, one array per quantity.
+#[derive(Debug, Clone, Copy)]
+struct Terms {
+    /// `y − y0`.
+    dy: Block,
+    /// `‖y − y0‖`.
+    dy_norm: [f64; BLOCK],
+    /// The reference sample `r`.
+    r: Block,
+    /// `r − y0`, for the displacement cosine.
+    dr: Block,
+    /// `1/‖r − y0‖` for the displacement cosine, `1/‖r‖` for the absolute one.
+    inv_q: [f64; BLOCK],
+    /// The cosine, then the cost.
+    cost: [f64; BLOCK],
+    /// `‖y − r‖`.
+    dist: [f64; BLOCK],
+}
 
-/// `1/‖y‖` (0 for the origin) of each position, which only the absolute cosine reads.
-fn inv_norms(y: &Positions, cosine: Cosine) -> Lanes {
-    let mut inv = [0.0; LANES];
-    if cosine == Cosine::Absolute {
-        for (l, inv) in inv.iter_mut().enumerate() {
-            *inv = inv_norm([y[0][l], y[1][l], y[2][l]]);
+impl Default for Terms {
+    fn default() -> Self {
+        let zeros = [0.0; BLOCK];
+        Self {
+            dy: [zeros; 3],
+            dy_norm: zeros,
+            r: [zeros; 3],
+            dr: [zeros; 3],
+            inv_q: zeros,
+            cost: zeros,
+            dist: zeros,
         }
     }
-    inv
 }
 
-/// The cost (eq. 6) of position `y[·][l]` for goal `models[l]`, for each lane `l`, given the
-/// positions' [`inv_norms`].
+/// Sets `terms[g].cost[k]`, for `k < n`, to the cost of sample `y[·][k]` for goal `goals[g]`.
 ///
-/// Each lane evaluates the scalar expression of eqs. 4–6 in the same order, so a cost does not
-/// depend on the lane or on what shares the call with it.
-// Inlined so that a goal repeated over the lanes is loaded once and the lanes stay in
-// registers.
-#[inline(always)]
-fn lane_costs(
-    models: [&GoalModel; LANES],
-    y: &Positions,
-    inv_y_norm: &Lanes,
-    cosine: Cosine,
-) -> Lanes {
+/// The costs are computed a quantity at a time, each in a pass over every goal and sample of
+/// the block. One cost is a long chain of dependent steps (two square roots, a table look-up,
+/// a division, the arccos polynomial), longer than the processor can keep in flight when
+/// costs come one after another; in passes, each step's inputs are ready when it starts, the
+/// independent elements overlap and the loops vectorise. Each element is evaluated exactly as
+/// the scalar expression would be.
+fn block_costs(goals: &[GoalModel], cosine: Cosine, y: &Block, n: usize, terms: &mut [Terms]) {
     match cosine {
-        Cosine::Absolute => lane_costs_with::<false>(models, y, inv_y_norm),
-        Cosine::Displacement => lane_costs_with::<true>(models, y, inv_y_norm),
+        Cosine::Absolute => passes::<false>(goals, y, n.min(BLOCK), terms),
+        Cosine::Displacement => passes::<true>(goals, y, n.min(BLOCK), terms),
     }
 }
 
-/// [`lane_costs`] with the cosine as a constant.
-// The lane loops are plain index loops, which the compiler vectorises reliably.
-#[inline(always)]
+/// [`block_costs`] with the cosine as a constant, `n ≤ BLOCK`.
+// Index loops over fixed-size arrays: the bounds are known, and the compiler vectorises them.
 #[allow(clippy::needless_range_loop)]
-fn lane_costs_with<const DISPLACED: bool>(
-    models: [&GoalModel; LANES],
-    y: &Positions,
-    inv_y_norm: &Lanes,
-) -> Lanes {
+#[inline(always)]
+fn passes<const DISPLACED: bool>(goals: &[GoalModel], y: &Block, n: usize, terms: &mut [Terms]) {
     // ‖y − y0‖ serves both the trajectory ratio and the displacement cosine.
-    let mut dy = [[0.0; LANES]; 3];
-    let mut dy_norm = [0.0; LANES];
-    for l in 0..LANES {
-        for a in 0..3 {
-            dy[a][l] = y[a][l] - models[l].y0[a];
-        }
-        dy_norm[l] = (dy[0][l] * dy[0][l] + dy[1][l] * dy[1][l] + dy[2][l] * dy[2][l]).sqrt();
-    }
-    // The one step that stays scalar: each lane reads its own reference sample `r`; `q` is the
-    // vector the cosine compares with.
-    let mut r = [[0.0; LANES]; 3];
-    let mut q = [[0.0; LANES]; 3];
-    let mut inv_q = [0.0; LANES];
-    for l in 0..LANES {
-        let m = models[l];
-        let s = &m.references[m.upto_index(dy_norm[l])];
-        [r[0][l], r[1][l], r[2][l]] = s.r;
-        if DISPLACED {
-            [q[0][l], q[1][l], q[2][l]] = s.dr;
-            inv_q[l] = s.inv_dr;
-        } else {
-            [q[0][l], q[1][l], q[2][l]] = s.r;
-            inv_q[l] = s.inv_r;
+    for (t, m) in terms.iter_mut().zip(goals) {
+        for k in 0..n {
+            for a in 0..3 {
+                t.dy[a][k] = y[a][k] - m.y0[a];
+            }
+            t.dy_norm[k] =
+                (t.dy[0][k] * t.dy[0][k] + t.dy[1][k] * t.dy[1][k] + t.dy[2][k] * t.dy[2][k])
+                    .sqrt();
         }
     }
-    let mut cost = [0.0; LANES];
-    for l in 0..LANES {
-        // A zero vector has no direction: count it as aligned rather than NaN. The quotient is
-        // computed before the test so that the test is a select, not a branch around a
-        // division, which would keep the loop scalar.
-        let cos = if DISPLACED {
-            let den = dy_norm[l] * inv_q[l];
-            let dot = dy[0][l] * q[0][l] + dy[1][l] * q[1][l] + dy[2][l] * q[2][l];
-            let cos = dot * (inv_q[l] / dy_norm[l]);
-            if den > 0.0 { cos } else { 1.0 }
-        } else {
-            let scale = inv_y_norm[l] * inv_q[l];
-            let dot = y[0][l] * q[0][l] + y[1][l] * q[1][l] + y[2][l] * q[2][l];
-            if scale > 0.0 { dot * scale } else { 1.0 }
-        };
-        let e = [y[0][l] - r[0][l], y[1][l] - r[1][l], y[2][l] - r[2][l]];
-        // fast_acos saturates outside [−1, 1], as a clamp would.
-        cost[l] = fast_acos(cos) + norm(e);
-    }
-    cost
-}
-
-/// Sets `out`, per goal, to `Σ_k cost(y_k)` over the first `len` positions of `buffer`, added
-/// in order. Lanes hold consecutive positions, one goal at a time.
-fn window_costs(
-    goals: &[GoalModel],
-    cosine: Cosine,
-    buffer: &[Positions],
-    len: usize,
-    out: &mut [f64],
-) {
-    // Only the last group of positions may be partly filled.
-    fn add_group(goals: &[GoalModel], cosine: Cosine, y: &Positions, n: usize, out: &mut [f64]) {
-        let inv_y_norm = inv_norms(y, cosine);
-        for (sum, g) in out.iter_mut().zip(goals) {
-            for c in &lane_costs([g; LANES], y, &inv_y_norm, cosine)[..n] {
-                *sum += c;
+    // The one scalar pass: every element reads its own reference sample.
+    for (t, m) in terms.iter_mut().zip(goals) {
+        for k in 0..n {
+            let s = &m.references[m.upto_index(t.dy_norm[k])];
+            [t.r[0][k], t.r[1][k], t.r[2][k]] = s.r;
+            if DISPLACED {
+                [t.dr[0][k], t.dr[1][k], t.dr[2][k]] = s.dr;
+                t.inv_q[k] = s.inv_dr;
+            } else {
+                t.inv_q[k] = s.inv_r;
             }
         }
     }
-    out.fill(0.0);
-    let (full, rest) = (len / LANES, len % LANES);
-    for y in buffer.iter().take(full) {
-        add_group(goals, cosine, y, LANES, out);
+    let mut inv_y_norm = [0.0; BLOCK];
+    if !DISPLACED {
+        for k in 0..n {
+            inv_y_norm[k] = inv_norm([y[0][k], y[1][k], y[2][k]]);
+        }
     }
-    if let (Some(y), 1..) = (buffer.get(full), rest) {
-        add_group(goals, cosine, y, rest, out);
+    for t in terms.iter_mut() {
+        for k in 0..n {
+            // A zero vector has no direction: count it as aligned rather than NaN. The
+            // quotient is computed before the test so that the test is a select, not a branch
+            // around a division, which would keep the loop scalar.
+            t.cost[k] = if DISPLACED {
+                let den = t.dy_norm[k] * t.inv_q[k];
+                let dot =
+                    t.dy[0][k] * t.dr[0][k] + t.dy[1][k] * t.dr[1][k] + t.dy[2][k] * t.dr[2][k];
+                let cos = dot * (t.inv_q[k] / t.dy_norm[k]);
+                if den > 0.0 { cos } else { 1.0 }
+            } else {
+                let scale = inv_y_norm[k] * t.inv_q[k];
+                let dot = y[0][k] * t.r[0][k] + y[1][k] * t.r[1][k] + y[2][k] * t.r[2][k];
+                if scale > 0.0 { dot * scale } else { 1.0 }
+            };
+        }
     }
-}
-
-/// Sets `out`, per goal, to the cost of `y`. Lanes hold consecutive goals.
-fn sample_costs(goals: &[GoalModel], cosine: Cosine, y: V3, out: &mut [f64]) {
-    let y = y.map(|c| [c; LANES]);
-    let inv_y_norm = inv_norms(&y, cosine);
-    for (models, out) in goals.chunks(LANES).zip(out.chunks_mut(LANES)) {
-        // A short last group repeats its last goal; that lane's cost is dropped.
-        let lanes: [&GoalModel; LANES] = std::array::from_fn(|l| &models[l.min(models.len() - 1)]);
-        out.copy_from_slice(&lane_costs(lanes, &y, &inv_y_norm, cosine)[..out.len()]);
+    for t in terms.iter_mut() {
+        for k in 0..n {
+            t.dist[k] = norm([
+                y[0][k] - t.r[0][k],
+                y[1][k] - t.r[1][k],
+                y[2][k] - t.r[2][k],
+            ]);
+        }
+    }
+    for t in terms.iter_mut() {
+        for k in 0..n {
+            // fast_acos saturates outside [−1, 1], as a clamp would.
+            t.cost[k] = fast_acos(t.cost[k]) + t.dist[k];
+        }
     }
 }
 
@@ -501,9 +491,11 @@ pub struct WindowPredictor {
     settings: PredictorSettings,
     sliding: bool,
     accumulate: bool,
-    /// Reset window: the samples of the window being filled (Algorithm 1's buffer), whose
-    /// costs are computed together once it is full.
-    buffer: Vec<Positions>,
+    /// The samples of the window being filled (Algorithm 1's buffer), whose costs are
+    /// computed together once it is full; the sliding window keeps only the last.
+    buffer: Vec<Block>,
+    /// Per goal, the terms of the costs being computed.
+    terms: Vec<Terms>,
     /// Sliding window: per-sample costs of the last K samples, `window × goals`, row per sample.
     ring: Vec<f64>,
     filled: usize,
@@ -524,11 +516,15 @@ impl WindowPredictor {
         let n = goals.goals.len();
         let log_prior = vec![-(n as f64).ln(); n];
         Self {
-            buffer: if sliding {
-                Vec::new()
-            } else {
-                vec![[[0.0; LANES]; 3]; settings.window.div_ceil(LANES)]
-            },
+            buffer: vec![
+                [[0.0; BLOCK]; 3];
+                if sliding {
+                    1
+                } else {
+                    settings.window.div_ceil(BLOCK)
+                }
+            ],
+            terms: vec![Terms::default(); n],
             ring: if sliding {
                 vec![0.0; settings.window * n]
             } else {
@@ -553,8 +549,20 @@ impl WindowPredictor {
     fn slide(&mut self, y: V3) -> bool {
         let n = self.goals.goals.len();
         let k = self.settings.window;
+        if let Some(block) = self.buffer.first_mut() {
+            [block[0][0], block[1][0], block[2][0]] = y;
+            block_costs(
+                &self.goals.goals,
+                self.settings.cosine,
+                block,
+                1,
+                &mut self.terms,
+            );
+        }
         let row = &mut self.ring[self.head * n..(self.head + 1) * n];
-        sample_costs(&self.goals.goals, self.settings.cosine, y, row);
+        for (c, t) in row.iter_mut().zip(&self.terms) {
+            *c = t.cost[0];
+        }
         self.head += 1;
         if self.head == k {
             self.head = 0;
@@ -579,7 +587,17 @@ impl WindowPredictor {
     #[inline(never)]
     fn close_window(&mut self) {
         let (goals, cosine) = (&self.goals.goals, self.settings.cosine);
-        window_costs(goals, cosine, &self.buffer, self.filled, &mut self.cost);
+        // C_user(g) = Σ_k cost_k(g), added in order.
+        self.cost.fill(0.0);
+        for (i, block) in self.buffer.iter().enumerate() {
+            let n = self.filled.saturating_sub(i * BLOCK).min(BLOCK);
+            block_costs(goals, cosine, block, n, &mut self.terms);
+            for (c, t) in self.cost.iter_mut().zip(&self.terms) {
+                for cost in &t.cost[..n] {
+                    *c += cost;
+                }
+            }
+        }
         // Algorithm 1, line 12: reset the buffer.
         self.filled = 0;
         self.update();
@@ -615,9 +633,9 @@ impl Predictor for WindowPredictor {
         if self.sliding {
             return self.slide(y);
         }
-        if let Some(group) = self.buffer.get_mut(self.filled / LANES) {
-            let l = self.filled % LANES;
-            [group[0][l], group[1][l], group[2][l]] = y;
+        if let Some(block) = self.buffer.get_mut(self.filled / BLOCK) {
+            let k = self.filled % BLOCK;
+            [block[0][k], block[1][k], block[2][k]] = y;
         }
         self.filled += 1;
         if self.filled < self.settings.window {
@@ -821,8 +839,8 @@ mod tests {
         std::array::from_fn(|_| lo + (hi - lo) * rng.random::<f64>())
     }
 
-    /// Five goals (not a multiple of the lanes) with bowed rollouts of different lengths,
-    /// down to the shortest a model accepts.
+    /// Five goals with bowed rollouts of different lengths, down to the shortest a model
+    /// accepts.
     fn random_goals(rng: &mut ChaCha8Rng) -> Arc<GoalSet> {
         let goals = [2, 37, 200, 1000, 999]
             .iter()
@@ -892,8 +910,9 @@ mod tests {
             PredictorKind::FullHistory,
         ] {
             for cosine in [Cosine::Absolute, Cosine::Displacement] {
-                // Windows shorter than, equal to, not a multiple of and longer than the lanes.
-                for window in [1, 2, 7, 10] {
+                // One sample, the default, and windows over several blocks, the last one full
+                // or not.
+                for window in [1, 10, 2 * BLOCK, 2 * BLOCK + 7] {
                     let settings = PredictorSettings {
                         kind,
                         window,
