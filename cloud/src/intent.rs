@@ -593,9 +593,7 @@ impl WindowPredictor {
             let n = self.filled.saturating_sub(i * BLOCK).min(BLOCK);
             block_costs(goals, cosine, block, n, &mut self.terms);
             for (c, t) in self.cost.iter_mut().zip(&self.terms) {
-                for cost in &t.cost[..n] {
-                    *c += cost;
-                }
+                *c = t.cost[..n].iter().fold(*c, |sum, cost| sum + cost);
             }
         }
         // Algorithm 1, line 12: reset the buffer.
