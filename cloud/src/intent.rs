@@ -44,13 +44,12 @@ fn inv_norm(a: V3) -> f64 {
 #[inline]
 pub fn fast_acos(x: f64) -> f64 {
     let a = x.abs().min(1.0);
-    // The polynomial in Estrin's form: three dependent steps instead of Horner's seven, which
-    // bounded how many costs the processor could overlap.
-    let (a2, a4) = (a * a, (a * a) * (a * a));
-    let poly = (1.570_796_305_0 + a * -0.214_598_801_6)
-        + a2 * (0.088_978_987_4 + a * -0.050_174_304_6)
-        + a4 * ((0.030_891_881_0 + a * -0.017_088_125_6)
-            + a2 * (0.006_670_090_1 + a * -0.001_262_491_1));
+    let poly = 1.570_796_305_0
+        + a * (-0.214_598_801_6
+            + a * (0.088_978_987_4
+                + a * (-0.050_174_304_6
+                    + a * (0.030_891_881_0
+                        + a * (-0.017_088_125_6 + a * (0.006_670_090_1 - a * 0.001_262_491_1))))));
     let r = (1.0 - a).sqrt() * poly;
     if x < 0.0 { std::f64::consts::PI - r } else { r }
 }
