@@ -28,7 +28,15 @@ fn norm(a: V3) -> f64 {
     dot(a, a).sqrt()
 }
 
-/// `arccos` for `x ∈ [−1, 1]` to within 2·10⁻⁸ rad (Abramowitz & Stegun 4.4.46).
+/// `1/‖a‖`, 0 for the zero vector.
+#[inline]
+fn inv_norm(a: V3) -> f64 {
+    let n = norm(a);
+    if n > 0.0 { 1.0 / n } else { 0.0 }
+}
+
+/// `arccos` for `x ∈ [−1, 1]` to within 2·10⁻⁸ rad (Abramowitz & Stegun 4.4.46); outside it,
+/// the value at the nearer end (0 or π), and 0 for NaN.
 ///
 /// The cost takes one arccos per goal and sample; the library call is most of the predictor's
 /// time, this polynomial a fraction of it, and its error is far below any difference between
@@ -56,11 +64,26 @@ pub struct GoalModel {
     y0: V3,
     yg: V3,
     inv_extent: f64,
-    /// `1/‖ref‖` per rollout sample (0 for a zero vector), for the absolute cosine term.
-    inv_norms: Vec<f64>,
-    /// `ref − y0` and `1/‖ref − y0‖` (0 for a zero vector) per rollout sample, for the
-    /// displacement cosine term.
-    displaced: Vec<(V3, f64)>,
+    /// N, the number of rollout samples.
+    len: f64,
+    /// The reference sample for each `uptoIndex` in `0..=N` (Algorithm 2): the last sample of
+    /// `y_dmp[0:uptoIndex]`, or the first when `uptoIndex` is 0; indexed by `uptoIndex`, it
+    /// needs no further arithmetic on the index.
+    references: Vec<Reference>,
+}
+
+/// One rollout sample `r` as the cost uses it, in one cache line: the cost reads a single
+/// sample per goal and position, at an index that depends on both.
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(64))]
+struct Reference {
+    r: V3,
+    /// `1/‖r‖` (0 for a zero vector), for the absolute cosine.
+    inv_r: f64,
+    /// `r − y0`, for the displacement cosine.
+    dr: V3,
+    /// `1/‖r − y0‖` (0 for a zero vector).
+    inv_dr: f64,
 }
 
 impl GoalModel {
@@ -78,23 +101,26 @@ impl GoalModel {
         if extent < 1e-9 {
             return Err(bad("rollout ends where it starts"));
         }
-        let inv = |n: f64| if n > 0.0 { 1.0 / n } else { 0.0 };
-        let inv_norms = rollout.iter().map(|&r| inv(norm(r))).collect();
-        let displaced = rollout
-            .iter()
+        let references = std::iter::once(&y0)
+            .chain(&rollout)
             .map(|&r| {
-                let d = sub(r, y0);
-                (d, inv(norm(d)))
+                let dr = sub(r, y0);
+                Reference {
+                    r,
+                    inv_r: inv_norm(r),
+                    dr,
+                    inv_dr: inv_norm(dr),
+                }
             })
             .collect();
         Ok(Self {
             id,
+            len: rollout.len() as f64,
             rollout,
             y0,
             yg,
             inv_extent: 1.0 / extent,
-            inv_norms,
-            displaced,
+            references,
         })
     }
 
@@ -112,56 +138,157 @@ impl GoalModel {
     /// trajectory ratio `t_r = ‖y − y0‖ / ‖yg − y0‖` (eq. 4).
     #[inline]
     pub fn reference_index(&self, y: V3) -> usize {
-        self.index_at(norm(sub(y, self.y0)))
+        self.upto_index(norm(sub(y, self.y0))).saturating_sub(1)
     }
 
-    /// [`GoalModel::reference_index`] from `‖y − y0‖`.
+    /// `uptoIndex = ⌊t_r·N⌋` (N when `t_r ≥ 1`) from `‖y − y0‖`.
     #[inline(always)]
-    fn index_at(&self, distance_from_start: f64) -> usize {
-        let n = self.rollout.len();
+    fn upto_index(&self, distance_from_start: f64) -> usize {
         let ratio = distance_from_start * self.inv_extent;
-        if ratio >= 1.0 {
-            return n - 1;
-        }
-        // uptoIndex = ⌊t_r·N⌋; the reference is the last sample of y_dmp[0:uptoIndex], or the
-        // first sample when uptoIndex is 0.
-        let upto = (ratio * n as f64) as usize;
-        upto.saturating_sub(1).min(n - 1)
+        // A select rather than an early return keeps this branch-free. Through i64 because x86
+        // converts to signed integers in one instruction (exact below 2^63; NaN gives 0).
+        let upto = if ratio >= 1.0 {
+            self.len
+        } else {
+            ratio * self.len
+        } as i64 as usize;
+        // ⌊t_r·N⌋ ≤ N already; the bound only spares the indexing its check.
+        upto.min(self.references.len() - 1)
     }
 
     /// One sample's term of the user cost (eq. 6): angle between `y` and its reference plus
     /// their distance. `cosine` picks absolute positions (the paper) or displacements from `y0`.
     pub fn cost(&self, y: V3, cosine: Cosine) -> f64 {
-        let n = norm(y);
-        self.sample_cost(y, if n > 0.0 { 1.0 / n } else { 0.0 }, cosine)
+        let mut block = [[0.0; BLOCK]; 3];
+        [block[0][0], block[1][0], block[2][0]] = y;
+        let mut terms = [Terms::default()];
+        block_costs(std::slice::from_ref(self), cosine, &block, 1, &mut terms);
+        terms[0].cost[0]
     }
+}
 
-    /// [`GoalModel::cost`] with `1/‖y‖` (0 for the origin) computed once for every goal.
-    // Inlined into the per-goal loop so the goals' independent sqrt chains can overlap.
-    #[inline(always)]
-    fn sample_cost(&self, y: V3, inv_y_norm: f64, cosine: Cosine) -> f64 {
-        // ‖y − y0‖ serves both the trajectory ratio and the displacement cosine.
-        let dy = sub(y, self.y0);
-        let dy_norm = norm(dy);
-        let i = self.index_at(dy_norm);
-        let r = self.rollout[i];
-        // A zero vector has no direction: count it as aligned rather than NaN.
-        let cos = match cosine {
-            Cosine::Absolute => {
-                let scale = inv_y_norm * self.inv_norms[i];
-                if scale > 0.0 { dot(y, r) * scale } else { 1.0 }
+/// Samples whose costs are computed together, at most.
+const BLOCK: usize = 16;
+
+/// A block of samples, one array per coordinate.
+type Block = [[f64; BLOCK]; 3];
+
+/// One goal's terms of the cost (eqs. 4–6) for a block of samples, one array per quantity.
+#[derive(Debug, Clone, Copy)]
+struct Terms {
+    /// `y − y0`.
+    dy: Block,
+    /// `‖y − y0‖`.
+    dy_norm: [f64; BLOCK],
+    /// The reference sample `r`.
+    r: Block,
+    /// `r − y0`, for the displacement cosine.
+    dr: Block,
+    /// `1/‖r − y0‖` for the displacement cosine, `1/‖r‖` for the absolute one.
+    inv_q: [f64; BLOCK],
+    /// The cosine, then the cost.
+    cost: [f64; BLOCK],
+    /// `‖y − r‖`.
+    dist: [f64; BLOCK],
+}
+
+impl Default for Terms {
+    fn default() -> Self {
+        let zeros = [0.0; BLOCK];
+        Self {
+            dy: [zeros; 3],
+            dy_norm: zeros,
+            r: [zeros; 3],
+            dr: [zeros; 3],
+            inv_q: zeros,
+            cost: zeros,
+            dist: zeros,
+        }
+    }
+}
+
+/// Sets `terms[g].cost[k]`, for `k < n`, to the cost of sample `y[·][k]` for goal `goals[g]`.
+///
+/// The costs are computed a quantity at a time, each in a pass over every goal and sample of
+/// the block. One cost is a long chain of dependent steps (two square roots, a table look-up,
+/// a division, the arccos polynomial), longer than the processor can keep in flight when
+/// costs come one after another; in passes, each step's inputs are ready when it starts, the
+/// independent elements overlap and the loops vectorise. Each element is evaluated exactly as
+/// the scalar expression would be.
+fn block_costs(goals: &[GoalModel], cosine: Cosine, y: &Block, n: usize, terms: &mut [Terms]) {
+    match cosine {
+        Cosine::Absolute => passes::<false>(goals, y, n.min(BLOCK), terms),
+        Cosine::Displacement => passes::<true>(goals, y, n.min(BLOCK), terms),
+    }
+}
+
+/// [`block_costs`] with the cosine as a constant, `n ≤ BLOCK`.
+// Index loops over fixed-size arrays: the bounds are known, and the compiler vectorises them.
+#[allow(clippy::needless_range_loop)]
+#[inline(always)]
+fn passes<const DISPLACED: bool>(goals: &[GoalModel], y: &Block, n: usize, terms: &mut [Terms]) {
+    // ‖y − y0‖ serves both the trajectory ratio and the displacement cosine.
+    for (t, m) in terms.iter_mut().zip(goals) {
+        for k in 0..n {
+            for a in 0..3 {
+                t.dy[a][k] = y[a][k] - m.y0[a];
             }
-            Cosine::Displacement => {
-                let (dr, inv_dr_norm) = self.displaced[i];
-                let den = dy_norm * inv_dr_norm;
-                if den > 0.0 {
-                    dot(dy, dr) * (inv_dr_norm / dy_norm)
-                } else {
-                    1.0
-                }
+            t.dy_norm[k] =
+                (t.dy[0][k] * t.dy[0][k] + t.dy[1][k] * t.dy[1][k] + t.dy[2][k] * t.dy[2][k])
+                    .sqrt();
+        }
+    }
+    // The one scalar pass: every element reads its own reference sample.
+    for (t, m) in terms.iter_mut().zip(goals) {
+        for k in 0..n {
+            let s = &m.references[m.upto_index(t.dy_norm[k])];
+            [t.r[0][k], t.r[1][k], t.r[2][k]] = s.r;
+            if DISPLACED {
+                [t.dr[0][k], t.dr[1][k], t.dr[2][k]] = s.dr;
+                t.inv_q[k] = s.inv_dr;
+            } else {
+                t.inv_q[k] = s.inv_r;
             }
-        };
-        fast_acos(cos.clamp(-1.0, 1.0)) + norm(sub(y, r))
+        }
+    }
+    let mut inv_y_norm = [0.0; BLOCK];
+    if !DISPLACED {
+        for k in 0..n {
+            inv_y_norm[k] = inv_norm([y[0][k], y[1][k], y[2][k]]);
+        }
+    }
+    for t in terms.iter_mut() {
+        for k in 0..n {
+            // A zero vector has no direction: count it as aligned rather than NaN. The
+            // quotient is computed before the test so that the test is a select, not a branch
+            // around a division, which would keep the loop scalar.
+            t.cost[k] = if DISPLACED {
+                let den = t.dy_norm[k] * t.inv_q[k];
+                let dot =
+                    t.dy[0][k] * t.dr[0][k] + t.dy[1][k] * t.dr[1][k] + t.dy[2][k] * t.dr[2][k];
+                let cos = dot * (t.inv_q[k] / t.dy_norm[k]);
+                if den > 0.0 { cos } else { 1.0 }
+            } else {
+                let scale = inv_y_norm[k] * t.inv_q[k];
+                let dot = y[0][k] * t.r[0][k] + y[1][k] * t.r[1][k] + y[2][k] * t.r[2][k];
+                if scale > 0.0 { dot * scale } else { 1.0 }
+            };
+        }
+    }
+    for t in terms.iter_mut() {
+        for k in 0..n {
+            t.dist[k] = norm([
+                y[0][k] - t.r[0][k],
+                y[1][k] - t.r[1][k],
+                y[2][k] - t.r[2][k],
+            ]);
+        }
+    }
+    for t in terms.iter_mut() {
+        for k in 0..n {
+            // fast_acos saturates outside [−1, 1], as a clamp would.
+            t.cost[k] = fast_acos(t.cost[k]) + t.dist[k];
+        }
     }
 }
 
@@ -347,7 +474,8 @@ fn normalise(log: &[f64], out: &mut [f64]) {
     }
     let mut sum = 0.0;
     for (o, &l) in out.iter_mut().zip(log) {
-        *o = (l - max).exp();
+        // exp(0) = 1 exactly; the best goal needs no call.
+        *o = if l == max { 1.0 } else { (l - max).exp() };
         sum += *o;
     }
     for o in out.iter_mut() {
@@ -362,10 +490,13 @@ pub struct WindowPredictor {
     settings: PredictorSettings,
     sliding: bool,
     accumulate: bool,
+    /// The samples of the window being filled (Algorithm 1's buffer), whose costs are
+    /// computed together once it is full; the sliding window keeps only the last.
+    buffer: Vec<Block>,
+    /// Per goal, the terms of the costs being computed.
+    terms: Vec<Terms>,
     /// Sliding window: per-sample costs of the last K samples, `window × goals`, row per sample.
     ring: Vec<f64>,
-    /// Reset window: the cost sums of the window being filled.
-    partial: Vec<f64>,
     filled: usize,
     head: usize,
     log_prior: Vec<f64>,
@@ -384,12 +515,20 @@ impl WindowPredictor {
         let n = goals.goals.len();
         let log_prior = vec![-(n as f64).ln(); n];
         Self {
+            buffer: vec![
+                [[0.0; BLOCK]; 3];
+                if sliding {
+                    1
+                } else {
+                    settings.window.div_ceil(BLOCK)
+                }
+            ],
+            terms: vec![Terms::default(); n],
             ring: if sliding {
                 vec![0.0; settings.window * n]
             } else {
                 Vec::new()
             },
-            partial: vec![0.0; n],
             filled: 0,
             head: 0,
             log_post: log_prior.clone(),
@@ -402,49 +541,67 @@ impl WindowPredictor {
             accumulate,
         }
     }
-}
 
-impl Predictor for WindowPredictor {
-    fn observe(&mut self, y: V3) -> bool {
+    /// The sliding window's step: the new sample's costs, then the window's.
+    // Kept out of `observe`, whose reset-window path only stores the sample.
+    #[inline(never)]
+    fn slide(&mut self, y: V3) -> bool {
         let n = self.goals.goals.len();
         let k = self.settings.window;
-        let y_norm = norm(y);
-        let inv = if y_norm > 0.0 { 1.0 / y_norm } else { 0.0 };
-        let cosine = self.settings.cosine;
-        if self.sliding {
-            let row = &mut self.ring[self.head * n..(self.head + 1) * n];
-            for (c, g) in row.iter_mut().zip(&self.goals.goals) {
-                *c = g.sample_cost(y, inv, cosine);
-            }
-            self.head += 1;
-            if self.head == k {
-                self.head = 0;
-            }
-            self.filled = (self.filled + 1).min(k);
-            if self.filled < k {
-                return false;
-            }
-            // C_user(g) = Σ_k cost_k(g) over the last K samples.
-            self.cost.fill(0.0);
-            for sample in self.ring.chunks_exact(n) {
-                for (c, s) in self.cost.iter_mut().zip(sample) {
-                    *c += s;
-                }
-            }
-        } else {
-            // The reset window needs no buffer of costs, only their running sums.
-            for (acc, g) in self.partial.iter_mut().zip(&self.goals.goals) {
-                *acc += g.sample_cost(y, inv, cosine);
-            }
-            self.filled += 1;
-            if self.filled < k {
-                return false;
-            }
-            self.cost.copy_from_slice(&self.partial);
-            // Algorithm 1, line 12: reset the buffer.
-            self.partial.fill(0.0);
-            self.filled = 0;
+        if let Some(block) = self.buffer.first_mut() {
+            [block[0][0], block[1][0], block[2][0]] = y;
+            block_costs(
+                &self.goals.goals,
+                self.settings.cosine,
+                block,
+                1,
+                &mut self.terms,
+            );
         }
+        let row = &mut self.ring[self.head * n..(self.head + 1) * n];
+        for (c, t) in row.iter_mut().zip(&self.terms) {
+            *c = t.cost[0];
+        }
+        self.head += 1;
+        if self.head == k {
+            self.head = 0;
+        }
+        self.filled = (self.filled + 1).min(k);
+        if self.filled < k {
+            return false;
+        }
+        // C_user(g) = Σ_k cost_k(g) over the last K samples.
+        self.cost.fill(0.0);
+        for sample in self.ring.chunks_exact(n) {
+            for (c, s) in self.cost.iter_mut().zip(sample) {
+                *c += s;
+            }
+        }
+        self.update();
+        true
+    }
+
+    /// A full reset window: its costs, the posterior, and an empty buffer.
+    // Kept out of `observe`, which for K − 1 samples in K only stores the sample.
+    #[inline(never)]
+    fn close_window(&mut self) {
+        let (goals, cosine) = (&self.goals.goals, self.settings.cosine);
+        // C_user(g) = Σ_k cost_k(g), added in order.
+        self.cost.fill(0.0);
+        for (i, block) in self.buffer.iter().enumerate() {
+            let n = self.filled.saturating_sub(i * BLOCK).min(BLOCK);
+            block_costs(goals, cosine, block, n, &mut self.terms);
+            for (c, t) in self.cost.iter_mut().zip(&self.terms) {
+                *c = t.cost[..n].iter().fold(*c, |sum, cost| sum + cost);
+            }
+        }
+        // Algorithm 1, line 12: reset the buffer.
+        self.filled = 0;
+        self.update();
+    }
+
+    /// The posterior from `cost`.
+    fn update(&mut self) {
         // log p(y|g) = −C².
         for ((lp, prior), c) in self
             .log_post
@@ -465,6 +622,23 @@ impl Predictor for WindowPredictor {
             self.log_post.iter_mut().for_each(|l| *l -= max);
         }
         normalise(&self.log_post, &mut self.post);
+    }
+}
+
+impl Predictor for WindowPredictor {
+    fn observe(&mut self, y: V3) -> bool {
+        if self.sliding {
+            return self.slide(y);
+        }
+        if let Some(block) = self.buffer.get_mut(self.filled / BLOCK) {
+            let k = self.filled % BLOCK;
+            [block[0][k], block[1][k], block[2][k]] = y;
+        }
+        self.filled += 1;
+        if self.filled < self.settings.window {
+            return false;
+        }
+        self.close_window();
         true
     }
 
@@ -484,7 +658,6 @@ impl Predictor for WindowPredictor {
         let n = self.goals.goals.len();
         self.filled = 0;
         self.head = 0;
-        self.partial.fill(0.0);
         self.log_post.copy_from_slice(&self.log_prior);
         self.post.fill(1.0 / n as f64);
         self.cost.fill(0.0);
@@ -613,5 +786,177 @@ mod tests {
             .map(|x: f64| (fast_acos(x) - x.acos()).abs())
             .fold(0.0, f64::max);
         assert!(worst < 3e-8, "worst error {worst}");
+    }
+
+    #[test]
+    fn fast_acos_saturates_outside_its_domain() {
+        for (x, end) in [
+            (1.5, 1.0),
+            (f64::INFINITY, 1.0),
+            (-1.5, -1.0),
+            (-1e300, -1.0),
+        ] {
+            assert_eq!(fast_acos(x), fast_acos(end));
+        }
+        assert_eq!(fast_acos(f64::NAN), 0.0);
+    }
+
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Eqs. 4–6 and Algorithm 2 as the paper writes them, from the rollout alone.
+    fn paper_cost(rollout: &[V3], y: V3, cosine: Cosine) -> f64 {
+        let n = rollout.len();
+        let (y0, yg) = (rollout[0], rollout[n - 1]);
+        let t_r = norm(sub(y, y0)) / norm(sub(yg, y0));
+        let r = if t_r >= 1.0 {
+            rollout[n - 1]
+        } else {
+            let upto = (t_r * n as f64).floor() as usize;
+            rollout[upto.saturating_sub(1).min(n - 1)]
+        };
+        let (u, v) = match cosine {
+            Cosine::Absolute => (y, r),
+            Cosine::Displacement => (sub(y, y0), sub(r, y0)),
+        };
+        let den = norm(u) * norm(v);
+        let cos = if den > 0.0 { dot(u, v) / den } else { 1.0 };
+        fast_acos(cos.clamp(-1.0, 1.0)) + norm(sub(y, r))
+    }
+
+    /// Eq. 7: `p(g) ∝ p(g) exp(−C²)`, from summed log-likelihoods.
+    fn paper_posterior(log: &[f64]) -> Vec<f64> {
+        let max = log.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let w: Vec<f64> = log.iter().map(|l| (l - max).exp()).collect();
+        let sum: f64 = w.iter().sum();
+        w.iter().map(|w| w / sum).collect()
+    }
+
+    fn point(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> V3 {
+        std::array::from_fn(|_| lo + (hi - lo) * rng.random::<f64>())
+    }
+
+    /// Five goals with bowed rollouts of different lengths, down to the shortest a model
+    /// accepts.
+    fn random_goals(rng: &mut ChaCha8Rng) -> Arc<GoalSet> {
+        let goals = [2, 37, 200, 1000, 999]
+            .iter()
+            .enumerate()
+            .map(|(id, &n)| {
+                let (y0, yg, bow) = (
+                    point(rng, 0.2, 0.4),
+                    point(rng, 0.4, 0.8),
+                    point(rng, -0.1, 0.1),
+                );
+                let rollout = (0..n)
+                    .map(|i| {
+                        let t = i as f64 / (n - 1) as f64;
+                        let s = t * t * (3.0 - 2.0 * t);
+                        let b = (std::f64::consts::PI * t).sin();
+                        std::array::from_fn(|a| y0[a] + (yg[a] - y0[a]) * s + bow[a] * b)
+                    })
+                    .collect();
+                GoalModel::new(id as GoalId, rollout).expect("a usable rollout")
+            })
+            .collect();
+        Arc::new(GoalSet { version: 1, goals })
+    }
+
+    /// Positions around and beyond the goals.
+    fn random_path(rng: &mut ChaCha8Rng, len: usize) -> Vec<V3> {
+        (0..len).map(|_| point(rng, -0.5, 1.5)).collect()
+    }
+
+    #[test]
+    fn the_vectorised_cost_is_the_papers() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let goals = random_goals(&mut rng);
+        let odd: Vec<V3> = goals
+            .goals
+            .iter()
+            .flat_map(|g| [g.start(), g.end()])
+            .collect();
+        for (y, tolerance) in random_path(&mut rng, 2000)
+            .into_iter()
+            .map(|y| (y, 1e-9))
+            // On a reference sample the cosine is 1 up to rounding, where arccos turns one ulp
+            // into √(2·2⁻⁵²) ≈ 1.5·10⁻⁸.
+            .chain(odd.into_iter().chain([[0.0; 3]]).map(|y| (y, 1e-7)))
+        {
+            for g in &goals.goals {
+                for cosine in [Cosine::Absolute, Cosine::Displacement] {
+                    let (ours, paper) = (g.cost(y, cosine), paper_cost(&g.rollout, y, cosine));
+                    assert!(
+                        (ours - paper).abs() < tolerance,
+                        "{y:?} {cosine:?}: {ours} vs {paper}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn window_predictors_agree_with_the_paper_on_random_paths() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let goals = random_goals(&mut rng);
+        let path = random_path(&mut rng, 500);
+        let n = goals.goals.len();
+        for kind in [
+            PredictorKind::Paper,
+            PredictorKind::Sliding,
+            PredictorKind::FullHistory,
+        ] {
+            for cosine in [Cosine::Absolute, Cosine::Displacement] {
+                // One sample, the default, and windows over several blocks, the last one full
+                // or not.
+                for window in [1, 10, 2 * BLOCK, 2 * BLOCK + 7] {
+                    let settings = PredictorSettings {
+                        kind,
+                        window,
+                        cosine,
+                        ..PredictorSettings::default()
+                    };
+                    let mut p = settings.build(Arc::clone(&goals));
+                    let mut log = vec![-(n as f64).ln(); n];
+                    let mut since_update = 0;
+                    for (k, &y) in path.iter().enumerate() {
+                        since_update += 1;
+                        let updated = p.observe(y);
+                        let expected = match kind {
+                            PredictorKind::Sliding => k + 1 >= window,
+                            _ => since_update == window,
+                        };
+                        assert_eq!(updated, expected, "{kind:?} K={window} sample {k}");
+                        if !updated {
+                            continue;
+                        }
+                        since_update = 0;
+                        let samples = &path[k + 1 - window..=k];
+                        for (g, (model, &ours)) in goals.goals.iter().zip(p.costs()).enumerate() {
+                            let paper: f64 = samples
+                                .iter()
+                                .map(|&y| paper_cost(&model.rollout, y, cosine))
+                                .sum();
+                            assert!(
+                                (ours - paper).abs() < 1e-9,
+                                "{kind:?} {cosine:?} K={window} sample {k} goal {g}: {ours} vs {paper}"
+                            );
+                            let prior = if kind == PredictorKind::FullHistory {
+                                log[g]
+                            } else {
+                                -(n as f64).ln()
+                            };
+                            log[g] = prior - paper * paper;
+                        }
+                        for (ours, paper) in p.posterior().iter().zip(paper_posterior(&log)) {
+                            assert!(
+                                (ours - paper).abs() < 1e-9,
+                                "{kind:?} K={window}: {ours} vs {paper}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 }
