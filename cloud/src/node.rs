@@ -5,7 +5,7 @@ use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
 
-use atmas_proto::bus::{Publisher, Queryable, Request, Subscription};
+use atmas_proto::bus::{DeclaredKey, Publisher, Queryable, Request, Subscription};
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
@@ -36,11 +36,14 @@ struct Counts {
     publish_failed: u64,
 }
 
-/// A robot's intent and plan publishers.
+/// What the node declares on the bus for each robot while it is registered.
 #[derive(Debug)]
 struct Outlets {
     intent: Publisher<IntentUpdate>,
     plan: Publisher<Plan>,
+    /// The robot's state key: without it every state would be routed by matching it against
+    /// every robot's keys, and at a thousand robots that, not inference, is what falls behind.
+    _state: DeclaredKey,
 }
 
 /// Runs the cloud node on `session` until `shutdown` resolves.
@@ -144,6 +147,8 @@ pub async fn run(
                             intent: Publisher::declare(&session, keys.robot(robot, Topic::Intent))
                                 .await?,
                             plan: Publisher::declare(&session, keys.robot(robot, Topic::Plan))
+                                .await?,
+                            _state: DeclaredKey::declare(&session, keys.robot(robot, Topic::State))
                                 .await?,
                         });
                     }

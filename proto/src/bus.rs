@@ -163,6 +163,31 @@ impl<M: Message> Publisher<M> {
     }
 }
 
+/// A key declared to the session's routing table for as long as this value lives.
+///
+/// Zenoh keeps a sample's route cached only for keys its routing table holds. A sample on any
+/// other key, say one robot's state arriving on a wildcard subscription, is matched afresh
+/// against every key the table knows, and a node serving many robots knows a few keys per robot
+/// (their liveliness tokens, its publishers to them): the routing cost of each sample grows with
+/// the number of robots, and at a thousand robots the session's receive thread spends its time
+/// matching keys instead of delivering samples. Declaring the key of each stream a node expects
+/// makes routing its samples a table look-up. The declaration is local to the session: nothing
+/// is sent to other nodes.
+#[derive(Debug)]
+pub struct DeclaredKey {
+    // Zenoh undeclares a declared key expression when its last copy is dropped.
+    _key: KeyExpr<'static>,
+}
+
+impl DeclaredKey {
+    /// Declares `key`, the exact key samples will carry.
+    pub async fn declare(session: &Session, key: String) -> Result<Self, Error> {
+        Ok(Self {
+            _key: session.declare_keyexpr(key).await?,
+        })
+    }
+}
+
 /// Counts of what a subscription or queryable received.
 #[derive(Debug, Default)]
 pub struct SubscriptionStats {

@@ -9,3 +9,4 @@ mod kinematics;
 mod library;
 mod one_process;
 mod processes;
+mod routing;
