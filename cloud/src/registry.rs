@@ -1,6 +1,6 @@
 //! The registry of robots the cloud serves, fed by their state streams and liveliness tokens.
 
-use std::collections::BTreeMap;
+use std::collections::HashMap;
 
 use atmas_proto::msg::{RegistrySnapshot, RobotEntry, RobotState};
 
@@ -22,7 +22,9 @@ pub struct Robot {
 /// cannot bring a robot back.
 #[derive(Debug, Default)]
 pub struct Registry {
-    robots: BTreeMap<String, Robot>,
+    // Looked up once per state: hashed, as ordered look-ups at a thousand robots cost a few
+    // per cent of the node's time.
+    robots: HashMap<String, Robot>,
 }
 
 impl Registry {
@@ -64,19 +66,19 @@ impl Registry {
         self.robots.is_empty()
     }
 
-    /// The registry as the protocol reports it.
+    /// The registry as the protocol reports it, robots in the order of their ids.
     pub fn snapshot(&self) -> RegistrySnapshot {
-        RegistrySnapshot {
-            robots: self
-                .robots
-                .iter()
-                .map(|(id, r)| RobotEntry {
-                    robot: id.clone(),
-                    states: r.states,
-                    last_seq: r.latest.as_ref().map_or(0, |s| s.seq),
-                })
-                .collect(),
-        }
+        let mut robots: Vec<RobotEntry> = self
+            .robots
+            .iter()
+            .map(|(id, r)| RobotEntry {
+                robot: id.clone(),
+                states: r.states,
+                last_seq: r.latest.as_ref().map_or(0, |s| s.seq),
+            })
+            .collect();
+        robots.sort_unstable_by(|a, b| a.robot.cmp(&b.robot));
+        RegistrySnapshot { robots }
     }
 }
 
@@ -121,5 +123,15 @@ mod tests {
             "a late state does not bring it back"
         );
         assert!(r.is_empty());
+    }
+
+    #[test]
+    fn snapshot_lists_robots_by_id() {
+        let mut r = Registry::default();
+        for id in ["c", "a", "b"] {
+            r.joined(id);
+        }
+        let ids: Vec<String> = r.snapshot().robots.into_iter().map(|e| e.robot).collect();
+        assert_eq!(ids, ["a", "b", "c"]);
     }
 }
