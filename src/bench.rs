@@ -33,7 +33,8 @@ pub(crate) enum Bench {
         seed: u64,
     },
     /// One cloud node serving N simulated robots that stream states at 100 Hz over loopback:
-    /// intent updates achieved, and latency from a state's stamp to its intent's arrival.
+    /// intent updates achieved, robots served, and latency from a state's stamp to its intent's
+    /// arrival; first the same traffic with raw Zenoh, the floor the node is compared with.
     Cloud {
         /// Robot counts to run, one after another.
         #[arg(long, value_delimiter = ',', default_values_t = [10, 100, 1000])]
@@ -41,6 +42,9 @@ pub(crate) enum Bench {
         /// Seconds measured per robot count, after one second of warm-up.
         #[arg(long, default_value_t = 5.0)]
         seconds: f64,
+        /// Also run the raw Zenoh floor without the declared keys, to show what they save.
+        #[arg(long)]
+        undeclared_floor: bool,
     },
 }
 
@@ -51,9 +55,13 @@ pub(crate) async fn run(what: Bench) -> anyhow::Result<()> {
             intent(reaches, seed);
             Ok(())
         }
-        Bench::Cloud { robots, seconds } => {
+        Bench::Cloud {
+            robots,
+            seconds,
+            undeclared_floor,
+        } => {
             for n in robots {
-                cloud(n, seconds).await?;
+                cloud(n, seconds, undeclared_floor).await?;
             }
             Ok(())
         }
@@ -302,12 +310,345 @@ fn anyhow_z(e: zenoh::Error) -> anyhow::Error {
 
 /// Robots' state rate in `bench cloud`, Hz.
 const ROBOT_RATE_HZ: f64 = 100.0;
+/// Groups the robots send in, spread evenly over a period: independent robots are not in step,
+/// and a thousand states sent at the same instant would measure a burst no fleet produces.
+const SEND_SLOTS: u64 = 10;
+/// A robot is served when it receives at least this share of the updates due to it.
+const SERVED_SHARE: f64 = 0.9;
 
-async fn cloud(robots: usize, seconds: f64) -> anyhow::Result<()> {
+/// The index of robot `r<i>` from a per-robot key or id.
+fn robot_index(keys: &atmas_proto::keys::Keys, key_or_id: &str) -> Option<usize> {
+    keys.robot_of(key_or_id)
+        .unwrap_or(key_or_id)
+        .strip_prefix('r')?
+        .parse()
+        .ok()
+}
+
+/// When each robot sends: robot `i` in slot `i % SEND_SLOTS`, one slot after another, every
+/// slot once per period.
+struct Schedule {
+    tick: tokio::time::Interval,
+    next: u64,
+}
+
+impl Schedule {
+    fn new() -> Self {
+        let slot = Duration::from_secs_f64(1.0 / ROBOT_RATE_HZ / SEND_SLOTS as f64);
+        let mut tick = tokio::time::interval(slot);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        Self { tick, next: 0 }
+    }
+
+    /// Waits for the next slot; its robots, and the sequence number of their state.
+    async fn next(&mut self, robots: usize) -> (impl Iterator<Item = usize>, u64) {
+        self.tick.tick().await;
+        let (slot, seq) = (self.next % SEND_SLOTS, self.next / SEND_SLOTS + 1);
+        self.next += 1;
+        ((slot as usize..robots).step_by(SEND_SLOTS as usize), seq)
+    }
+
+    fn slot(&self) -> Duration {
+        self.tick.period()
+    }
+}
+
+/// What the robots received over the measured span.
+struct Served {
+    /// Updates received by each robot.
+    per_robot: Vec<u64>,
+    /// Latency of each, state stamp to arrival, µs.
+    latencies_us: Vec<f64>,
+    seconds: f64,
+    /// CPU the whole process used meanwhile, in cores, when the system tells.
+    cpu_cores: Option<f64>,
+}
+
+/// CPU time this process has used, seconds, if Linux tells.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // The command name is in parentheses and may hold spaces; the fields after it start at the
+    // third, so utime and stime (the 14th and 15th) are the 12th and 13th here.
+    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    let ticks = |i: usize| fields.get(i)?.parse::<f64>().ok();
+    // Linux reports them in USER_HZ ticks, 100 a second whatever the kernel's own tick.
+    Some((ticks(11)? + ticks(12)?) / 100.0)
+}
+
+/// The one-minute load average, if Linux tells: other work on the machine skews the figures.
+fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// One run's figures, as printed.
+struct Run {
+    served: Served,
+    /// Updates due to each robot per second.
+    per_robot_hz: f64,
+    /// Sending slots whose sends took longer than a slot, and all of them.
+    late_slots: (u64, u64),
+}
+
+/// Collects updates from `next` (robot index and the stamp of the state it answers) for
+/// `seconds`, after one second of warm-up.
+async fn collect(
+    robots: usize,
+    seconds: f64,
+    mut next: impl AsyncFnMut() -> Option<(usize, u64)>,
+) -> Served {
+    let wait = Duration::from_millis(50);
+    let warm = Instant::now() + Duration::from_secs(1);
+    while Instant::now() < warm {
+        let _ = tokio::time::timeout(wait, next()).await;
+    }
+    let measured = Instant::now();
+    let cpu_before = cpu_seconds();
+    let end = measured + Duration::from_secs_f64(seconds);
+    let mut per_robot = vec![0; robots];
+    let mut latencies_us = Vec::new();
+    while Instant::now() < end {
+        if let Ok(Some((robot, stamp_ns))) = tokio::time::timeout(wait, next()).await {
+            let now = atmas_proto::time::now_ns();
+            latencies_us.push(now.saturating_sub(stamp_ns) as f64 / 1e3);
+            if let Some(n) = per_robot.get_mut(robot) {
+                *n += 1;
+            }
+        }
+    }
+    let seconds = measured.elapsed().as_secs_f64();
+    Served {
+        per_robot,
+        latencies_us,
+        seconds,
+        cpu_cores: cpu_seconds()
+            .zip(cpu_before)
+            .map(|(after, before)| (after - before) / seconds),
+    }
+}
+
+impl Run {
+    fn print(self, name: &str) {
+        let Self {
+            served,
+            per_robot_hz,
+            late_slots: (late, slots),
+        } = self;
+        let robots = served.per_robot.len();
+        let due = per_robot_hz * served.seconds;
+        let served_robots = served
+            .per_robot
+            .iter()
+            .filter(|&&n| n as f64 >= SERVED_SHARE * due)
+            .count();
+        let expected = robots as f64 * per_robot_hz;
+        let achieved = served.latencies_us.len() as f64 / served.seconds;
+        let (p50, p99) = if served.latencies_us.is_empty() {
+            (f64::NAN, f64::NAN)
+        } else {
+            let p = percentiles(served.latencies_us);
+            (p.p50 / 1e3, p.p99 / 1e3)
+        };
+        let cpu = served
+            .cpu_cores
+            .map_or(String::new(), |c| format!(", process CPU {c:.2} cores"));
+        println!(
+            "  {name:<30} {achieved:7.0} updates/s of {expected:6.0} ({:5.1} %), \
+             {served_robots:>4} of {robots} robots served, state → update p50 {p50:7.2} ms, \
+             p99 {p99:7.2} ms ({late} of {slots} sending slots late{cpu})",
+            100.0 * achieved / expected,
+        );
+    }
+}
+
+/// Counts of sending slots, and of those whose sends took longer than a slot.
+#[derive(Default)]
+struct Pace {
+    slots: AtomicU64,
+    late: AtomicU64,
+}
+
+impl Pace {
+    fn record(&self, began: Instant, slot: Duration) {
+        self.slots.fetch_add(1, Ordering::Relaxed);
+        if began.elapsed() > slot {
+            // The robots, not the node serving them, are behind.
+            self.late.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    fn get(&self) -> (u64, u64) {
+        (
+            self.late.load(Ordering::Relaxed),
+            self.slots.load(Ordering::Relaxed),
+        )
+    }
+}
+
+async fn cloud(robots: usize, seconds: f64, undeclared_floor: bool) -> anyhow::Result<()> {
+    anyhow::ensure!(robots > 0 && seconds > 0.0, "need robots and a duration");
+    let window = atmas_cloud::CloudConfig::default().predictor.window as u64;
+    let load = load_average().map_or(String::new(), |l| format!("; load average {l:.2}"));
+    println!(
+        "{robots} robots at {ROBOT_RATE_HZ} Hz, {SEND_SLOTS} send slots a period, one update \
+         per {window} states; served = at least {:.0} % of its updates{load}",
+        SERVED_SHARE * 100.0
+    );
+    raw_floor(robots, seconds, window, true).await?;
+    if undeclared_floor {
+        raw_floor(robots, seconds, window, false).await?;
+    }
+    cloud_node(robots, seconds).await
+}
+
+/// The floor: the same sessions, robots, tokens, keys and schedule with raw Zenoh, and on the
+/// serving side only a reply with the state's own bytes once per `window` states, delivered the
+/// way the bus delivers (a callback into a Tokio channel). With `declared`, both sides declare
+/// the keys they receive on, as the cloud node does.
+async fn raw_floor(robots: usize, seconds: f64, window: u64, declared: bool) -> anyhow::Result<()> {
+    use atmas_proto::keys::{Keys, Topic};
+
+    let (a, b) = session_pair().await.context("opening two sessions")?;
+    let keys = Keys::new(&format!("floor{}", std::process::id()))?;
+    let size = wire::encode(&robot_state(1))?.len();
+
+    // The serving side, on `a`.
+    let (seen_tx, mut seen) = tokio::sync::mpsc::unbounded_channel();
+    let _presence = a
+        .liveliness()
+        .declare_subscriber(keys.every_robot(Topic::Alive))
+        .history(true)
+        .callback(move |_| {
+            let _ = seen_tx.send(());
+        })
+        .await
+        .map_err(anyhow_z)?;
+    let (state_tx, mut state_rx) =
+        tokio::sync::mpsc::channel::<(usize, zenoh::bytes::ZBytes)>(8192);
+    let serving_keys = keys.clone();
+    let _states = a
+        .declare_subscriber(keys.every_robot(Topic::State))
+        .callback(move |s| {
+            if let Some(i) = robot_index(&serving_keys, s.key_expr().as_str()) {
+                let _ = state_tx.try_send((i, s.payload().clone()));
+            }
+        })
+        .await
+        .map_err(anyhow_z)?;
+    let mut replies = Vec::with_capacity(robots);
+    let mut declared_keys = Vec::new();
+    for i in 0..robots {
+        let id = format!("r{i}");
+        replies.push(
+            a.declare_publisher(keys.robot(&id, Topic::Intent))
+                .await
+                .map_err(anyhow_z)?,
+        );
+        if declared {
+            declared_keys.push(bus::DeclaredKey::declare(&a, keys.robot(&id, Topic::State)).await?);
+            declared_keys
+                .push(bus::DeclaredKey::declare(&b, keys.robot(&id, Topic::Intent)).await?);
+        }
+    }
+    let server = tokio::spawn(async move {
+        let mut counts = vec![0u64; replies.len()];
+        while let Some((i, payload)) = state_rx.recv().await {
+            let (Some(n), Some(reply)) = (counts.get_mut(i), replies.get(i)) else {
+                continue;
+            };
+            *n += 1;
+            if *n % window == 0 && reply.put(payload).await.is_err() {
+                break;
+            }
+        }
+    });
+
+    // The robots, on `b`.
+    let (reply_tx, mut reply_rx) = tokio::sync::mpsc::channel::<(usize, u64)>(1 << 16);
+    let robot_keys = keys.clone();
+    let _replies = b
+        .declare_subscriber(keys.every_robot(Topic::Intent))
+        .callback(move |s| {
+            let stamp = s
+                .payload()
+                .to_bytes()
+                .get(..8)
+                .and_then(|b| b.try_into().ok());
+            if let (Some(i), Some(stamp)) = (robot_index(&robot_keys, s.key_expr().as_str()), stamp)
+            {
+                let _ = reply_tx.try_send((i, u64::from_le_bytes(stamp)));
+            }
+        })
+        .await
+        .map_err(anyhow_z)?;
+    let mut tokens = Vec::with_capacity(robots);
+    let mut publishers = Vec::with_capacity(robots);
+    for i in 0..robots {
+        let id = format!("r{i}");
+        tokens.push(
+            b.liveliness()
+                .declare_token(keys.robot(&id, Topic::Alive))
+                .await
+                .map_err(anyhow_z)?,
+        );
+        publishers.push(
+            b.declare_publisher(keys.robot(&id, Topic::State))
+                .await
+                .map_err(anyhow_z)?,
+        );
+    }
+    let deadline = Instant::now() + Duration::from_secs(60);
+    for _ in 0..robots {
+        tokio::time::timeout_at(deadline.into(), seen.recv())
+            .await
+            .context("the floor never saw every robot's token")?;
+    }
+    let pace = Arc::new(Pace::default());
+    let paced = Arc::clone(&pace);
+    let sender = tokio::spawn(async move {
+        let mut schedule = Schedule::new();
+        loop {
+            let (due, _) = schedule.next(publishers.len()).await;
+            let began = Instant::now();
+            for i in due {
+                let mut payload = vec![0x5a_u8; size];
+                payload[..8].copy_from_slice(&atmas_proto::time::now_ns().to_le_bytes());
+                if publishers[i].put(payload).await.is_err() {
+                    return;
+                }
+            }
+            paced.record(began, schedule.slot());
+        }
+    });
+    let served = collect(robots, seconds, async || reply_rx.recv().await).await;
+    sender.abort();
+    server.abort();
+    drop((tokens, declared_keys));
+    bus::close(&a, crate::CLOSE_TIMEOUT).await;
+    bus::close(&b, crate::CLOSE_TIMEOUT).await;
+    let name = match declared {
+        true => "raw zenoh, keys declared",
+        false => "raw zenoh, keys not declared",
+    };
+    Run {
+        served,
+        per_robot_hz: ROBOT_RATE_HZ / window as f64,
+        late_slots: pace.get(),
+    }
+    .print(name);
+    Ok(())
+}
+
+/// The cloud node on one session; the robots (a liveliness token and a state publisher each)
+/// on a second one, streaming robot states on the schedule.
+async fn cloud_node(robots: usize, seconds: f64) -> anyhow::Result<()> {
     use atmas_proto::keys::{Keys, Topic};
     use atmas_proto::msg::IntentUpdate;
 
-    anyhow::ensure!(robots > 0 && seconds > 0.0, "need robots and a duration");
     let (a, b) = session_pair().await.context("opening two sessions")?;
     let store = tempfile_dir()?;
     let site = format!("bench{}", std::process::id());
@@ -326,9 +667,11 @@ async fn cloud(robots: usize, seconds: f64) -> anyhow::Result<()> {
         stop.clone().cancelled_owned(),
     ));
 
-    // The robots: a liveliness token and a state publisher each, all on the second session.
     let mut publishers = Vec::with_capacity(robots);
     let mut tokens = Vec::with_capacity(robots);
+    // One session stands in for a thousand edges here, so it knows every robot's keys and
+    // needs the intent keys declared as a node serving them all does; a real edge knows one.
+    let mut intent_keys = Vec::with_capacity(robots);
     for i in 0..robots {
         let id = format!("r{i}");
         tokens.push(
@@ -341,6 +684,7 @@ async fn cloud(robots: usize, seconds: f64) -> anyhow::Result<()> {
             id.clone(),
             Publisher::<RobotState>::declare(&b, keys.robot(&id, Topic::State)).await?,
         ));
+        intent_keys.push(bus::DeclaredKey::declare(&b, keys.robot(&id, Topic::Intent)).await?);
     }
     let mut intents =
         Subscription::<IntentUpdate>::declare(&b, keys.every_robot(Topic::Intent), 1 << 16).await?;
@@ -382,91 +726,68 @@ async fn cloud(robots: usize, seconds: f64) -> anyhow::Result<()> {
             .map(|s| s.p)
             .collect()
     };
-    let period = Duration::from_secs_f64(1.0 / ROBOT_RATE_HZ);
-    let sent = Arc::new(AtomicU64::new(0));
-    let late = Arc::new(AtomicU64::new(0));
-    let (sent_by, late_by) = (Arc::clone(&sent), Arc::clone(&late));
+    let pace = Arc::new(Pace::default());
+    let paced = Arc::clone(&pace);
     let sender = tokio::spawn(async move {
-        let mut tick = tokio::time::interval(period);
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-        for seq in 1u64.. {
-            tick.tick().await;
+        let mut schedule = Schedule::new();
+        loop {
+            let (due, seq) = schedule.next(publishers.len()).await;
             let began = Instant::now();
-            for (i, (id, publisher)) in publishers.iter().enumerate() {
+            for i in due {
+                let (id, publisher) = &publishers[i];
                 let mut state = robot_state(seq);
                 state.robot.clone_from(id);
                 state.ee.position = path[(seq as usize + i * 7) % path.len()];
                 if publisher.put(&state).await.is_err() {
                     return;
                 }
-                sent_by.fetch_add(1, Ordering::Relaxed);
             }
-            if began.elapsed() > period {
-                // This tick's states took longer than a tick to send: the robots, not the
-                // cloud, are behind.
-                late_by.fetch_add(1, Ordering::Relaxed);
-            }
+            paced.record(began, schedule.slot());
         }
     });
 
-    let warm = Instant::now() + Duration::from_secs(1);
-    while Instant::now() < warm {
-        let _ = tokio::time::timeout(Duration::from_millis(50), intents.recv()).await;
-    }
-    let measured = Instant::now();
-    let mut last_health = None;
-    while let Some(d) = health.try_recv() {
-        last_health = Some(d.msg);
-    }
-    let health_before = last_health.clone();
-    let end = measured + Duration::from_secs_f64(seconds);
-    let mut latencies_us: Vec<f64> = Vec::new();
-    while Instant::now() < end {
-        if let Ok(Some(d)) = tokio::time::timeout(Duration::from_millis(50), intents.recv()).await {
-            let now = atmas_proto::time::now_ns();
-            latencies_us.push(now.saturating_sub(d.msg.state_stamp_ns) as f64 / 1e3);
+    // The first and the last health report during the run give the cloud's own rates.
+    while health.try_recv().is_some() {}
+    let (mut first, mut last) = (None, None);
+    let served = collect(robots, seconds, async || {
+        let d = intents.recv().await?;
+        while let Some(h) = health.try_recv() {
+            if first.is_none() {
+                first = Some(h.msg);
+            } else {
+                last = Some(h.msg);
+            }
         }
-    }
-    let elapsed = measured.elapsed().as_secs_f64();
-    while let Some(d) = health.try_recv() {
-        last_health = Some(d.msg);
-    }
+        Some((robot_index(&keys, &d.msg.robot)?, d.msg.state_stamp_ns))
+    })
+    .await;
     sender.abort();
-    let (sent, late) = (sent.load(Ordering::Relaxed), late.load(Ordering::Relaxed));
     stop.cancel();
     let _ = node.await;
-    drop(tokens);
+    drop((tokens, intent_keys));
     bus::close(&a, crate::CLOSE_TIMEOUT).await;
     bus::close(&b, crate::CLOSE_TIMEOUT).await;
     let _ = std::fs::remove_dir_all(&store);
 
-    let expected = robots as f64 * ROBOT_RATE_HZ / window as f64;
-    let achieved = latencies_us.len() as f64 / elapsed;
-    anyhow::ensure!(
-        !latencies_us.is_empty(),
-        "no intent update arrived with {robots} robots"
-    );
-    let p = percentiles(latencies_us);
-    if let (Some(before), Some(after)) = (&health_before, &last_health) {
+    Run {
+        served,
+        per_robot_hz: ROBOT_RATE_HZ / window as f64,
+        late_slots: pace.get(),
+    }
+    .print("cloud node");
+    if let (Some(before), Some(after)) = (first, last) {
         let rate = |name: &str| {
             let span = (after.uptime_s - before.uptime_s).max(1e-9);
             (after.counter(name).saturating_sub(before.counter(name))) as f64 / span
         };
         println!(
-            "  cloud counters over the run: {:.0} states/s received, {:.0}/s dropped on its full queue, {:.0} intents/s published",
+            "  {:<30} {:.0} states/s received, {:.0}/s dropped on its full queue, {:.0} intents/s published",
+            "cloud node's own counters",
             rate("state.received"),
             rate("state.overflow"),
             rate("intent.published"),
         );
     }
-    println!(
-        "cloud, {robots:>5} robots at {ROBOT_RATE_HZ} Hz (window {window}): {achieved:9.0} intent updates/s \
-         of {expected:9.0} expected ({:5.1} %), state → intent p50 {:8.1} µs, p99 {:8.1} µs \
-         ({sent} states sent, {late} late sending ticks)",
-        100.0 * achieved / expected,
-        p.p50,
-        p.p99
-    );
     Ok(())
 }
 
