@@ -347,10 +347,6 @@ impl Schedule {
         self.next += 1;
         ((slot as usize..robots).step_by(SEND_SLOTS as usize), seq)
     }
-
-    fn slot(&self) -> Duration {
-        self.tick.period()
-    }
 }
 
 /// What the robots received over the measured span.
@@ -360,6 +356,9 @@ struct Served {
     /// Latency of each, state stamp to arrival, µs.
     latencies_us: Vec<f64>,
     seconds: f64,
+    /// States the robots sent, as a share of those due: below 1 the robots, not the node
+    /// serving them, fell behind.
+    sent_share: f64,
     /// CPU the whole process used meanwhile, in cores, when the system tells.
     cpu_cores: Option<f64>,
 }
@@ -385,20 +384,12 @@ fn load_average() -> Option<f64> {
         .ok()
 }
 
-/// One run's figures, as printed.
-struct Run {
-    served: Served,
-    /// Updates due to each robot per second.
-    per_robot_hz: f64,
-    /// Sending slots whose sends took longer than a slot, and all of them.
-    late_slots: (u64, u64),
-}
-
 /// Collects updates from `next` (robot index and the stamp of the state it answers) for
-/// `seconds`, after one second of warm-up.
+/// `seconds`, after one second of warm-up; `sent` counts the states the robots send.
 async fn collect(
     robots: usize,
     seconds: f64,
+    sent: &AtomicU64,
     mut next: impl AsyncFnMut() -> Option<(usize, u64)>,
 ) -> Served {
     let wait = Duration::from_millis(50);
@@ -408,6 +399,7 @@ async fn collect(
     }
     let measured = Instant::now();
     let cpu_before = cpu_seconds();
+    let sent_before = sent.load(Ordering::Relaxed);
     let end = measured + Duration::from_secs_f64(seconds);
     let mut per_robot = vec![0; robots];
     let mut latencies_us = Vec::new();
@@ -421,7 +413,9 @@ async fn collect(
         }
     }
     let seconds = measured.elapsed().as_secs_f64();
+    let sent = sent.load(Ordering::Relaxed) - sent_before;
     Served {
+        sent_share: sent as f64 / (robots as f64 * ROBOT_RATE_HZ * seconds),
         per_robot,
         latencies_us,
         seconds,
@@ -431,61 +425,34 @@ async fn collect(
     }
 }
 
-impl Run {
-    fn print(self, name: &str) {
-        let Self {
-            served,
-            per_robot_hz,
-            late_slots: (late, slots),
-        } = self;
-        let robots = served.per_robot.len();
-        let due = per_robot_hz * served.seconds;
-        let served_robots = served
+impl Served {
+    /// Prints the figures of a run in which each robot is due `per_robot_hz` updates.
+    fn print(self, name: &str, per_robot_hz: f64) {
+        let robots = self.per_robot.len();
+        let due = per_robot_hz * self.seconds;
+        let served_robots = self
             .per_robot
             .iter()
             .filter(|&&n| n as f64 >= SERVED_SHARE * due)
             .count();
         let expected = robots as f64 * per_robot_hz;
-        let achieved = served.latencies_us.len() as f64 / served.seconds;
-        let (p50, p99) = if served.latencies_us.is_empty() {
+        let achieved = self.latencies_us.len() as f64 / self.seconds;
+        let (p50, p99) = if self.latencies_us.is_empty() {
             (f64::NAN, f64::NAN)
         } else {
-            let p = percentiles(served.latencies_us);
+            let p = percentiles(self.latencies_us);
             (p.p50 / 1e3, p.p99 / 1e3)
         };
-        let cpu = served
+        let cpu = self
             .cpu_cores
             .map_or(String::new(), |c| format!(", process CPU {c:.2} cores"));
         println!(
             "  {name:<30} {achieved:7.0} updates/s of {expected:6.0} ({:5.1} %), \
              {served_robots:>4} of {robots} robots served, state → update p50 {p50:7.2} ms, \
-             p99 {p99:7.2} ms ({late} of {slots} sending slots late{cpu})",
+             p99 {p99:7.2} ms (robots sent {:.1} % of their states{cpu})",
             100.0 * achieved / expected,
+            100.0 * self.sent_share,
         );
-    }
-}
-
-/// Counts of sending slots, and of those whose sends took longer than a slot.
-#[derive(Default)]
-struct Pace {
-    slots: AtomicU64,
-    late: AtomicU64,
-}
-
-impl Pace {
-    fn record(&self, began: Instant, slot: Duration) {
-        self.slots.fetch_add(1, Ordering::Relaxed);
-        if began.elapsed() > slot {
-            // The robots, not the node serving them, are behind.
-            self.late.fetch_add(1, Ordering::Relaxed);
-        }
-    }
-
-    fn get(&self) -> (u64, u64) {
-        (
-            self.late.load(Ordering::Relaxed),
-            self.slots.load(Ordering::Relaxed),
-        )
     }
 }
 
@@ -607,24 +574,23 @@ async fn raw_floor(robots: usize, seconds: f64, window: u64, declared: bool) -> 
             .await
             .context("the floor never saw every robot's token")?;
     }
-    let pace = Arc::new(Pace::default());
-    let paced = Arc::clone(&pace);
+    let sent = Arc::new(AtomicU64::new(0));
+    let counted = Arc::clone(&sent);
     let sender = tokio::spawn(async move {
         let mut schedule = Schedule::new();
         loop {
             let (due, _) = schedule.next(publishers.len()).await;
-            let began = Instant::now();
             for i in due {
                 let mut payload = vec![0x5a_u8; size];
                 payload[..8].copy_from_slice(&atmas_proto::time::now_ns().to_le_bytes());
                 if publishers[i].put(payload).await.is_err() {
                     return;
                 }
+                counted.fetch_add(1, Ordering::Relaxed);
             }
-            paced.record(began, schedule.slot());
         }
     });
-    let served = collect(robots, seconds, async || reply_rx.recv().await).await;
+    let served = collect(robots, seconds, &sent, async || reply_rx.recv().await).await;
     sender.abort();
     server.abort();
     drop((tokens, declared_keys));
@@ -634,12 +600,7 @@ async fn raw_floor(robots: usize, seconds: f64, window: u64, declared: bool) -> 
         true => "raw zenoh, keys declared",
         false => "raw zenoh, keys not declared",
     };
-    Run {
-        served,
-        per_robot_hz: ROBOT_RATE_HZ / window as f64,
-        late_slots: pace.get(),
-    }
-    .print(name);
+    served.print(name, ROBOT_RATE_HZ / window as f64);
     Ok(())
 }
 
@@ -726,13 +687,12 @@ async fn cloud_node(robots: usize, seconds: f64) -> anyhow::Result<()> {
             .map(|s| s.p)
             .collect()
     };
-    let pace = Arc::new(Pace::default());
-    let paced = Arc::clone(&pace);
+    let sent = Arc::new(AtomicU64::new(0));
+    let counted = Arc::clone(&sent);
     let sender = tokio::spawn(async move {
         let mut schedule = Schedule::new();
         loop {
             let (due, seq) = schedule.next(publishers.len()).await;
-            let began = Instant::now();
             for i in due {
                 let (id, publisher) = &publishers[i];
                 let mut state = robot_state(seq);
@@ -741,15 +701,15 @@ async fn cloud_node(robots: usize, seconds: f64) -> anyhow::Result<()> {
                 if publisher.put(&state).await.is_err() {
                     return;
                 }
+                counted.fetch_add(1, Ordering::Relaxed);
             }
-            paced.record(began, schedule.slot());
         }
     });
 
     // The first and the last health report during the run give the cloud's own rates.
     while health.try_recv().is_some() {}
     let (mut first, mut last) = (None, None);
-    let served = collect(robots, seconds, async || {
+    let served = collect(robots, seconds, &sent, async || {
         let d = intents.recv().await?;
         while let Some(h) = health.try_recv() {
             if first.is_none() {
@@ -769,12 +729,7 @@ async fn cloud_node(robots: usize, seconds: f64) -> anyhow::Result<()> {
     bus::close(&b, crate::CLOSE_TIMEOUT).await;
     let _ = std::fs::remove_dir_all(&store);
 
-    Run {
-        served,
-        per_robot_hz: ROBOT_RATE_HZ / window as f64,
-        late_slots: pace.get(),
-    }
-    .print("cloud node");
+    served.print("cloud node", ROBOT_RATE_HZ / window as f64);
     if let (Some(before), Some(after)) = (first, last) {
         let rate = |name: &str| {
             let span = (after.uptime_s - before.uptime_s).max(1e-9);
