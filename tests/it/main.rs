@@ -10,3 +10,4 @@ mod kinematics;
 mod library;
 mod one_process;
 mod processes;
+mod routing;
