@@ -43,7 +43,9 @@ pub(crate) async fn run(
     });
     teleop.wait_matched(Duration::from_secs(10)).await?;
 
-    // The hand circles 10 cm wide in front of the arm, so the servo works on every tick.
+    // The hand circles 10 cm wide, forward of where the clutch engaged (the start pose has
+    // the elbow folded to its limit, so the arm can reach forwards only), and the servo works
+    // on every tick.
     let started = tokio::time::Instant::now();
     let warmup = Duration::from_secs(1);
     let total = warmup + Duration::from_secs_f64(seconds);
@@ -61,7 +63,7 @@ pub(crate) async fn run(
                         robot: robot.clone(),
                         seq,
                         stamp_ns: now_ns(),
-                        hand: Pose::at([0.05 * phase.cos(), 0.05 * phase.sin(), 1.0]),
+                        hand: Pose::at([0.05 * (1.0 - phase.cos()), 0.05 * phase.sin(), 1.0]),
                         clutch: true,
                         grip: false,
                     })

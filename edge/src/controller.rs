@@ -195,6 +195,8 @@ pub struct Controller {
     checking: bool,
     /// When the running pick started.
     pick_started: f64,
+    /// When an IK hold was last logged.
+    ik_warned: Option<f64>,
     /// The control period the pick is checked at, s.
     period: f64,
     /// When the operator was last heard from.
@@ -238,6 +240,7 @@ impl Controller {
             pick: None,
             checking: false,
             pick_started: 0.0,
+            ik_warned: None,
             period: 0.002,
             last_input: None,
             intent: None,
@@ -570,7 +573,12 @@ impl Controller {
                     // Hold the last safe configuration rather than chase an unreachable target.
                     self.joints_out.copy_from_slice(arm.joints());
                     if self.hold != Some(HoldReason::IkFailed) {
-                        tracing::warn!(robot = %self.robot, ?outcome, "no IK step towards the target: holding");
+                        // A hand at the edge of the reach flickers in and out; once a second
+                        // in the log is enough, the counter has every one.
+                        if self.ik_warned.is_none_or(|t| self.clock - t >= 1.0) {
+                            tracing::warn!(robot = %self.robot, ?outcome, "no IK step towards the target: holding");
+                            self.ik_warned = Some(self.clock);
+                        }
                         self.counts.ik_failures += 1;
                         self.hold = Some(HoldReason::IkFailed);
                     }

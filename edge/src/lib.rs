@@ -1,21 +1,42 @@
 //! The ATMAS edge node: the robot side of the system.
 //!
-//! It runs the control loop over a robot [`Driver`], admits the operator's teleop commands and
-//! autonomy requests only for its own robot and in sequence, publishes the robot state at the
-//! control rate, and holds the robot's liveliness token. Its kinematics reads serial chains
-//! from URDF ([`Chain`], with the Panda shipped as [`SHIPPED_PANDA`]) and solves inverse
-//! kinematics without allocating ([`Solver`]).
+//! It runs the control loop over a robot [`Driver`] (the kinematic [`Simulator`] in the shelf
+//! [`World`] by default), admits the operator's teleop commands and autonomy requests only for
+//! its own robot and in sequence, maps the operator's hand to a tool target ([`Teleop`]),
+//! tracks it with a damped least-squares [`Servo`], runs the autonomous [`Pick`] on a grant,
+//! and holds the arm when the operator or the cloud goes silent. Its kinematics reads serial
+//! chains from URDF ([`Chain`], with the Panda shipped as [`SHIPPED_PANDA`]) and solves
+//! inverse kinematics without allocating ([`Solver`]); a [`SimCamera`] renders the stereo
+//! view.
 //!
 //! ```
-//! use atmas_edge::{Controller, Replay, SHIPPED_REACH};
-//! use atmas_proto::msg::ControlMode;
+//! use atmas_edge::{ControlConfig, Controller, EdgeConfig};
+//! use atmas_proto::msg::{ControlMode, Pose, TeleopCommand};
 //!
-//! let replay = Replay::from_csv(SHIPPED_REACH, true)?;
-//! let mut controller = Controller::new("panda-1".into(), Box::new(replay));
-//! let state = controller.tick(0.002, 0);
-//! assert_eq!(state.mode, ControlMode::Replay);
-//! assert_eq!(state.seq, 1);
-//! # Ok::<(), atmas_proto::Error>(())
+//! let config = EdgeConfig::default();
+//! let mut arm = Controller::new(config.robot.clone(), config.build_driver()?, ControlConfig::default());
+//! let start = arm.tick(0.002, 0).ee.position;
+//! // The operator holds the clutch and moves the hand 5 cm forward.
+//! for (seq, x) in [(1, 0.0), (2, 0.05)] {
+//!     arm.teleop(&TeleopCommand {
+//!         robot: config.robot.clone(),
+//!         seq,
+//!         stamp_ns: 0,
+//!         hand: Pose::at([x, 0.0, 1.0]),
+//!         clutch: true,
+//!         grip: false,
+//!     })
+//!     .expect("in sequence, in the workspace");
+//! }
+//! let mut state = arm.tick(0.002, 1);
+//! // 0.15 s: long enough at 0.5 m/s, short of the 0.2-s deadman.
+//! for _ in 0..75 {
+//!     state = arm.tick(0.002, 2);
+//! }
+//! assert_eq!(state.mode, ControlMode::Teleop);
+//! assert!((state.ee.position[0] - start[0] - 0.05).abs() < 1e-3);
+//! assert_eq!(state.world.expect("simulated").collisions, 0);
+//! # Ok::<(), atmas_edge::Error>(())
 //! ```
 //!
 //! ```

@@ -185,13 +185,18 @@ impl Servo {
         let end_pose = self.chain.forward_unchecked(out);
         let end_error = pose_error(&end_pose, target, weight);
         let position_error = end_error.fixed_rows::<3>(0).norm();
-        let progress = start_error.norm() - end_error.norm();
+        let rotation_error = end_error.fixed_rows::<3>(3).norm();
+        // The step is steered by position and rotation clamped apart, so it may trade one for
+        // the other; it is stuck only if it gains on neither.
+        let gained = |rows: usize, end: f64| start_error.fixed_rows::<3>(rows).norm() - end > 1e-7;
         Ok(Tracking {
             position_error,
-            rotation_error: end_error.fixed_rows::<3>(3).norm(),
+            rotation_error,
             speed_scale,
             manipulability,
-            stuck: position_error > self.options.tolerance && progress <= 1e-7,
+            stuck: position_error > self.options.tolerance
+                && !gained(0, position_error)
+                && !gained(3, rotation_error),
         })
     }
 

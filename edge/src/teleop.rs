@@ -19,6 +19,12 @@ pub struct TeleopConfig {
     /// A hand target farther than this outside the box is refused, not clamped, m: a jump
     /// that large is a glitch in the input, not an intent.
     pub workspace_slack: f64,
+    /// The arm's shoulder, base frame, m: the centre of the reach sphere.
+    pub reach_center: [f64; 3],
+    /// Farthest the target may be from the shoulder, m. Short of the arm's full reach, so it
+    /// never stretches into the singularity of the straight arm, where damped steps back out
+    /// are too small to follow a hand.
+    pub reach_radius: f64,
     /// Fastest the target may move, m/s.
     pub max_speed: f64,
     /// Fastest the target may turn, rad/s.
@@ -34,6 +40,8 @@ impl Default for TeleopConfig {
             workspace_min: [0.15, -0.75, 0.05],
             workspace_max: [0.85, 0.60, 0.90],
             workspace_slack: 0.25,
+            reach_center: [0.0, 0.0, 0.333],
+            reach_radius: 0.80,
             max_speed: 0.5,
             max_turn_rate: 1.5,
             follow_rotation: false,
@@ -109,6 +117,13 @@ impl Teleop {
         if (bounded - position).norm() > self.config.workspace_slack {
             return Err(Rejected::OutsideWorkspace);
         }
+        let center = Vector3::from(self.config.reach_center);
+        let out = bounded - center;
+        let bounded = if out.norm() > self.config.reach_radius {
+            center + out * (self.config.reach_radius / out.norm())
+        } else {
+            bounded
+        };
         self.wanted = Some(Isometry3::from_parts(Translation3::from(bounded), rotation));
         self.target.get_or_insert(*tool);
         Ok(())

@@ -282,11 +282,39 @@ fn a_path_through_the_shelf_is_refused() {
 }
 
 #[test]
-fn a_target_out_of_reach_holds_the_last_safe_configuration() {
+fn the_target_stays_within_reach() {
     let mut c = controller();
-    // Up and out to the workspace's far corner, a metre from the shoulder: past the reach.
+    // Up and out to the workspace's far corner, a metre from the shoulder: the target stops at
+    // the reach sphere and the arm follows it there.
+    let (state, _) = drive(&mut c, 2, 1, [0.0; 3], &[[0.55, 0.0, 0.45]]);
+    assert_eq!(state.mode, ControlMode::Teleop, "{state:?}");
+    let p = state.ee.position;
+    let reach = (p[0] * p[0] + p[1] * p[1] + (p[2] - 0.333).powi(2)).sqrt();
+    assert!(
+        (reach - 0.80).abs() < 2e-3,
+        "the tool is {reach} m from the shoulder"
+    );
+    assert_eq!(c.counts().ik_failures, 0);
+}
+
+#[test]
+fn a_target_out_of_reach_holds_the_last_safe_configuration() {
+    // Without the reach sphere the target can run past what the arm can reach.
+    let mut config = ControlConfig::default();
+    config.teleop.reach_radius = 2.0;
+    let driver = EdgeConfig {
+        robot: "r1".into(),
+        ..EdgeConfig::default()
+    }
+    .build_driver()
+    .expect("the default simulator");
+    let mut c = Controller::new("r1".into(), driver, config);
     let (state, seq) = drive(&mut c, 2, 1, [0.0; 3], &[[0.55, 0.0, 0.45]]);
-    assert_eq!(state.mode, ControlMode::Hold(HoldReason::IkFailed), "{state:?}");
+    assert_eq!(
+        state.mode,
+        ControlMode::Hold(HoldReason::IkFailed),
+        "{state:?}"
+    );
     assert!(c.counts().ik_failures >= 1);
     let held = state.joints.clone();
     c.teleop(&TeleopCommand {
@@ -296,7 +324,5 @@ fn a_target_out_of_reach_holds_the_last_safe_configuration() {
     .expect("admitted");
     let after = c.tick(DT, seq);
     assert_eq!(after.joints, held, "the arm stays where it was safe");
-    // Back within reach, the arm follows again.
-    let (state, _) = drive(&mut c, 2, seq + 1, [0.55, 0.0, 0.45], &[[0.1, 0.0, 0.0]]);
-    assert_eq!(state.mode, ControlMode::Teleop, "{state:?}");
+    assert_eq!(after.mode, ControlMode::Hold(HoldReason::IkFailed));
 }

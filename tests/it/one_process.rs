@@ -37,11 +37,18 @@ async fn messages_flow_both_ways() {
     assert!(entry.last_seq > 0);
     // State → operator.
     let op = health
-        .until(NodeKind::Operator, "operator-1", "states seen", |h| {
-            h.counter("state.received") > 0 && h.counter("robots.known") == 1
-        })
+        .until(
+            NodeKind::Operator,
+            "operator-1",
+            "states seen, teleop sent",
+            |h| {
+                h.counter("state.received") > 0
+                    && h.counter("robots.known") == 1
+                    && h.counter("teleop.sent") > 0
+            },
+        )
         .await;
-    assert!(op.counter("teleop.sent") > 0);
+    assert_eq!(op.counter("robots.known"), 1);
     // Teleop → edge: the edge reports the operator's sequence numbers back in its state.
     let teleop_seqs = tokio::time::timeout(PATIENCE, async {
         let mut first = None;
