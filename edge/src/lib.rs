@@ -16,8 +16,10 @@
 //! let config = EdgeConfig::default();
 //! let mut arm = Controller::new(config.robot.clone(), config.build_driver()?, ControlConfig::default());
 //! let start = arm.tick(0.002, 0).ee.position;
-//! // The operator holds the clutch and moves the hand 5 cm forward.
-//! for (seq, x) in [(1, 0.0), (2, 0.05)] {
+//! // The operator holds the clutch and moves the hand 5 cm forward, at 500 Hz for a second.
+//! let mut state = arm.tick(0.002, 0);
+//! for seq in 1..=500 {
+//!     let x = if seq == 1 { 0.0 } else { 0.05 };
 //!     arm.teleop(&TeleopCommand {
 //!         robot: config.robot.clone(),
 //!         seq,
@@ -27,11 +29,7 @@
 //!         grip: false,
 //!     })
 //!     .expect("in sequence, in the workspace");
-//! }
-//! let mut state = arm.tick(0.002, 1);
-//! // 0.15 s: long enough at 0.5 m/s, short of the 0.2-s deadman.
-//! for _ in 0..75 {
-//!     state = arm.tick(0.002, 2);
+//!     state = arm.tick(0.002, seq);
 //! }
 //! assert_eq!(state.mode, ControlMode::Teleop);
 //! assert!((state.ee.position[0] - start[0] - 0.05).abs() < 1e-3);
