@@ -145,30 +145,60 @@ async fn reach_and_grant(
     );
 }
 
+/// A cloud and an edge on their own sessions, and a third session that watches the robot.
+struct Rig {
+    keys: Keys,
+    sessions: Vec<zenoh::Session>,
+    states: Subscription<RobotState>,
+    intents: Subscription<IntentUpdate>,
+    cloud: Running,
+    edge: Running,
+    _dir: tempfile::TempDir,
+}
+
+impl Rig {
+    async fn start(prefix: &str) -> Self {
+        let site = unique_site(prefix);
+        let keys = Keys::new(&site).expect("valid site");
+        let dir = tempfile::tempdir().expect("temp dir");
+        let sessions = mesh(3).await;
+        let (edge, cloud, _) = configs(&site, dir.path());
+        let observer = &sessions[2];
+        let states =
+            Subscription::<RobotState>::declare(observer, keys.robot(ROBOT, Topic::State), 4096)
+                .await
+                .expect("subscribe");
+        let intents =
+            Subscription::<IntentUpdate>::declare(observer, keys.robot(ROBOT, Topic::Intent), 4096)
+                .await
+                .expect("subscribe");
+        let cloud = spawn(&sessions[0], |s, stop| atmas_cloud::run(s, cloud, stop));
+        let edge = spawn(&sessions[1], |s, stop| atmas_edge::run(s, edge, stop));
+        Self {
+            keys,
+            sessions,
+            states,
+            intents,
+            cloud,
+            edge,
+            _dir: dir,
+        }
+    }
+
+    fn observer(&self) -> &zenoh::Session {
+        &self.sessions[2]
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_granted_pick_puts_the_predicted_item_in_the_bin() {
-    let site = unique_site("pick");
-    let keys = Keys::new(&site).expect("valid site");
-    let dir = tempfile::tempdir().expect("temp dir");
-    let s = mesh(3).await;
-    let (edge, cloud, _) = configs(&site, dir.path());
-    let observer = &s[2];
-    let mut states =
-        Subscription::<RobotState>::declare(observer, keys.robot(ROBOT, Topic::State), 4096)
-            .await
-            .expect("subscribe");
-    let mut intents =
-        Subscription::<IntentUpdate>::declare(observer, keys.robot(ROBOT, Topic::Intent), 4096)
-            .await
-            .expect("subscribe");
-    let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
-    let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, edge, stop));
+    let mut rig = Rig::start("pick").await;
 
     // A late joiner asks the edge for its scene.
     let scene: Scene = eventually("the scene answered", || async {
         bus::query(
-            observer,
-            &keys.robot(ROBOT, Topic::Scene),
+            rig.observer(),
+            &rig.keys.robot(ROBOT, Topic::Scene),
             &SceneRequest {},
             Duration::from_secs(2),
         )
@@ -179,47 +209,35 @@ async fn a_granted_pick_puts_the_predicted_item_in_the_bin() {
     assert_eq!(scene.goals.len(), 3);
     assert_eq!((scene.camera.width, scene.camera.height), (640, 480));
 
-    let operator = Operator::start(observer, &keys).await;
-    reach_and_grant(&operator, &mut intents, &mut states).await;
-    let done = state_where(&mut states, "the bottle in the bin", |s| {
+    let operator = Operator::start(rig.observer(), &rig.keys).await;
+    reach_and_grant(&operator, &mut rig.intents, &mut rig.states).await;
+    let done = state_where(&mut rig.states, "the bottle in the bin", |s| {
         s.world.as_ref().is_some_and(|w| w.in_bin.contains(&BOTTLE))
     })
     .await;
     assert_eq!(done.world.expect("simulated").collisions, 0);
-    let back = state_where(&mut states, "control back", |s| s.autonomy == Autonomy::Off).await;
+    let back = state_where(&mut rig.states, "control back", |s| {
+        s.autonomy == Autonomy::Off
+    })
+    .await;
     assert_eq!(back.mode, ControlMode::Idle);
 
     drop(operator);
-    edge.stop().await;
-    cloud.stop().await;
+    rig.edge.stop().await;
+    rig.cloud.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn losing_the_cloud_mid_pick_holds_the_arm() {
-    let site = unique_site("cloudloss");
-    let keys = Keys::new(&site).expect("valid site");
-    let dir = tempfile::tempdir().expect("temp dir");
-    let s = mesh(3).await;
-    let (edge, cloud, _) = configs(&site, dir.path());
-    let observer = &s[2];
-    let mut states =
-        Subscription::<RobotState>::declare(observer, keys.robot(ROBOT, Topic::State), 4096)
-            .await
-            .expect("subscribe");
-    let mut intents =
-        Subscription::<IntentUpdate>::declare(observer, keys.robot(ROBOT, Topic::Intent), 4096)
-            .await
-            .expect("subscribe");
-    let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
-    let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, edge, stop));
-    let operator = Operator::start(observer, &keys).await;
-    reach_and_grant(&operator, &mut intents, &mut states).await;
+    let mut rig = Rig::start("cloudloss").await;
+    let operator = Operator::start(rig.observer(), &rig.keys).await;
+    reach_and_grant(&operator, &mut rig.intents, &mut rig.states).await;
 
-    bus::close(&s[0], PATIENCE).await;
-    let held = state_where(&mut states, "the hold", |s| s.autonomy == Autonomy::Off).await;
+    bus::close(&rig.sessions[0], PATIENCE).await;
+    let held = state_where(&mut rig.states, "the hold", |s| s.autonomy == Autonomy::Off).await;
     assert_eq!(held.mode, ControlMode::Hold(HoldReason::StalePlan));
     assert!(held.world.expect("simulated").in_bin.is_empty());
-    drop(cloud);
+    drop(rig.cloud);
     drop(operator);
-    edge.stop().await;
+    rig.edge.stop().await;
 }
