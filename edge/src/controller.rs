@@ -603,7 +603,7 @@ impl Controller {
         self.counts
     }
 
-    /// The arm's collision bodies and the world, for rendering; `None` for a replay.
+    /// The driver, for the node to read the arm and its world from.
     pub fn driver(&mut self) -> &mut dyn Driver {
         self.driver.as_mut()
     }

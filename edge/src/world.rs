@@ -265,16 +265,6 @@ impl World {
             .chain(items)
     }
 
-    /// The first obstacle a body touches, if any.
-    pub fn first_contact(&self, bodies: &[(usize, Solid)]) -> Option<Contact> {
-        self.obstacles().find_map(|(obstacle, aabb)| {
-            bodies
-                .iter()
-                .find(|(_, s)| s.touches(&aabb))
-                .map(|&(link, _)| Contact { link, obstacle })
-        })
-    }
-
     /// Moves the held item with the gripper at `tcp` and counts the contacts that began, given
     /// the robot's collision bodies now.
     pub fn step(&mut self, tcp: &Isometry3<f64>, bodies: &[(usize, Solid)]) -> Vec<Contact> {
