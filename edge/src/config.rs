@@ -297,6 +297,7 @@ impl EdgeConfig {
                 ),
             });
         }
+        self.control.validate()?;
         self.camera.validate()
     }
 }
@@ -326,6 +327,46 @@ mod tests {
             [full.fx, full.fy, full.cx, full.cy].map(|v| v / 2.0)
         );
         assert_eq!((small.pose, small.baseline_m), (full.pose, full.baseline_m));
+    }
+
+    #[test]
+    fn bad_control_settings_name_the_setting() {
+        let bad = |edit: fn(&mut ControlConfig), field: &str| {
+            let mut config = EdgeConfig::default();
+            edit(&mut config.control);
+            match config.validate() {
+                Err(Error::Config { field: f, .. }) => assert_eq!(f, field),
+                other => panic!("{field}: expected a config error, got {other:?}"),
+            }
+        };
+        bad(|c| c.deadman_s = 0.0, "control.deadman_s");
+        bad(
+            |c| c.teleop.max_speed = f64::NAN,
+            "control.teleop.max_speed",
+        );
+        bad(|c| c.teleop.scale = f64::INFINITY, "control.teleop.scale");
+        bad(
+            |c| c.teleop.workspace_slack = -0.1,
+            "control.teleop.workspace_slack",
+        );
+        bad(
+            |c| c.teleop.workspace_min[2] = 2.0,
+            "control.teleop.workspace_min",
+        );
+        bad(
+            |c| c.teleop.reach_center[0] = f64::NAN,
+            "control.teleop.reach_center",
+        );
+        bad(
+            |c| c.pick.min_confidence = 1.5,
+            "control.pick.min_confidence",
+        );
+        bad(|c| c.pick.tool_pitch = f64::NAN, "control.pick.tool_pitch");
+        bad(
+            |c| c.pick.grasp_depth = f64::NAN,
+            "control.pick.grasp_depth",
+        );
+        bad(|c| c.pick.lift = f64::NAN, "control.pick.lift");
     }
 
     #[test]

@@ -16,7 +16,7 @@ use crate::driver::Driver;
 use crate::executor::{Pick, PickConfig};
 use crate::ik::Goal;
 use crate::servo::{Servo, ServoOptions};
-use crate::teleop::{Rejected, Teleop, TeleopConfig};
+use crate::teleop::{Rejected, Teleop, TeleopConfig, isometry};
 use crate::world::World;
 
 /// Why a command was refused; each has its own counter.
@@ -110,6 +110,79 @@ impl Default for ControlConfig {
             pick: PickConfig::default(),
         }
     }
+}
+
+impl ControlConfig {
+    /// Checks every setting, naming the first bad one: none may carry a non-finite or
+    /// senseless number into the mapping, the servo or the pick.
+    pub fn validate(&self) -> Result<(), crate::Error> {
+        let t = &self.teleop;
+        let p = &self.pick;
+        for (field, v) in [
+            ("control.deadman_s", self.deadman_s),
+            ("control.plan_timeout_s", self.plan_timeout_s),
+            ("control.teleop.scale", t.scale),
+            ("control.teleop.reach_radius", t.reach_radius),
+            ("control.teleop.max_speed", t.max_speed),
+            ("control.teleop.max_turn_rate", t.max_turn_rate),
+            ("control.pick.max_prediction_age_s", p.max_prediction_age_s),
+            ("control.pick.speed", p.speed),
+            ("control.pick.gripper_s", p.gripper_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(field, format!("{v} is not a positive number")));
+            }
+        }
+        for (field, v) in [
+            ("control.teleop.workspace_slack", t.workspace_slack),
+            ("control.pick.pregrasp_distance", p.pregrasp_distance),
+            ("control.pick.lift", p.lift),
+            ("control.pick.drop_height", p.drop_height),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(field, format!("{v} is not a length of 0 or more")));
+            }
+        }
+        for (field, v) in [
+            ("control.pick.grasp_depth", p.grasp_depth),
+            ("control.pick.retreat_x", p.retreat_x),
+        ] {
+            if !v.is_finite() {
+                return Err(bad(field, format!("{v} is not finite")));
+            }
+        }
+        if !(0.0..=1.0).contains(&p.min_confidence) {
+            return Err(bad(
+                "control.pick.min_confidence",
+                format!("{} is outside 0..=1", p.min_confidence),
+            ));
+        }
+        if !(p.tool_pitch.is_finite() && p.tool_pitch.abs() <= std::f64::consts::FRAC_PI_2) {
+            return Err(bad(
+                "control.pick.tool_pitch",
+                format!("{} rad is not within ±π/2", p.tool_pitch),
+            ));
+        }
+        if !t.reach_center.iter().all(|v| v.is_finite()) {
+            return Err(bad("control.teleop.reach_center", "must be finite".into()));
+        }
+        let ordered = (0..3).all(|i| {
+            t.workspace_min[i].is_finite()
+                && t.workspace_max[i].is_finite()
+                && t.workspace_min[i] < t.workspace_max[i]
+        });
+        if !ordered {
+            return Err(bad(
+                "control.teleop.workspace_min",
+                "each corner must be finite and below workspace_max".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn bad(field: &'static str, reason: String) -> crate::Error {
+    crate::Error::Config { field, reason }
 }
 
 /// Counts of what the controller did, for health reports.
@@ -466,11 +539,7 @@ impl Controller {
             self.command(dt);
         }
         let m = self.driver.step(dt);
-        if let Some(arm) = self.driver.arm() {
-            if let Ok(tool) = arm.chain().forward(arm.joints()) {
-                self.tool = tool;
-            }
-        }
+        self.tool = isometry(&m.ee);
         self.seq += 1;
         RobotState {
             robot: self.robot.clone(),
