@@ -1,5 +1,7 @@
 use std::path::PathBuf;
 
+use atmas_proto::msg::Eye;
+
 /// What can stop the operator node.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -30,5 +32,50 @@ pub enum Error {
         path: PathBuf,
         /// The I/O error.
         source: std::io::Error,
+    },
+    /// A camera frame's bytes are not the image its header says: a broken or truncated JPEG,
+    /// a raw frame of the wrong length, or an image of another size than the frame claims.
+    #[error("{eye:?} frame {seq}: {reason}")]
+    Decode {
+        /// The frame's eye.
+        eye: Eye,
+        /// The frame's sequence number.
+        seq: u64,
+        /// What was wrong with it.
+        reason: String,
+    },
+    /// An image could not be encoded as JPEG.
+    #[error("JPEG encoding: {reason}")]
+    Encode {
+        /// Why.
+        reason: String,
+    },
+    /// A frame is not the size its camera is calibrated for, so markers projected through the
+    /// calibration would land in the wrong place.
+    #[error(
+        "{eye:?} frame {seq} is {width}×{height} px, the camera is calibrated for \
+         {camera_width}×{camera_height} px"
+    )]
+    FrameSize {
+        /// The frame's eye.
+        eye: Eye,
+        /// The frame's sequence number.
+        seq: u64,
+        /// The frame's width, pixels.
+        width: u32,
+        /// The frame's height, pixels.
+        height: u32,
+        /// The calibrated width, pixels.
+        camera_width: u32,
+        /// The calibrated height, pixels.
+        camera_height: u32,
+    },
+    /// A marker style setting is unusable.
+    #[error("marker style `{field}`: {reason}")]
+    Style {
+        /// The offending setting.
+        field: &'static str,
+        /// Why.
+        reason: String,
     },
 }
