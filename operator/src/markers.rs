@@ -505,11 +505,8 @@ pub fn draw(image: &mut Image, overlay: &Overlay<'_>, eye: Eye, style: &MarkerSt
         draw_rectangle(image, rect, style, style.colour(confidence));
     }
     if let Some(plan) = overlay.plan {
-        let mut markers = markers(camera, eye, plan, confidence, overlay.now_ns, style);
-        markers.sort_by(|a, b| b.depth_m.total_cmp(&a.depth_m));
-        for marker in &markers {
-            draw_disc(image, marker, style);
-        }
+        let markers = markers(camera, eye, plan, confidence, overlay.now_ns, style);
+        draw_markers(image, markers, style);
     }
 }
 
@@ -546,6 +543,15 @@ pub fn compose(
         height: frame.height,
         data: image.encode_jpeg(quality)?,
     })
+}
+
+/// Paints `markers` far to near, so that where they overlap the nearer one is in front, as
+/// it would be in the scene.
+fn draw_markers(image: &mut Image, mut markers: Vec<Marker>, style: &MarkerStyle) {
+    markers.sort_by(|a, b| b.depth_m.total_cmp(&a.depth_m));
+    for marker in &markers {
+        draw_disc(image, marker, style);
+    }
 }
 
 /// Paints the pixels whose centres lie within the marker's radius: the outer `outline_px` of
@@ -836,6 +842,25 @@ mod tests {
         assert_eq!(image.pixel(27, 20), Some(style.outline_colour));
         assert_eq!(image.pixel(28, 20), Some([128; 3]));
         assert_eq!(image.pixel(26, 26), Some([128; 3]));
+    }
+
+    #[test]
+    fn nearer_markers_cover_farther_ones_whatever_the_order() {
+        let style = MarkerStyle::default();
+        let disc = |x, depth_m, color| Marker {
+            center: [x, 10.0],
+            radius_px: 6.0,
+            depth_m,
+            color,
+        };
+        let (near, far) = (disc(12.0, 0.5, [1; 3]), disc(8.0, 2.0, [2; 3]));
+        for order in [vec![near, far], vec![far, near]] {
+            let mut image = Image::filled(20, 20, [0; 3]);
+            draw_markers(&mut image, order, &style);
+            // Pixel 10 is inside both: the near one shows.
+            assert_eq!(image.pixel(10, 10), Some([1; 3]));
+            assert_eq!(image.pixel(4, 10), Some([2; 3]));
+        }
     }
 
     #[test]
