@@ -66,6 +66,7 @@ pub(crate) async fn run(
                         hand: Pose::at([0.05 * (1.0 - phase.cos()), 0.05 * phase.sin(), 1.0]),
                         clutch: true,
                         grip: false,
+                        view_age_ms: 0,
                     })
                     .await?;
             }

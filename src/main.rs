@@ -36,8 +36,9 @@ enum Command {
     Operator(NodeArgs),
     /// Run the cloud node (motion library and inference).
     Cloud(NodeArgs),
-    /// Run all three nodes in one process and print what flows.
-    Up(NodeArgs),
+    /// Run the whole system in one process: cloud, edge (simulator), operator with its
+    /// console, and the simulated participant running trials.
+    Up(up::UpArgs),
     /// The motion library: import, export, versions, rollback; learn and roll out offline.
     Motion {
         #[command(subcommand)]
@@ -83,7 +84,7 @@ async fn main() -> anyhow::Result<()> {
         Command::Edge(args) => run_node(NodeKind::Edge, args).await,
         Command::Operator(args) => run_node(NodeKind::Operator, args).await,
         Command::Cloud(args) => run_node(NodeKind::Cloud, args).await,
-        Command::Up(args) => up::run(ConfigFile::load(args.config.as_deref())?).await,
+        Command::Up(args) => up::run(args).await,
         Command::Motion { what } => motion::run(what).await,
         Command::Intent { what } => replay::run(what),
         Command::Bench { what } => bench::run(what).await,

@@ -1,19 +1,97 @@
-//! `atmas up`: all three nodes in one process on one machine, and a once-a-second line of what
-//! flows between them.
+//! `atmas up`: all three nodes in one process on one machine, the console served, and either
+//! the simulated participant running trials or a person at the console.
 
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use atmas_operator::InputConfig;
 use atmas_proto::bus::{self, Subscription};
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{IntentUpdate, NodeHealth, NodeKind, RobotState};
+use atmas_proto::msg::{IntentUpdate, Method, NodeHealth, NodeKind, RobotState, TrialResult};
 use tokio::task::JoinSet;
 use tokio_util::sync::CancellationToken;
 
 use crate::config::ConfigFile;
 
-pub(crate) async fn run(file: ConfigFile) -> anyhow::Result<()> {
+/// Who operates the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum OperatorKind {
+    /// The simulated participant, running study trials.
+    Simulated,
+    /// A person at the console.
+    Console,
+}
+
+#[derive(Debug, clap::Args)]
+pub(crate) struct UpArgs {
+    /// TOML config file (`[zenoh]`, `[edge]`, `[cloud]`, `[operator]` tables); defaults
+    /// without one.
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    /// Who operates the robot.
+    #[arg(long, value_enum, default_value = "simulated")]
+    operator: OperatorKind,
+    /// The method: for a simulated participant, every trial's (default: the three
+    /// interleaved, five of each per fifteen trials); for a person, the session's (default va).
+    #[arg(long)]
+    method: Option<Method>,
+    /// Stop after this many trials (headless: 15 by default).
+    #[arg(long)]
+    trials: Option<u32>,
+    /// Seed of the trial schedule and the simulated participant.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// No console and no camera: run the trials, print one JSON line per trial, exit.
+    #[arg(long)]
+    headless: bool,
+}
+
+pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
+    let mut file = ConfigFile::load(args.config.as_deref())?;
+    let trials = match (args.trials, args.headless) {
+        (Some(n), _) => Some(n),
+        (None, true) => Some(15),
+        (None, false) => None,
+    };
+    match args.operator {
+        OperatorKind::Simulated => {
+            let mut study = match &file.operator.input {
+                InputConfig::Participant(study) => study.clone(),
+                _ => atmas_operator::StudyConfig::default(),
+            };
+            if let Some(m) = args.method {
+                study.methods = vec![m];
+            }
+            if let Some(seed) = args.seed {
+                study.seed = seed;
+            }
+            study.trials = trials.or(study.trials);
+            file.operator.input = InputConfig::Participant(study);
+        }
+        OperatorKind::Console => {
+            anyhow::ensure!(!args.headless, "a person at the console needs the console");
+            file.operator.input = InputConfig::Console;
+            if let Some(m) = args.method {
+                file.operator.method = m;
+            }
+        }
+    }
+    if args.headless {
+        file.operator.console.enabled = false;
+        file.edge.camera.enabled = false;
+    }
+    let wanted = match &file.operator.input {
+        InputConfig::Participant(study) => study.trials,
+        _ => None,
+    };
+    if file.operator.console.enabled {
+        println!(
+            "operator console: http://{}/  (open it in a browser)",
+            file.operator.console.listen
+        );
+    }
     let site = file.edge.site.clone();
     if file.cloud.site != site || file.operator.site != site {
         anyhow::bail!(
@@ -50,11 +128,25 @@ pub(crate) async fn run(file: ConfigFile) -> anyhow::Result<()> {
     });
 
     let keys = Keys::new(&site)?;
-    let monitor = monitor(&session, &keys, stop.clone());
+    let mut results =
+        Subscription::<TrialResult>::declare(&session, keys.every_trial(), 256).await?;
+    let monitor = monitor(&session, &keys, stop.clone(), !args.headless);
+    let trials = async {
+        let mut seen = 0u32;
+        while let Some(d) = results.recv().await {
+            println!("{}", serde_json::to_string(&d.msg)?);
+            seen += 1;
+            if wanted.is_some_and(|n| seen >= n) {
+                return Ok(());
+            }
+        }
+        anyhow::Ok(())
+    };
     let mut failure = None;
     tokio::select! {
         () = crate::stop_signal() => {}
         r = monitor => if let Err(e) = r { failure = Some(e) },
+        r = trials => if let Err(e) = r { failure = Some(e) },
         Some(r) = nodes.join_next() => failure = flatten(r).err(),
     }
     stop.cancel();
@@ -76,7 +168,12 @@ async fn monitor(
     session: &zenoh::Session,
     keys: &Keys,
     stop: CancellationToken,
+    print: bool,
 ) -> anyhow::Result<()> {
+    if !print {
+        stop.cancelled().await;
+        return Ok(());
+    }
     let mut states =
         Subscription::<RobotState>::declare(session, keys.every_robot(Topic::State), 4096).await?;
     let mut health = Subscription::<NodeHealth>::declare(session, keys.every_health(), 256).await?;

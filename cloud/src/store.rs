@@ -3,8 +3,9 @@
 //!
 //! redb rather than SQLite: it is pure Rust (no C build, nothing to install), its transactions
 //! are ACID with an fsync on commit by default, and the data is plain key → bytes, which a
-//! relational schema would not improve. Values are the protocol's own wire encoding, so a stored
-//! value is validated again when it is read back.
+//! relational schema would not improve. Values are the protocol's own encoding, so a stored
+//! value is validated again when it is read back, under the store's own format number: the
+//! wire's version changes with any message type, and a store written before must still open.
 
 use std::path::Path;
 
@@ -20,6 +21,9 @@ const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
 /// Demonstrations stored per goal, kept with them so an acknowledgement need not count.
 const PER_GOAL: TableDefinition<u32, u64> = TableDefinition::new("per_goal");
 const CURRENT: &str = "current";
+/// Format of the stored values: the postcard layout of demonstrations and libraries as of wire
+/// version 2, which they have kept since. Bump it, with a migration, when either changes.
+const STORE_FORMAT: u8 = 2;
 
 fn store_error(e: impl Into<redb::Error>) -> Error {
     Error::Store(e.into().to_string())
@@ -108,7 +112,10 @@ impl Store {
                 return Err(Error::DuplicateDemo(demo.id.clone()));
             }
             demos
-                .insert(demo.id.as_str(), wire::encode(demo)?.as_slice())
+                .insert(
+                    demo.id.as_str(),
+                    wire::encode_as(STORE_FORMAT, demo)?.as_slice(),
+                )
                 .map_err(store_error)?;
             count = per_goal
                 .get(demo.goal)
@@ -127,7 +134,7 @@ impl Store {
         let mut out = Vec::with_capacity(table.len().map_err(store_error)? as usize);
         for row in table.iter().map_err(store_error)? {
             let (_, value) = row.map_err(store_error)?;
-            out.push(wire::decode(value.value())?);
+            out.push(wire::decode_as(STORE_FORMAT, value.value())?);
         }
         Ok(out)
     }
@@ -153,7 +160,7 @@ impl Store {
 
     /// Stores `library` as its version and makes it current, in one transaction.
     pub fn add_version(&self, library: &MotionLibrary) -> Result<(), Error> {
-        let bytes = wire::encode(library)?;
+        let bytes = wire::encode_as(STORE_FORMAT, library)?;
         let tx = self.db.begin_write().map_err(store_error)?;
         {
             let mut versions = tx.open_table(VERSIONS).map_err(store_error)?;
@@ -190,7 +197,7 @@ impl Store {
         let table = tx.open_table(VERSIONS).map_err(store_error)?;
         let value = table.get(version).map_err(store_error)?;
         value
-            .map(|v| wire::decode(v.value()).map_err(Error::from))
+            .map(|v| wire::decode_as(STORE_FORMAT, v.value()).map_err(Error::from))
             .transpose()
     }
 
@@ -230,7 +237,7 @@ impl Store {
         let mut out = Vec::new();
         for row in table.iter().map_err(store_error)? {
             let (_, value) = row.map_err(store_error)?;
-            let lib: MotionLibrary = wire::decode(value.value())?;
+            let lib: MotionLibrary = wire::decode_as(STORE_FORMAT, value.value())?;
             out.push(VersionInfo {
                 version: lib.version,
                 created_ns: lib.created_ns,

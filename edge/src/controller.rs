@@ -143,6 +143,15 @@ impl ControlConfig {
                 return Err(bad(field, format!("{v} is not a length of 0 or more")));
             }
         }
+        if !(t.stale_view_speed.is_finite()
+            && t.stale_view_speed > 0.0
+            && t.stale_view_speed <= 1.0)
+        {
+            return Err(bad(
+                "control.teleop.stale_view_speed",
+                format!("{} is not a fraction in (0, 1]", t.stale_view_speed),
+            ));
+        }
         for (field, v) in [
             ("control.pick.grasp_depth", p.grasp_depth),
             ("control.pick.retreat_x", p.retreat_x),
@@ -210,6 +219,7 @@ pub struct PickCheck {
     joints: Vec<f64>,
     world: World,
     dt: f64,
+    trial: u64,
 }
 
 impl PickCheck {
@@ -222,6 +232,7 @@ impl PickCheck {
         CheckedPick {
             result,
             joints: self.joints,
+            trial: self.trial,
         }
     }
 }
@@ -232,6 +243,8 @@ pub struct CheckedPick {
     result: Result<Pick, String>,
     /// The joints the pick starts from.
     joints: Vec<f64>,
+    /// The trial it was planned in.
+    trial: u64,
 }
 
 fn max_difference(a: &[f64], b: &[f64]) -> f64 {
@@ -278,6 +291,8 @@ pub struct Controller {
     plan: Option<(f64, Plan)>,
     /// The tool pose measured at the last tick.
     tool: Isometry3<f64>,
+    /// Resets so far: a pick checked in an earlier trial's world is void.
+    trial: u64,
     counts: ControlCounts,
 }
 
@@ -319,8 +334,48 @@ impl Controller {
             intent: None,
             plan: None,
             tool,
+            trial: 0,
             counts: ControlCounts::default(),
         }
+    }
+
+    /// Starts a new trial on `driver` (the world as at start, the arm at its ready pose): no
+    /// pick, hold or clutch carries over. The sequence numbers, the clock and the counts do,
+    /// so that states and health stay monotonic. Refused while emergency-stopped: only an
+    /// explicit clear releases that.
+    pub fn reset(&mut self, mut driver: Box<dyn Driver>) -> Result<(), String> {
+        if self.estopped {
+            return Err("the robot is emergency-stopped; clear the stop first".into());
+        }
+        self.servo = driver
+            .arm()
+            .map(|arm| Servo::new(arm.chain().clone(), ServoOptions::default()));
+        (self.joints_out, self.tool) = match driver.arm() {
+            Some(arm) => (
+                arm.joints().to_vec(),
+                arm.chain().forward(arm.joints()).unwrap_or_default(),
+            ),
+            None => (Vec::new(), Isometry3::identity()),
+        };
+        self.driver = driver;
+        self.trial += 1;
+        self.autonomy = Autonomy::Off;
+        self.hold = None;
+        self.mapping = Teleop::new(self.config.teleop);
+        self.grip = false;
+        self.clutch = false;
+        self.pick = None;
+        self.checking = false;
+        self.last_input = None;
+        self.intent = None;
+        self.plan = None;
+        tracing::info!(robot = %self.robot, trial = self.trial, "new trial");
+        Ok(())
+    }
+
+    /// Sequence number of the last state published.
+    pub fn seq(&self) -> u64 {
+        self.seq
     }
 
     /// Takes a teleop command, or says why not.
@@ -358,6 +413,7 @@ impl Controller {
             self.hold = None;
         }
         self.grip = cmd.grip;
+        self.mapping.view_age(cmd.view_age_ms);
         self.mapping
             .hand(&cmd.hand, cmd.clutch, &self.tool)
             .map_err(|Rejected::OutsideWorkspace| Refused::OutsideWorkspace)
@@ -430,6 +486,10 @@ impl Controller {
 
     /// Starts the pick whose check came back clean, or refuses the grant with the reason.
     pub fn checked(&mut self, outcome: CheckedPick) {
+        if outcome.trial != self.trial {
+            // Its world is gone; the reset already cleared the request.
+            return;
+        }
         self.checking = false;
         let result = outcome.result.and_then(|pick| {
             if self.estopped {
@@ -527,6 +587,7 @@ impl Controller {
             joints: arm.joints().to_vec(),
             world: arm.world().clone(),
             dt: self.period,
+            trial: self.trial,
         })
     }
 
@@ -697,6 +758,7 @@ mod tests {
             hand: Pose::at([0.0; 3]),
             clutch: true,
             grip: false,
+            view_age_ms: 0,
         }
     }
 

@@ -27,6 +27,7 @@
 //!         hand: Pose::at([x, 0.0, 1.0]),
 //!         clutch: true,
 //!         grip: false,
+//!         view_age_ms: 0,
 //!     })
 //!     .expect("in sequence, in the workspace");
 //!     state = arm.tick(0.002, seq);

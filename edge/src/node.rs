@@ -7,8 +7,8 @@ use atmas_proto::bus::{Publisher, Queryable, Subscription};
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    AutonomyRequest, CameraFrame, Counter, GoalId, IntentUpdate, NodeKind, Plan, RobotState, Scene,
-    SceneRequest, TeleopCommand,
+    AutonomyRequest, CameraFrame, Counter, GoalId, IntentUpdate, NodeKind, Plan, ResetDone,
+    ResetRequest, RobotState, Scene, SceneRequest, TeleopCommand,
 };
 use atmas_proto::time::now_ns;
 use tokio::time::MissedTickBehavior;
@@ -182,6 +182,8 @@ pub async fn run(
     let scene_key = keys.robot(robot, Topic::Scene);
     let scenes = Publisher::<Scene>::declare(&session, scene_key.clone()).await?;
     let mut scene_queries = Queryable::<SceneRequest>::declare(&session, scene_key, 16).await?;
+    let mut resets =
+        Queryable::<ResetRequest>::declare(&session, keys.robot(robot, Topic::Reset), 16).await?;
     let mut teleop =
         Subscription::<TeleopCommand>::declare(&session, keys.robot(robot, Topic::Teleop), 1024)
             .await?;
@@ -234,6 +236,7 @@ pub async fn run(
     report.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut published: u64 = 0;
     let mut scene_replies: u64 = 0;
+    let mut trials: u64 = 0;
     let mut timing = Timing::default();
     let mut last_tick = Instant::now();
     let mut hands: (Option<GoalId>, usize) = (None, 0);
@@ -308,10 +311,41 @@ pub async fn run(
                     scene_replies += 1;
                 }
             }
+            Some(request) = resets.recv() => {
+                let outcome = if request.body.robot != robot {
+                    Err(format!("this edge drives {robot}, not {}", request.body.robot))
+                } else {
+                    config
+                        .build_driver()
+                        .map_err(|e| format!("the robot could not be rebuilt: {e}"))
+                        .and_then(|driver| controller.reset(driver))
+                };
+                let sent = match outcome {
+                    Ok(()) => {
+                        trials += 1;
+                        hands = (None, 0);
+                        scenes.put(&scene_of(&mut controller)).await?;
+                        request
+                            .reply(&ResetDone {
+                                robot: robot.to_owned(),
+                                state_seq: controller.seq(),
+                            })
+                            .await
+                    }
+                    Err(reason) => {
+                        tracing::warn!("reset refused: {reason}");
+                        request.refuse(reason).await
+                    }
+                };
+                if let Err(e) = sent {
+                    tracing::warn!("reset reply failed: {e}");
+                }
+            }
             _ = report.tick() => {
                 let mut counters = vec![
                     counter("state.published", published),
                     counter("scene.replies", scene_replies),
+                    counter("trials.started", trials),
                 ];
                 counters.extend(timing.counters());
                 counters.extend(teleop.stats().counters("teleop"));

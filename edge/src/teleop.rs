@@ -31,6 +31,10 @@ pub struct TeleopConfig {
     pub max_turn_rate: f64,
     /// Follow the hand's rotation too (otherwise the tool keeps its orientation).
     pub follow_rotation: bool,
+    /// A command whose operator saw a view older than this is steering by an old picture, ms.
+    pub stale_view_ms: u32,
+    /// Fraction of the speed limits the target keeps while the view is stale.
+    pub stale_view_speed: f64,
 }
 
 impl Default for TeleopConfig {
@@ -45,6 +49,8 @@ impl Default for TeleopConfig {
             max_speed: 0.5,
             max_turn_rate: 1.5,
             follow_rotation: false,
+            stale_view_ms: 250,
+            stale_view_speed: 0.25,
         }
     }
 }
@@ -72,6 +78,8 @@ pub struct Teleop {
     wanted: Option<Isometry3<f64>>,
     /// The rate-limited target the arm tracks.
     target: Option<Isometry3<f64>>,
+    /// The last command's operator was looking at a stale view.
+    stale_view: bool,
 }
 
 impl Teleop {
@@ -82,7 +90,19 @@ impl Teleop {
             anchor: None,
             wanted: None,
             target: None,
+            stale_view: false,
         }
+    }
+
+    /// Notes how old the operator's view was (0: not measured), which slows the target while
+    /// it is past the limit.
+    pub fn view_age(&mut self, age_ms: u32) {
+        self.stale_view = age_ms > self.config.stale_view_ms;
+    }
+
+    /// Whether the target is slowed for a stale view.
+    pub fn slowed(&self) -> bool {
+        self.stale_view
     }
 
     /// Takes a hand pose. With the clutch released the target stays where it is and the next
@@ -138,7 +158,12 @@ impl Teleop {
     pub fn advance(&mut self, dt: f64) -> Option<Isometry3<f64>> {
         let (target, wanted) = (self.target.as_mut()?, self.wanted?);
         let step = wanted.translation.vector - target.translation.vector;
-        let reach = self.config.max_speed * dt;
+        let factor = if self.stale_view {
+            self.config.stale_view_speed
+        } else {
+            1.0
+        };
+        let reach = self.config.max_speed * factor * dt;
         let step = if step.norm() > reach {
             step * (reach / step.norm())
         } else {
@@ -146,7 +171,7 @@ impl Teleop {
         };
         target.translation.vector += step;
         let angle = target.rotation.angle_to(&wanted.rotation);
-        let turn = self.config.max_turn_rate * dt;
+        let turn = self.config.max_turn_rate * factor * dt;
         target.rotation = if angle > turn {
             target.rotation.slerp(&wanted.rotation, turn / angle)
         } else {
@@ -202,6 +227,20 @@ mod tests {
             last = t.advance(0.002).expect("engaged");
         }
         assert!((last.translation.x - 0.4).abs() < 1e-12, "arrives");
+    }
+
+    #[test]
+    fn a_stale_view_slows_the_target() {
+        let mut t = Teleop::new(TeleopConfig::default());
+        t.hand(&Pose::at([0.0; 3]), true, &tool()).expect("inside");
+        t.hand(&Pose::at([0.1, 0.0, 0.0]), true, &tool())
+            .expect("inside");
+        t.view_age(251);
+        let slow = t.advance(0.002).expect("engaged");
+        assert!((slow.translation.x - (0.3 + 0.25 * 0.5 * 0.002)).abs() < 1e-12);
+        t.view_age(250);
+        let fast = t.advance(0.002).expect("engaged");
+        assert!((fast.translation.x - slow.translation.x - 0.5 * 0.002).abs() < 1e-12);
     }
 
     #[test]

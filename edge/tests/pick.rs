@@ -53,6 +53,7 @@ fn hand(seq: u64, clutch: bool) -> TeleopCommand {
         hand: Pose::at([0.0, 0.0, 1.0]),
         clutch,
         grip: false,
+        view_age_ms: 0,
     }
 }
 

@@ -2,10 +2,12 @@
 
 use std::path::PathBuf;
 
+use atmas_proto::msg::Method;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
 use crate::script::{HandScript, SHIPPED_HAND};
+use crate::study::StudyConfig;
 
 /// How the operator node runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -19,8 +21,39 @@ pub struct OperatorConfig {
     pub robot: String,
     /// Seconds between health reports.
     pub health_period_s: f64,
+    /// The method a person at the console or a script works with (the simulated participant
+    /// follows its study schedule instead).
+    pub method: Method,
     /// The input device.
     pub input: InputConfig,
+    /// The operator console, a web page.
+    pub console: ConsoleConfig,
+}
+
+/// The operator console's web server.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ConsoleConfig {
+    /// Serve it.
+    pub enabled: bool,
+    /// Address to listen on; port 0 takes any free one.
+    pub listen: String,
+    /// The page warns, and the edge slows the arm, once the displayed view is older than
+    /// this (capture to display), ms.
+    pub stale_view_ms: u32,
+    /// JPEG quality of the composited frames, 1–100.
+    pub jpeg_quality: u8,
+}
+
+impl Default for ConsoleConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            listen: "127.0.0.1:8080".into(),
+            stale_view_ms: 250,
+            jpeg_quality: 80,
+        }
+    }
 }
 
 impl Default for OperatorConfig {
@@ -30,7 +63,9 @@ impl Default for OperatorConfig {
             id: "operator-1".into(),
             robot: "panda-1".into(),
             health_period_s: 1.0,
+            method: Method::Va,
             input: InputConfig::default(),
+            console: ConsoleConfig::default(),
         }
     }
 }
@@ -50,6 +85,10 @@ pub enum InputConfig {
         #[serde(default = "yes")]
         looped: bool,
     },
+    /// The simulated participant, running study trials.
+    Participant(StudyConfig),
+    /// A person at the operator console.
+    Console,
 }
 
 fn yes() -> bool {
@@ -58,10 +97,7 @@ fn yes() -> bool {
 
 impl Default for InputConfig {
     fn default() -> Self {
-        InputConfig::Script {
-            file: None,
-            looped: true,
-        }
+        InputConfig::Participant(StudyConfig::default())
     }
 }
 
@@ -69,7 +105,7 @@ impl InputConfig {
     /// Loads the hand script, if the input is one.
     pub fn script(&self) -> Result<Option<(HandScript, bool)>, Error> {
         match self {
-            InputConfig::None => Ok(None),
+            InputConfig::None | InputConfig::Participant(_) | InputConfig::Console => Ok(None),
             InputConfig::Script { file, looped } => {
                 let (path, text) = match file {
                     None => (
@@ -105,6 +141,21 @@ impl OperatorConfig {
                     "{} is not a period of at least 0.01 s",
                     self.health_period_s
                 ),
+            });
+        }
+        if let InputConfig::Participant(study) = &self.input {
+            study.validate()?;
+        }
+        if self.console.listen.parse::<std::net::SocketAddr>().is_err() {
+            return Err(Error::Config {
+                field: "console.listen",
+                reason: format!("{:?} is not an address and port", self.console.listen),
+            });
+        }
+        if !(1..=100).contains(&self.console.jpeg_quality) {
+            return Err(Error::Config {
+                field: "console.jpeg_quality",
+                reason: format!("{} is outside 1–100", self.console.jpeg_quality),
             });
         }
         Ok(())

@@ -33,6 +33,17 @@ pub enum Error {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// The console's address could not be bound.
+    #[error("console address {address}: {source}")]
+    Listen {
+        /// The address.
+        address: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The node stopped while a task still needed it.
+    #[error("the operator node stopped: {0}")]
+    Stopped(&'static str),
     /// A camera frame's bytes are not the image its header says: a broken or truncated JPEG,
     /// a raw frame of the wrong length, or an image of another size than the frame claims.
     #[error("{eye:?} frame {seq}: {reason}")]

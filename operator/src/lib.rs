@@ -1,7 +1,14 @@
 //! The ATMAS operator node: the operator's side of the system.
 //!
-//! It keeps the latest state of every robot of its site and turns an input device into teleop
-//! commands for the robot it drives. Its first input device is a scripted hand.
+//! It watches the robot it drives (state, the cloud's inference and plan, the scene and the
+//! stereo camera), draws the AR markers into the camera frames ([`markers`]), serves the
+//! operator console (a web page with the composited view, the goal probabilities, the
+//! autonomy switch and the e-stop), and drives the robot from one input device: a person at
+//! the console, a scripted hand, or the simulated participant running study trials.
+//!
+//! The markers are drawn here, on the operator's side, into the frames the edge sends: the
+//! edge streams one set of frames to every viewer, and what an operator sees follows the plan
+//! and prediction that operator received.
 //!
 //! The AR markers of the assistive modes are drawn here, on the operator's side, into the
 //! frames the edge sends ([`markers`]): the edge then streams one set of frames to every
@@ -15,14 +22,21 @@
 //! # Ok::<(), atmas_proto::Error>(())
 //! ```
 
+mod command;
 mod config;
+mod console;
 mod error;
 pub mod markers;
 mod node;
+pub mod participant;
 mod script;
+mod seen;
+mod study;
 
-pub use config::{InputConfig, OperatorConfig};
+pub use config::{ConsoleConfig, InputConfig, OperatorConfig};
 pub use error::Error;
 pub use markers::{Image, Marker, MarkerStyle, Overlay};
 pub use node::run;
+pub use participant::{HumanModel, Participant};
 pub use script::{HandSample, HandScript, SHIPPED_HAND};
+pub use study::StudyConfig;

@@ -1,60 +1,34 @@
 //! The operator node on the bus.
 
-use std::collections::BTreeMap;
 use std::future::Future;
 use std::time::Duration;
 
-use atmas_proto::bus::{Publisher, Subscription};
+use atmas_proto::bus::{self, Publisher, Subscription};
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{NodeKind, RobotState, TeleopCommand};
-use atmas_proto::time::now_ns;
+use atmas_proto::msg::{
+    AutonomyRequest, CameraFrame, IntentUpdate, NodeKind, Plan, RobotState, Scene, SceneRequest,
+    TeleopCommand,
+};
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
 use tokio::time::{Instant, MissedTickBehavior};
 use zenoh::Session;
 
 use crate::Error;
-use crate::config::OperatorConfig;
+use crate::command::Commands;
+use crate::config::{InputConfig, OperatorConfig};
+use crate::console::{Console, Driver};
+use crate::markers::MarkerStyle;
 use crate::script::HandScript;
-
-/// Plays a hand script against the wall clock.
-#[derive(Debug)]
-struct Playback {
-    script: HandScript,
-    looped: bool,
-    started: Instant,
-    next: usize,
-}
-
-impl Playback {
-    /// When the next sample is due, or `None` once a one-shot script is done.
-    fn due(&self) -> Option<Instant> {
-        let samples = self.script.samples();
-        let first = samples[0].t;
-        // A one-sample script has no period to loop over; play it once.
-        let period = self.script.duration();
-        let (lap, index) = if self.looped && period > 0.0 {
-            (self.next / samples.len(), self.next % samples.len())
-        } else if self.next < samples.len() {
-            (0, self.next)
-        } else {
-            return None;
-        };
-        let offset = lap as f64 * period + (samples[index].t - first);
-        Some(self.started + Duration::from_secs_f64(offset))
-    }
-
-    fn take(&mut self) -> crate::script::HandSample {
-        let samples = self.script.samples();
-        let sample = samples[self.next % samples.len()];
-        self.next += 1;
-        sample
-    }
-}
+use crate::seen::{Seen, SeenRx, SeenTx};
+use crate::study;
 
 /// Runs the operator node on `session` until `shutdown` resolves.
 ///
-/// It keeps the latest state of every robot of the site and, with a scripted hand, publishes
-/// teleop commands to its robot at the script's times.
+/// It watches its robot (state, inference, plan, scene, camera), serves the console, and
+/// drives the robot from the configured input: a scripted hand, the simulated participant's
+/// study trials, or a person at the console.
 pub async fn run(
     session: Session,
     config: OperatorConfig,
@@ -62,69 +36,236 @@ pub async fn run(
 ) -> Result<(), Error> {
     config.validate()?;
     let keys = Keys::new(&config.site)?;
+    let robot = config.robot.as_str();
     let mut states =
         Subscription::<RobotState>::declare(&session, keys.every_robot(Topic::State), 4096).await?;
-    let teleop =
-        Publisher::<TeleopCommand>::declare(&session, keys.robot(&config.robot, Topic::Teleop))
+    let mut intents =
+        Subscription::<IntentUpdate>::declare(&session, keys.robot(robot, Topic::Intent), 256)
             .await?;
+    let mut plans =
+        Subscription::<Plan>::declare(&session, keys.robot(robot, Topic::Plan), 256).await?;
+    let mut scenes =
+        Subscription::<Scene>::declare(&session, keys.robot(robot, Topic::Scene), 16).await?;
+    let commands = Commands::new(
+        robot.to_owned(),
+        Publisher::<TeleopCommand>::declare(&session, keys.robot(robot, Topic::Teleop)).await?,
+        Publisher::<AutonomyRequest>::declare(&session, keys.robot(robot, Topic::Autonomy)).await?,
+    );
     let health = HealthReporter::declare(&session, &keys, NodeKind::Operator, &config.id).await?;
-    let mut playback = config.input.script()?.map(|(script, looped)| Playback {
-        script,
-        looped,
-        started: Instant::now(),
-        next: 0,
+    let (seen_tx, seen_rx) = watch::channel(Seen {
+        method: Some(config.method),
+        ..Seen::default()
     });
-    tracing::info!(id = %config.id, robot = %config.robot, "operator running");
 
-    // Starting from the clock in µs keeps a restarted operator's sequence above its last run.
-    let mut seq = now_ns() / 1_000;
-    let mut sent: u64 = 0;
-    let mut latest: BTreeMap<String, RobotState> = BTreeMap::new();
+    let console = if config.console.enabled {
+        let driver = match config.input {
+            InputConfig::Console => Driver::Person,
+            _ => Driver::Simulated,
+        };
+        let console = Console::start(
+            config.console.clone(),
+            driver,
+            seen_rx.clone(),
+            commands.clone(),
+            MarkerStyle::default(),
+        )
+        .await?;
+        tracing::info!(url = %format!("http://{}/", console.addr()), "console serving");
+        Some(console)
+    } else {
+        None
+    };
+    // Frames are only taken when someone may look at them.
+    let mut eyes = match &console {
+        Some(_) => Some((
+            Subscription::<CameraFrame>::declare(&session, keys.robot(robot, Topic::CameraLeft), 4)
+                .await?,
+            Subscription::<CameraFrame>::declare(
+                &session,
+                keys.robot(robot, Topic::CameraRight),
+                4,
+            )
+            .await?,
+        )),
+        None => None,
+    };
+    let mut input = start_input(&session, &keys, &config, &commands, &seen_rx, &seen_tx)?;
+    // A late joiner asks for the scene instead of waiting for the edge to publish it again.
+    {
+        let (session, key, tx) = (
+            session.clone(),
+            keys.robot(robot, Topic::Scene),
+            seen_tx.clone(),
+        );
+        tokio::spawn(async move {
+            if let Ok(scene) = bus::query::<SceneRequest, Scene>(
+                &session,
+                &key,
+                &SceneRequest {},
+                Duration::from_secs(2),
+            )
+            .await
+            {
+                tx.send_if_modified(|s| {
+                    let fresh = s.scene.is_none();
+                    if fresh {
+                        s.scene = Some(scene);
+                    }
+                    fresh
+                });
+            }
+        });
+    }
+    tracing::info!(id = %config.id, %robot, "operator running");
+
+    let mut known = std::collections::BTreeSet::new();
     let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
     report.set_missed_tick_behavior(MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
-    loop {
-        let due = playback.as_ref().and_then(Playback::due);
+    let outcome = loop {
         tokio::select! {
-            () = &mut shutdown => break,
+            () = &mut shutdown => break Ok(()),
             Some(d) = states.recv() => {
-                if keys.robot_of(d.key.as_str()) == Some(d.msg.robot.as_str()) {
-                    latest.insert(d.msg.robot.clone(), d.msg);
+                match keys.robot_of(d.key.as_str()) {
+                    Some(r) if r == d.msg.robot => {
+                        if !known.contains(r) {
+                            known.insert(r.to_owned());
+                        }
+                        if r == robot {
+                            seen_tx.send_modify(|s| s.state = Some(d.msg));
+                        }
+                    }
+                    _ => {}
                 }
             }
-            () = sleep_until(due), if due.is_some() => {
-                if let Some(p) = playback.as_mut() {
-                    let sample = p.take();
-                    seq += 1;
-                    teleop
-                        .put(&TeleopCommand {
-                            robot: config.robot.clone(),
-                            seq,
-                            stamp_ns: now_ns(),
-                            hand: sample.hand,
-                            clutch: sample.clutch,
-                            grip: false,
-                        })
-                        .await?;
-                    sent += 1;
+            Some(d) = intents.recv() => {
+                seen_tx.send_modify(|s| s.intent = Some((std::time::Instant::now(), d.msg)));
+            }
+            Some(d) = plans.recv() => {
+                seen_tx.send_modify(|s| s.plan = Some((std::time::Instant::now(), d.msg)));
+            }
+            Some(d) = scenes.recv() => {
+                seen_tx.send_modify(|s| s.scene = Some(d.msg));
+            }
+            Some(d) = next_frame(&mut eyes) => {
+                if let Some(console) = &console {
+                    console.frame(d);
+                }
+            }
+            result = wait(&mut input), if input.is_some() => {
+                input = None;
+                match result {
+                    // A finished study leaves the console watching.
+                    Ok(()) => tracing::info!("input finished"),
+                    Err(e) => break Err(e),
                 }
             }
             _ = report.tick() => {
+                let (teleop, requests) = commands.sent();
                 let mut counters = vec![
-                    counter("robots.known", latest.len() as u64),
-                    counter("teleop.sent", sent),
+                    counter("robots.known", known.len() as u64),
+                    counter("teleop.sent", teleop),
+                    counter("autonomy.sent", requests),
                 ];
                 counters.extend(states.stats().counters("state"));
+                counters.extend(intents.stats().counters("intent"));
+                counters.extend(plans.stats().counters("plan"));
+                if let Some((left, right)) = &eyes {
+                    counters.extend(left.stats().counters("camera.left"));
+                    counters.extend(right.stats().counters("camera.right"));
+                }
+                if let Some(console) = &console {
+                    counters.extend(console.counters());
+                }
                 health.publish(counters).await?;
             }
         }
+    };
+    if let Some(task) = input {
+        task.abort();
+    }
+    if let Some(console) = console {
+        console.stop();
     }
     tracing::info!(id = %config.id, "operator stopped");
-    Ok(())
+    outcome
 }
 
-async fn sleep_until(due: Option<Instant>) {
-    if let Some(at) = due {
-        tokio::time::sleep_until(at).await;
+type InputTask = JoinHandle<Result<(), Error>>;
+
+/// Starts the configured input device as a task.
+fn start_input(
+    session: &Session,
+    keys: &Keys,
+    config: &OperatorConfig,
+    commands: &Commands,
+    seen_rx: &SeenRx,
+    seen_tx: &SeenTx,
+) -> Result<Option<InputTask>, Error> {
+    Ok(match &config.input {
+        InputConfig::None | InputConfig::Console => None,
+        InputConfig::Script { .. } => {
+            let Some((script, looped)) = config.input.script()? else {
+                return Ok(None);
+            };
+            Some(tokio::spawn(play(script, looped, commands.clone())))
+        }
+        InputConfig::Participant(study) => {
+            let (session, keys, id, study, commands, mut seen, tx) = (
+                session.clone(),
+                keys.clone(),
+                config.id.clone(),
+                study.clone(),
+                commands.clone(),
+                seen_rx.clone(),
+                seen_tx.clone(),
+            );
+            Some(tokio::spawn(async move {
+                study::run(&session, &keys, &id, &study, &commands, &mut seen, &tx).await
+            }))
+        }
+    })
+}
+
+async fn wait(task: &mut Option<InputTask>) -> Result<(), Error> {
+    match task {
+        Some(t) => match t.await {
+            Ok(r) => r,
+            Err(_) => Err(Error::Stopped("its input task panicked")),
+        },
+        None => std::future::pending().await,
+    }
+}
+
+async fn next_frame(
+    eyes: &mut Option<(Subscription<CameraFrame>, Subscription<CameraFrame>)>,
+) -> Option<CameraFrame> {
+    match eyes {
+        Some((left, right)) => tokio::select! {
+            Some(d) = left.recv() => Some(d.msg),
+            Some(d) = right.recv() => Some(d.msg),
+        },
+        None => std::future::pending().await,
+    }
+}
+
+/// Plays a hand script against the wall clock, looping if asked.
+async fn play(script: HandScript, looped: bool, commands: Commands) -> Result<(), Error> {
+    let samples = script.samples();
+    let first = samples[0].t;
+    let period = script.duration();
+    let started = Instant::now();
+    let mut lap = 0u32;
+    loop {
+        for sample in samples {
+            let offset = f64::from(lap) * period + (sample.t - first);
+            tokio::time::sleep_until(started + Duration::from_secs_f64(offset)).await;
+            commands.hand(sample.hand, sample.clutch, false, 0).await?;
+        }
+        // A one-sample script has no period to loop over; it plays once.
+        if !looped || period <= 0.0 {
+            return Ok(());
+        }
+        lap += 1;
     }
 }

@@ -9,6 +9,7 @@
 //! | `atmas/<site>/robot/<robot>/plan` | [`Plan`](crate::msg::Plan) |
 //! | `atmas/<site>/robot/<robot>/scene` | [`Scene`](crate::msg::Scene) (also a queryable) |
 //! | `atmas/<site>/robot/<robot>/camera/left`, `.../camera/right` | [`CameraFrame`](crate::msg::CameraFrame) |
+//! | `atmas/<site>/robot/<robot>/reset` | [`ResetRequest`](crate::msg::ResetRequest) in, [`ResetDone`](crate::msg::ResetDone) out (queryable) |
 //! | `atmas/<site>/robot/<robot>/alive` | liveliness token of the robot's edge |
 //! | `atmas/<site>/library/<task>` | [`MotionLibrary`](crate::msg::MotionLibrary) (also a queryable) |
 //! | `atmas/<site>/library/<task>/demos` | [`Demonstration`](crate::msg::Demonstration) in, [`DemoReceipt`](crate::msg::DemoReceipt) out (queryable) |
@@ -16,6 +17,7 @@
 //! | `atmas/<site>/library/<task>/export` | [`ExportRequest`](crate::msg::ExportRequest) in, [`DemoSet`](crate::msg::DemoSet) out (queryable) |
 //! | `atmas/<site>/registry` | [`RegistrySnapshot`](crate::msg::RegistrySnapshot) (queryable) |
 //! | `atmas/<site>/health/<node>/<id>` | [`NodeHealth`](crate::msg::NodeHealth) |
+//! | `atmas/<site>/trial/<operator>` | [`TrialResult`](crate::msg::TrialResult) |
 
 use crate::Error;
 use crate::msg::NodeKind;
@@ -43,6 +45,8 @@ pub enum Topic {
     CameraLeft,
     /// Right camera frames, edge → operator.
     CameraRight,
+    /// Trial resets, study harness → edge (a queryable).
+    Reset,
     /// The edge's liveliness token.
     Alive,
 }
@@ -59,6 +63,7 @@ impl Topic {
             Topic::Scene => "scene",
             Topic::CameraLeft => "camera/left",
             Topic::CameraRight => "camera/right",
+            Topic::Reset => "reset",
             Topic::Alive => "alive",
         }
     }
@@ -128,6 +133,16 @@ impl Keys {
     /// `atmas/<site>/registry`.
     pub fn registry(&self) -> String {
         format!("{ROOT}/{}/registry", self.site)
+    }
+
+    /// `atmas/<site>/trial/<operator>`: the trial results of one operator station.
+    pub fn trials(&self, operator: &str) -> String {
+        format!("{ROOT}/{}/trial/{operator}", self.site)
+    }
+
+    /// `atmas/<site>/trial/*`: every station's trial results.
+    pub fn every_trial(&self) -> String {
+        self.trials("*")
     }
 
     /// `atmas/<site>/health/<node>/<id>`.

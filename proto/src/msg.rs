@@ -51,7 +51,8 @@ impl Pose {
         }
     }
 
-    fn validate(&self, field: &'static str) -> Result<(), Error> {
+    /// Checks the pose is finite with a unit quaternion; errors name `field`.
+    pub fn validate(&self, field: &'static str) -> Result<(), Error> {
         finite_all(field, &self.position)?;
         finite_all(field, &self.orientation)?;
         let norm = self.orientation.iter().map(|q| q * q).sum::<f64>().sqrt();
@@ -205,6 +206,10 @@ pub struct TeleopCommand {
     pub clutch: bool,
     /// Close the gripper (held) or open it (released).
     pub grip: bool,
+    /// How old the operator's displayed camera view was when this command was sent, ms
+    /// (capture to display); 0 when the input has no view to measure, such as a script. The
+    /// edge slows the arm when it passes its limit: the operator is steering by an old picture.
+    pub view_age_ms: u32,
 }
 
 impl Message for TeleopCommand {
@@ -885,5 +890,128 @@ impl Message for DemoSet {
     fn validate(&self) -> Result<(), Error> {
         max_len("demos", self.demos.len(), MAX_EXPORT)?;
         self.demos.iter().try_for_each(Message::validate)
+    }
+}
+
+/// The three methods of the paper's study.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Teleoperation without markers.
+    Ftw,
+    /// Teleoperation with AR markers.
+    Ftm,
+    /// Markers plus the autonomy switch (Variable Autonomy).
+    Va,
+}
+
+impl Method {
+    /// Every method, in the paper's order.
+    pub const ALL: [Method; 3] = [Method::Ftw, Method::Ftm, Method::Va];
+
+    /// The lower-case name used on command lines and in configs.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Method::Ftw => "ftw",
+            Method::Ftm => "ftm",
+            Method::Va => "va",
+        }
+    }
+
+    /// Whether the operator sees the AR markers.
+    pub const fn shows_markers(self) -> bool {
+        !matches!(self, Method::Ftw)
+    }
+
+    /// Whether the operator may hand control to the robot.
+    pub const fn may_switch(self) -> bool {
+        matches!(self, Method::Va)
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self, Error> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.as_str().eq_ignore_ascii_case(s))
+            .ok_or_else(|| Error::Invalid {
+                field: "method",
+                reason: format!("{s:?} is not one of ftw, ftm, va"),
+            })
+    }
+}
+
+/// Asks the edge to start a new trial: the world as it was at start, the arm at its ready
+/// pose, the gripper open, no pick running.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ResetRequest {
+    /// Robot to reset.
+    pub robot: String,
+}
+
+impl Message for ResetRequest {
+    const KIND: u8 = 21;
+    const NAME: &'static str = "ResetRequest";
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)
+    }
+}
+
+/// The edge's answer to a reset: the new trial's world is in place.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ResetDone {
+    /// Robot reset.
+    pub robot: String,
+    /// The first state published from the new world has a sequence number above this.
+    pub state_seq: u64,
+}
+
+impl Message for ResetDone {
+    const KIND: u8 = 22;
+    const NAME: &'static str = "ResetDone";
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)
+    }
+}
+
+/// The outcome of one study trial, published by the operator that ran it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrialResult {
+    /// Operator station that ran the trial.
+    pub operator: String,
+    /// Robot used.
+    pub robot: String,
+    /// Trial number in this run, from 1.
+    pub trial: u32,
+    /// Method of the trial.
+    pub method: Method,
+    /// Item to be picked.
+    pub target: GoalId,
+    /// Its name.
+    pub target_name: String,
+    /// From the first command to the item in the bin (or the time limit), s.
+    pub duration_s: f64,
+    /// Contact events during the trial.
+    pub collisions: u64,
+    /// The target ended in the bin within the time limit.
+    pub success: bool,
+    /// Whether the cloud predicted the target when the reach was half done; `None` when no
+    /// prediction had arrived by then.
+    pub predicted_at_half: Option<bool>,
+    /// The operator first reached for another item.
+    pub changed_mind: bool,
+    /// The robot finished the pick on its own (VA).
+    pub autonomous: bool,
+}
+
+impl Message for TrialResult {
+    const KIND: u8 = 23;
+    const NAME: &'static str = "TrialResult";
+    fn validate(&self) -> Result<(), Error> {
+        id("operator", &self.operator)?;
+        id("robot", &self.robot)?;
+        text("target_name", &self.target_name)?;
+        finite("duration_s", self.duration_s)
     }
 }

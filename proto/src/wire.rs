@@ -10,7 +10,7 @@ use serde::de::DeserializeOwned;
 use crate::Error;
 
 /// The wire-format version this build writes and accepts.
-pub const WIRE_VERSION: u8 = 2;
+pub const WIRE_VERSION: u8 = 3;
 /// Bytes before the postcard body.
 pub const HEADER_LEN: usize = 2;
 
@@ -26,9 +26,20 @@ pub trait Message: Serialize + DeserializeOwned + Send + 'static {
 
 /// Validates `msg` and encodes it, header included.
 pub fn encode<M: Message>(msg: &M) -> Result<Vec<u8>, Error> {
+    encode_as(WIRE_VERSION, msg)
+}
+
+/// Decodes and validates one message of type `M`.
+pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, Error> {
+    decode_as(WIRE_VERSION, bytes)
+}
+
+/// [`encode`] with another format version in the header: for bytes that outlive a process,
+/// such as a store's, whose format changes on its own schedule, not with the wire's.
+pub fn encode_as<M: Message>(version: u8, msg: &M) -> Result<Vec<u8>, Error> {
     msg.validate()?;
     let mut out = Vec::with_capacity(64);
-    out.extend_from_slice(&[WIRE_VERSION, M::KIND]);
+    out.extend_from_slice(&[version, M::KIND]);
     postcard::to_io(msg, &mut out).map_err(|source| Error::Encode {
         name: M::NAME,
         source,
@@ -36,8 +47,8 @@ pub fn encode<M: Message>(msg: &M) -> Result<Vec<u8>, Error> {
     Ok(out)
 }
 
-/// Decodes and validates one message of type `M`.
-pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, Error> {
+/// [`decode`] of bytes written by [`encode_as`] with format `expected`.
+pub fn decode_as<M: Message>(expected: u8, bytes: &[u8]) -> Result<M, Error> {
     let Some((header, body)) = bytes.split_first_chunk::<HEADER_LEN>() else {
         return Err(Error::Truncated {
             len: bytes.len(),
@@ -45,10 +56,10 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, Error> {
         });
     };
     let [version, kind] = *header;
-    if version != WIRE_VERSION {
+    if version != expected {
         return Err(Error::Version {
             found: version,
-            expected: WIRE_VERSION,
+            expected,
         });
     }
     if kind != M::KIND {

@@ -50,6 +50,7 @@ impl Operator {
                     hand: Pose::at(at),
                     clutch,
                     grip: false,
+                    view_age_ms: 0,
                 };
                 if teleop.put(&cmd).await.is_err() {
                     return;

@@ -113,6 +113,7 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
         hand,
         clutch: true,
         grip: false,
+        view_age_ms: 0,
     };
     publish_raw(observer, &teleop_key, &bad_payloads(&bad_teleop)).await;
 

@@ -173,6 +173,11 @@ pub(crate) fn configs(site: &str, dir: &Path) -> (EdgeConfig, CloudConfig, Opera
         OperatorConfig {
             site: site.into(),
             health_period_s: 0.1,
+            // Tests run side by side: each console on a port of its own.
+            console: atmas_operator::ConsoleConfig {
+                listen: "127.0.0.1:0".into(),
+                ..atmas_operator::ConsoleConfig::default()
+            },
             ..OperatorConfig::default()
         },
     )

@@ -82,11 +82,16 @@ fn config(site: &str, listen: u16, connect: &[u16], node_table: &str) -> String 
         .iter()
         .map(|&p| format!("{:?}", endpoint(p)))
         .collect();
-    format!(
+    let mut text = format!(
         "[zenoh]\nlisten = [{:?}]\nconnect = [{}]\n\n[{node_table}]\nsite = {site:?}\nhealth_period_s = 0.2\n",
         endpoint(listen),
         connect.join(", ")
-    )
+    );
+    if node_table == "operator" {
+        // Tests run side by side: each console on a port of its own.
+        text += "[operator.console]\nlisten = \"127.0.0.1:0\"\n";
+    }
+    text
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -1,0 +1,625 @@
+//! The operator console: a web page the operator node serves over HTTP, with one WebSocket per
+//! open page.
+//!
+//! Down the socket go the composited camera frames (binary: eye, pair number, then the JPEG)
+//! and a status message ten times a second; up it come the page's input (hand poses with a
+//! clutch, autonomy requests, taking and releasing control) and a note of each frame it
+//! displayed, which closes the glass-to-glass latency loop on the node's own clock. Every
+//! input is checked before anything moves: a malformed or out-of-range message is answered
+//! with an error and dropped.
+
+use std::collections::VecDeque;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use atmas_proto::msg::{
+    Autonomy, AutonomyAction, CameraFrame, ControlMode, Eye, Method, Pose, RobotState,
+};
+use atmas_proto::time::now_ns;
+use axum::Router;
+use axum::body::Bytes;
+use axum::extract::State;
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::response::{Html, IntoResponse, Response};
+use axum::routing::get;
+use serde::Deserialize;
+use serde_json::json;
+use tokio::sync::{broadcast, mpsc};
+
+use crate::Error;
+use crate::command::Commands;
+use crate::config::ConsoleConfig;
+use crate::markers::{self, MarkerStyle, Overlay};
+use crate::seen::SeenRx;
+
+const PAGE: &str = include_str!("../console/index.html");
+
+/// Frames kept for matching a page's "displayed" note to the frame's capture time.
+const RECENT_FRAMES: usize = 128;
+/// Latency samples the percentiles are taken over.
+const LATENCY_WINDOW: usize = 600;
+/// Farthest from the tracking origin a console hand may be, m: the page integrates key and
+/// stick motion, and a hand kilometres away is a bug in it, not an intent.
+const HAND_RANGE_M: f64 = 5.0;
+
+/// Who may drive the robot from the console.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Driver {
+    /// A person at one of the pages, once they take control.
+    Person,
+    /// A simulated participant or a script: pages watch, and may only stop the robot.
+    Simulated,
+}
+
+/// Counts the console keeps for health reports.
+#[derive(Debug, Default)]
+struct Counts {
+    pages: AtomicU64,
+    frames_composited: AtomicU64,
+    frames_skipped: AtomicU64,
+    frames_undecodable: AtomicU64,
+    inputs_rejected: AtomicU64,
+    hands_sent: AtomicU64,
+}
+
+/// The displayed-frame latencies, capture to display, and per-eye display rate.
+#[derive(Debug, Default)]
+struct Latency {
+    samples_ms: VecDeque<f64>,
+    shown: [VecDeque<Instant>; 2],
+}
+
+impl Latency {
+    fn record(&mut self, eye: Eye, ms: f64) {
+        if self.samples_ms.len() == LATENCY_WINDOW {
+            self.samples_ms.pop_front();
+        }
+        self.samples_ms.push_back(ms);
+        let shown = &mut self.shown[eye_index(eye)];
+        let now = Instant::now();
+        shown.push_back(now);
+        while shown
+            .front()
+            .is_some_and(|t| now.duration_since(*t) > Duration::from_secs(1))
+        {
+            shown.pop_front();
+        }
+    }
+
+    /// p50, p95, p99 in ms, if any frame was displayed.
+    fn percentiles(&self) -> Option<[f64; 3]> {
+        if self.samples_ms.is_empty() {
+            return None;
+        }
+        let mut v: Vec<f64> = self.samples_ms.iter().copied().collect();
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        Some([at(0.5), at(0.95), at(0.99)])
+    }
+
+    /// Frames displayed in the last second, per eye.
+    fn fps(&self) -> [usize; 2] {
+        let now = Instant::now();
+        self.shown.each_ref().map(|s| {
+            s.iter()
+                .filter(|t| now.duration_since(**t) <= Duration::from_secs(1))
+                .count()
+        })
+    }
+}
+
+fn eye_index(eye: Eye) -> usize {
+    match eye {
+        Eye::Left => 0,
+        Eye::Right => 1,
+    }
+}
+
+/// What the server's handlers share.
+#[derive(Debug)]
+struct Hub {
+    config: ConsoleConfig,
+    driver: Driver,
+    seen: SeenRx,
+    commands: Commands,
+    frames: broadcast::Sender<Bytes>,
+    /// The page that drives, if one does.
+    control: Mutex<Option<u64>>,
+    next_page: AtomicU64,
+    /// (eye, pair, capture time) of the frames recently sent.
+    recent: Mutex<VecDeque<(Eye, u64, u64)>>,
+    latency: Mutex<Latency>,
+    counts: Counts,
+}
+
+/// Locks `m`, recovering the data if a handler panicked while holding it: every value kept
+/// behind these locks stays consistent between statements.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// The running console.
+#[derive(Debug)]
+pub(crate) struct Console {
+    addr: SocketAddr,
+    hub: Arc<Hub>,
+    compose: mpsc::Sender<CameraFrame>,
+    server: tokio::task::JoinHandle<()>,
+    compositor: tokio::task::JoinHandle<()>,
+}
+
+impl Console {
+    /// Binds the console's address and starts serving it.
+    pub(crate) async fn start(
+        config: ConsoleConfig,
+        driver: Driver,
+        seen: SeenRx,
+        commands: Commands,
+        style: MarkerStyle,
+    ) -> Result<Self, Error> {
+        let listener = tokio::net::TcpListener::bind(&config.listen)
+            .await
+            .map_err(|source| Error::Listen {
+                address: config.listen.clone(),
+                source,
+            })?;
+        let addr = listener.local_addr().map_err(|source| Error::Listen {
+            address: config.listen.clone(),
+            source,
+        })?;
+        let (frames, _) = broadcast::channel(8);
+        let hub = Arc::new(Hub {
+            config,
+            driver,
+            seen,
+            commands,
+            frames,
+            control: Mutex::new(None),
+            next_page: AtomicU64::new(1),
+            recent: Mutex::new(VecDeque::with_capacity(RECENT_FRAMES)),
+            latency: Mutex::new(Latency::default()),
+            counts: Counts::default(),
+        });
+        let app = Router::new()
+            .route("/", get(page))
+            .route("/ws", get(socket))
+            .route("/status", get(status_json))
+            .with_state(Arc::clone(&hub));
+        let server = tokio::spawn(async move {
+            if let Err(e) = axum::serve(listener, app).await {
+                tracing::error!("the console server stopped: {e}");
+            }
+        });
+        // Two frames in flight at most (one per eye); more would only queue staleness.
+        let (compose, rx) = mpsc::channel(2);
+        let compositor = tokio::spawn(composite(Arc::clone(&hub), rx, style));
+        Ok(Self {
+            addr,
+            hub,
+            compose,
+            server,
+            compositor,
+        })
+    }
+
+    /// Where the console is served.
+    pub(crate) fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Offers a camera frame for compositing; dropped and counted while the compositor is
+    /// busy, so the view shows the newest frame rather than a queue of old ones.
+    pub(crate) fn frame(&self, frame: CameraFrame) {
+        if self.compose.try_send(frame).is_err() {
+            self.hub
+                .counts
+                .frames_skipped
+                .fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Counters for the node's health report.
+    pub(crate) fn counters(&self) -> Vec<atmas_proto::msg::Counter> {
+        use atmas_proto::health::counter;
+        let c = &self.hub.counts;
+        let mut out = vec![
+            counter("console.pages", c.pages.load(Ordering::Relaxed)),
+            counter(
+                "console.frames_composited",
+                c.frames_composited.load(Ordering::Relaxed),
+            ),
+            counter(
+                "console.frames_skipped",
+                c.frames_skipped.load(Ordering::Relaxed),
+            ),
+            counter(
+                "console.frames_undecodable",
+                c.frames_undecodable.load(Ordering::Relaxed),
+            ),
+            counter(
+                "console.inputs_rejected",
+                c.inputs_rejected.load(Ordering::Relaxed),
+            ),
+            counter("console.hands_sent", c.hands_sent.load(Ordering::Relaxed)),
+        ];
+        let latency = lock(&self.hub.latency);
+        if let Some([p50, p95, p99]) = latency.percentiles() {
+            // Whole microseconds: counters are integers.
+            for (name, ms) in [("p50", p50), ("p95", p95), ("p99", p99)] {
+                out.push(counter(
+                    format!("console.latency_us.{name}"),
+                    (ms * 1e3) as u64,
+                ));
+            }
+        }
+        let [left, right] = latency.fps();
+        out.push(counter("console.fps.left", left as u64));
+        out.push(counter("console.fps.right", right as u64));
+        out
+    }
+
+    /// Stops serving.
+    pub(crate) fn stop(self) {
+        self.server.abort();
+        self.compositor.abort();
+    }
+}
+
+/// Composites each offered frame and hands it to every page.
+async fn composite(hub: Arc<Hub>, mut rx: mpsc::Receiver<CameraFrame>, style: MarkerStyle) {
+    let style = Arc::new(style);
+    while let Some(frame) = rx.recv().await {
+        let seen = hub.seen.borrow().clone();
+        let quality = hub.config.jpeg_quality;
+        let style = Arc::clone(&style);
+        let done = tokio::task::spawn_blocking(move || -> Result<CameraFrame, Error> {
+            let shows = seen.method.is_some_and(Method::shows_markers);
+            match (&seen.scene, shows) {
+                (Some(scene), true) => {
+                    let overlay = Overlay {
+                        scene,
+                        plan: seen.plan.as_ref().map(|(_, p)| p),
+                        intent: seen.intent.as_ref().map(|(_, i)| i),
+                        now_ns: now_ns(),
+                    };
+                    markers::compose(&frame, &overlay, &style, quality)
+                }
+                // FTW shows the camera as it is; so does a view with no scene to draw in.
+                _ => Ok(frame),
+            }
+        })
+        .await;
+        let frame = match done {
+            Ok(Ok(frame)) => frame,
+            Ok(Err(e)) => {
+                tracing::debug!("frame not composited: {e}");
+                hub.counts
+                    .frames_undecodable
+                    .fetch_add(1, Ordering::Relaxed);
+                continue;
+            }
+            Err(_) => {
+                tracing::error!("the compositor panicked; the console shows no more frames");
+                return;
+            }
+        };
+        hub.counts.frames_composited.fetch_add(1, Ordering::Relaxed);
+        {
+            let mut recent = lock(&hub.recent);
+            if recent.len() == RECENT_FRAMES {
+                recent.pop_front();
+            }
+            recent.push_back((frame.eye, frame.seq, frame.stamp_ns));
+        }
+        let mut bytes = Vec::with_capacity(frame.data.len() + 9);
+        bytes.push(eye_index(frame.eye) as u8);
+        bytes.extend_from_slice(&frame.seq.to_le_bytes());
+        bytes.extend_from_slice(&frame.data);
+        // No page open is not an error.
+        let _ = hub.frames.send(Bytes::from(bytes));
+    }
+}
+
+async fn page() -> Html<&'static str> {
+    Html(PAGE)
+}
+
+async fn status_json(State(hub): State<Arc<Hub>>) -> Response {
+    axum::Json(status(&hub, None, None)).into_response()
+}
+
+async fn socket(ws: WebSocketUpgrade, State(hub): State<Arc<Hub>>) -> Response {
+    ws.on_upgrade(move |socket| page_session(socket, hub))
+}
+
+/// One open page.
+#[derive(Debug, Default)]
+struct Page {
+    /// Capture time of the newest frame it displayed.
+    shown_capture_ns: Option<u64>,
+}
+
+impl Page {
+    fn view_age_ms(&self) -> Option<u64> {
+        self.shown_capture_ns
+            .map(|c| now_ns().saturating_sub(c) / 1_000_000)
+    }
+}
+
+async fn page_session(mut socket: WebSocket, hub: Arc<Hub>) {
+    let id = hub.next_page.fetch_add(1, Ordering::Relaxed);
+    hub.counts.pages.fetch_add(1, Ordering::Relaxed);
+    tracing::info!(page = id, "console page opened");
+    let mut frames = hub.frames.subscribe();
+    let mut tick = tokio::time::interval(Duration::from_millis(100));
+    let mut page = Page::default();
+    loop {
+        tokio::select! {
+            frame = frames.recv() => match frame {
+                Ok(bytes) => {
+                    if socket.send(Message::Binary(bytes)).await.is_err() {
+                        break;
+                    }
+                }
+                // A slow page skips frames; it never holds the others back.
+                Err(broadcast::error::RecvError::Lagged(_)) => {}
+                Err(broadcast::error::RecvError::Closed) => break,
+            },
+            message = socket.recv() => match message {
+                Some(Ok(Message::Text(text))) => {
+                    if let Err(reason) = input(&hub, id, &mut page, text.as_str()).await {
+                        hub.counts.inputs_rejected.fetch_add(1, Ordering::Relaxed);
+                        let reply = json!({ "type": "error", "message": reason }).to_string();
+                        if socket.send(Message::Text(reply.into())).await.is_err() {
+                            break;
+                        }
+                    }
+                }
+                Some(Ok(Message::Binary(_))) => {
+                    hub.counts.inputs_rejected.fetch_add(1, Ordering::Relaxed);
+                    let reply = json!({
+                        "type": "error",
+                        "message": "the console takes JSON text messages only"
+                    });
+                    if socket.send(Message::Text(reply.to_string().into())).await.is_err() {
+                        break;
+                    }
+                }
+                Some(Ok(_)) => {}
+                Some(Err(_)) | None => break,
+            },
+            _ = tick.tick() => {
+                let s = status(&hub, Some(id), Some(&page)).to_string();
+                if socket.send(Message::Text(s.into())).await.is_err() {
+                    break;
+                }
+            }
+        }
+    }
+    let mut control = lock(&hub.control);
+    if *control == Some(id) {
+        *control = None;
+        tracing::info!(page = id, "console page closed; control released");
+    }
+}
+
+/// What a page may send.
+#[derive(Debug, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+enum Input {
+    /// The hand pose its keyboard, mouse, gamepad or XR controller produced.
+    Hand {
+        position: [f64; 3],
+        orientation: [f64; 4],
+        clutch: bool,
+        grip: bool,
+    },
+    /// The autonomy switch and the e-stop.
+    Autonomy { action: Switch },
+    /// Take (true) or release (false) control of the robot.
+    Control { take: bool },
+    /// The page displayed frame `seq` of `eye`.
+    Shown { eye: EyeName, seq: u64 },
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum Switch {
+    Grant,
+    Revoke,
+    Estop,
+    ClearEstop,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum EyeName {
+    Left,
+    Right,
+}
+
+/// Acts on one message from page `id`, or says why not.
+async fn input(hub: &Hub, id: u64, page: &mut Page, text: &str) -> Result<(), String> {
+    let message: Input =
+        serde_json::from_str(text).map_err(|e| format!("malformed console input: {e}"))?;
+    let has_control = || *lock(&hub.control) == Some(id);
+    match message {
+        Input::Shown { eye, seq } => {
+            let eye = match eye {
+                EyeName::Left => Eye::Left,
+                EyeName::Right => Eye::Right,
+            };
+            let capture = lock(&hub.recent)
+                .iter()
+                .rev()
+                .find(|(e, s, _)| *e == eye && *s == seq)
+                .map(|&(_, _, c)| c);
+            let Some(capture) = capture else {
+                return Err(format!("frame {seq} of the {eye:?} eye was not sent"));
+            };
+            if page.shown_capture_ns.is_none_or(|c| capture > c) {
+                page.shown_capture_ns = Some(capture);
+            }
+            let ms = now_ns().saturating_sub(capture) as f64 * 1e-6;
+            lock(&hub.latency).record(eye, ms);
+            Ok(())
+        }
+        Input::Control { take } => {
+            if hub.driver == Driver::Simulated {
+                return Err("the simulated operator is driving; this console can only watch and stop the robot".into());
+            }
+            let mut control = lock(&hub.control);
+            match (take, *control) {
+                (true, None) => *control = Some(id),
+                (true, Some(holder)) if holder == id => {}
+                (true, Some(_)) => {
+                    return Err("another console has control; it must release it first".into());
+                }
+                (false, Some(holder)) if holder == id => *control = None,
+                (false, _) => {}
+            }
+            Ok(())
+        }
+        Input::Hand {
+            position,
+            orientation,
+            clutch,
+            grip,
+        } => {
+            if !has_control() {
+                return Err("this console does not have control; take it first".into());
+            }
+            let pose = Pose {
+                position,
+                orientation,
+            };
+            if let Some(v) = position
+                .iter()
+                .find(|v| !(v.is_finite() && v.abs() <= HAND_RANGE_M))
+            {
+                return Err(format!(
+                    "hand position component {v} is outside ±{HAND_RANGE_M} m"
+                ));
+            }
+            pose.validate("hand").map_err(|e| e.to_string())?;
+            let age = page.view_age_ms().unwrap_or(0);
+            hub.commands
+                .hand(pose, clutch, grip, u32::try_from(age).unwrap_or(u32::MAX))
+                .await
+                .map_err(|e| format!("the command could not be sent: {e}"))?;
+            hub.counts.hands_sent.fetch_add(1, Ordering::Relaxed);
+            Ok(())
+        }
+        Input::Autonomy { action } => {
+            let action = match action {
+                // Stopping is every console's right, whoever drives.
+                Switch::Estop => AutonomyAction::EStop,
+                Switch::ClearEstop => AutonomyAction::ClearEStop,
+                Switch::Grant | Switch::Revoke if !has_control() => {
+                    return Err("this console does not have control; take it first".into());
+                }
+                Switch::Grant => {
+                    let method = hub.seen.borrow().method;
+                    if !method.is_some_and(Method::may_switch) {
+                        return Err(format!(
+                            "the autonomy switch is for VA; this session uses {}",
+                            method.map_or("no method", Method::as_str)
+                        ));
+                    }
+                    AutonomyAction::Grant
+                }
+                Switch::Revoke => AutonomyAction::Revoke,
+            };
+            hub.commands
+                .request(action)
+                .await
+                .map_err(|e| format!("the request could not be sent: {e}"))
+        }
+    }
+}
+
+/// The status a page shows, for page `id` when given.
+fn status(hub: &Hub, id: Option<u64>, page: Option<&Page>) -> serde_json::Value {
+    let seen = hub.seen.borrow();
+    let now = Instant::now();
+    let age_ms = |at: Instant| now.duration_since(at).as_secs_f64() * 1e3;
+    let state_age = seen
+        .state
+        .as_ref()
+        .map(|s| now_ns().saturating_sub(s.stamp_ns) as f64 * 1e-6);
+    let names = |goal: u32| {
+        seen.scene
+            .as_ref()
+            .and_then(|s| s.goals.iter().find(|g| g.id == goal))
+            .map_or_else(|| format!("goal {goal}"), |g| g.name.clone())
+    };
+    let beliefs: Vec<serde_json::Value> = seen
+        .intent
+        .as_ref()
+        .map(|(_, i)| {
+            i.beliefs
+                .iter()
+                .map(|b| json!({ "goal": b.goal, "name": names(b.goal), "p": b.probability }))
+                .collect()
+        })
+        .unwrap_or_default();
+    let control = match (hub.driver, *lock(&hub.control), id) {
+        (Driver::Simulated, _, _) => "simulated",
+        (Driver::Person, None, _) => "free",
+        (Driver::Person, Some(holder), Some(me)) if holder == me => "you",
+        (Driver::Person, Some(_), _) => "other",
+    };
+    let latency = lock(&hub.latency);
+    let view_age = page.and_then(Page::view_age_ms);
+    json!({
+        "type": "status",
+        "robot": hub.commands.robot(),
+        "method": seen.method.map(Method::as_str),
+        "control": control,
+        "state": seen.state.as_ref().map(robot_json),
+        "predicted": seen.intent.as_ref().and_then(|(_, i)| i.predicted),
+        "confidence": seen.intent.as_ref().map(|(_, i)| i.confidence),
+        "beliefs": beliefs,
+        "library_version": seen.intent.as_ref().map(|(_, i)| i.library_version),
+        "link": {
+            "state_age_ms": state_age,
+            "intent_age_ms": seen.intent.as_ref().map(|(at, _)| age_ms(*at)),
+            "plan_age_ms": seen.plan.as_ref().map(|(at, _)| age_ms(*at)),
+        },
+        "latency_ms": latency.percentiles().map(|[p50, p95, p99]| json!({ "p50": p50, "p95": p95, "p99": p99 })),
+        "fps": latency.fps(),
+        "view_age_ms": view_age,
+        "stale_view_ms": hub.config.stale_view_ms,
+        "stale": view_age.is_some_and(|a| a > u64::from(hub.config.stale_view_ms)),
+    })
+}
+
+fn robot_json(s: &RobotState) -> serde_json::Value {
+    let mode = match s.mode {
+        ControlMode::Idle => "idle".to_owned(),
+        ControlMode::Replay => "replay".into(),
+        ControlMode::Teleop => "teleop".into(),
+        ControlMode::Autonomous => "autonomous".into(),
+        ControlMode::Hold(why) => format!("hold ({why:?})").to_lowercase(),
+        ControlMode::EStop => "e-stop".into(),
+    };
+    let autonomy = match &s.autonomy {
+        Autonomy::Off => json!({ "state": "off" }),
+        Autonomy::Executing { goal, phase } => {
+            json!({ "state": "executing", "goal": goal, "phase": format!("{phase:?}").to_lowercase() })
+        }
+        Autonomy::Refused { reason } => json!({ "state": "refused", "reason": reason }),
+    };
+    json!({
+        "seq": s.seq,
+        "mode": mode,
+        "autonomy": autonomy,
+        "ee": s.ee.position,
+        "holding": s.gripper.holding,
+        "gripper": s.gripper.opening,
+        "collisions": s.world.as_ref().map(|w| w.collisions),
+        "in_bin": s.world.as_ref().map(|w| w.in_bin.clone()),
+    })
+}

@@ -1,0 +1,44 @@
+//! What the operator station has last seen of its robot: the latest state, inference, plan
+//! and scene, shared by the input devices and the console through a watch channel.
+
+use std::time::Instant;
+
+use atmas_proto::msg::{IntentUpdate, Method, Plan, RobotState, Scene};
+
+/// The latest of everything about the robot driven.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Seen {
+    /// The robot's latest state.
+    pub(crate) state: Option<RobotState>,
+    /// The cloud's latest inference, and when it arrived.
+    pub(crate) intent: Option<(Instant, IntentUpdate)>,
+    /// The latest plan, and when it arrived.
+    pub(crate) plan: Option<(Instant, Plan)>,
+    /// The robot's scene.
+    pub(crate) scene: Option<Scene>,
+    /// The method the operator works with now: what the view shows and the switch allows.
+    pub(crate) method: Option<Method>,
+}
+
+impl Seen {
+    /// The inference made from states after `state_seq`, if one has arrived.
+    pub(crate) fn intent_since(&self, state_seq: u64) -> Option<&IntentUpdate> {
+        self.intent
+            .as_ref()
+            .map(|(_, i)| i)
+            .filter(|i| i.state_seq > state_seq)
+    }
+
+    /// The plan if it arrived after `since`.
+    pub(crate) fn plan_since(&self, since: Instant) -> Option<&Plan> {
+        self.plan
+            .as_ref()
+            .filter(|(at, _)| *at >= since)
+            .map(|(_, p)| p)
+    }
+}
+
+/// The sending side of what was seen.
+pub(crate) type SeenTx = tokio::sync::watch::Sender<Seen>;
+/// The receiving side of what was seen.
+pub(crate) type SeenRx = tokio::sync::watch::Receiver<Seen>;
