@@ -5,9 +5,12 @@
 mod autonomy;
 mod bad_input;
 mod cli;
+mod console;
 mod harness;
 mod kinematics;
 mod library;
 mod one_process;
 mod processes;
 mod routing;
+mod study;
+mod webdriver;

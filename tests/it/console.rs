@@ -1,0 +1,183 @@
+//! The operator console in a real headless Chromium (Debian's, through chromedriver): the page
+//! loads and shows frames, a held key moves the robot, the switch reaches the edge, the e-stop
+//! stops it, bad input is answered with an error, and a second console waits its turn.
+
+use std::time::Duration;
+
+use atmas_operator::InputConfig;
+use atmas_proto::bus::Subscription;
+use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::msg::{Autonomy, ControlMode, Method, NodeKind, RobotState};
+
+use crate::harness::*;
+use crate::webdriver::Browser;
+
+/// Waits for a state of the robot that satisfies `ok`.
+async fn until_state(
+    states: &mut Subscription<RobotState>,
+    what: &str,
+    ok: impl Fn(&RobotState) -> bool,
+) -> RobotState {
+    tokio::time::timeout(PATIENCE, async {
+        loop {
+            let s = states.recv().await.expect("state stream").msg;
+            if ok(&s) {
+                return s;
+            }
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("timed out waiting for {what}"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_console_drives_the_robot_in_a_real_browser() {
+    let site = unique_site("console");
+    let keys = Keys::new(&site).expect("valid site");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let s = mesh(4).await;
+    let (mut edge, cloud, mut operator) = configs(&site, dir.path());
+    edge.camera.enabled = true;
+    let port = free_port();
+    operator.input = InputConfig::Console;
+    operator.method = Method::Va;
+    operator.console.listen = format!("127.0.0.1:{port}");
+    let observer = &s[3];
+    let mut health = HealthWatch::new(observer, &keys).await;
+    let mut states =
+        Subscription::<RobotState>::declare(observer, keys.robot("panda-1", Topic::State), 4096)
+            .await
+            .expect("subscribe");
+    let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
+    let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, edge, stop));
+    let operator = spawn(&s[2], |s, stop| atmas_operator::run(s, operator, stop));
+    until_state(&mut states, "the robot", |_| true).await;
+
+    let browser = Browser::start().await;
+    browser.goto(&format!("http://127.0.0.1:{port}/")).await;
+    let b = &browser;
+    // The page loads and its frames update.
+    eventually("frames shown in the page", || async move {
+        b.text("frames")
+            .await
+            .parse::<u64>()
+            .ok()
+            .filter(|&n| n >= 10)
+    })
+    .await;
+
+    // A key takes control, and a held key moves the robot towards the shelf.
+    b.hold_key("c", Duration::from_millis(50)).await;
+    eventually("control of the robot", || async move {
+        (b.text("control").await == "you").then_some(())
+    })
+    .await;
+    let before = until_state(&mut states, "a state", |_| true).await;
+    b.hold_key("w", Duration::from_millis(1500)).await;
+    let x0 = before.ee.position[0];
+    until_state(&mut states, "the arm moving towards the shelf", |s| {
+        s.ee.position[0] > x0 + 0.05
+    })
+    .await;
+
+    // The switch reaches the edge: with no confident prediction it answers with a refusal.
+    b.click("switch").await;
+    let refused = until_state(&mut states, "the edge answering the switch", |s| {
+        !matches!(s.autonomy, Autonomy::Off)
+    })
+    .await;
+    assert!(
+        matches!(
+            refused.autonomy,
+            Autonomy::Refused { .. } | Autonomy::Executing { .. }
+        ),
+        "{:?}",
+        refused.autonomy
+    );
+
+    // Bad input is answered with an error and moves nothing: malformed JSON, a hand
+    // kilometres away; and a second console cannot take control until the first lets go.
+    let report = b
+        .run_async(
+            r#"
+const done = arguments[arguments.length - 1];
+const errors = [];
+ws.send(JSON.stringify({ type: "hand", position: [1e6, 0, 0], orientation: [0, 0, 0, 1], clutch: true, grip: false }));
+await new Promise((r) => setTimeout(r, 300));
+const pageError = document.getElementById("error").textContent;
+const second = new WebSocket(`ws://${location.host}/ws`);
+let released = false, took = false;
+second.onmessage = (e) => {
+  if (typeof e.data !== "string") return;
+  const m = JSON.parse(e.data);
+  if (m.type === "error") {
+    errors.push(m.message);
+    if (!released && m.message.includes("another console")) {
+      released = true;
+      toggleControl();
+      setTimeout(() => second.send(JSON.stringify({ type: "control", take: true })), 500);
+    }
+  } else if (m.type === "status" && released && m.control === "you" && !took) {
+    took = true;
+    second.close();
+    setTimeout(() => done({ errors, took, pageError }), 200);
+  }
+};
+second.onopen = () => {
+  second.send("{not json");
+  second.send(JSON.stringify({ type: "control", take: true }));
+};
+setTimeout(() => done({ errors, took, pageError }), 8000);
+"#,
+        )
+        .await;
+    let errors: Vec<String> = report["errors"]
+        .as_array()
+        .expect("errors")
+        .iter()
+        .filter_map(|e| e.as_str().map(str::to_owned))
+        .collect();
+    assert!(errors.iter().any(|e| e.contains("malformed")), "{errors:?}");
+    assert!(
+        errors
+            .iter()
+            .any(|e| e.contains("another console has control")),
+        "{errors:?}"
+    );
+    assert!(
+        report["took"].as_bool().unwrap_or(false),
+        "the second console took control once the first released it: {report}"
+    );
+    assert!(
+        report["pageError"]
+            .as_str()
+            .is_some_and(|e| e.contains("outside")),
+        "the out-of-range hand is refused: {report}"
+    );
+    health
+        .until(
+            NodeKind::Operator,
+            "operator-1",
+            "rejected inputs counted",
+            |h| h.counter("console.inputs_rejected") >= 3,
+        )
+        .await;
+
+    // The e-stop stops it, whoever has control.
+    b.click("estop").await;
+    until_state(&mut states, "the emergency stop", |s| {
+        s.mode == ControlMode::EStop
+    })
+    .await;
+
+    // Latency from capture to display is measured and shown.
+    eventually("glass-to-glass latency in the page", || async move {
+        let shown = b.text("latency").await;
+        shown.contains("ms").then_some(())
+    })
+    .await;
+    browser.quit().await;
+    operator.stop().await;
+    edge.stop().await;
+    cloud.stop().await;
+}
