@@ -159,136 +159,174 @@ impl GoalModel {
     /// One sample's term of the user cost (eq. 6): angle between `y` and its reference plus
     /// their distance. `cosine` picks absolute positions (the paper) or displacements from `y0`.
     pub fn cost(&self, y: V3, cosine: Cosine) -> f64 {
-        let mut block = [[0.0; BLOCK]; 3];
-        [block[0][0], block[1][0], block[2][0]] = y;
-        let mut terms = [Terms::default()];
-        block_costs(std::slice::from_ref(self), cosine, &block, 1, &mut terms);
-        terms[0].cost[0]
+        let chunk = y.map(|c| [c; LANES]);
+        let mut sum = [0.0];
+        let mut scratch = Scratch::new(1, 1);
+        block_costs(
+            std::slice::from_ref(self),
+            cosine,
+            &[chunk],
+            1,
+            &mut scratch,
+            &mut sum,
+        );
+        sum[0]
     }
 }
 
-/// Samples whose costs are computed together, at most.
-const BLOCK: usize = 16;
+/// Samples whose costs are computed side by side: one SSE2 vector of `f64`.
+const LANES: usize = 2;
 
-/// A block of samples, one array per coordinate.
-type Block = [[f64; BLOCK]; 3];
+/// Values for `LANES` samples.
+type Lanes = [f64; LANES];
 
-/// One goal's terms of the cost (eqs. 4–6) for a block of samples, one array per quantity.
-#[derive(Debug, Clone, Copy)]
-struct Terms {
-    /// `y − y0`.
-    dy: Block,
-    /// `‖y − y0‖`.
-    dy_norm: [f64; BLOCK],
-    /// The reference sample `r`.
-    r: Block,
-    /// `r − y0`, for the displacement cosine.
-    dr: Block,
-    /// `1/‖r − y0‖` for the displacement cosine, `1/‖r‖` for the absolute one.
-    inv_q: [f64; BLOCK],
-    /// The cosine, then the cost.
-    cost: [f64; BLOCK],
-    /// `‖y − r‖`.
-    dist: [f64; BLOCK],
-}
+/// `LANES` samples, one array per coordinate.
+type Chunk = [Lanes; 3];
 
-impl Default for Terms {
-    fn default() -> Self {
-        let zeros = [0.0; BLOCK];
-        Self {
-            dy: [zeros; 3],
-            dy_norm: zeros,
-            r: [zeros; 3],
-            dr: [zeros; 3],
-            inv_q: zeros,
-            cost: zeros,
-            dist: zeros,
-        }
-    }
-}
-
-/// Sets `terms[g].cost[k]`, for `k < n`, to the cost of sample `y[·][k]` for goal `goals[g]`.
-///
-/// The costs are computed a quantity at a time, each in a pass over every goal and sample of
-/// the block. One cost is a long chain of dependent steps (two square roots, a table look-up,
-/// a division, the arccos polynomial), longer than the processor can keep in flight when
-/// costs come one after another; in passes, each step's inputs are ready when it starts, the
-/// independent elements overlap and the loops vectorise. Each element is evaluated exactly as
-/// the scalar expression would be.
-fn block_costs(goals: &[GoalModel], cosine: Cosine, y: &Block, n: usize, terms: &mut [Terms]) {
-    match cosine {
-        Cosine::Absolute => passes::<false>(goals, y, n.min(BLOCK), terms),
-        Cosine::Displacement => passes::<true>(goals, y, n.min(BLOCK), terms),
-    }
-}
-
-/// [`block_costs`] with the cosine as a constant, `n ≤ BLOCK`.
-// Index loops over fixed-size arrays: the bounds are known, and the compiler vectorises them.
-#[allow(clippy::needless_range_loop)]
 #[inline(always)]
-fn passes<const DISPLACED: bool>(goals: &[GoalModel], y: &Block, n: usize, terms: &mut [Terms]) {
-    // ‖y − y0‖ serves both the trajectory ratio and the displacement cosine.
-    for (t, m) in terms.iter_mut().zip(goals) {
-        for k in 0..n {
-            for a in 0..3 {
-                t.dy[a][k] = y[a][k] - m.y0[a];
-            }
-            t.dy_norm[k] =
-                (t.dy[0][k] * t.dy[0][k] + t.dy[1][k] * t.dy[1][k] + t.dy[2][k] * t.dy[2][k])
-                    .sqrt();
+fn lanes(f: impl FnMut(usize) -> f64) -> Lanes {
+    std::array::from_fn(f)
+}
+
+/// What the passes of [`block_costs`] leave for the next, for one goal and chunk.
+#[derive(Debug, Clone, Copy, Default)]
+struct Terms {
+    /// `‖y − y0‖`.
+    dy_norm: Lanes,
+    /// `uptoIndex` (Algorithm 2).
+    upto: [usize; LANES],
+    /// The cost.
+    cost: Lanes,
+}
+
+/// Room for the terms of [`block_costs`].
+#[derive(Debug, Clone)]
+struct Scratch {
+    /// Goal by goal, chunk by chunk.
+    terms: Vec<Terms>,
+    /// `1/‖y‖` (0 for the zero vector) per chunk, for the absolute cosine.
+    inv_y: Vec<Lanes>,
+}
+
+impl Scratch {
+    fn new(goals: usize, chunks: usize) -> Self {
+        Self {
+            terms: vec![Terms::default(); goals * chunks],
+            inv_y: vec![[0.0; LANES]; chunks],
         }
     }
-    // The one scalar pass: every element reads its own reference sample.
-    for (t, m) in terms.iter_mut().zip(goals) {
-        for k in 0..n {
-            let s = &m.references[m.upto_index(t.dy_norm[k])];
-            [t.r[0][k], t.r[1][k], t.r[2][k]] = s.r;
-            if DISPLACED {
-                [t.dr[0][k], t.dr[1][k], t.dr[2][k]] = s.dr;
-                t.inv_q[k] = s.inv_dr;
-            } else {
-                t.inv_q[k] = s.inv_r;
-            }
-        }
+}
+
+/// Sets `sums[g]` to the sum of the costs of the first `n` samples of `chunks` for goal
+/// `goals[g]`, added in order; `scratch` has room for them.
+///
+/// One cost is a long chain of dependent steps (two square roots, the table look-up, a
+/// division, the arccos polynomial), too long for the processor to overlap enough of them
+/// when each is computed whole. Two passes over every goal and chunk cut it in halves short
+/// enough: ‖y − y0‖ and the reference's index, then the rest. Within a chunk every step is a
+/// select rather than a branch, so it compiles to one vector operation for the chunk's samples.
+fn block_costs(
+    goals: &[GoalModel],
+    cosine: Cosine,
+    chunks: &[Chunk],
+    n: usize,
+    scratch: &mut Scratch,
+    sums: &mut [f64],
+) {
+    match cosine {
+        Cosine::Absolute => passes::<false>(goals, chunks, n, scratch, sums),
+        Cosine::Displacement => passes::<true>(goals, chunks, n, scratch, sums),
     }
-    let mut inv_y_norm = [0.0; BLOCK];
+}
+
+/// [`block_costs`] with the cosine as a constant.
+#[inline(always)]
+fn passes<const DISPLACED: bool>(
+    goals: &[GoalModel],
+    chunks: &[Chunk],
+    n: usize,
+    scratch: &mut Scratch,
+    sums: &mut [f64],
+) {
+    // 2^52: adding it to a non-negative x < 2^51 leaves round(x) in the low mantissa bits,
+    // which floors in vector registers where SSE2 has no vector float-to-integer conversion
+    // of 64-bit lanes.
+    const MAGIC: f64 = 4_503_599_627_370_496.0;
+    let per_goal = chunks.len().max(1);
     if !DISPLACED {
-        for k in 0..n {
-            inv_y_norm[k] = inv_norm([y[0][k], y[1][k], y[2][k]]);
+        for (y, inv_y) in chunks.iter().zip(scratch.inv_y.iter_mut()) {
+            *inv_y = lanes(|l| {
+                let y2 = y[0][l] * y[0][l] + y[1][l] * y[1][l] + y[2][l] * y[2][l];
+                if y2 > 0.0 { 1.0 / y2.sqrt() } else { 0.0 }
+            });
         }
     }
-    for t in terms.iter_mut() {
-        for k in 0..n {
-            // A zero vector has no direction: count it as aligned rather than NaN. The
-            // quotient is computed before the test so that the test is a select, not a branch
-            // around a division, which would keep the loop scalar.
-            t.cost[k] = if DISPLACED {
-                let den = t.dy_norm[k] * t.inv_q[k];
-                let dot =
-                    t.dy[0][k] * t.dr[0][k] + t.dy[1][k] * t.dr[1][k] + t.dy[2][k] * t.dr[2][k];
-                let cos = dot * (t.inv_q[k] / t.dy_norm[k]);
-                if den > 0.0 { cos } else { 1.0 }
+    for (m, terms) in goals.iter().zip(scratch.terms.chunks_mut(per_goal)) {
+        for (y, t) in chunks.iter().zip(terms.iter_mut()) {
+            let dy: Chunk = std::array::from_fn(|a| lanes(|l| y[a][l] - m.y0[a]));
+            t.dy_norm =
+                lanes(|l| (dy[0][l] * dy[0][l] + dy[1][l] * dy[1][l] + dy[2][l] * dy[2][l]).sqrt());
+            // uptoIndex = ⌊t_r·N⌋ as upto_index computes it, NaN included (it gives N here).
+            let upto = lanes(|l| {
+                let ratio = t.dy_norm[l] * m.inv_extent;
+                if ratio < 1.0 { ratio * m.len } else { m.len }
+            });
+            t.upto = std::array::from_fn(|l| {
+                let shifted = upto[l] + MAGIC;
+                let rounded_up = (shifted - MAGIC > upto[l]) as u64;
+                (shifted.to_bits() - MAGIC.to_bits() - rounded_up) as usize
+            });
+        }
+    }
+    for (m, terms) in goals.iter().zip(scratch.terms.chunks_mut(per_goal)) {
+        let samples = chunks.iter().zip(terms.iter_mut()).zip(&scratch.inv_y);
+        for ((y, t), inv_y) in samples {
+            // ⌊t_r·N⌋ ≤ N, within the table: the check never fails, and is cheaper than a
+            // clamp the compiler could see through.
+            let s: [&Reference; LANES] = std::array::from_fn(|l| &m.references[t.upto[l]]);
+            let cos;
+            let dist2;
+            if DISPLACED {
+                let dy: Chunk = std::array::from_fn(|a| lanes(|l| y[a][l] - m.y0[a]));
+                let dr: Chunk = std::array::from_fn(|a| lanes(|l| s[l].dr[a]));
+                let inv_q = lanes(|l| s[l].inv_dr);
+                cos = lanes(|l| {
+                    let dot = dy[0][l] * dr[0][l] + dy[1][l] * dr[1][l] + dy[2][l] * dr[2][l];
+                    // A zero vector has no direction: count it as aligned rather than NaN. The
+                    // quotient is computed before the test so that the test is a select.
+                    let c = dot * (inv_q[l] / t.dy_norm[l]);
+                    if t.dy_norm[l] * inv_q[l] > 0.0 {
+                        c
+                    } else {
+                        1.0
+                    }
+                });
+                // y − r = (y − y0) − (r − y0): the displacements already loaded.
+                let e: Chunk = std::array::from_fn(|a| lanes(|l| dy[a][l] - dr[a][l]));
+                dist2 = lanes(|l| e[0][l] * e[0][l] + e[1][l] * e[1][l] + e[2][l] * e[2][l]);
             } else {
-                let scale = inv_y_norm[k] * t.inv_q[k];
-                let dot = y[0][k] * t.r[0][k] + y[1][k] * t.r[1][k] + y[2][k] * t.r[2][k];
-                if scale > 0.0 { dot * scale } else { 1.0 }
-            };
-        }
-    }
-    for t in terms.iter_mut() {
-        for k in 0..n {
-            t.dist[k] = norm([
-                y[0][k] - t.r[0][k],
-                y[1][k] - t.r[1][k],
-                y[2][k] - t.r[2][k],
-            ]);
-        }
-    }
-    for t in terms.iter_mut() {
-        for k in 0..n {
+                let r: Chunk = std::array::from_fn(|a| lanes(|l| s[l].r[a]));
+                let inv_q = lanes(|l| s[l].inv_r);
+                cos = lanes(|l| {
+                    let scale = inv_y[l] * inv_q[l];
+                    let dot = y[0][l] * r[0][l] + y[1][l] * r[1][l] + y[2][l] * r[2][l];
+                    if scale > 0.0 { dot * scale } else { 1.0 }
+                });
+                let e: Chunk = std::array::from_fn(|a| lanes(|l| y[a][l] - r[a][l]));
+                dist2 = lanes(|l| e[0][l] * e[0][l] + e[1][l] * e[1][l] + e[2][l] * e[2][l]);
+            }
             // fast_acos saturates outside [−1, 1], as a clamp would.
-            t.cost[k] = fast_acos(t.cost[k]) + t.dist[k];
+            t.cost = lanes(|l| fast_acos(cos[l]) + dist2[l].sqrt());
         }
+    }
+    // Added in order, and apart: summed as they are computed, the lanes would be taken apart
+    // in the vector code. The last chunk's lanes past the n-th sample hold stale samples.
+    for (terms, sum) in scratch.terms.chunks(per_goal).zip(sums.iter_mut()) {
+        *sum = terms
+            .iter()
+            .flat_map(|t| t.cost)
+            .take(n)
+            .fold(0.0, |sum, cost| sum + cost);
     }
 }
 
@@ -492,9 +530,9 @@ pub struct WindowPredictor {
     accumulate: bool,
     /// The samples of the window being filled (Algorithm 1's buffer), whose costs are
     /// computed together once it is full; the sliding window keeps only the last.
-    buffer: Vec<Block>,
-    /// Per goal, the terms of the costs being computed.
-    terms: Vec<Terms>,
+    buffer: Vec<Chunk>,
+    /// Room for computing the buffer's costs.
+    scratch: Scratch,
     /// Sliding window: per-sample costs of the last K samples, `window × goals`, row per sample.
     ring: Vec<f64>,
     filled: usize,
@@ -514,16 +552,14 @@ impl WindowPredictor {
     ) -> Self {
         let n = goals.goals.len();
         let log_prior = vec![-(n as f64).ln(); n];
+        let chunks = if sliding {
+            1
+        } else {
+            settings.window.div_ceil(LANES)
+        };
         Self {
-            buffer: vec![
-                [[0.0; BLOCK]; 3];
-                if sliding {
-                    1
-                } else {
-                    settings.window.div_ceil(BLOCK)
-                }
-            ],
-            terms: vec![Terms::default(); n],
+            buffer: vec![[[0.0; LANES]; 3]; chunks],
+            scratch: Scratch::new(n, chunks),
             ring: if sliding {
                 vec![0.0; settings.window * n]
             } else {
@@ -548,20 +584,17 @@ impl WindowPredictor {
     fn slide(&mut self, y: V3) -> bool {
         let n = self.goals.goals.len();
         let k = self.settings.window;
-        if let Some(block) = self.buffer.first_mut() {
-            [block[0][0], block[1][0], block[2][0]] = y;
-            block_costs(
-                &self.goals.goals,
-                self.settings.cosine,
-                block,
-                1,
-                &mut self.terms,
-            );
+        if let Some(chunk) = self.buffer.first_mut() {
+            [chunk[0][0], chunk[1][0], chunk[2][0]] = y;
         }
-        let row = &mut self.ring[self.head * n..(self.head + 1) * n];
-        for (c, t) in row.iter_mut().zip(&self.terms) {
-            *c = t.cost[0];
-        }
+        block_costs(
+            &self.goals.goals,
+            self.settings.cosine,
+            &self.buffer,
+            1,
+            &mut self.scratch,
+            &mut self.ring[self.head * n..(self.head + 1) * n],
+        );
         self.head += 1;
         if self.head == k {
             self.head = 0;
@@ -586,15 +619,15 @@ impl WindowPredictor {
     #[inline(never)]
     fn close_window(&mut self) {
         let (goals, cosine) = (&self.goals.goals, self.settings.cosine);
-        // C_user(g) = Σ_k cost_k(g), added in order.
-        self.cost.fill(0.0);
-        for (i, block) in self.buffer.iter().enumerate() {
-            let n = self.filled.saturating_sub(i * BLOCK).min(BLOCK);
-            block_costs(goals, cosine, block, n, &mut self.terms);
-            for (c, t) in self.cost.iter_mut().zip(&self.terms) {
-                *c = t.cost[..n].iter().fold(*c, |sum, cost| sum + cost);
-            }
-        }
+        // C_user(g) = Σ_k cost_k(g).
+        block_costs(
+            goals,
+            cosine,
+            &self.buffer,
+            self.filled,
+            &mut self.scratch,
+            &mut self.cost,
+        );
         // Algorithm 1, line 12: reset the buffer.
         self.filled = 0;
         self.update();
@@ -630,9 +663,9 @@ impl Predictor for WindowPredictor {
         if self.sliding {
             return self.slide(y);
         }
-        if let Some(block) = self.buffer.get_mut(self.filled / BLOCK) {
-            let k = self.filled % BLOCK;
-            [block[0][k], block[1][k], block[2][k]] = y;
+        if let Some(chunk) = self.buffer.get_mut(self.filled / LANES) {
+            let l = self.filled % LANES;
+            [chunk[0][l], chunk[1][l], chunk[2][l]] = y;
         }
         self.filled += 1;
         if self.filled < self.settings.window {
@@ -907,9 +940,9 @@ mod tests {
             PredictorKind::FullHistory,
         ] {
             for cosine in [Cosine::Absolute, Cosine::Displacement] {
-                // One sample, the default, and windows over several blocks, the last one full
+                // One sample, one chunk, the default, and longer windows, the last chunk full
                 // or not.
-                for window in [1, 10, 2 * BLOCK, 2 * BLOCK + 7] {
+                for window in [1, 2, 9, 10, 32, 39] {
                     let settings = PredictorSettings {
                         kind,
                         window,
