@@ -68,6 +68,28 @@ mod tests {
     }
 
     #[test]
+    fn the_deployment_examples_are_valid_configs() {
+        // Paths in them are relative to the repository root, where cargo runs this test.
+        for (file, kind) in [
+            ("config/deploy/cloud.toml", NodeKind::Cloud),
+            ("config/deploy/robot.toml", NodeKind::Edge),
+            ("config/deploy/operator.toml", NodeKind::Operator),
+        ] {
+            let file_config = ConfigFile::load(Some(Path::new(file))).expect(file);
+            match kind {
+                NodeKind::Cloud => file_config.cloud.validate().expect(file),
+                NodeKind::Edge => file_config.edge.validate().expect(file),
+                NodeKind::Operator => file_config.operator.validate().expect(file),
+            }
+            let zenoh = file_config.zenoh(kind);
+            assert!(zenoh.config_file.is_some(), "{file} names a Zenoh file");
+            zenoh
+                .to_config()
+                .unwrap_or_else(|e| panic!("{file}: its Zenoh file is refused: {e}"));
+        }
+    }
+
+    #[test]
     fn predictor_names_match_the_command_line() {
         for kind in atmas_cloud::intent::PredictorKind::ALL {
             let text = format!("[cloud.predictor]\nkind = {:?}\n", kind.as_str());

@@ -6,6 +6,7 @@ mod edge_bench;
 mod kinematics;
 mod motion;
 mod replay;
+mod snapshot;
 mod up;
 
 use std::path::PathBuf;
@@ -56,6 +57,8 @@ enum Command {
         #[command(subcommand)]
         what: kinematics::Ik,
     },
+    /// Write the operator's composited view now as a PNG (the paper's Fig. 3).
+    Snapshot(snapshot::SnapshotArgs),
     /// Measure the system.
     Bench {
         #[command(subcommand)]
@@ -88,6 +91,7 @@ async fn main() -> anyhow::Result<()> {
         Command::Motion { what } => motion::run(what).await,
         Command::Intent { what } => replay::run(what),
         Command::Bench { what } => bench::run(what).await,
+        Command::Snapshot(args) => snapshot::run(args).await,
         Command::Fk(args) => kinematics::fk(args),
         Command::Ik { what } => kinematics::ik(what),
     }
