@@ -9,6 +9,7 @@ mod console;
 mod harness;
 mod kinematics;
 mod library;
+mod markers;
 mod one_process;
 mod processes;
 mod routing;
