@@ -46,6 +46,16 @@ pub(crate) enum Bench {
         #[arg(long)]
         undeclared_floor: bool,
     },
+    /// The whole system with the console open in a headless Chromium: frames displayed per
+    /// second per eye and glass-to-glass latency, as the operator node measures them.
+    Console {
+        /// Seconds measured, after a warm-up that fills the latency window.
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        /// The browser.
+        #[arg(long, default_value = "chromium")]
+        chromium: String,
+    },
     /// The edge node's control loop on the simulator, teleoperated at 100 Hz over loopback:
     /// how late ticks start and how many miss their deadline.
     Edge {
@@ -74,6 +84,10 @@ pub(crate) async fn run(what: Bench) -> anyhow::Result<()> {
                 cloud(n, seconds, undeclared_floor).await?;
             }
             Ok(())
+        }
+        Bench::Console { seconds, chromium } => {
+            let (a, b) = session_pair().await?;
+            crate::console_bench::run(a, b, seconds, &chromium).await
         }
         Bench::Edge { seconds, rate_hz } => {
             let (a, b) = session_pair().await?;

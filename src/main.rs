@@ -2,6 +2,7 @@
 
 mod bench;
 mod config;
+mod console_bench;
 mod edge_bench;
 mod kinematics;
 mod motion;

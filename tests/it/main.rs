@@ -14,4 +14,5 @@ mod one_process;
 mod processes;
 mod routing;
 mod study;
+mod up;
 mod webdriver;

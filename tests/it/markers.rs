@@ -118,7 +118,10 @@ async fn markers_appear_in_both_eyes_with_the_first_plan() {
     })
     .await
     .expect("frames from before and after the first plan");
-    assert!(unmarked_before_plan > 0, "frames were seen before the first plan");
+    assert!(
+        unmarked_before_plan > 0,
+        "frames were seen before the first plan"
+    );
     for eye in [Eye::Left, Eye::Right] {
         let marks = &after[&eye];
         // The frame captured just after the plan may have been composited a moment before the

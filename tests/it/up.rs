@@ -1,0 +1,130 @@
+//! `atmas up --headless` and `atmas snapshot` as a user runs them.
+
+use std::io::Read;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use atmas_operator::InputConfig;
+use atmas_proto::msg::Method;
+
+use crate::harness::*;
+
+/// A config file for one site of its own, on a loopback port of its own.
+fn config_file(dir: &std::path::Path, site: &str, zenoh: &str) -> std::path::PathBuf {
+    let path = dir.join("atmas.toml");
+    let store = dir.join("cloud.redb");
+    std::fs::write(
+        &path,
+        format!(
+            "[zenoh]\n{zenoh}\n[edge]\nsite = {site:?}\n[cloud]\nsite = {site:?}\nstore = {store:?}\n[operator]\nsite = {site:?}\n"
+        ),
+    )
+    .expect("write the config");
+    path
+}
+
+#[test]
+fn up_headless_prints_one_json_line_per_trial_and_exits() {
+    let site = unique_site("up");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let zenoh = format!("listen = [{:?}]", endpoint(free_port()));
+    let config = config_file(dir.path(), &site, &zenoh);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_atmas"))
+        .args(["up", "--headless", "--method", "va", "--trials", "2", "--seed", "5"])
+        .arg("--config")
+        .arg(&config)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("run atmas up");
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            break status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("atmas up --headless did not finish its trials");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let mut out = String::new();
+    child
+        .stdout
+        .take()
+        .expect("stdout")
+        .read_to_string(&mut out)
+        .expect("read stdout");
+    assert!(status.success(), "exit {status}: {out}");
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    assert_eq!(lines.len(), 2, "{out}");
+    for (i, line) in lines.iter().enumerate() {
+        assert_eq!(line["trial"], i + 1);
+        assert_eq!(line["method"], "va");
+        assert!(line["success"].as_bool().expect("success"), "{line}");
+        for field in ["target_name", "duration_s", "collisions", "predicted_at_half"] {
+            assert!(line.get(field).is_some(), "{field} in {line}");
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn snapshot_writes_both_eyes_with_the_markers() {
+    let site = unique_site("snapshot");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let port = free_port();
+    let sessions = {
+        let settings = atmas_proto::bus::ZenohSettings {
+            config_file: None,
+            listen: vec![endpoint(port)],
+            connect: vec![],
+        };
+        atmas_proto::bus::open(&settings).await.expect("session")
+    };
+    let (mut edge, cloud, mut operator) = configs(&site, dir.path());
+    edge.camera.enabled = true;
+    operator.console.enabled = false;
+    operator.input = InputConfig::Participant(atmas_operator::StudyConfig {
+        methods: vec![Method::Va],
+        ..atmas_operator::StudyConfig::default()
+    });
+    let cloud = spawn(&sessions, |s, stop| atmas_cloud::run(s, cloud, stop));
+    let edge = spawn(&sessions, |s, stop| atmas_edge::run(s, edge, stop));
+    let operator = spawn(&sessions, |s, stop| atmas_operator::run(s, operator, stop));
+    let config = config_file(
+        dir.path(),
+        &site,
+        &format!("connect = [{:?}]", endpoint(port)),
+    );
+    let png = dir.path().join("view.png");
+    let args = [
+        "snapshot".to_owned(),
+        "--out".into(),
+        png.display().to_string(),
+        "--config".into(),
+        config.display().to_string(),
+        "--wait".into(),
+        "30".into(),
+    ];
+    let printed = tokio::task::spawn_blocking(move || {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        ok(&args)
+    })
+    .await
+    .expect("snapshot ran");
+    assert!(printed.contains("with markers"), "{printed}");
+    let decoder = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(&png).expect("the PNG was written"),
+    ));
+    let reader = decoder.read_info().expect("a PNG");
+    let info = reader.info();
+    assert_eq!((info.width, info.height), (1280, 480), "both eyes side by side");
+    operator.stop().await;
+    edge.stop().await;
+    cloud.stop().await;
+    atmas_proto::bus::close(&sessions, Duration::from_secs(1)).await;
+}
