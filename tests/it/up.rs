@@ -128,3 +128,72 @@ async fn snapshot_writes_both_eyes_with_the_markers() {
     cloud.stop().await;
     atmas_proto::bus::close(&sessions, Duration::from_secs(1)).await;
 }
+
+#[test]
+fn up_serves_the_console_and_stops_cleanly_on_ctrl_c() {
+    let site = unique_site("up-console");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let zenoh = format!("listen = [{:?}]", endpoint(free_port()));
+    let config = config_file(dir.path(), &site, &zenoh);
+    let console = free_port();
+    let text = std::fs::read_to_string(&config).expect("config")
+        + &format!("[operator.console]\nlisten = \"127.0.0.1:{console}\"\n");
+    std::fs::write(&config, text).expect("config");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_atmas"))
+        .arg("up")
+        .arg("--config")
+        .arg(&config)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("run atmas up");
+    // The console answers with its page.
+    let deadline = Instant::now() + PATIENCE;
+    let page = loop {
+        let got = std::net::TcpStream::connect(("127.0.0.1", console)).and_then(|mut s| {
+            use std::io::Write;
+            s.write_all(b"GET / HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")?;
+            let mut body = String::new();
+            s.read_to_string(&mut body)?;
+            Ok(body)
+        });
+        match got {
+            Ok(body) if body.contains("ATMAS operator console") => break body,
+            _ if Instant::now() > deadline => {
+                let _ = child.kill();
+                panic!("the console never answered");
+            }
+            _ => std::thread::sleep(Duration::from_millis(100)),
+        }
+    };
+    assert!(page.starts_with("HTTP/1.1 200"), "{page}");
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(status.success());
+    let deadline = Instant::now() + PATIENCE;
+    let exit = loop {
+        if let Some(exit) = child.try_wait().expect("wait") {
+            break exit;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("atmas up ignored Ctrl-C");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(exit.success(), "atmas up exited with {exit} on Ctrl-C");
+    let mut out = String::new();
+    child
+        .stdout
+        .take()
+        .expect("stdout")
+        .read_to_string(&mut out)
+        .expect("read stdout");
+    assert!(
+        out.contains(&format!("http://127.0.0.1:{console}/")),
+        "the console's address is printed: {out}"
+    );
+}
