@@ -625,3 +625,159 @@ impl Participant {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use atmas_proto::layout::{READY, shelf_goals};
+    use atmas_proto::minjerk::MinJerk;
+    use atmas_proto::msg::{ControlMode, Cuboid, Gripper, StereoCamera};
+
+    fn scene() -> Scene {
+        Scene {
+            robot: "r".into(),
+            goals: shelf_goals(),
+            shelf: vec![],
+            bin: Cuboid {
+                center: [0.42, -0.55, 0.1],
+                half_extents: [0.1, 0.1, 0.1],
+            },
+            camera: StereoCamera {
+                width: 640,
+                height: 480,
+                fx: 500.0,
+                fy: 500.0,
+                cx: 320.0,
+                cy: 240.0,
+                baseline_m: 0.06,
+                pose: Pose::at([0.0; 3]),
+            },
+        }
+    }
+
+    fn state(ee: V3) -> RobotState {
+        RobotState {
+            robot: "r".into(),
+            seq: 1,
+            stamp_ns: 0,
+            joints: vec![],
+            ee: Pose::at(ee),
+            gripper: Gripper {
+                opening: 1.0,
+                holding: None,
+            },
+            mode: ControlMode::Teleop,
+            autonomy: Autonomy::Off,
+            teleop_seq: 0,
+            world: None,
+        }
+    }
+
+    /// Runs a participant against an arm that is wherever the hand says (the mapping's scale
+    /// is one and the hand starts at the tool) until it closes the gripper; returns when, and
+    /// where the tool was.
+    fn until_grip(model: HumanModel, seed: u64, method: Method, target: GoalId) -> (f64, V3) {
+        let scene = scene();
+        let mut p = Participant::new(model, seed, method, &scene, target, &state(READY))
+            .expect("a participant");
+        let plan = Plan {
+            robot: "r".into(),
+            seq: 1,
+            goal: target,
+            library_version: 1,
+            segment: MinJerk {
+                start: READY,
+                end: [0.6, 0.0, 0.4],
+                duration_s: 2.0,
+                start_ns: 0,
+            },
+        };
+        let mut ee = READY;
+        for step in 0..3000 {
+            let t = f64::from(step) * 0.01;
+            let s = state(ee);
+            let action = p.step(&View {
+                t,
+                state: &s,
+                intent: None,
+                plan: Some(&plan),
+            });
+            ee = action.hand.position;
+            if action.grip {
+                return (t, ee);
+            }
+        }
+        panic!("no grasp within 30 s");
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_trial() {
+        let model = HumanModel::default();
+        assert_eq!(
+            until_grip(model, 7, Method::Ftw, 2),
+            until_grip(model, 7, Method::Ftw, 2)
+        );
+        assert_ne!(
+            until_grip(model, 7, Method::Ftw, 2),
+            until_grip(model, 8, Method::Ftw, 2)
+        );
+    }
+
+    #[test]
+    fn the_grasp_is_made_within_the_fingers_reach_of_the_item() {
+        let scene = scene();
+        for (seed, target) in (0..20).zip([1, 2, 3].into_iter().cycle()) {
+            let (_, ee) = until_grip(HumanModel::default(), seed, Method::Ftw, target);
+            let grasp = Waypoints::of(&scene, target).expect("an item").grasp;
+            // Within tolerance, unless the corrections ran out; the fingers reach 1 cm.
+            assert!(
+                norm(sub(ee, grasp)) < 0.01,
+                "seed {seed}: {ee:?} vs {grasp:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn markers_that_point_at_the_item_make_the_reach_quicker() {
+        let model = HumanModel {
+            change_of_mind: 0.0,
+            ..HumanModel::default()
+        };
+        let mean = |method| {
+            (0..40)
+                .map(|seed| until_grip(model, seed, method, 1 + (seed % 3) as GoalId).0)
+                .sum::<f64>()
+                / 40.0
+        };
+        let (plain, guided) = (mean(Method::Ftw), mean(Method::Ftm));
+        assert!(
+            guided < plain,
+            "with markers {guided:.2} s, without {plain:.2} s"
+        );
+    }
+
+    #[test]
+    fn a_change_of_mind_reaches_for_another_item_first() {
+        let sure = HumanModel {
+            change_of_mind: 1.0,
+            ..HumanModel::default()
+        };
+        let scene = scene();
+        let p = Participant::new(sure, 3, Method::Ftw, &scene, 2, &state(READY)).expect("ok");
+        assert!(p.decoy().is_some_and(|d| d != 2));
+        let never = HumanModel {
+            change_of_mind: 0.0,
+            ..HumanModel::default()
+        };
+        let p = Participant::new(never, 3, Method::Ftw, &scene, 2, &state(READY)).expect("ok");
+        assert_eq!(p.decoy(), None);
+        let bad = HumanModel {
+            aim_sd_m: f64::NAN,
+            ..HumanModel::default()
+        };
+        let err = Participant::new(bad, 3, Method::Ftw, &scene, 2, &state(READY))
+            .expect_err("NaN refused")
+            .to_string();
+        assert!(err.contains("aim_sd_m"), "{err}");
+    }
+}

@@ -30,7 +30,16 @@ fn up_headless_prints_one_json_line_per_trial_and_exits() {
     let zenoh = format!("listen = [{:?}]", endpoint(free_port()));
     let config = config_file(dir.path(), &site, &zenoh);
     let mut child = Command::new(env!("CARGO_BIN_EXE_atmas"))
-        .args(["up", "--headless", "--method", "va", "--trials", "2", "--seed", "5"])
+        .args([
+            "up",
+            "--headless",
+            "--method",
+            "va",
+            "--trials",
+            "2",
+            "--seed",
+            "5",
+        ])
         .arg("--config")
         .arg(&config)
         .env("RUST_LOG", "warn")
@@ -66,7 +75,12 @@ fn up_headless_prints_one_json_line_per_trial_and_exits() {
         assert_eq!(line["trial"], i + 1);
         assert_eq!(line["method"], "va");
         assert!(line["success"].as_bool().expect("success"), "{line}");
-        for field in ["target_name", "duration_s", "collisions", "predicted_at_half"] {
+        for field in [
+            "target_name",
+            "duration_s",
+            "collisions",
+            "predicted_at_half",
+        ] {
             assert!(line.get(field).is_some(), "{field} in {line}");
         }
     }
@@ -122,7 +136,11 @@ async fn snapshot_writes_both_eyes_with_the_markers() {
     ));
     let reader = decoder.read_info().expect("a PNG");
     let info = reader.info();
-    assert_eq!((info.width, info.height), (1280, 480), "both eyes side by side");
+    assert_eq!(
+        (info.width, info.height),
+        (1280, 480),
+        "both eyes side by side"
+    );
     operator.stop().await;
     edge.stop().await;
     cloud.stop().await;
