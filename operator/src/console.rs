@@ -286,8 +286,10 @@ async fn composite(hub: Arc<Hub>, mut rx: mpsc::Receiver<CameraFrame>, style: Ma
                     };
                     markers::compose(&frame, &overlay, &style, quality)
                 }
-                // FTW shows the camera as it is; so does a view with no scene to draw in.
-                _ => Ok(frame),
+                // FTW shows the camera as it is, and so does a view with no scene to draw in;
+                // the frame is still decoded, so that a broken one is skipped here rather
+                // than shown as a broken image.
+                _ => markers::Image::decode(&frame).map(|_| frame),
             }
         })
         .await;

@@ -99,6 +99,10 @@ pub(crate) async fn run(
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let mut round = Vec::new();
     let mut trial = 0u32;
+    // The first reset waits for the robot to be there.
+    while seen.borrow_and_update().state.is_none() {
+        seen.changed().await.map_err(|_| closed())?;
+    }
     while config.trials.is_none_or(|n| trial < n) {
         trial += 1;
         let method = schedule(&mut rng, &config.methods, &mut round);

@@ -162,6 +162,25 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     };
     publish_raw(observer, &keys.demos("pick"), &bad_payloads(&bad_demo)).await;
 
+    // A camera frame that is a valid message but no JPEG: the console counts it and skips it.
+    let frames =
+        bus::Publisher::<CameraFrame>::declare(observer, keys.robot("panda-1", Topic::CameraLeft))
+            .await
+            .expect("camera publisher");
+    frames
+        .put(&CameraFrame {
+            robot: "panda-1".into(),
+            eye: Eye::Left,
+            seq: 1,
+            stamp_ns: 1,
+            encoding: Encoding::Jpeg,
+            width: 640,
+            height: 480,
+            data: vec![0xff, 0xd8, 0xff, 0x00, 0x13, 0x37],
+        })
+        .await
+        .expect("put the frame");
+
     // A garbage query to the registry is refused with the reason.
     let garbage_query = observer
         .get(keys.registry())
@@ -205,9 +224,12 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
         })
         .await;
     health
-        .until(NodeKind::Operator, "operator-1", "state rejections", |h| {
-            rejected_once_each(h, "state")
-        })
+        .until(
+            NodeKind::Operator,
+            "operator-1",
+            "state rejections, the broken frame",
+            |h| rejected_once_each(h, "state") && h.counter("console.frames_undecodable") == 1,
+        )
         .await;
 
     // Still working: good teleop is accepted, a wrong robot and an old sequence are refused.
