@@ -10,7 +10,7 @@ use std::collections::BTreeSet;
 
 use atmas_proto::layout::shelf_goals;
 use atmas_proto::msg::{Cuboid, Goal, GoalId, Pose, Scene, StereoCamera};
-use nalgebra::{Isometry3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Vector3};
 
 use crate::geometry::{Aabb, Solid};
 
@@ -47,40 +47,7 @@ fn bin() -> Cuboid {
     }
 }
 
-/// The stereo pair: 640×480, 6 cm baseline, above and behind the robot looking down at the
-/// shelf and the bin, so that the operator sees the arm, the items and the drop.
-pub fn default_camera() -> StereoCamera {
-    look_at(
-        [-0.25, -0.08, 1.05],
-        [0.60, -0.12, 0.30],
-        StereoCamera {
-            width: 640,
-            height: 480,
-            fx: 520.0,
-            fy: 520.0,
-            cx: 320.0,
-            cy: 240.0,
-            baseline_m: 0.06,
-            pose: Pose::at([0.0; 3]),
-        },
-    )
-}
-
-/// `camera` placed at `eye` with its optical axis through `target` and its image upright.
-fn look_at(eye: [f64; 3], target: [f64; 3], mut camera: StereoCamera) -> StereoCamera {
-    let forward = (Vector3::from(target) - Vector3::from(eye)).normalize();
-    let right = forward.cross(&Vector3::z()).normalize();
-    let down = forward.cross(&right);
-    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_basis_unchecked(&[
-        right, down, forward,
-    ]));
-    let q = rotation.coords;
-    camera.pose = Pose {
-        position: eye,
-        orientation: [q.x, q.y, q.z, q.w],
-    };
-    camera
-}
+pub use atmas_proto::layout::default_camera;
 
 /// Where an item is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -329,7 +296,7 @@ impl World {
 mod tests {
     use super::*;
     use crate::geometry::Shape;
-    use nalgebra::Translation3;
+    use nalgebra::{Translation3, UnitQuaternion};
 
     fn ball(at: [f64; 3]) -> (usize, Solid) {
         (

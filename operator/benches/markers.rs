@@ -4,38 +4,10 @@
 use std::hint::black_box;
 
 use atmas_operator::markers::{Image, MarkerStyle, Overlay, compose, draw};
-use atmas_proto::layout::{READY, shelf_goals};
+use atmas_proto::layout::{READY, default_camera, shelf_goals};
 use atmas_proto::minjerk::MinJerk;
-use atmas_proto::msg::{
-    CameraFrame, Cuboid, Encoding, Eye, GoalBelief, IntentUpdate, Plan, Pose, Scene, StereoCamera,
-};
+use atmas_proto::msg::{CameraFrame, Cuboid, Encoding, Eye, GoalBelief, IntentUpdate, Plan, Scene};
 use criterion::{Criterion, Throughput, criterion_main};
-use nalgebra::{Rotation3, UnitQuaternion, Vector3};
-
-/// The edge's default camera (`world::default_camera`).
-fn camera() -> StereoCamera {
-    let (eye, target) = ([-0.25, -0.08, 1.05], [0.60, -0.12, 0.30]);
-    let forward = (Vector3::from(target) - Vector3::from(eye)).normalize();
-    let right = forward.cross(&Vector3::z()).normalize();
-    let down = forward.cross(&right);
-    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_basis_unchecked(&[
-        right, down, forward,
-    ]))
-    .coords;
-    StereoCamera {
-        width: 640,
-        height: 480,
-        fx: 520.0,
-        fy: 520.0,
-        cx: 320.0,
-        cy: 240.0,
-        baseline_m: 0.06,
-        pose: Pose {
-            position: eye,
-            orientation: [q.x, q.y, q.z, q.w],
-        },
-    }
-}
 
 /// A frame with some texture, so the JPEG costs what a rendered scene's would rather than a
 /// flat image's.
@@ -72,7 +44,7 @@ fn markers(c: &mut Criterion) {
             center: [0.3, -0.5, 0.1],
             half_extents: [0.1; 3],
         },
-        camera: camera(),
+        camera: default_camera(),
     };
     let plan = Plan {
         robot: "panda-1".into(),

@@ -47,7 +47,7 @@
 //! assert_eq!(image.pixel(32, 24), Some(MarkerStyle::default().low_colour));
 //! ```
 
-use atmas_proto::camera::{depth, project};
+use atmas_proto::camera::{depth, project, rotate};
 use atmas_proto::msg::{CameraFrame, Encoding, Eye, Goal, IntentUpdate, Plan, Scene, StereoCamera};
 use serde::{Deserialize, Serialize};
 
@@ -627,22 +627,6 @@ fn pixel_index(v: f64) -> i64 {
 
 fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt()
-}
-
-/// `v` rotated by the unit quaternion `q` = [x, y, z, w].
-fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
-    let u = [q[0], q[1], q[2]];
-    let uv = cross(u, v);
-    let uuv = cross(u, uv);
-    std::array::from_fn(|i| v[i] + 2.0 * (q[3] * uv[i] + uuv[i]))
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 #[cfg(test)]

@@ -5,13 +5,11 @@
 use atmas_operator::Error;
 use atmas_operator::markers::{self, Image, MarkerStyle, Overlay, compose, draw};
 use atmas_proto::camera::{depth, disparity, project};
-use atmas_proto::layout::{READY, shelf_goals};
+use atmas_proto::layout::{READY, default_camera, shelf_goals};
 use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{
-    CameraFrame, Cuboid, Encoding, Eye, GoalBelief, GoalId, IntentUpdate, Plan, Pose, Scene,
-    StereoCamera,
+    CameraFrame, Cuboid, Encoding, Eye, GoalBelief, GoalId, IntentUpdate, Plan, Scene, StereoCamera,
 };
-use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 
 const GREY: [u8; 3] = [128, 128, 128];
 const EYES: [Eye; 2] = [Eye::Left, Eye::Right];
@@ -19,32 +17,6 @@ const START_NS: u64 = 1_000_000_000;
 const DURATION_S: f64 = 2.0;
 /// The bottle, the middle item.
 const BOTTLE: GoalId = 2;
-
-/// The edge's `world::default_camera`: the calibration and placement copied, since the
-/// operator must not depend on the edge.
-fn default_camera() -> StereoCamera {
-    let (eye, target) = ([-0.25, -0.08, 1.05], [0.60, -0.12, 0.30]);
-    let forward = (Vector3::from(target) - Vector3::from(eye)).normalize();
-    let right = forward.cross(&Vector3::z()).normalize();
-    let down = forward.cross(&right);
-    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_basis_unchecked(&[
-        right, down, forward,
-    ]));
-    let q = rotation.coords;
-    StereoCamera {
-        width: 640,
-        height: 480,
-        fx: 520.0,
-        fy: 520.0,
-        cx: 320.0,
-        cy: 240.0,
-        baseline_m: 0.06,
-        pose: Pose {
-            position: eye,
-            orientation: [q.x, q.y, q.z, q.w],
-        },
-    }
-}
 
 fn scene() -> Scene {
     Scene {

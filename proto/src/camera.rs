@@ -79,14 +79,15 @@ pub fn disparity(camera: &StereoCamera, depth_m: f64) -> f64 {
 
 /// `v` rotated by the unit quaternion `q` = [x, y, z, w]: v + 2w(u × v) + 2u × (u × v) with
 /// u the quaternion's vector part.
-fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+pub fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
     let u = [q[0], q[1], q[2]];
     let uv = cross(u, v);
     let uuv = cross(u, uv);
     std::array::from_fn(|i| v[i] + 2.0 * (q[3] * uv[i] + uuv[i]))
 }
 
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+/// The cross product a × b.
+pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [
         a[1] * b[2] - a[2] * b[1],
         a[2] * b[0] - a[0] * b[2],

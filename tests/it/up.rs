@@ -23,6 +23,37 @@ fn config_file(dir: &std::path::Path, site: &str, zenoh: &str) -> std::path::Pat
     path
 }
 
+/// Waits up to `patience` for `child` to exit, killing it and failing the test after that.
+fn exit_of(
+    child: &mut std::process::Child,
+    what: &str,
+    patience: Duration,
+) -> std::process::ExitStatus {
+    let deadline = Instant::now() + patience;
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            return status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("atmas {what}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Everything `child` printed on its standard output.
+fn stdout_of(child: &mut std::process::Child) -> String {
+    let mut out = String::new();
+    child
+        .stdout
+        .take()
+        .expect("stdout")
+        .read_to_string(&mut out)
+        .expect("read stdout");
+    out
+}
+
 #[test]
 fn up_headless_prints_one_json_line_per_trial_and_exits() {
     let site = unique_site("up");
@@ -47,24 +78,12 @@ fn up_headless_prints_one_json_line_per_trial_and_exits() {
         .stderr(Stdio::null())
         .spawn()
         .expect("run atmas up");
-    let deadline = Instant::now() + Duration::from_secs(240);
-    let status = loop {
-        if let Some(status) = child.try_wait().expect("wait") {
-            break status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("atmas up --headless did not finish its trials");
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    let mut out = String::new();
-    child
-        .stdout
-        .take()
-        .expect("stdout")
-        .read_to_string(&mut out)
-        .expect("read stdout");
+    let status = exit_of(
+        &mut child,
+        "up --headless did not finish its trials",
+        Duration::from_secs(240),
+    );
+    let out = stdout_of(&mut child);
     assert!(status.success(), "exit {status}: {out}");
     let lines: Vec<serde_json::Value> = out
         .lines()
@@ -191,25 +210,9 @@ fn up_serves_the_console_and_stops_cleanly_on_ctrl_c() {
         .status()
         .expect("kill");
     assert!(status.success());
-    let deadline = Instant::now() + PATIENCE;
-    let exit = loop {
-        if let Some(exit) = child.try_wait().expect("wait") {
-            break exit;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("atmas up ignored Ctrl-C");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let exit = exit_of(&mut child, "up ignored Ctrl-C", PATIENCE);
     assert!(exit.success(), "atmas up exited with {exit} on Ctrl-C");
-    let mut out = String::new();
-    child
-        .stdout
-        .take()
-        .expect("stdout")
-        .read_to_string(&mut out)
-        .expect("read stdout");
+    let out = stdout_of(&mut child);
     assert!(
         out.contains(&format!("http://127.0.0.1:{console}/")),
         "the console's address is printed: {out}"
