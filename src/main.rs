@@ -5,6 +5,7 @@ mod config;
 mod edge_bench;
 mod kinematics;
 mod motion;
+mod record;
 mod replay;
 mod snapshot;
 mod up;
@@ -57,6 +58,9 @@ enum Command {
         #[command(subcommand)]
         what: kinematics::Ik,
     },
+    /// Record a running system's bus to MCAP (raw and Foxglove channels), or serve it live
+    /// to Foxglove.
+    Record(record::RecordArgs),
     /// Write the operator's composited view now as a PNG (the paper's Fig. 3).
     Snapshot(snapshot::SnapshotArgs),
     /// Measure the system.
@@ -92,6 +96,7 @@ async fn main() -> anyhow::Result<()> {
         Command::Intent { what } => replay::run(what),
         Command::Bench { what } => bench::run(what).await,
         Command::Snapshot(args) => snapshot::run(args).await,
+        Command::Record(args) => record::run(args).await,
         Command::Fk(args) => kinematics::fk(args),
         Command::Ik { what } => kinematics::ik(what),
     }

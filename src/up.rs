@@ -14,6 +14,7 @@ use tokio::task::JoinSet;
 use tokio_util::sync::CancellationToken;
 
 use crate::config::ConfigFile;
+use crate::record::{RecordOptions, Recorder};
 
 /// Who operates the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -46,6 +47,12 @@ pub(crate) struct UpArgs {
     /// No console and no camera: run the trials, print one JSON line per trial, exit.
     #[arg(long)]
     headless: bool,
+    /// Record the site's bus to this MCAP file (raw and Foxglove channels).
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
+    /// Serve the Foxglove channels live on this loopback port (0: any free port).
+    #[arg(long, value_name = "PORT")]
+    foxglove: Option<u16>,
 }
 
 pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
@@ -106,6 +113,15 @@ pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
     let session = bus::open(&file.zenoh(NodeKind::Cloud))
         .await
         .context("opening the zenoh session")?;
+    // Started before the nodes, so that the recording holds the first scene and states.
+    let recording = RecordOptions {
+        out: args.record.clone(),
+        foxglove: args.foxglove,
+    };
+    let recorder = Recorder::start_if(&session, &site, &recording).await?;
+    if let Some(port) = recorder.as_ref().and_then(Recorder::foxglove_port) {
+        println!("foxglove live view: ws://127.0.0.1:{port}");
+    }
     let stop = CancellationToken::new();
     let mut nodes = JoinSet::new();
     let (s, t) = (session.clone(), stop.clone());
@@ -154,6 +170,11 @@ pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
         if let Err(e) = flatten(r) {
             failure.get_or_insert(e);
         }
+    }
+    if let Some(recorder) = recorder
+        && let Err(e) = recorder.finish().await
+    {
+        failure.get_or_insert(e);
     }
     bus::close(&session, crate::CLOSE_TIMEOUT).await;
     failure.map_or(Ok(()), Err)

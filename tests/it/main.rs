@@ -11,6 +11,7 @@ mod kinematics;
 mod library;
 mod one_process;
 mod processes;
+mod record;
 mod routing;
 mod study;
 mod webdriver;

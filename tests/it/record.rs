@@ -1,0 +1,448 @@
+//! Recording to MCAP (`atmas record`, `atmas up --record`) and the Foxglove live view
+//! (`--foxglove`): the file read back with the `mcap` crate, the live view with a WebSocket
+//! client.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use atmas_proto::bus::{self, ZenohSettings};
+use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::msg::{CameraFrame, Encoding, Eye, IntentUpdate, RobotState};
+use atmas_proto::wire;
+use foxglove::Decode;
+use futures_util::StreamExt;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::http::HeaderValue;
+
+use crate::harness::*;
+
+/// How long a recording may take to see everything a test looks for: camera frames come at a
+/// debug build's pace.
+const RECORD_PATIENCE: Duration = Duration::from_secs(90);
+
+/// An `atmas` process whose standard output is read line by line; killed if the test fails.
+struct Atmas {
+    child: Child,
+    lines: mpsc::Receiver<String>,
+    log: PathBuf,
+}
+
+impl Atmas {
+    fn start(args: &[&str], log: PathBuf) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_atmas"))
+            .args(args)
+            .env("RUST_LOG", "info,zenoh=warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(&log).expect("create log"))
+            .spawn()
+            .expect("start atmas");
+        let stdout = child.stdout.take().expect("piped stdout");
+        let (tx, lines) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    return;
+                }
+            }
+        });
+        Self { child, lines, log }
+    }
+
+    /// Reads lines until `pick` takes one, or panics after `patience` naming `what`.
+    async fn until<T>(
+        &mut self,
+        what: &str,
+        patience: Duration,
+        mut pick: impl FnMut(&str) -> Option<T>,
+    ) -> T {
+        let deadline = Instant::now() + patience;
+        loop {
+            while let Ok(line) = self.lines.try_recv() {
+                if let Some(v) = pick(&line) {
+                    return v;
+                }
+            }
+            if let Ok(Some(exit)) = self.child.try_wait() {
+                panic!("atmas exited ({exit}) before {what}: {}", self.log());
+            }
+            assert!(
+                Instant::now() < deadline,
+                "timed out waiting for {what}: {}",
+                self.log()
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    /// Sends SIGINT and waits for a clean exit.
+    async fn interrupt(&mut self) {
+        let status = Command::new("kill")
+            .args(["-INT", &self.child.id().to_string()])
+            .status()
+            .expect("run kill");
+        assert!(status.success(), "kill -INT");
+        let deadline = Instant::now() + PATIENCE;
+        loop {
+            if let Some(exit) = self.child.try_wait().expect("wait") {
+                assert!(exit.success(), "atmas exited with {exit}: {}", self.log());
+                return;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "atmas ignored SIGINT: {}",
+                self.log()
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Atmas {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+            eprintln!("--- atmas log ---\n{}", self.log());
+        }
+    }
+}
+
+/// One message read back from an MCAP file.
+struct Recorded {
+    topic: String,
+    schema: String,
+    schema_encoding: String,
+    encoding: String,
+    publish_time: u64,
+    data: Vec<u8>,
+}
+
+fn read_mcap(path: &Path) -> Vec<Recorded> {
+    let bytes = std::fs::read(path).expect("read the recording");
+    // A file that was finished has its summary section.
+    let summary = mcap::Summary::read(&bytes)
+        .expect("a valid MCAP file")
+        .expect("a finished MCAP file has a summary");
+    assert!(!summary.channels.is_empty());
+    mcap::MessageStream::new(&bytes)
+        .expect("a valid MCAP file")
+        .map(|m| {
+            let m = m.expect("a valid message record");
+            let schema = m.channel.schema.as_ref();
+            Recorded {
+                topic: m.channel.topic.clone(),
+                schema: schema.map(|s| s.name.clone()).unwrap_or_default(),
+                schema_encoding: schema.map(|s| s.encoding.clone()).unwrap_or_default(),
+                encoding: m.channel.message_encoding.clone(),
+                publish_time: m.publish_time,
+                data: m.data.into_owned(),
+            }
+        })
+        .collect()
+}
+
+fn on<'a>(messages: &'a [Recorded], topic: &str) -> Vec<&'a Recorded> {
+    messages.iter().filter(|m| m.topic == topic).collect()
+}
+
+/// The counts in one `atmas record` progress line, once all of `wanted` are at least their
+/// number.
+fn counts_reach(line: &str, wanted: &[(&str, u64)]) -> Option<()> {
+    let v: serde_json::Value = serde_json::from_str(line).ok()?;
+    let recorded = v.get("recorded")?;
+    wanted
+        .iter()
+        .all(|(k, n)| recorded.get(k).and_then(serde_json::Value::as_u64) >= Some(*n))
+        .then_some(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn atmas_record_writes_raw_and_foxglove_channels() {
+    let site = unique_site("record");
+    let keys = Keys::new(&site).expect("valid site");
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let dir = tmp.path();
+    let ports: Vec<u16> = (0..3).map(|_| free_port()).collect();
+    let mut sessions = Vec::new();
+    for (i, &port) in ports.iter().enumerate() {
+        let settings = ZenohSettings {
+            config_file: None,
+            listen: vec![endpoint(port)],
+            connect: ports[..i].iter().map(|&p| endpoint(p)).collect(),
+        };
+        sessions.push(bus::open(&settings).await.expect("open a session"));
+    }
+    let (mut edge, cloud, mut operator) = configs(&site, dir);
+    edge.camera.enabled = true;
+    operator.console.enabled = false;
+    let cloud = spawn(&sessions[0], |s, stop| atmas_cloud::run(s, cloud, stop));
+    let edge = spawn(&sessions[1], |s, stop| atmas_edge::run(s, edge, stop));
+    let operator = spawn(&sessions[2], |s, stop| {
+        atmas_operator::run(s, operator, stop)
+    });
+
+    let connect: Vec<String> = ports
+        .iter()
+        .map(|&p| format!("{:?}", endpoint(p)))
+        .collect();
+    let config = dir.join("record.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[zenoh]\nlisten = [{:?}]\nconnect = [{}]\n[operator]\nsite = {site:?}\n",
+            endpoint(free_port()),
+            connect.join(", ")
+        ),
+    )
+    .expect("write config");
+    let out = dir.join("run.mcap");
+    let out_arg = out.to_string_lossy().into_owned();
+    let config_arg = config.to_string_lossy().into_owned();
+    let mut recorder = Atmas::start(
+        &["record", "--out", &out_arg, "--config", &config_arg],
+        dir.join("record.log"),
+    );
+    recorder
+        .until(
+            "states, intents, the scene and both eyes' frames recorded",
+            RECORD_PATIENCE,
+            |line| {
+                counts_reach(
+                    line,
+                    &[("state", 10), ("intent", 3), ("scene", 1), ("camera", 4)],
+                )
+            },
+        )
+        .await;
+    recorder.interrupt().await;
+    operator.stop().await;
+    edge.stop().await;
+    cloud.stop().await;
+
+    let messages = read_mcap(&out);
+    let topics: BTreeMap<&str, (&str, &str)> = messages
+        .iter()
+        .map(|m| (m.topic.as_str(), (m.schema.as_str(), m.encoding.as_str())))
+        .collect();
+
+    // Raw channels: the wire bytes as they were, under the zenoh key.
+    let state_key = keys.robot("panda-1", Topic::State);
+    let states = on(&messages, &state_key);
+    assert!(!states.is_empty(), "no raw state channel in {topics:?}");
+    for m in &states {
+        assert_eq!(m.encoding, "atmas-postcard");
+        assert_eq!(
+            m.schema,
+            format!("atmas.wire.v{}.RobotState", wire::WIRE_VERSION)
+        );
+        let s: RobotState = wire::decode(&m.data).expect("a raw state decodes");
+        assert_eq!(
+            m.publish_time, s.stamp_ns,
+            "publish time is the state's stamp"
+        );
+    }
+    let intents = on(&messages, &keys.robot("panda-1", Topic::Intent));
+    assert!(!intents.is_empty(), "no raw intent channel in {topics:?}");
+    for m in &intents {
+        wire::decode::<IntentUpdate>(&m.data).expect("a raw intent decodes");
+    }
+    let frames = on(&messages, &keys.robot("panda-1", Topic::CameraLeft));
+    assert!(!frames.is_empty(), "no raw camera channel in {topics:?}");
+    for m in &frames {
+        let f: CameraFrame = wire::decode(&m.data).expect("a raw frame decodes");
+        assert_eq!((f.eye, f.encoding), (Eye::Left, Encoding::Jpeg));
+        assert_eq!(m.publish_time, f.stamp_ns);
+    }
+
+    // Foxglove channels.
+    for eye in ["left", "right"] {
+        let images = on(&messages, &format!("/panda-1/camera/{eye}"));
+        assert!(!images.is_empty(), "no {eye} image channel in {topics:?}");
+        for m in images {
+            assert_eq!(
+                (m.schema.as_str(), m.encoding.as_str()),
+                ("foxglove.CompressedImage", "protobuf")
+            );
+            let image =
+                foxglove::messages::CompressedImage::decode(&m.data[..]).expect("an image decodes");
+            assert_eq!(image.format, "jpeg");
+            assert_eq!(image.frame_id, format!("panda-1/camera_{eye}"));
+            assert!(image.data.starts_with(&[0xFF, 0xD8]), "JPEG bytes");
+        }
+    }
+    let tf = on(&messages, "/tf");
+    assert!(
+        tf.iter().any(|m| m.schema == "foxglove.FrameTransform"),
+        "no transforms in {topics:?}"
+    );
+    let tool = tf
+        .iter()
+        .filter_map(|m| foxglove::messages::FrameTransform::decode(&m.data[..]).ok())
+        .find(|t| t.child_frame_id == "panda-1/tool")
+        .expect("a base → tool transform");
+    assert_eq!(tool.parent_frame_id, "panda-1/base");
+    let scene = on(&messages, "/panda-1/scene");
+    assert!(
+        scene.iter().any(|m| m.schema == "foxglove.SceneUpdate"),
+        "no scene in {topics:?}"
+    );
+    let update = foxglove::messages::SceneUpdate::decode(&scene[0].data[..])
+        .expect("a scene update decodes");
+    let ids: Vec<&str> = update.entities.iter().map(|e| e.id.as_str()).collect();
+    assert_eq!(ids, ["shelf", "items", "bin"]);
+    assert!(
+        on(&messages, "/panda-1/markers")
+            .iter()
+            .any(|m| m.schema == "foxglove.SceneUpdate")
+    );
+    let probabilities = on(&messages, "/panda-1/intent");
+    assert!(!probabilities.is_empty(), "no intent JSON in {topics:?}");
+    for m in probabilities {
+        assert_eq!(
+            (m.schema_encoding.as_str(), m.encoding.as_str()),
+            ("jsonschema", "json")
+        );
+        let v: serde_json::Value = serde_json::from_slice(&m.data).expect("JSON");
+        let sum: f64 = v["beliefs"]
+            .as_array()
+            .expect("beliefs")
+            .iter()
+            .filter_map(|b| b["probability"].as_f64())
+            .sum();
+        assert!((sum - 1.0).abs() < 1e-6, "probabilities sum to {sum}");
+        let by_goal = v["probability"].as_object().expect("probability by goal");
+        assert!(!by_goal.is_empty());
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn up_serves_foxglove_live_and_finishes_its_recording_on_sigint() {
+    let site = unique_site("foxglove");
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let dir = tmp.path();
+    let config = dir.join("up.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[zenoh]\nlisten = [{:?}]\nconnect = []\n\
+             [edge]\nsite = {site:?}\n\
+             [cloud]\nsite = {site:?}\nstore = {:?}\n\
+             [operator]\nsite = {site:?}\n[operator.console]\nlisten = \"127.0.0.1:0\"\n",
+            endpoint(free_port()),
+            dir.join("cloud.redb"),
+        ),
+    )
+    .expect("write config");
+    let out = dir.join("up.mcap");
+    let (out_arg, config_arg) = (
+        out.to_string_lossy().into_owned(),
+        config.to_string_lossy().into_owned(),
+    );
+    let mut up = Atmas::start(
+        &[
+            "up",
+            "--config",
+            &config_arg,
+            "--record",
+            &out_arg,
+            "--foxglove",
+            "0",
+        ],
+        dir.join("up.log"),
+    );
+    let url = up
+        .until("the live view's address", PATIENCE, |line| {
+            line.strip_prefix("foxglove live view: ").map(str::to_owned)
+        })
+        .await;
+    let mut request = url.into_client_request().expect("a WebSocket URL");
+    request.headers_mut().insert(
+        "Sec-WebSocket-Protocol",
+        HeaderValue::from_static("foxglove.sdk.v1"),
+    );
+    let (mut ws, response) = tokio_tungstenite::connect_async(request)
+        .await
+        .expect("connect to the live view");
+    assert_eq!(
+        response
+            .headers()
+            .get("Sec-WebSocket-Protocol")
+            .and_then(|v| v.to_str().ok()),
+        Some("foxglove.sdk.v1")
+    );
+
+    let wanted = [
+        ("/panda-1/camera/left", "foxglove.CompressedImage"),
+        ("/tf", "foxglove.FrameTransform"),
+        ("/panda-1/scene", "foxglove.SceneUpdate"),
+        ("/panda-1/intent", "atmas.IntentUpdate"),
+    ];
+    let mut server_info = false;
+    let mut advertised: HashMap<String, String> = HashMap::new();
+    tokio::time::timeout(RECORD_PATIENCE, async {
+        while !(server_info
+            && wanted
+                .iter()
+                .all(|(t, s)| advertised.get(*t).map(String::as_str) == Some(*s)))
+        {
+            let msg = ws
+                .next()
+                .await
+                .expect("the server keeps the connection")
+                .expect("a WebSocket message");
+            let Ok(text) = msg.to_text() else { continue };
+            let Ok(v) = serde_json::from_str::<serde_json::Value>(text) else {
+                continue;
+            };
+            match v["op"].as_str() {
+                Some("serverInfo") => {
+                    assert!(advertised.is_empty(), "serverInfo comes first");
+                    server_info = true;
+                }
+                Some("advertise") => {
+                    for c in v["channels"].as_array().expect("channels") {
+                        if let (Some(t), Some(s)) = (c["topic"].as_str(), c["schemaName"].as_str())
+                        {
+                            advertised.insert(t.to_owned(), s.to_owned());
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("advertised only {advertised:?}: {}", up.log()));
+    // Only the Foxglove channels are live; the raw ones are for the file.
+    assert!(
+        advertised.keys().all(|t| t.starts_with('/')),
+        "{advertised:?}"
+    );
+    drop(ws);
+
+    up.interrupt().await;
+    let messages = read_mcap(&out);
+    for (topic, schema) in wanted {
+        assert!(
+            messages
+                .iter()
+                .any(|m| m.topic == topic && m.schema == schema),
+            "{topic} ({schema}) is in the file"
+        );
+    }
+    let keys = Keys::new(&site).expect("valid site");
+    assert!(
+        messages
+            .iter()
+            .any(|m| m.topic == keys.robot("panda-1", Topic::State))
+    );
+}
