@@ -12,6 +12,7 @@ mod library;
 mod markers;
 mod one_process;
 mod processes;
+mod record;
 mod routing;
 mod study;
 mod up;
