@@ -1,6 +1,7 @@
 //! The operator console in a real headless Chromium (Debian's, through chromedriver): the page
-//! loads and shows frames, a held key moves the robot, the switch reaches the edge, the e-stop
-//! stops it, bad input is answered with an error, and a second console waits its turn.
+//! loads and shows frames, a held key, a mouse drag and a gamepad stick move the robot, the
+//! switch reaches the edge, the e-stop stops it, bad input is answered with an error, and a
+//! second console waits its turn.
 
 use std::time::Duration;
 
@@ -79,6 +80,28 @@ async fn the_console_drives_the_robot_in_a_real_browser() {
         s.ee.position[0] > x0 + 0.05
     })
     .await;
+
+    // Dragging the mouse to the right on the view moves the arm to its right (−y).
+    let before = until_state(&mut states, "a state", |_| true).await;
+    b.drag("view", 120, 0, Duration::from_millis(800)).await;
+    let y0 = before.ee.position[1];
+    until_state(&mut states, "the arm following the mouse", |s| {
+        s.ee.position[1] < y0 - 0.04
+    })
+    .await;
+
+    // A gamepad's left stick pushed forward moves the arm towards the shelf. Headless Chromium
+    // has no gamepads, so the page's Gamepad API is given one: what is tested is the page's
+    // mapping of sticks to hand motion.
+    let before = until_state(&mut states, "a state", |_| true).await;
+    b.run("navigator.getGamepads = () => [{ index: 0, axes: [0, -1, 0, 0], buttons: [] }];")
+        .await;
+    let x0 = before.ee.position[0];
+    until_state(&mut states, "the arm following the stick", |s| {
+        s.ee.position[0] > x0 + 0.03
+    })
+    .await;
+    b.run("navigator.getGamepads = () => [];").await;
 
     // The switch reaches the edge: with no confident prediction it answers with a refusal.
     b.click("switch").await;

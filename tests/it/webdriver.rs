@@ -204,6 +204,33 @@ impl Browser {
         self.call("POST", &self.at("/actions"), actions).await;
     }
 
+    /// Drags the mouse from the middle of element `id` by (`dx`, `dy`) pixels over `over`.
+    pub(crate) async fn drag(&self, id: &str, dx: i64, dy: i64, over: Duration) {
+        let element = self.element(id).await;
+        let origin = json!({ "element-6066-11e4-a52e-4f735466cecf": element });
+        let actions = json!({ "actions": [{
+            "type": "pointer", "id": "mouse", "parameters": { "pointerType": "mouse" },
+            "actions": [
+                { "type": "pointerMove", "origin": origin, "x": 0, "y": 0, "duration": 0 },
+                { "type": "pointerDown", "button": 0 },
+                { "type": "pointerMove", "origin": "pointer", "x": dx, "y": dy,
+                  "duration": over.as_millis() as u64 },
+                { "type": "pointerUp", "button": 0 },
+            ],
+        }]});
+        self.call("POST", &self.at("/actions"), actions).await;
+    }
+
+    /// Runs `script` in the page and returns its value.
+    pub(crate) async fn run(&self, script: &str) -> Value {
+        self.call(
+            "POST",
+            &self.at("/execute/sync"),
+            json!({ "script": script, "args": [] }),
+        )
+        .await
+    }
+
     /// Runs `script` in the page; it calls `arguments[arguments.length - 1]` with its result.
     pub(crate) async fn run_async(&self, script: &str) -> Value {
         self.call(
