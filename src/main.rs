@@ -6,6 +6,7 @@ mod console_bench;
 mod edge_bench;
 mod kinematics;
 mod motion;
+mod play;
 mod record;
 mod replay;
 mod snapshot;
@@ -62,6 +63,8 @@ enum Command {
     /// Record a running system's bus to MCAP (raw and Foxglove channels), or serve it live
     /// to Foxglove.
     Record(record::RecordArgs),
+    /// Put a recording's raw messages back on the bus, byte for byte, at their recorded pace.
+    Play(play::PlayArgs),
     /// Write the operator's composited view now as a PNG (the paper's Fig. 3).
     Snapshot(snapshot::SnapshotArgs),
     /// Measure the system.
@@ -98,6 +101,7 @@ async fn main() -> anyhow::Result<()> {
         Command::Bench { what } => bench::run(what).await,
         Command::Snapshot(args) => snapshot::run(args).await,
         Command::Record(args) => record::run(args).await,
+        Command::Play(args) => play::run(args).await,
         Command::Fk(args) => kinematics::fk(args),
         Command::Ik { what } => kinematics::ik(what),
     }

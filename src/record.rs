@@ -44,7 +44,7 @@ const QUEUE: usize = 8192;
 /// rate, far faster than a viewer draws.
 const MARKER_PERIOD_NS: u64 = 1_000_000_000 / 30;
 /// Message encoding of the raw channels: the wire format of `atmas_proto::wire`.
-const RAW_ENCODING: &str = "atmas-postcard";
+pub(crate) const RAW_ENCODING: &str = "atmas-postcard";
 
 /// What to record to and serve on.
 #[derive(Debug, Clone, Default)]

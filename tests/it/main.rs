@@ -11,6 +11,7 @@ mod kinematics;
 mod library;
 mod markers;
 mod one_process;
+mod play;
 mod processes;
 mod record;
 mod routing;
