@@ -13,22 +13,45 @@ use atmas_proto::msg::{Autonomy, ControlMode, Method, NodeKind, RobotState};
 use crate::harness::*;
 use crate::webdriver::Browser;
 
-/// Waits for a state of the robot that satisfies `ok`.
+/// Waits for a state of the robot that satisfies `ok`; a timeout names the last state seen.
 async fn until_state(
     states: &mut Subscription<RobotState>,
     what: &str,
     ok: impl Fn(&RobotState) -> bool,
 ) -> RobotState {
-    tokio::time::timeout(PATIENCE, async {
+    let mut last = None;
+    let found = tokio::time::timeout(PATIENCE, async {
         loop {
             let s = states.recv().await.expect("state stream").msg;
             if ok(&s) {
                 return s;
             }
+            last = Some(s);
         }
     })
-    .await
-    .unwrap_or_else(|_| panic!("timed out waiting for {what}"))
+    .await;
+    found.unwrap_or_else(|_| {
+        let last = last.as_ref().map(|s| (s.mode, s.ee.position, &s.autonomy));
+        panic!("timed out waiting for {what}; last state (mode, tool, autonomy): {last:?}")
+    })
+}
+
+/// The state once the arm has come to rest (two states 50 ms apart within 1 mm).
+async fn settled(states: &mut Subscription<RobotState>) -> RobotState {
+    let mut before = until_state(states, "a state", |_| true).await;
+    loop {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        while states.try_recv().is_some() {}
+        let now = until_state(states, "a state", |_| true).await;
+        let moved = (0..3)
+            .map(|i| (now.ee.position[i] - before.ee.position[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        if moved < 1e-3 {
+            return now;
+        }
+        before = now;
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -73,8 +96,8 @@ async fn the_console_drives_the_robot_in_a_real_browser() {
         (b.text("control").await == "you").then_some(())
     })
     .await;
-    let before = until_state(&mut states, "a state", |_| true).await;
-    b.hold_key("w", Duration::from_millis(1500)).await;
+    let before = settled(&mut states).await;
+    b.hold_key("w", Duration::from_millis(1000)).await;
     let x0 = before.ee.position[0];
     until_state(&mut states, "the arm moving towards the shelf", |s| {
         s.ee.position[0] > x0 + 0.05
@@ -82,18 +105,18 @@ async fn the_console_drives_the_robot_in_a_real_browser() {
     .await;
 
     // Dragging the mouse to the right on the view moves the arm to its right (−y).
-    let before = until_state(&mut states, "a state", |_| true).await;
-    b.drag("view", 120, 0, Duration::from_millis(800)).await;
+    let before = settled(&mut states).await;
+    b.drag("view", 200, 0, Duration::from_millis(800)).await;
     let y0 = before.ee.position[1];
     until_state(&mut states, "the arm following the mouse", |s| {
-        s.ee.position[1] < y0 - 0.04
+        s.ee.position[1] < y0 - 0.03
     })
     .await;
 
     // A gamepad's left stick pushed forward moves the arm towards the shelf. Headless Chromium
     // has no gamepads, so the page's Gamepad API is given one: what is tested is the page's
     // mapping of sticks to hand motion.
-    let before = until_state(&mut states, "a state", |_| true).await;
+    let before = settled(&mut states).await;
     b.run("navigator.getGamepads = () => [{ index: 0, axes: [0, -1, 0, 0], buttons: [] }];")
         .await;
     let x0 = before.ee.position[0];

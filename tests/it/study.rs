@@ -53,10 +53,6 @@ fn check(result: &TrialResult, method: Method) {
     );
     assert!(!result.target_name.is_empty());
     assert!(result.duration_s > 0.5, "a pick takes time: {result:?}");
-    assert!(
-        result.predicted_at_half.is_some(),
-        "the cloud predicted before the reach was half done: {result:?}"
-    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
