@@ -327,3 +327,44 @@ fn a_target_out_of_reach_holds_the_last_safe_configuration() {
     assert_eq!(after.joints, held, "the arm stays where it was safe");
     assert_eq!(after.mode, ControlMode::Hold(HoldReason::IkFailed));
 }
+
+#[test]
+fn a_reset_puts_the_arm_back_and_is_refused_while_emergency_stopped() {
+    let config = EdgeConfig {
+        robot: "r1".into(),
+        ..EdgeConfig::default()
+    };
+    let mut c = controller();
+    let start = c.tick(DT, 0).ee.position;
+    c.teleop(&hand(1, true)).expect("engaged");
+    c.teleop(&TeleopCommand {
+        hand: Pose::at([0.1, 0.0, 1.0]),
+        ..hand(2, true)
+    })
+    .expect("in the workspace");
+    let mut moved = start;
+    for _ in 0..500 {
+        moved = c.tick(DT, 0).ee.position;
+    }
+    assert!(moved[0] > start[0] + 0.05, "the arm followed the hand");
+    c.reset(config.build_driver().expect("a simulator"))
+        .expect("a reset");
+    let after = c.tick(DT, 0);
+    assert!(
+        (after.ee.position[0] - start[0]).abs() < 1e-9,
+        "back at the start"
+    );
+    assert_eq!(after.mode, ControlMode::Idle);
+
+    c.autonomy(&AutonomyRequest {
+        robot: "r1".into(),
+        seq: 3,
+        stamp_ns: 0,
+        action: AutonomyAction::EStop,
+    })
+    .expect("admitted");
+    let refused = c
+        .reset(config.build_driver().expect("a simulator"))
+        .expect_err("no reset while emergency-stopped");
+    assert!(refused.contains("emergency"), "{refused}");
+}

@@ -232,6 +232,23 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
         )
         .await;
 
+    // A reset for another robot is refused with the reason, and nothing is reset.
+    match bus::query::<ResetRequest, ResetDone>(
+        observer,
+        &keys.robot("panda-1", Topic::Reset),
+        &ResetRequest {
+            robot: "ghost".into(),
+        },
+        Duration::from_secs(5),
+    )
+    .await
+    {
+        Err(atmas_proto::Error::Refused { reason }) => {
+            assert!(reason.contains("drives panda-1"), "{reason}");
+        }
+        other => panic!("a reset for another robot was not refused: {other:?}"),
+    }
+
     // Still working: good teleop is accepted, a wrong robot and an old sequence are refused.
     let teleop = bus::Publisher::<TeleopCommand>::declare(observer, teleop_key)
         .await

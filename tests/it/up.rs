@@ -23,6 +23,20 @@ fn config_file(dir: &std::path::Path, site: &str, zenoh: &str) -> std::path::Pat
     path
 }
 
+/// Starts `atmas up` with `args` and `config`, its standard output captured.
+fn start_up(args: &[&str], config: &std::path::Path) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_atmas"))
+        .arg("up")
+        .args(args)
+        .arg("--config")
+        .arg(config)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("run atmas up")
+}
+
 /// Waits up to `patience` for `child` to exit, killing it and failing the test after that.
 fn exit_of(
     child: &mut std::process::Child,
@@ -60,9 +74,8 @@ fn up_headless_prints_one_json_line_per_trial_and_exits() {
     let dir = tempfile::tempdir().expect("temp dir");
     let zenoh = format!("listen = [{:?}]", endpoint(free_port()));
     let config = config_file(dir.path(), &site, &zenoh);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_atmas"))
-        .args([
-            "up",
+    let mut child = start_up(
+        &[
             "--headless",
             "--method",
             "va",
@@ -70,14 +83,9 @@ fn up_headless_prints_one_json_line_per_trial_and_exits() {
             "2",
             "--seed",
             "5",
-        ])
-        .arg("--config")
-        .arg(&config)
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("run atmas up");
+        ],
+        &config,
+    );
     let status = exit_of(
         &mut child,
         "up --headless did not finish its trials",
@@ -176,15 +184,7 @@ fn up_serves_the_console_and_stops_cleanly_on_ctrl_c() {
     let text = std::fs::read_to_string(&config).expect("config")
         + &format!("[operator.console]\nlisten = \"127.0.0.1:{console}\"\n");
     std::fs::write(&config, text).expect("config");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_atmas"))
-        .arg("up")
-        .arg("--config")
-        .arg(&config)
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("run atmas up");
+    let mut child = start_up(&[], &config);
     // The console answers with its page.
     let deadline = Instant::now() + PATIENCE;
     let page = loop {
