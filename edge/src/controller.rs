@@ -257,6 +257,13 @@ fn max_difference(a: &[f64], b: &[f64]) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// How long the servo may stall short of its target, with no net gain since, before the arm
+/// holds. A target in reach can give a tick or two without gain (a joint limit clips the step,
+/// or the target moves off as fast as the arm can follow); an unreachable one gives none.
+const STALL_HOLD_S: f64 = 0.1;
+/// How much nearer the target a stalled arm must come for the stall to be over.
+const STALL_GAIN_M: f64 = 1e-3;
+
 /// One robot's control state.
 #[derive(Debug)]
 pub struct Controller {
@@ -283,6 +290,8 @@ pub struct Controller {
     pick_started: f64,
     /// When an IK hold was last logged.
     ik_warned: Option<f64>,
+    /// When the servo last stalled short of its target, and the position error then.
+    stalled: Option<(f64, f64)>,
     /// The control period the pick is checked at, s.
     period: f64,
     /// When the operator was last heard from.
@@ -329,6 +338,7 @@ impl Controller {
             checking: false,
             pick_started: 0.0,
             ik_warned: None,
+            stalled: None,
             period: 0.002,
             last_input: None,
             intent: None,
@@ -361,6 +371,7 @@ impl Controller {
         self.trial += 1;
         self.autonomy = Autonomy::Off;
         self.hold = None;
+        self.stalled = None;
         self.mapping = Teleop::new(self.config.teleop);
         self.grip = false;
         self.clutch = false;
@@ -692,26 +703,45 @@ impl Controller {
         };
         let q = arm.joints();
         self.joints_out.copy_from_slice(q);
-        if let Some(target) = target {
-            match servo.step(q, &target, Goal::Pose, dt, &mut self.joints_out) {
-                Ok(t) if !t.stuck => {
-                    if self.hold == Some(HoldReason::IkFailed) {
-                        self.hold = None;
-                    }
+        let Some(target) = target else {
+            self.stalled = None;
+            arm.command(&self.joints_out, close);
+            return;
+        };
+        let outcome = servo.step(q, &target, Goal::Pose, dt, &mut self.joints_out);
+        if let Ok(t) = &outcome {
+            // Over; or gaining by more than a creep towards the edge of the reach would.
+            let tolerance = servo.options().tolerance;
+            if self.stalled.is_some_and(|(_, error)| {
+                t.position_error <= tolerance || t.position_error < error - STALL_GAIN_M
+            }) {
+                self.stalled = None;
+            }
+            if t.stuck && self.stalled.is_none() {
+                self.stalled = Some((self.clock, t.position_error));
+            }
+        }
+        let stalled_for = self.stalled.map_or(0.0, |(since, _)| self.clock - since);
+        match outcome {
+            // A step within the joints' limits and speeds is safe to take while the target may
+            // still come back in reach.
+            Ok(_) if stalled_for < STALL_HOLD_S => {
+                if self.stalled.is_none() && self.hold == Some(HoldReason::IkFailed) {
+                    self.hold = None;
                 }
-                outcome => {
-                    // Hold the last safe configuration rather than chase an unreachable target.
-                    self.joints_out.copy_from_slice(arm.joints());
-                    if self.hold != Some(HoldReason::IkFailed) {
-                        // A hand at the edge of the reach flickers in and out; once a second
-                        // in the log is enough, the counter has every one.
-                        if self.ik_warned.is_none_or(|t| self.clock - t >= 1.0) {
-                            tracing::warn!(robot = %self.robot, ?outcome, "no IK step towards the target: holding");
-                            self.ik_warned = Some(self.clock);
-                        }
-                        self.counts.ik_failures += 1;
-                        self.hold = Some(HoldReason::IkFailed);
+            }
+            outcome => {
+                // Hold the last safe configuration rather than chase an unreachable target.
+                self.joints_out.copy_from_slice(arm.joints());
+                if self.hold != Some(HoldReason::IkFailed) {
+                    // A hand at the edge of the reach flickers in and out; once a second in the
+                    // log is enough, the counter has every one.
+                    if self.ik_warned.is_none_or(|t| self.clock - t >= 1.0) {
+                        tracing::warn!(robot = %self.robot, ?outcome, "no IK step towards the target: holding");
+                        self.ik_warned = Some(self.clock);
                     }
+                    self.counts.ik_failures += 1;
+                    self.hold = Some(HoldReason::IkFailed);
                 }
             }
         }

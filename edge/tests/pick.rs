@@ -310,7 +310,17 @@ fn a_target_out_of_reach_holds_the_last_safe_configuration() {
     .build_driver()
     .expect("the default simulator");
     let mut c = Controller::new("r1".into(), driver, config);
-    let (state, seq) = drive(&mut c, 2, 1, [0.0; 3], &[[0.55, 0.0, 0.45]]);
+    let (mut state, mut seq) = drive(&mut c, 2, 1, [0.0; 3], &[[0.55, 0.0, 0.45]]);
+    // The arm holds once it has stalled for a tenth of a second.
+    for _ in 0..100 {
+        c.teleop(&TeleopCommand {
+            hand: Pose::at([0.55, 0.0, 1.45]),
+            ..hand(seq, true)
+        })
+        .expect("admitted");
+        state = c.tick(DT, seq);
+        seq += 1;
+    }
     assert_eq!(
         state.mode,
         ControlMode::Hold(HoldReason::IkFailed),
@@ -326,6 +336,65 @@ fn a_target_out_of_reach_holds_the_last_safe_configuration() {
     let after = c.tick(DT, seq);
     assert_eq!(after.joints, held, "the arm stays where it was safe");
     assert_eq!(after.mode, ControlMode::Hold(HoldReason::IkFailed));
+}
+
+#[test]
+fn a_moment_without_progress_is_not_a_hold() {
+    // As above, but the hand comes back a few ticks after the arm stopped gaining on it: a
+    // hold there would flicker on the operator's console for nothing.
+    let mut config = ControlConfig::default();
+    config.teleop.reach_radius = 2.0;
+    let driver = EdgeConfig {
+        robot: "r1".into(),
+        ..EdgeConfig::default()
+    }
+    .build_driver()
+    .expect("the default simulator");
+    let mut c = Controller::new("r1".into(), driver, config);
+    let start = c.tick(DT, 0).ee.position;
+    let out = [0.55, 0.0, 0.45];
+    let far: [f64; 3] = std::array::from_fn(|i| start[i] + out[i]);
+    let distance = |p: [f64; 3]| (0..3).map(|i| (p[i] - far[i]).powi(2)).sum::<f64>().sqrt();
+    let mut seq = 0;
+    let mut follow = |c: &mut Controller, p: [f64; 3]| {
+        seq += 1;
+        c.teleop(&TeleopCommand {
+            hand: Pose::at([p[0], p[1], 1.0 + p[2]]),
+            ..hand(seq, true)
+        })
+        .expect("admitted");
+        c.tick(DT, seq)
+    };
+    // Out at 0.2 m/s, then hold the hand there until the tool has gained under 0.1 µm a tick
+    // on it for 5 ticks.
+    let mut state = follow(&mut c, [0.0; 3]);
+    let (mut still, length) = (0, distance(start));
+    for k in 1..5000 {
+        let f = (k as f64 * 0.2 * DT / length).min(1.0);
+        let before = distance(state.ee.position);
+        state = follow(&mut c, out.map(|v| f * v));
+        assert!(
+            !matches!(state.mode, ControlMode::Hold(_)),
+            "held after {still} ticks without gain: {state:?}"
+        );
+        let gained = before - distance(state.ee.position);
+        still = if f == 1.0 && gained < 1e-7 {
+            still + 1
+        } else {
+            0
+        };
+        if still == 5 {
+            break;
+        }
+    }
+    assert_eq!(still, 5, "the tool never stopped gaining: {state:?}");
+    // Back to where the tool is: it follows again, and never held.
+    let here: [f64; 3] = std::array::from_fn(|i| state.ee.position[i] - start[i]);
+    for _ in 0..50 {
+        state = follow(&mut c, here);
+        assert_eq!(state.mode, ControlMode::Teleop, "{state:?}");
+    }
+    assert_eq!(c.counts().ik_failures, 0);
 }
 
 #[test]
