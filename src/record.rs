@@ -584,7 +584,7 @@ fn intent(i: &IntentUpdate, log_ns: u64) -> Converted {
         .iter()
         .map(|b| (format!("goal_{}", b.goal), b.probability.into()))
         .collect();
-    let value = serde_json::json!({
+    let mut value = serde_json::json!({
         "robot": i.robot,
         "seq": i.seq,
         "state_seq": i.state_seq,
@@ -597,6 +597,7 @@ fn intent(i: &IntentUpdate, log_ns: u64) -> Converted {
             "goal": b.goal, "probability": b.probability, "cost": b.cost,
         })).collect::<Vec<_>>(),
     });
+    drop_nulls(&mut value);
     let out = json(
         format!("/{}/intent", i.robot),
         json_schema("atmas.IntentUpdate", INTENT_SCHEMA),
@@ -610,7 +611,8 @@ fn intent(i: &IntentUpdate, log_ns: u64) -> Converted {
 }
 
 fn trial(t: &TrialResult, log_ns: u64) -> Converted {
-    let out = serde_json::to_value(t).ok().and_then(|value| {
+    let out = serde_json::to_value(t).ok().and_then(|mut value| {
+        drop_nulls(&mut value);
         json(
             "/trials".into(),
             json_schema("atmas.TrialResult", TRIAL_SCHEMA),
@@ -624,6 +626,17 @@ fn trial(t: &TrialResult, log_ns: u64) -> Converted {
     }
 }
 
+/// Foxglove reads a JSON schema into the fields its panels offer, and refuses the whole channel
+/// at a type it does not know, such as `"null"` or a list of types: a field with no value is left
+/// out instead.
+fn drop_nulls(value: &mut serde_json::Value) {
+    if let serde_json::Value::Object(map) = value {
+        map.retain(|_, v| !v.is_null());
+    }
+}
+
+// Foxglove also needs every object's `properties`, even where the keys vary
+// (`additionalProperties` alone makes it refuse the channel).
 const INTENT_SCHEMA: &str = r#"{
   "title": "atmas.IntentUpdate",
   "description": "The cloud's goal posterior for one robot; probability is keyed goal_<id>",
@@ -634,9 +647,9 @@ const INTENT_SCHEMA: &str = r#"{
     "state_seq": {"type": "integer"},
     "state_stamp_ns": {"type": "integer"},
     "library_version": {"type": "integer"},
-    "predicted": {"type": ["integer", "null"]},
+    "predicted": {"type": "integer", "description": "absent while no goal is predicted"},
     "confidence": {"type": "number"},
-    "probability": {"type": "object", "additionalProperties": {"type": "number"}},
+    "probability": {"type": "object", "properties": {}, "additionalProperties": {"type": "number"}},
     "beliefs": {"type": "array", "items": {"type": "object", "properties": {
       "goal": {"type": "integer"}, "probability": {"type": "number"}, "cost": {"type": "number"}
     }}}
@@ -657,7 +670,7 @@ const TRIAL_SCHEMA: &str = r#"{
     "duration_s": {"type": "number"},
     "collisions": {"type": "integer"},
     "success": {"type": "boolean"},
-    "predicted_at_half": {"type": ["boolean", "null"]},
+    "predicted_at_half": {"type": "boolean", "description": "absent when no prediction had arrived by half the reach"},
     "changed_mind": {"type": "boolean"},
     "autonomous": {"type": "boolean"}
   }
