@@ -381,7 +381,9 @@ function conforms(value, schema, at) {
     : type === "array" ? Array.isArray(value)
     : type === "boolean" ? typeof value === "boolean"
     : type === "string" ? typeof value === "string"
-    : type === "integer" ? Number.isSafeInteger(value)
+    // Not isSafeInteger: nanosecond stamps pass 2^53 and JSON.parse rounds them (to 256 ns), as
+    // the app does; the raw channels keep them exact.
+    : type === "integer" ? Number.isInteger(value)
     : type === "number" ? isFiniteNumber(value)
     : Array.isArray(schema.oneOf) ? schema.oneOf.some((a) => a.const === value)
     : true;

@@ -1,6 +1,7 @@
 //! Recording to MCAP (`atmas record`, `atmas up --record`) and the Foxglove live view
 //! (`--foxglove`): the file read back with the `mcap` crate, the live view with a WebSocket
-//! client.
+//! client, and both opened by `tests/foxglove/check.mjs` with the JavaScript libraries the
+//! Foxglove app itself reads them with (`npm ci --prefix tests/foxglove` installs them).
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::{BufRead, BufReader};
@@ -148,6 +149,60 @@ fn read_mcap(path: &Path) -> Vec<Recorded> {
             }
         })
         .collect()
+}
+
+/// Runs `tests/foxglove/check.mjs` with `args` and returns its JSON summary; panics with its
+/// reason when a check fails.
+async fn foxglove_check(args: Vec<String>) -> serde_json::Value {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/foxglove");
+    let install = "run `npm ci --prefix tests/foxglove` (needs Node 20 and npm)";
+    assert!(
+        dir.join("node_modules").is_dir(),
+        "tests/foxglove/node_modules is missing: {install}"
+    );
+    let script = dir.join("check.mjs");
+    let output = tokio::task::spawn_blocking({
+        let args = args.clone();
+        move || Command::new("node").arg(script).args(args).output()
+    })
+    .await
+    .expect("the checker's thread")
+    .unwrap_or_else(|e| panic!("cannot run `node` ({e}): install Node 20, then {install}"));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        output.status.success(),
+        "check.mjs {args:?} failed ({}):\n{stderr}\n{stdout}\n(if a package is missing, {install})",
+        output.status
+    );
+    serde_json::from_str(&stdout)
+        .unwrap_or_else(|e| panic!("check.mjs printed no JSON summary ({e}):\n{stdout}\n{stderr}"))
+}
+
+/// What a Foxglove client needs from any recording or live view of the default system: both
+/// eyes' images, the tool's frame, and scene updates.
+fn assert_foxglove_view(summary: &serde_json::Value) {
+    let count = |schema: &str| summary["schemas"][schema].as_u64().unwrap_or(0);
+    for schema in [
+        "foxglove.CompressedImage",
+        "foxglove.FrameTransform",
+        "foxglove.SceneUpdate",
+    ] {
+        assert!(count(schema) > 0, "no {schema} decoded: {summary:#}");
+    }
+    for eye in ["left", "right"] {
+        let image = &summary["images"][format!("/panda-1/camera/{eye}")];
+        assert!(
+            image["frames"].as_u64() > Some(0),
+            "no {eye} image: {summary:#}"
+        );
+        assert_eq!(image["frame_id"], format!("panda-1/camera_{eye}"));
+        assert!(image["width"].as_u64() > Some(0) && image["height"].as_u64() > Some(0));
+    }
+    assert_eq!(
+        summary["frames"]["panda-1/tool"], "panda-1/base",
+        "{summary:#}"
+    );
 }
 
 fn on<'a>(messages: &'a [Recorded], topic: &str) -> Vec<&'a Recorded> {
@@ -322,6 +377,24 @@ async fn atmas_record_writes_raw_and_foxglove_channels() {
         let by_goal = v["probability"].as_object().expect("probability by goal");
         assert!(!by_goal.is_empty());
     }
+
+    let summary = foxglove_check(vec!["file".into(), out_arg.clone()]).await;
+    assert_foxglove_view(&summary);
+    assert!(summary["schemas"]["atmas.IntentUpdate"].as_u64() > Some(0));
+    assert!(summary["raw"]["channels"].as_u64() > Some(0), "{summary:#}");
+    // The app and this test read the same file: they agree on what is in it.
+    for eye in ["left", "right"] {
+        let topic = format!("/panda-1/camera/{eye}");
+        assert_eq!(
+            summary["images"][&topic]["frames"].as_u64(),
+            Some(on(&messages, &topic).len() as u64)
+        );
+    }
+    assert_eq!(summary["messages"].as_u64(), Some(messages.len() as u64));
+    assert_eq!(
+        summary["frames"]["panda-1/camera_left"], "panda-1/base",
+        "the cameras are placed: {summary:#}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -364,7 +437,7 @@ async fn up_serves_foxglove_live_and_finishes_its_recording_on_sigint() {
             line.strip_prefix("foxglove live view: ").map(str::to_owned)
         })
         .await;
-    let mut request = url.into_client_request().expect("a WebSocket URL");
+    let mut request = url.as_str().into_client_request().expect("a WebSocket URL");
     request.headers_mut().insert(
         "Sec-WebSocket-Protocol",
         HeaderValue::from_static("foxglove.sdk.v1"),
@@ -429,7 +502,21 @@ async fn up_serves_foxglove_live_and_finishes_its_recording_on_sigint() {
     );
     drop(ws);
 
+    // Foxglove's own client, offered what the app offers, until both eyes and the markers came.
+    let live = foxglove_check(vec![
+        "live".into(),
+        url.clone(),
+        RECORD_PATIENCE.as_secs().to_string(),
+        "--until".into(),
+        "/panda-1/camera/left,/panda-1/camera/right,/panda-1/markers,/tf".into(),
+    ])
+    .await;
+    assert_eq!(live["subprotocol"], "foxglove.sdk.v1", "{live:#}");
+    assert_foxglove_view(&live);
+
     up.interrupt().await;
+    let summary = foxglove_check(vec!["file".into(), out_arg.clone()]).await;
+    assert_foxglove_view(&summary);
     let messages = read_mcap(&out);
     for (topic, schema) in wanted {
         assert!(
