@@ -1,6 +1,9 @@
 //! Just enough of the W3C WebDriver protocol to drive Debian's headless Chromium through
-//! chromedriver: a session, navigation, elements, key and pointer actions, and scripts.
+//! chromedriver: a session, navigation, elements, key and pointer actions, scripts, and
+//! scripts injected ahead of a page's own (through chromedriver's pass-through to the DevTools
+//! protocol).
 
+use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -10,7 +13,8 @@ use tokio::net::TcpStream;
 
 use crate::harness::{PATIENCE, free_port};
 
-/// A chromedriver process and one browser session in it; both end on drop.
+/// A chromedriver process and one browser session in it; both end on drop, the browser too
+/// when a failing test never quits it.
 pub(crate) struct Browser {
     driver: Child,
     port: u16,
@@ -27,6 +31,9 @@ impl Browser {
             .arg(format!("--port={port}"))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
+            // Its own process group, which its browser joins: killing the group on drop ends a
+            // browser that would outlive a failed test, busy with its page.
+            .process_group(0)
             .spawn()
             .expect("chromedriver runs (apt-get install chromium chromium-driver)");
         let deadline = Instant::now() + PATIENCE;
@@ -151,6 +158,20 @@ impl Browser {
             .await;
     }
 
+    /// Runs `source` in every document this session loads from now on, before the
+    /// document's own scripts: how a test gives a page devices the browser does not have.
+    pub(crate) async fn on_new_document(&self, source: &str) {
+        self.call(
+            "POST",
+            &self.at("/goog/cdp/execute"),
+            json!({
+                "cmd": "Page.addScriptToEvaluateOnNewDocument",
+                "params": { "source": source },
+            }),
+        )
+        .await;
+    }
+
     /// The element with this id.
     pub(crate) async fn element(&self, id: &str) -> String {
         let found = self
@@ -251,6 +272,10 @@ impl Browser {
 
 impl Drop for Browser {
     fn drop(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-KILL", "--", &format!("-{}", self.driver.id())])
+            .stderr(Stdio::null())
+            .status();
         let _ = self.driver.kill();
         let _ = self.driver.wait();
     }
