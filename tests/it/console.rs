@@ -8,13 +8,13 @@ use std::time::Duration;
 use atmas_operator::InputConfig;
 use atmas_proto::bus::Subscription;
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{Autonomy, ControlMode, Method, NodeKind, RobotState};
+use atmas_proto::msg::{Autonomy, ControlMode, HoldReason, Method, NodeKind, RobotState};
 
 use crate::harness::*;
 use crate::webdriver::Browser;
 
 /// Waits for a state of the robot that satisfies `ok`; a timeout names the last state seen.
-async fn until_state(
+pub(crate) async fn until_state(
     states: &mut Subscription<RobotState>,
     what: &str,
     ok: impl Fn(&RobotState) -> bool,
@@ -37,50 +37,94 @@ async fn until_state(
 }
 
 /// The state once the arm has come to rest (two states 50 ms apart within 1 mm).
-async fn settled(states: &mut Subscription<RobotState>) -> RobotState {
+pub(crate) async fn settled(states: &mut Subscription<RobotState>) -> RobotState {
+    settled_noting_holds(states).await.0
+}
+
+/// As [`settled`], and whether any state on the way held the arm for lost operator input
+/// (the deadman), which forgets the clutch's anchor and with it any motion not yet made.
+pub(crate) async fn settled_noting_holds(
+    states: &mut Subscription<RobotState>,
+) -> (RobotState, bool) {
+    let deadman = |s: &RobotState| s.mode == ControlMode::Hold(HoldReason::Deadman);
     let mut before = until_state(states, "a state", |_| true).await;
+    let mut held = deadman(&before);
     loop {
         tokio::time::sleep(Duration::from_millis(50)).await;
-        while states.try_recv().is_some() {}
+        while let Some(s) = states.try_recv() {
+            held |= deadman(&s.msg);
+        }
         let now = until_state(states, "a state", |_| true).await;
+        held |= deadman(&now);
         let moved = (0..3)
             .map(|i| (now.ee.position[i] - before.ee.position[i]).powi(2))
             .sum::<f64>()
             .sqrt();
         if moved < 1e-3 {
-            return now;
+            return (now, held);
         }
         before = now;
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_console_drives_the_robot_in_a_real_browser() {
-    let site = unique_site("console");
-    let keys = Keys::new(&site).expect("valid site");
-    let dir = tempfile::tempdir().expect("temp dir");
-    let s = mesh(4).await;
-    let (mut edge, cloud, mut operator) = configs(&site, dir.path());
-    edge.camera.enabled = true;
-    let port = free_port();
-    operator.input = InputConfig::Console;
-    operator.method = Method::Va;
-    operator.console.listen = format!("127.0.0.1:{port}");
-    let observer = &s[3];
-    let mut health = HealthWatch::new(observer, &keys).await;
-    let mut states =
-        Subscription::<RobotState>::declare(observer, keys.robot("panda-1", Topic::State), 4096)
-            .await
-            .expect("subscribe");
-    let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
-    let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, edge, stop));
-    let operator = spawn(&s[2], |s, stop| atmas_operator::run(s, operator, stop));
-    until_state(&mut states, "the robot", |_| true).await;
+/// One site's cloud, edge (camera on) and operator (console input, VA) in this process, and
+/// an observer of the robot's state and the nodes' health.
+pub(crate) struct Rig {
+    /// The console's page.
+    pub(crate) url: String,
+    pub(crate) states: Subscription<RobotState>,
+    pub(crate) health: HealthWatch,
+    /// Operator, edge, cloud: the order they stop in.
+    nodes: Vec<Running>,
+    _mesh: Vec<zenoh::Session>,
+    _dir: tempfile::TempDir,
+}
 
-    let browser = Browser::start().await;
-    browser.goto(&format!("http://127.0.0.1:{port}/")).await;
-    let b = &browser;
-    // The page loads and its frames update.
+impl Rig {
+    /// Starts the nodes and waits for the robot's first state.
+    pub(crate) async fn start(prefix: &str) -> Self {
+        let site = unique_site(prefix);
+        let keys = Keys::new(&site).expect("valid site");
+        let dir = tempfile::tempdir().expect("temp dir");
+        let s = mesh(4).await;
+        let (mut edge, cloud, mut operator) = configs(&site, dir.path());
+        edge.camera.enabled = true;
+        let port = free_port();
+        operator.input = InputConfig::Console;
+        operator.method = Method::Va;
+        operator.console.listen = format!("127.0.0.1:{port}");
+        let observer = &s[3];
+        let health = HealthWatch::new(observer, &keys).await;
+        let mut states = Subscription::<RobotState>::declare(
+            observer,
+            keys.robot("panda-1", Topic::State),
+            4096,
+        )
+        .await
+        .expect("subscribe");
+        let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
+        let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, edge, stop));
+        let operator = spawn(&s[2], |s, stop| atmas_operator::run(s, operator, stop));
+        until_state(&mut states, "the robot", |_| true).await;
+        Self {
+            url: format!("http://127.0.0.1:{port}/"),
+            states,
+            health,
+            nodes: vec![operator, edge, cloud],
+            _mesh: s,
+            _dir: dir,
+        }
+    }
+
+    pub(crate) async fn stop(self) {
+        for node in self.nodes {
+            node.stop().await;
+        }
+    }
+}
+
+/// Waits for the page to have shown some frames.
+pub(crate) async fn frames_shown(b: &Browser) {
     eventually("frames shown in the page", || async move {
         b.text("frames")
             .await
@@ -89,26 +133,40 @@ async fn the_console_drives_the_robot_in_a_real_browser() {
             .filter(|&n| n >= 10)
     })
     .await;
+}
 
-    // A key takes control, and a held key moves the robot towards the shelf.
+/// Takes control of the robot from the page, with its key.
+pub(crate) async fn take_control(b: &Browser) {
     b.hold_key("c", Duration::from_millis(50)).await;
     eventually("control of the robot", || async move {
         (b.text("control").await == "you").then_some(())
     })
     .await;
-    let before = settled(&mut states).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_console_drives_the_robot_in_a_real_browser() {
+    let mut rig = Rig::start("console").await;
+    let browser = Browser::start().await;
+    browser.goto(&rig.url).await;
+    let b = &browser;
+    frames_shown(b).await;
+
+    // A key takes control, and a held key moves the robot towards the shelf.
+    take_control(b).await;
+    let before = settled(&mut rig.states).await;
     b.hold_key("w", Duration::from_millis(1000)).await;
     let x0 = before.ee.position[0];
-    until_state(&mut states, "the arm moving towards the shelf", |s| {
+    until_state(&mut rig.states, "the arm moving towards the shelf", |s| {
         s.ee.position[0] > x0 + 0.05
     })
     .await;
 
     // Dragging the mouse to the right on the view moves the arm to its right (−y).
-    let before = settled(&mut states).await;
+    let before = settled(&mut rig.states).await;
     b.drag("view", 200, 0, Duration::from_millis(800)).await;
     let y0 = before.ee.position[1];
-    until_state(&mut states, "the arm following the mouse", |s| {
+    until_state(&mut rig.states, "the arm following the mouse", |s| {
         s.ee.position[1] < y0 - 0.03
     })
     .await;
@@ -116,11 +174,11 @@ async fn the_console_drives_the_robot_in_a_real_browser() {
     // A gamepad's left stick pushed forward moves the arm towards the shelf. Headless Chromium
     // has no gamepads, so the page's Gamepad API is given one: what is tested is the page's
     // mapping of sticks to hand motion.
-    let before = settled(&mut states).await;
+    let before = settled(&mut rig.states).await;
     b.run("navigator.getGamepads = () => [{ index: 0, axes: [0, -1, 0, 0], buttons: [] }];")
         .await;
     let x0 = before.ee.position[0];
-    until_state(&mut states, "the arm following the stick", |s| {
+    until_state(&mut rig.states, "the arm following the stick", |s| {
         s.ee.position[0] > x0 + 0.03
     })
     .await;
@@ -128,7 +186,7 @@ async fn the_console_drives_the_robot_in_a_real_browser() {
 
     // The switch reaches the edge: with no confident prediction it answers with a refusal.
     b.click("switch").await;
-    let refused = until_state(&mut states, "the edge answering the switch", |s| {
+    let refused = until_state(&mut rig.states, "the edge answering the switch", |s| {
         !matches!(s.autonomy, Autonomy::Off)
     })
     .await;
@@ -200,7 +258,7 @@ setTimeout(() => done({ errors, took, pageError }), 8000);
             .is_some_and(|e| e.contains("outside")),
         "the out-of-range hand is refused: {report}"
     );
-    health
+    rig.health
         .until(
             NodeKind::Operator,
             "operator-1",
@@ -211,7 +269,7 @@ setTimeout(() => done({ errors, took, pageError }), 8000);
 
     // The e-stop stops it, whoever has control.
     b.click("estop").await;
-    until_state(&mut states, "the emergency stop", |s| {
+    until_state(&mut rig.states, "the emergency stop", |s| {
         s.mode == ControlMode::EStop
     })
     .await;
@@ -223,7 +281,5 @@ setTimeout(() => done({ errors, took, pageError }), 8000);
     })
     .await;
     browser.quit().await;
-    operator.stop().await;
-    edge.stop().await;
-    cloud.stop().await;
+    rig.stop().await;
 }
