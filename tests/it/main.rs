@@ -18,3 +18,4 @@ mod routing;
 mod study;
 mod up;
 mod webdriver;
+mod xr;
