@@ -67,6 +67,31 @@ pub(crate) async fn settled_noting_holds(
     }
 }
 
+/// Makes `gesture` until the arm comes to rest at a tool position that satisfies `moved`. A
+/// page starved of time on a loaded machine may take a whole key press or drag in one go and
+/// send none of it: what is tested is where a gesture moves the arm, not that every one
+/// arrives.
+pub(crate) async fn repeated_until<F, Fut>(
+    states: &mut Subscription<RobotState>,
+    what: &str,
+    mut gesture: F,
+    moved: impl Fn([f64; 3]) -> bool,
+) where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = ()>,
+{
+    let mut at = None;
+    for _ in 0..5 {
+        gesture().await;
+        let now = settled(states).await.ee.position;
+        if moved(now) {
+            return;
+        }
+        at = Some(now);
+    }
+    panic!("{what}: five tries left the tool at {at:?}");
+}
+
 /// One site's cloud, edge (camera on) and operator (console input, VA) in this process, and
 /// an observer of the robot's state and the nodes' health.
 pub(crate) struct Rig {
@@ -78,11 +103,18 @@ pub(crate) struct Rig {
     nodes: Vec<Running>,
     _mesh: Vec<zenoh::Session>,
     _dir: tempfile::TempDir,
+    _turn: tokio::sync::MutexGuard<'static, ()>,
 }
+
+/// One rig at a time: each renders stereo frames in a debug build and drives a headless
+/// Chromium, and two side by side on two cores starve the pages of the time to send their
+/// input, which the edge's deadman then takes for an operator gone.
+static TURN: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 impl Rig {
     /// Starts the nodes and waits for the robot's first state.
     pub(crate) async fn start(prefix: &str) -> Self {
+        let turn = TURN.lock().await;
         let site = unique_site(prefix);
         let keys = Keys::new(&site).expect("valid site");
         let dir = tempfile::tempdir().expect("temp dir");
@@ -113,6 +145,7 @@ impl Rig {
             nodes: vec![operator, edge, cloud],
             _mesh: s,
             _dir: dir,
+            _turn: turn,
         }
     }
 
@@ -154,21 +187,23 @@ async fn the_console_drives_the_robot_in_a_real_browser() {
 
     // A key takes control, and a held key moves the robot towards the shelf.
     take_control(b).await;
-    let before = settled(&mut rig.states).await;
-    b.hold_key("w", Duration::from_millis(1000)).await;
-    let x0 = before.ee.position[0];
-    until_state(&mut rig.states, "the arm moving towards the shelf", |s| {
-        s.ee.position[0] > x0 + 0.05
-    })
+    let x0 = settled(&mut rig.states).await.ee.position[0];
+    repeated_until(
+        &mut rig.states,
+        "the arm moving towards the shelf",
+        || b.hold_key("w", Duration::from_millis(1000)),
+        |p| p[0] > x0 + 0.05,
+    )
     .await;
 
     // Dragging the mouse to the right on the view moves the arm to its right (−y).
-    let before = settled(&mut rig.states).await;
-    b.drag("view", 200, 0, Duration::from_millis(800)).await;
-    let y0 = before.ee.position[1];
-    until_state(&mut rig.states, "the arm following the mouse", |s| {
-        s.ee.position[1] < y0 - 0.03
-    })
+    let y0 = settled(&mut rig.states).await.ee.position[1];
+    repeated_until(
+        &mut rig.states,
+        "the arm following the mouse",
+        || b.drag("view", 200, 0, Duration::from_millis(800)),
+        |p| p[1] < y0 - 0.03,
+    )
     .await;
 
     // A gamepad's left stick pushed forward moves the arm towards the shelf. Headless Chromium

@@ -8,7 +8,9 @@ use std::time::{Duration, Instant};
 
 use atmas_proto::msg::{ControlMode, HoldReason, RobotState};
 
-use crate::console::{Rig, frames_shown, settled, settled_noting_holds, take_control, until_state};
+use crate::console::{
+    Rig, frames_shown, repeated_until, settled, settled_noting_holds, take_control, until_state,
+};
 use crate::harness::{PATIENCE, eventually};
 use crate::webdriver::Browser;
 
@@ -290,21 +292,14 @@ async fn the_console_drives_the_robot_from_an_emulated_headset() {
         |s| s.gripper.opening > 0.9,
     )
     .await;
-    // A page starved of time on a loaded machine may see the key go down and up together and
-    // send no clutch at all: the key is pressed again until the arm has moved.
     let x0 = settled(&mut rig.states).await.ee.position[0];
-    let mut x = x0;
-    for _ in 0..5 {
-        b.hold_key("w", Duration::from_millis(1000)).await;
-        x = settled(&mut rig.states).await.ee.position[0];
-        if x > x0 + 0.05 {
-            break;
-        }
-    }
-    assert!(
-        x > x0 + 0.05,
-        "W moves the arm towards the shelf after VR: x {x0} → {x}"
-    );
+    repeated_until(
+        &mut rig.states,
+        "W moving the arm towards the shelf after VR",
+        || b.hold_key("w", Duration::from_millis(1000)),
+        |p| p[0] > x0 + 0.05,
+    )
+    .await;
 
     browser.quit().await;
     rig.stop().await;
