@@ -257,12 +257,10 @@ fn max_difference(a: &[f64], b: &[f64]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// How long the servo may stall short of its target, with no net gain since, before the arm
-/// holds. A target in reach can give a tick or two without gain (a joint limit clips the step,
-/// or the target moves off as fast as the arm can follow); an unreachable one gives none.
+/// How long the servo may stall short of its target, tick after tick, before the arm holds. A
+/// target in reach can give a tick or two without gain (a joint limit clips the step, or the
+/// target moves off as fast as the arm can follow); an unreachable one gives none for good.
 const STALL_HOLD_S: f64 = 0.1;
-/// How much nearer the target a stalled arm must come for the stall to be over.
-const STALL_GAIN_M: f64 = 1e-3;
 
 /// One robot's control state.
 #[derive(Debug)]
@@ -290,8 +288,8 @@ pub struct Controller {
     pick_started: f64,
     /// When an IK hold was last logged.
     ik_warned: Option<f64>,
-    /// When the servo last stalled short of its target, and the position error then.
-    stalled: Option<(f64, f64)>,
+    /// Since when the servo has stalled short of its target, tick after tick.
+    stalled: Option<f64>,
     /// The control period the pick is checked at, s.
     period: f64,
     /// When the operator was last heard from.
@@ -709,19 +707,13 @@ impl Controller {
             return;
         };
         let outcome = servo.step(q, &target, Goal::Pose, dt, &mut self.joints_out);
-        if let Ok(t) = &outcome {
-            // Over; or gaining by more than a creep towards the edge of the reach would.
-            let tolerance = servo.options().tolerance;
-            if self.stalled.is_some_and(|(_, error)| {
-                t.position_error <= tolerance || t.position_error < error - STALL_GAIN_M
-            }) {
-                self.stalled = None;
+        match &outcome {
+            Ok(t) if t.stuck => {
+                self.stalled.get_or_insert(self.clock);
             }
-            if t.stuck && self.stalled.is_none() {
-                self.stalled = Some((self.clock, t.position_error));
-            }
+            _ => self.stalled = None,
         }
-        let stalled_for = self.stalled.map_or(0.0, |(since, _)| self.clock - since);
+        let stalled_for = self.stalled.map_or(0.0, |since| self.clock - since);
         match outcome {
             // A step within the joints' limits and speeds is safe to take while the target may
             // still come back in reach.

@@ -84,11 +84,6 @@ impl Servo {
         }
     }
 
-    /// The options it tracks with.
-    pub fn options(&self) -> &ServoOptions {
-        &self.options
-    }
-
     /// The chain it drives.
     pub fn chain(&self) -> &Chain {
         &self.chain
