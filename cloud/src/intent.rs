@@ -68,22 +68,30 @@ pub struct GoalModel {
     len: f64,
     /// The reference sample for each `uptoIndex` in `0..=N` (Algorithm 2): the last sample of
     /// `y_dmp[0:uptoIndex]`, or the first when `uptoIndex` is 0; indexed by `uptoIndex`, it
-    /// needs no further arithmetic on the index.
-    references: Vec<Reference>,
+    /// needs no further arithmetic on the index. As the absolute cosine reads it: `r`.
+    absolute: Vec<Reference>,
+    /// The same samples as the displacement cosine reads them: `r − y0`.
+    displaced: Vec<Reference>,
 }
 
-/// One rollout sample `r` as the cost uses it, in one cache line: the cost reads a single
-/// sample per goal and position, at an index that depends on both.
+/// One rollout sample as one form of the cosine reads it (`q = r` or `q = r − y0`), in 32
+/// aligned bytes: the cost reads a single sample per goal and position, at an index that
+/// depends on both; a table per form keeps the half that form never reads out of the cache.
 #[derive(Debug, Clone, Copy)]
-#[repr(C, align(64))]
+#[repr(C, align(32))]
 struct Reference {
-    r: V3,
-    /// `1/‖r‖` (0 for a zero vector), for the absolute cosine.
-    inv_r: f64,
-    /// `r − y0`, for the displacement cosine.
-    dr: V3,
-    /// `1/‖r − y0‖` (0 for a zero vector).
-    inv_dr: f64,
+    q: V3,
+    /// `1/‖q‖` (0 for a zero vector).
+    inv_q: f64,
+}
+
+impl Reference {
+    fn new(q: V3) -> Self {
+        Self {
+            q,
+            inv_q: inv_norm(q),
+        }
+    }
 }
 
 impl GoalModel {
@@ -101,18 +109,9 @@ impl GoalModel {
         if extent < 1e-9 {
             return Err(bad("rollout ends where it starts"));
         }
-        let references = std::iter::once(&y0)
-            .chain(&rollout)
-            .map(|&r| {
-                let dr = sub(r, y0);
-                Reference {
-                    r,
-                    inv_r: inv_norm(r),
-                    dr,
-                    inv_dr: inv_norm(dr),
-                }
-            })
-            .collect();
+        let references = || std::iter::once(&y0).chain(&rollout);
+        let absolute = references().map(|&r| Reference::new(r)).collect();
+        let displaced = references().map(|&r| Reference::new(sub(r, y0))).collect();
         Ok(Self {
             id,
             len: rollout.len() as f64,
@@ -120,7 +119,8 @@ impl GoalModel {
             y0,
             yg,
             inv_extent: 1.0 / extent,
-            references,
+            absolute,
+            displaced,
         })
     }
 
@@ -153,7 +153,7 @@ impl GoalModel {
             ratio * self.len
         } as i64 as usize;
         // ⌊t_r·N⌋ ≤ N already; the bound only spares the indexing its check.
-        upto.min(self.references.len() - 1)
+        upto.min(self.absolute.len() - 1)
     }
 
     /// One sample's term of the user cost (eq. 6): angle between `y` and its reference plus
@@ -283,13 +283,14 @@ fn passes<const DISPLACED: bool>(
         for ((y, t), inv_y) in samples {
             // ⌊t_r·N⌋ ≤ N, within the table: the check never fails, and is cheaper than a
             // clamp the compiler could see through.
-            let s: [&Reference; LANES] = std::array::from_fn(|l| &m.references[t.upto[l]]);
+            let table = if DISPLACED { &m.displaced } else { &m.absolute };
+            let s: [&Reference; LANES] = std::array::from_fn(|l| &table[t.upto[l]]);
             let cos;
             let dist2;
             if DISPLACED {
                 let dy: Chunk = std::array::from_fn(|a| lanes(|l| y[a][l] - m.y0[a]));
-                let dr: Chunk = std::array::from_fn(|a| lanes(|l| s[l].dr[a]));
-                let inv_q = lanes(|l| s[l].inv_dr);
+                let dr: Chunk = std::array::from_fn(|a| lanes(|l| s[l].q[a]));
+                let inv_q = lanes(|l| s[l].inv_q);
                 cos = lanes(|l| {
                     let dot = dy[0][l] * dr[0][l] + dy[1][l] * dr[1][l] + dy[2][l] * dr[2][l];
                     // A zero vector has no direction: count it as aligned rather than NaN. The
@@ -305,8 +306,8 @@ fn passes<const DISPLACED: bool>(
                 let e: Chunk = std::array::from_fn(|a| lanes(|l| dy[a][l] - dr[a][l]));
                 dist2 = lanes(|l| e[0][l] * e[0][l] + e[1][l] * e[1][l] + e[2][l] * e[2][l]);
             } else {
-                let r: Chunk = std::array::from_fn(|a| lanes(|l| s[l].r[a]));
-                let inv_q = lanes(|l| s[l].inv_r);
+                let r: Chunk = std::array::from_fn(|a| lanes(|l| s[l].q[a]));
+                let inv_q = lanes(|l| s[l].inv_q);
                 cos = lanes(|l| {
                     let scale = inv_y[l] * inv_q[l];
                     let dot = y[0][l] * r[0][l] + y[1][l] * r[1][l] + y[2][l] * r[2][l];
