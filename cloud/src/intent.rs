@@ -43,15 +43,40 @@ fn inv_norm(a: V3) -> f64 {
 /// two reaches.
 #[inline]
 pub fn fast_acos(x: f64) -> f64 {
+    acos::<false>(x)
+}
+
+/// [`fast_acos`], its polynomial in fused multiply-adds when `FMA` (to be used only where the
+/// processor has them: elsewhere `mul_add` is a library call).
+#[inline(always)]
+fn acos<const FMA: bool>(x: f64) -> f64 {
     let a = x.abs().min(1.0);
-    let poly = 1.570_796_305_0
-        + a * (-0.214_598_801_6
-            + a * (0.088_978_987_4
-                + a * (-0.050_174_304_6
-                    + a * (0.030_891_881_0
-                        + a * (-0.017_088_125_6 + a * (0.006_670_090_1 - a * 0.001_262_491_1))))));
+    // Estrin's scheme: evaluated in Horner's, the chain from the cost back to `a` is too deep
+    // for the compiler to keep all of it in vector registers.
+    let f = |x: f64, p: f64, c: f64| mul_add::<FMA>(x, p, c);
+    let a2 = a * a;
+    let a4 = a2 * a2;
+    let poly = f(
+        a4,
+        f(
+            a2,
+            f(a, -0.001_262_491_1, 0.006_670_090_1),
+            f(a, -0.017_088_125_6, 0.030_891_881_0),
+        ),
+        f(
+            a2,
+            f(a, -0.050_174_304_6, 0.088_978_987_4),
+            f(a, -0.214_598_801_6, 1.570_796_305_0),
+        ),
+    );
     let r = (1.0 - a).sqrt() * poly;
     if x < 0.0 { std::f64::consts::PI - r } else { r }
+}
+
+/// `a·b + c`, rounded once when `FMA`.
+#[inline(always)]
+fn mul_add<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA { a.mul_add(b, c) } else { a * b + c }
 }
 
 /// One goal's offline motion `y_dmp(g)`, with what the cost needs precomputed.
@@ -166,7 +191,6 @@ impl GoalModel {
             std::slice::from_ref(self),
             cosine,
             &[chunk],
-            1,
             &mut scratch,
             &mut sum,
         );
@@ -174,8 +198,9 @@ impl GoalModel {
     }
 }
 
-/// Samples whose costs are computed side by side: one SSE2 vector of `f64`.
-const LANES: usize = 2;
+/// Samples whose costs are computed side by side: one AVX2 vector of `f64`, or two SSE2
+/// vectors on processors without it.
+const LANES: usize = 4;
 
 /// Values for `LANES` samples.
 type Lanes = [f64; LANES];
@@ -188,37 +213,43 @@ fn lanes(f: impl FnMut(usize) -> f64) -> Lanes {
     std::array::from_fn(f)
 }
 
-/// What the passes of [`block_costs`] leave for the next, for one goal and chunk.
+/// What the first pass of [`block_costs`] leaves for the second, for one goal and chunk.
 #[derive(Debug, Clone, Copy, Default)]
 struct Terms {
     /// `‖y − y0‖`.
     dy_norm: Lanes,
     /// `uptoIndex` (Algorithm 2).
     upto: [usize; LANES],
-    /// The cost.
-    cost: Lanes,
 }
 
-/// Room for the terms of [`block_costs`].
+/// Room for the terms of [`block_costs`], for blocks of a fixed number of samples.
 #[derive(Debug, Clone)]
 struct Scratch {
     /// Goal by goal, chunk by chunk.
     terms: Vec<Terms>,
     /// `1/‖y‖` (0 for the zero vector) per chunk, for the absolute cosine.
     inv_y: Vec<Lanes>,
+    /// Per chunk, all ones in the lanes that hold one of the block's samples, zero past the
+    /// last: the last chunk's other lanes hold stale samples.
+    keep: Vec<[u64; LANES]>,
 }
 
 impl Scratch {
-    fn new(goals: usize, chunks: usize) -> Self {
+    /// Room for `goals` goals and blocks of `samples` samples.
+    fn new(goals: usize, samples: usize) -> Self {
+        let chunks = samples.div_ceil(LANES);
         Self {
             terms: vec![Terms::default(); goals * chunks],
             inv_y: vec![[0.0; LANES]; chunks],
+            keep: (0..chunks)
+                .map(|c| std::array::from_fn(|l| if c * LANES + l < samples { !0 } else { 0 }))
+                .collect(),
         }
     }
 }
 
-/// Sets `sums[g]` to the sum of the costs of the first `n` samples of `chunks` for goal
-/// `goals[g]`, added in order; `scratch` has room for them.
+/// Sets `sums[g]` to the sum of the costs of the block's samples in `chunks` (as many as
+/// `scratch` was made for) for goal `goals[g]`.
 ///
 /// One cost is a long chain of dependent steps (two square roots, the table look-up, a
 /// division, the arccos polynomial), too long for the processor to overlap enough of them
@@ -229,34 +260,77 @@ fn block_costs(
     goals: &[GoalModel],
     cosine: Cosine,
     chunks: &[Chunk],
-    n: usize,
     scratch: &mut Scratch,
     sums: &mut [f64],
 ) {
     match cosine {
-        Cosine::Absolute => passes::<false>(goals, chunks, n, scratch, sums),
-        Cosine::Displacement => passes::<true>(goals, chunks, n, scratch, sums),
+        Cosine::Absolute => dispatch::<false>(goals, chunks, scratch, sums),
+        Cosine::Displacement => dispatch::<true>(goals, chunks, scratch, sums),
     }
 }
 
-/// [`block_costs`] with the cosine as a constant.
-#[inline(always)]
-fn passes<const DISPLACED: bool>(
+/// [`passes`] compiled for AVX2 and FMA where the processor has them, for plain x86-64
+/// (SSE2) elsewhere.
+///
+/// The costs are bound by the number of instructions: a vector of four samples does in one
+/// instruction what takes two in SSE2, and a fused multiply-add is one where SSE2 needs two.
+/// The default target cannot assume either, hence the check at run time. The only unsafe code
+/// of the workspace: calling a function compiled for features the processor may lack.
+#[allow(unsafe_code)]
+#[inline]
+fn dispatch<const DISPLACED: bool>(
     goals: &[GoalModel],
     chunks: &[Chunk],
-    n: usize,
+    scratch: &mut Scratch,
+    sums: &mut [f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn wide<const DISPLACED: bool>(
+            goals: &[GoalModel],
+            chunks: &[Chunk],
+            scratch: &mut Scratch,
+            sums: &mut [f64],
+        ) {
+            passes::<DISPLACED, true>(goals, chunks, scratch, sums);
+        }
+        // The result is cached after the first call: a load and a test.
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: `wide` needs nothing but AVX2 and FMA, and the processor has both: that
+            // is the condition just checked.
+            unsafe { wide::<DISPLACED>(goals, chunks, scratch, sums) };
+            return;
+        }
+    }
+    passes::<DISPLACED, false>(goals, chunks, scratch, sums);
+}
+
+/// [`block_costs`] with the cosine and the use of fused multiply-adds as constants.
+#[inline(always)]
+fn passes<const DISPLACED: bool, const FMA: bool>(
+    goals: &[GoalModel],
+    chunks: &[Chunk],
     scratch: &mut Scratch,
     sums: &mut [f64],
 ) {
     // 2^52: adding it to a non-negative x < 2^51 leaves round(x) in the low mantissa bits,
-    // which floors in vector registers where SSE2 has no vector float-to-integer conversion
-    // of 64-bit lanes.
+    // which floors in vector registers where neither SSE2 nor AVX2 has a vector
+    // float-to-integer conversion of 64-bit lanes.
     const MAGIC: f64 = 4_503_599_627_370_496.0;
     let per_goal = chunks.len().max(1);
+    let dot = |a: &Chunk, b: &Chunk, l: usize| {
+        mul_add::<FMA>(
+            a[2][l],
+            b[2][l],
+            mul_add::<FMA>(a[1][l], b[1][l], a[0][l] * b[0][l]),
+        )
+    };
     if !DISPLACED {
         for (y, inv_y) in chunks.iter().zip(scratch.inv_y.iter_mut()) {
             *inv_y = lanes(|l| {
-                let y2 = y[0][l] * y[0][l] + y[1][l] * y[1][l] + y[2][l] * y[2][l];
+                let y2 = dot(y, y, l);
                 if y2 > 0.0 { 1.0 / y2.sqrt() } else { 0.0 }
             });
         }
@@ -264,8 +338,7 @@ fn passes<const DISPLACED: bool>(
     for (m, terms) in goals.iter().zip(scratch.terms.chunks_mut(per_goal)) {
         for (y, t) in chunks.iter().zip(terms.iter_mut()) {
             let dy: Chunk = std::array::from_fn(|a| lanes(|l| y[a][l] - m.y0[a]));
-            t.dy_norm =
-                lanes(|l| (dy[0][l] * dy[0][l] + dy[1][l] * dy[1][l] + dy[2][l] * dy[2][l]).sqrt());
+            t.dy_norm = lanes(|l| dot(&dy, &dy, l).sqrt());
             // uptoIndex = ⌊t_r·N⌋ as upto_index computes it, NaN included (it gives N here).
             let upto = lanes(|l| {
                 let ratio = t.dy_norm[l] * m.inv_extent;
@@ -278,24 +351,29 @@ fn passes<const DISPLACED: bool>(
             });
         }
     }
-    for (m, terms) in goals.iter().zip(scratch.terms.chunks_mut(per_goal)) {
-        let samples = chunks.iter().zip(terms.iter_mut()).zip(&scratch.inv_y);
-        for ((y, t), inv_y) in samples {
+    let goal_terms = scratch.terms.chunks(per_goal);
+    for ((m, terms), sum) in goals.iter().zip(goal_terms).zip(sums.iter_mut()) {
+        let table = if DISPLACED { &m.displaced } else { &m.absolute };
+        let mut acc = [0.0; LANES];
+        let samples = chunks
+            .iter()
+            .zip(terms)
+            .zip(&scratch.inv_y)
+            .zip(&scratch.keep);
+        for (((y, t), inv_y), keep) in samples {
             // ⌊t_r·N⌋ ≤ N, within the table: the check never fails, and is cheaper than a
             // clamp the compiler could see through.
-            let table = if DISPLACED { &m.displaced } else { &m.absolute };
             let s: [&Reference; LANES] = std::array::from_fn(|l| &table[t.upto[l]]);
+            let q: Chunk = std::array::from_fn(|a| lanes(|l| s[l].q[a]));
+            let inv_q = lanes(|l| s[l].inv_q);
             let cos;
-            let dist2;
+            let e: Chunk;
             if DISPLACED {
                 let dy: Chunk = std::array::from_fn(|a| lanes(|l| y[a][l] - m.y0[a]));
-                let dr: Chunk = std::array::from_fn(|a| lanes(|l| s[l].q[a]));
-                let inv_q = lanes(|l| s[l].inv_q);
                 cos = lanes(|l| {
-                    let dot = dy[0][l] * dr[0][l] + dy[1][l] * dr[1][l] + dy[2][l] * dr[2][l];
                     // A zero vector has no direction: count it as aligned rather than NaN. The
                     // quotient is computed before the test so that the test is a select.
-                    let c = dot * (inv_q[l] / t.dy_norm[l]);
+                    let c = dot(&dy, &q, l) * (inv_q[l] / t.dy_norm[l]);
                     if t.dy_norm[l] * inv_q[l] > 0.0 {
                         c
                     } else {
@@ -303,31 +381,24 @@ fn passes<const DISPLACED: bool>(
                     }
                 });
                 // y − r = (y − y0) − (r − y0): the displacements already loaded.
-                let e: Chunk = std::array::from_fn(|a| lanes(|l| dy[a][l] - dr[a][l]));
-                dist2 = lanes(|l| e[0][l] * e[0][l] + e[1][l] * e[1][l] + e[2][l] * e[2][l]);
+                e = std::array::from_fn(|a| lanes(|l| dy[a][l] - q[a][l]));
             } else {
-                let r: Chunk = std::array::from_fn(|a| lanes(|l| s[l].q[a]));
-                let inv_q = lanes(|l| s[l].inv_q);
                 cos = lanes(|l| {
                     let scale = inv_y[l] * inv_q[l];
-                    let dot = y[0][l] * r[0][l] + y[1][l] * r[1][l] + y[2][l] * r[2][l];
-                    if scale > 0.0 { dot * scale } else { 1.0 }
+                    if scale > 0.0 {
+                        dot(y, &q, l) * scale
+                    } else {
+                        1.0
+                    }
                 });
-                let e: Chunk = std::array::from_fn(|a| lanes(|l| y[a][l] - r[a][l]));
-                dist2 = lanes(|l| e[0][l] * e[0][l] + e[1][l] * e[1][l] + e[2][l] * e[2][l]);
+                e = std::array::from_fn(|a| lanes(|l| y[a][l] - q[a][l]));
             }
-            // fast_acos saturates outside [−1, 1], as a clamp would.
-            t.cost = lanes(|l| fast_acos(cos[l]) + dist2[l].sqrt());
+            // acos saturates outside [−1, 1], as a clamp would.
+            let cost = lanes(|l| acos::<FMA>(cos[l]) + dot(&e, &e, l).sqrt());
+            // Masked rather than skipped, so that the sum stays one vector addition.
+            acc = lanes(|l| acc[l] + f64::from_bits(cost[l].to_bits() & keep[l]));
         }
-    }
-    // Added in order, and apart: summed as they are computed, the lanes would be taken apart
-    // in the vector code. The last chunk's lanes past the n-th sample hold stale samples.
-    for (terms, sum) in scratch.terms.chunks(per_goal).zip(sums.iter_mut()) {
-        *sum = terms
-            .iter()
-            .flat_map(|t| t.cost)
-            .take(n)
-            .fold(0.0, |sum, cost| sum + cost);
+        *sum = acc.iter().sum();
     }
 }
 
@@ -553,14 +624,11 @@ impl WindowPredictor {
     ) -> Self {
         let n = goals.goals.len();
         let log_prior = vec![-(n as f64).ln(); n];
-        let chunks = if sliding {
-            1
-        } else {
-            settings.window.div_ceil(LANES)
-        };
+        // The sliding window computes the costs of its newest sample only.
+        let block = if sliding { 1 } else { settings.window };
         Self {
-            buffer: vec![[[0.0; LANES]; 3]; chunks],
-            scratch: Scratch::new(n, chunks),
+            buffer: vec![[[0.0; LANES]; 3]; block.div_ceil(LANES)],
+            scratch: Scratch::new(n, block),
             ring: if sliding {
                 vec![0.0; settings.window * n]
             } else {
@@ -592,7 +660,6 @@ impl WindowPredictor {
             &self.goals.goals,
             self.settings.cosine,
             &self.buffer,
-            1,
             &mut self.scratch,
             &mut self.ring[self.head * n..(self.head + 1) * n],
         );
@@ -625,7 +692,6 @@ impl WindowPredictor {
             goals,
             cosine,
             &self.buffer,
-            self.filled,
             &mut self.scratch,
             &mut self.cost,
         );
@@ -901,6 +967,19 @@ mod tests {
         (0..len).map(|_| point(rng, -0.5, 1.5)).collect()
     }
 
+    /// [`GoalModel::cost`] through the code for processors without AVX2 and FMA, whichever
+    /// this one has.
+    fn portable_cost(g: &GoalModel, y: V3, cosine: Cosine) -> f64 {
+        let mut sum = [0.0];
+        let mut scratch = Scratch::new(1, 1);
+        let (goals, chunks) = (std::slice::from_ref(g), [y.map(|c| [c; LANES])]);
+        match cosine {
+            Cosine::Absolute => passes::<false, false>(goals, &chunks, &mut scratch, &mut sum),
+            Cosine::Displacement => passes::<true, false>(goals, &chunks, &mut scratch, &mut sum),
+        }
+        sum[0]
+    }
+
     #[test]
     fn the_vectorised_cost_is_the_papers() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -919,11 +998,13 @@ mod tests {
         {
             for g in &goals.goals {
                 for cosine in [Cosine::Absolute, Cosine::Displacement] {
-                    let (ours, paper) = (g.cost(y, cosine), paper_cost(&g.rollout, y, cosine));
-                    assert!(
-                        (ours - paper).abs() < tolerance,
-                        "{y:?} {cosine:?}: {ours} vs {paper}"
-                    );
+                    let paper = paper_cost(&g.rollout, y, cosine);
+                    for ours in [g.cost(y, cosine), portable_cost(g, y, cosine)] {
+                        assert!(
+                            (ours - paper).abs() < tolerance,
+                            "{y:?} {cosine:?}: {ours} vs {paper}"
+                        );
+                    }
                 }
             }
         }
