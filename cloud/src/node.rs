@@ -165,15 +165,15 @@ pub async fn run(
                 let mut next = Some(first);
                 for _ in 0..STATE_BATCH {
                     let Some(d) = next.take() else { break };
-                    if let Some(update) = infer(&keys, &mut registry, &mut counts, &config, &goals, period_ns, d) {
-                        if let Some(out) = outlets.get(&update.intent.robot) {
-                            let sent = out.intent.put(&update.intent).await;
-                            let planned = out.plan.put(&update.plan).await;
-                            if sent.is_err() || planned.is_err() {
-                                counts.publish_failed += 1;
-                            } else {
-                                counts.intents += 1;
-                            }
+                    if let Some(update) = infer(&keys, &mut registry, &mut counts, &config, &goals, period_ns, d)
+                        && let Some(out) = outlets.get(&update.intent.robot)
+                    {
+                        let sent = out.intent.put(&update.intent).await;
+                        let planned = out.plan.put(&update.plan).await;
+                        if sent.is_err() || planned.is_err() {
+                            counts.publish_failed += 1;
+                        } else {
+                            counts.intents += 1;
                         }
                     }
                     next = states.try_recv();

@@ -242,7 +242,7 @@ impl Pick {
             std::mem::swap(&mut q, &mut next);
             // Every 4 ms the tool moves at most 1.2 mm: finer checks find nothing new.
             tick += 1;
-            if tick % 2 != 0 {
+            if !tick.is_multiple_of(2) {
                 continue;
             }
             servo

@@ -71,10 +71,11 @@ impl Driver for Simulator {
         // The fingers take the item once they have closed on it, and let go as they open.
         if self.close && self.opening == 0.0 && self.world.holding().is_none() {
             self.world.grasp(&tcp);
-        } else if !self.close && self.opening > 0.5 {
-            if let Some((goal, state)) = self.world.release() {
-                tracing::info!(goal, ?state, "item released");
-            }
+        } else if !self.close
+            && self.opening > 0.5
+            && let Some((goal, state)) = self.world.release()
+        {
+            tracing::info!(goal, ?state, "item released");
         }
         // Joints from the simulator's own state are always valid for its chain.
         if self.chain.bodies(&self.q, &mut self.bodies).is_ok() {

@@ -298,10 +298,10 @@ impl<M: Message> Subscription<M> {
             .callback(move |sample| {
                 let key = sample.key_expr().clone().into_owned();
                 let bytes = sample.payload().to_bytes();
-                if let Ok(msg) = counting.decode::<M>(key.as_str(), &bytes) {
-                    if tx.try_send(Delivery { key, msg }).is_err() {
-                        counting.overflow.fetch_add(1, Ordering::Relaxed);
-                    }
+                if let Ok(msg) = counting.decode::<M>(key.as_str(), &bytes)
+                    && tx.try_send(Delivery { key, msg }).is_err()
+                {
+                    counting.overflow.fetch_add(1, Ordering::Relaxed);
                 }
             })
             .await?;

@@ -135,13 +135,13 @@ pub fn trajectory(text: &str) -> Result<Vec<crate::msg::TimedPoint>, Error> {
     let mut out: Vec<crate::msg::TimedPoint> = Vec::with_capacity(table.len());
     for r in table.records() {
         let t = r.number("t")?;
-        if let Some(prev) = out.last() {
-            if t <= prev.t {
-                return Err(csv_error(
-                    r.line(),
-                    format!("t = {t} does not increase (previous {})", prev.t),
-                ));
-            }
+        if let Some(prev) = out.last()
+            && t <= prev.t
+        {
+            return Err(csv_error(
+                r.line(),
+                format!("t = {t} does not increase (previous {})", prev.t),
+            ));
         }
         out.push(crate::msg::TimedPoint { t, p: r.point()? });
     }
