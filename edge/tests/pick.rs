@@ -298,9 +298,9 @@ fn the_target_stays_within_reach() {
     assert_eq!(c.counts().ik_failures, 0);
 }
 
-#[test]
-fn a_target_out_of_reach_holds_the_last_safe_configuration() {
-    // Without the reach sphere the target can run past what the arm can reach.
+/// A controller without the reach sphere, so that the target can run past what the arm can
+/// reach.
+fn unbounded_controller() -> Controller {
     let mut config = ControlConfig::default();
     config.teleop.reach_radius = 2.0;
     let driver = EdgeConfig {
@@ -309,7 +309,12 @@ fn a_target_out_of_reach_holds_the_last_safe_configuration() {
     }
     .build_driver()
     .expect("the default simulator");
-    let mut c = Controller::new("r1".into(), driver, config);
+    Controller::new("r1".into(), driver, config)
+}
+
+#[test]
+fn a_target_out_of_reach_holds_the_last_safe_configuration() {
+    let mut c = unbounded_controller();
     let (mut state, mut seq) = drive(&mut c, 2, 1, [0.0; 3], &[[0.55, 0.0, 0.45]]);
     // The arm holds once it has stalled for a tenth of a second.
     for _ in 0..100 {
@@ -342,15 +347,7 @@ fn a_target_out_of_reach_holds_the_last_safe_configuration() {
 fn a_moment_without_progress_is_not_a_hold() {
     // As above, but for a moment: a few ticks without gain are no hold, which would flicker on
     // the operator's console for nothing.
-    let mut config = ControlConfig::default();
-    config.teleop.reach_radius = 2.0;
-    let driver = EdgeConfig {
-        robot: "r1".into(),
-        ..EdgeConfig::default()
-    }
-    .build_driver()
-    .expect("the default simulator");
-    let mut c = Controller::new("r1".into(), driver, config);
+    let mut c = unbounded_controller();
     let start = c.tick(DT, 0).ee.position;
     let out = [0.55, 0.0, 0.45];
     let far: [f64; 3] = std::array::from_fn(|i| start[i] + out[i]);
