@@ -60,19 +60,9 @@ async fn publish_raw(session: &Session, key: &str, payloads: &[Vec<u8>]) {
 
 fn state(robot: &str) -> RobotState {
     RobotState {
-        robot: robot.into(),
-        seq: 1,
-        stamp_ns: 0,
         joints: vec![f64::NAN],
         ee: Pose::at([0.0; 3]),
-        gripper: Gripper {
-            opening: 1.0,
-            holding: None,
-        },
-        mode: ControlMode::Idle,
-        autonomy: Autonomy::Off,
-        teleop_seq: 0,
-        world: None,
+        ..idle_state(robot, 1)
     }
 }
 

@@ -11,7 +11,10 @@ use atmas_edge::{CameraConfig, EdgeConfig};
 use atmas_operator::OperatorConfig;
 use atmas_proto::bus::{self, Subscription, ZenohSettings};
 use atmas_proto::keys::Keys;
-use atmas_proto::msg::{NodeHealth, NodeKind, RegistryRequest, RegistrySnapshot};
+use atmas_proto::msg::{
+    Autonomy, ControlMode, Gripper, NodeHealth, NodeKind, Pose, RegistryRequest, RegistrySnapshot,
+    RobotState,
+};
 use tokio::task::JoinHandle;
 use tokio_util::sync::{CancellationToken, WaitForCancellationFutureOwned};
 use zenoh::Session;
@@ -208,4 +211,23 @@ pub(crate) fn failing(args: &[&str]) -> String {
     let out = atmas(args);
     assert!(!out.status.success(), "atmas {args:?} should fail");
     String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout)
+}
+
+/// A robot state of an idle arm with no joints: the fixture tests vary field by field.
+pub(crate) fn idle_state(robot: &str, seq: u64) -> RobotState {
+    RobotState {
+        robot: robot.into(),
+        seq,
+        stamp_ns: 0,
+        joints: Vec::new(),
+        ee: Pose::at([0.3, 0.0, 0.45]),
+        gripper: Gripper {
+            opening: 1.0,
+            holding: None,
+        },
+        mode: ControlMode::Idle,
+        autonomy: Autonomy::Off,
+        teleop_seq: 0,
+        world: None,
+    }
 }

@@ -4,26 +4,16 @@ use std::time::Duration;
 
 use atmas_proto::bus::{self, Subscription, ZenohSettings};
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{Autonomy, ControlMode, Gripper, Pose, RobotState};
+use atmas_proto::msg::RobotState;
 use atmas_proto::wire;
 
 use crate::harness::*;
 
 fn state(seq: u64) -> RobotState {
     RobotState {
-        robot: "panda-1".into(),
-        seq,
         stamp_ns: seq * 1_000_000,
         joints: vec![0.1 * seq as f64],
-        ee: Pose::at([0.3, 0.0, 0.45]),
-        gripper: Gripper {
-            opening: 1.0,
-            holding: None,
-        },
-        mode: ControlMode::Idle,
-        autonomy: Autonomy::Off,
-        teleop_seq: 0,
-        world: None,
+        ..idle_state("panda-1", seq)
     }
 }
 
