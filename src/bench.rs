@@ -110,6 +110,7 @@ fn robot_state(seq: u64) -> RobotState {
         mode: ControlMode::Teleop,
         autonomy: Autonomy::Off,
         teleop_seq: seq,
+        refusals: Default::default(),
         world: None,
     }
 }

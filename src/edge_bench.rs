@@ -7,7 +7,7 @@ use anyhow::Context;
 use atmas_edge::EdgeConfig;
 use atmas_proto::bus::{Publisher, Subscription};
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{NodeHealth, NodeKind, Pose, TeleopCommand};
+use atmas_proto::msg::{NodeHealth, NodeKind, Origin, Pose, TeleopCommand};
 use atmas_proto::time::now_ns;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
@@ -50,7 +50,8 @@ pub(crate) async fn run(
     let warmup = Duration::from_secs(1);
     let total = warmup + Duration::from_secs_f64(seconds);
     let mut hand = tokio::time::interval(Duration::from_millis(10));
-    let mut seq = now_ns() / 1_000;
+    let origin = Origin::new("bench");
+    let mut seq = 0;
     let mut reports: Vec<NodeHealth> = Vec::new();
     while started.elapsed() < total {
         tokio::select! {
@@ -61,6 +62,7 @@ pub(crate) async fn run(
                 teleop
                     .put(&TeleopCommand {
                         robot: robot.clone(),
+                        origin: origin.clone(),
                         seq,
                         stamp_ns: now_ns(),
                         hand: Pose::at([0.05 * (1.0 - phase.cos()), 0.05 * phase.sin(), 1.0]),

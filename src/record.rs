@@ -760,6 +760,8 @@ fn kind_name(kind: u8) -> Option<&'static str> {
         MotionLibrary,
         NodeHealth,
         TrialResult,
+        Heartbeat,
+        EdgePath,
     )
 }
 

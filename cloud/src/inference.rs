@@ -146,6 +146,7 @@ mod tests {
             mode: ControlMode::Teleop,
             autonomy: Autonomy::Off,
             teleop_seq: 0,
+            refusals: Default::default(),
             world: None,
         }
     }

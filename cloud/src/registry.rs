@@ -101,6 +101,7 @@ mod tests {
             mode: ControlMode::Idle,
             autonomy: Autonomy::Off,
             teleop_seq: 0,
+            refusals: Default::default(),
             world: None,
         }
     }

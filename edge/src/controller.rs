@@ -418,7 +418,7 @@ impl Controller {
             self.pick = None;
             self.autonomy = Autonomy::Off;
         }
-        if pressed && self.hold == Some(HoldReason::StalePlan) {
+        if pressed && self.hold == Some(HoldReason::SupervisorLost) {
             self.hold = None;
         }
         self.grip = cmd.grip;
@@ -621,6 +621,7 @@ impl Controller {
             mode: self.mode(),
             autonomy: self.autonomy.clone(),
             teleop_seq: self.teleop.last_seq,
+            refusals: Default::default(),
             world: m.world,
         }
     }
@@ -666,7 +667,7 @@ impl Controller {
             if stale {
                 tracing::warn!(robot = %self.robot, "no fresh plan from the cloud: holding");
                 self.counts.holds += 1;
-                self.hold = Some(HoldReason::StalePlan);
+                self.hold = Some(HoldReason::SupervisorLost);
                 self.stop_pick();
             }
         }
@@ -765,7 +766,7 @@ impl Controller {
 mod tests {
     use super::*;
     use crate::replay::{Replay, SHIPPED_REACH};
-    use atmas_proto::msg::Pose;
+    use atmas_proto::msg::{Origin, Pose};
 
     fn controller() -> Controller {
         let replay = Replay::from_csv(SHIPPED_REACH, true).expect("shipped asset");
@@ -775,6 +776,10 @@ mod tests {
     fn teleop(robot: &str, seq: u64) -> TeleopCommand {
         TeleopCommand {
             robot: robot.into(),
+            origin: Origin {
+                station: "tester".into(),
+                session: 1,
+            },
             seq,
             stamp_ns: 0,
             hand: Pose::at([0.0; 3]),
@@ -787,6 +792,10 @@ mod tests {
     fn request(seq: u64, action: AutonomyAction) -> AutonomyRequest {
         AutonomyRequest {
             robot: "r1".into(),
+            origin: Origin {
+                station: "tester".into(),
+                session: 1,
+            },
             seq,
             stamp_ns: 0,
             action,

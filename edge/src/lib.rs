@@ -11,7 +11,7 @@
 //!
 //! ```
 //! use atmas_edge::{ControlConfig, Controller, EdgeConfig};
-//! use atmas_proto::msg::{ControlMode, Pose, TeleopCommand};
+//! use atmas_proto::msg::{ControlMode, Origin, Pose, TeleopCommand};
 //!
 //! let config = EdgeConfig::default();
 //! let mut arm = Controller::new(config.robot.clone(), config.build_driver()?, ControlConfig::default());
@@ -22,6 +22,7 @@
 //!     let x = if seq == 1 { 0.0 } else { 0.05 };
 //!     arm.teleop(&TeleopCommand {
 //!         robot: config.robot.clone(),
+//!         origin: Origin { station: "tester".into(), session: 1 },
 //!         seq,
 //!         stamp_ns: 0,
 //!         hand: Pose::at([x, 0.0, 1.0]),

@@ -3,8 +3,8 @@
 use atmas_edge::{ControlConfig, Controller, EdgeConfig};
 use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{
-    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, GoalId, HoldReason, IntentUpdate, Plan,
-    Pose, RobotState, TeleopCommand,
+    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, GoalId, HoldReason, IntentUpdate,
+    Origin, Plan, Pose, RobotState, TeleopCommand,
 };
 
 const DT: f64 = 0.002;
@@ -48,6 +48,10 @@ fn predict(c: &mut Controller, goal: GoalId, confidence: f64, seq: u64) {
 fn hand(seq: u64, clutch: bool) -> TeleopCommand {
     TeleopCommand {
         robot: "r1".into(),
+        origin: Origin {
+            station: "tester".into(),
+            session: 1,
+        },
         seq,
         stamp_ns: 0,
         hand: Pose::at([0.0, 0.0, 1.0]),
@@ -62,6 +66,10 @@ fn grant(c: &mut Controller, seq: u64, action: AutonomyAction) {
     let check = c
         .autonomy(&AutonomyRequest {
             robot: "r1".into(),
+            origin: Origin {
+                station: "tester".into(),
+                session: 1,
+            },
             seq,
             stamp_ns: 0,
             action,
@@ -159,7 +167,7 @@ fn a_stale_plan_mid_pick_holds_the_arm() {
         }
         c.teleop(&hand(tick + 1, false)).expect("admitted");
         let state = c.tick(DT, tick);
-        if state.mode == ControlMode::Hold(HoldReason::StalePlan) {
+        if state.mode == ControlMode::Hold(HoldReason::SupervisorLost) {
             ticks_to_hold = Some(tick - 99);
             assert_eq!(state.autonomy, Autonomy::Off);
             break;
@@ -430,6 +438,10 @@ fn a_reset_puts_the_arm_back_and_is_refused_while_emergency_stopped() {
 
     c.autonomy(&AutonomyRequest {
         robot: "r1".into(),
+        origin: Origin {
+            station: "tester".into(),
+            session: 1,
+        },
         seq: 3,
         stamp_ns: 0,
         action: AutonomyAction::EStop,

@@ -7,8 +7,8 @@ use atmas_proto::bus::{self, Publisher, Subscription};
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    AutonomyRequest, CameraFrame, IntentUpdate, NodeKind, Plan, RobotState, Scene, SceneRequest,
-    TeleopCommand,
+    AutonomyRequest, CameraFrame, Heartbeat, IntentUpdate, NodeKind, Plan, RobotState, Scene,
+    SceneRequest, TeleopCommand,
 };
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
@@ -48,8 +48,12 @@ pub async fn run(
         Subscription::<Scene>::declare(&session, keys.robot(robot, Topic::Scene), 16).await?;
     let commands = Commands::new(
         robot.to_owned(),
+        &config.id,
         Publisher::<TeleopCommand>::declare(&session, keys.robot(robot, Topic::Teleop)).await?,
-        Publisher::<AutonomyRequest>::declare(&session, keys.robot(robot, Topic::Autonomy)).await?,
+        Publisher::<AutonomyRequest>::declare_urgent(&session, keys.robot(robot, Topic::Autonomy))
+            .await?,
+        Publisher::<Heartbeat>::declare_urgent(&session, keys.robot(robot, Topic::Heartbeat))
+            .await?,
     );
     let health = HealthReporter::declare(&session, &keys, NodeKind::Operator, &config.id).await?;
     let (seen_tx, seen_rx) = watch::channel(Seen {
@@ -161,11 +165,12 @@ pub async fn run(
                 }
             }
             _ = report.tick() => {
-                let (teleop, requests) = commands.sent();
+                let (teleop, requests, heartbeats) = commands.sent();
                 let mut counters = vec![
                     counter("robots.known", known.len() as u64),
                     counter("teleop.sent", teleop),
                     counter("autonomy.sent", requests),
+                    counter("heartbeat.sent", heartbeats),
                 ];
                 counters.extend(states.stats().counters("state"));
                 counters.extend(intents.stats().counters("intent"));

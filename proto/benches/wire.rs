@@ -23,6 +23,7 @@ fn robot_state() -> RobotState {
         mode: ControlMode::Teleop,
         autonomy: Autonomy::Off,
         teleop_seq: 1_797_000_000_000_000,
+        refusals: Default::default(),
         world: None,
     }
 }

@@ -125,6 +125,22 @@ impl<M: Message> Publisher<M> {
         })
     }
 
+    /// Declares a publisher of `M` on `key` for messages that must not wait or be lost: stops
+    /// and autonomy requests. They go out at real-time priority, unbatched, and block rather
+    /// than drop when the link is congested.
+    pub async fn declare_urgent(session: &Session, key: String) -> Result<Self, Error> {
+        let inner = session
+            .declare_publisher(key)
+            .priority(zenoh::qos::Priority::RealTime)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .express(true)
+            .await?;
+        Ok(Self {
+            inner,
+            _message: PhantomData,
+        })
+    }
+
     /// Validates, encodes and publishes `msg`.
     pub async fn put(&self, msg: &M) -> Result<(), Error> {
         self.inner.put(wire::encode(msg)?).await?;

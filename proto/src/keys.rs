@@ -7,6 +7,8 @@
 //! | `atmas/<site>/robot/<robot>/autonomy` | [`AutonomyRequest`](crate::msg::AutonomyRequest) |
 //! | `atmas/<site>/robot/<robot>/intent` | [`IntentUpdate`](crate::msg::IntentUpdate) |
 //! | `atmas/<site>/robot/<robot>/plan` | [`Plan`](crate::msg::Plan) |
+//! | `atmas/<site>/robot/<robot>/heartbeat` | [`Heartbeat`](crate::msg::Heartbeat) |
+//! | `atmas/<site>/robot/<robot>/path` | [`EdgePath`](crate::msg::EdgePath) |
 //! | `atmas/<site>/robot/<robot>/scene` | [`Scene`](crate::msg::Scene) (also a queryable) |
 //! | `atmas/<site>/robot/<robot>/camera/left`, `.../camera/right` | [`CameraFrame`](crate::msg::CameraFrame) |
 //! | `atmas/<site>/robot/<robot>/reset` | [`ResetRequest`](crate::msg::ResetRequest) in, [`ResetDone`](crate::msg::ResetDone) out (queryable) |
@@ -37,8 +39,12 @@ pub enum Topic {
     Autonomy,
     /// Intent updates, cloud → all.
     Intent,
-    /// Plans, cloud → all.
+    /// Plans, cloud → all: guidance for the operator.
     Plan,
+    /// Operator heartbeats, operator → edge.
+    Heartbeat,
+    /// The path the edge executes, edge → all.
+    Path,
     /// The scene, edge → all.
     Scene,
     /// Left camera frames, edge → operator.
@@ -60,6 +66,8 @@ impl Topic {
             Topic::Autonomy => "autonomy",
             Topic::Intent => "intent",
             Topic::Plan => "plan",
+            Topic::Heartbeat => "heartbeat",
+            Topic::Path => "path",
             Topic::Scene => "scene",
             Topic::CameraLeft => "camera/left",
             Topic::CameraRight => "camera/right",

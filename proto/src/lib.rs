@@ -15,6 +15,7 @@
 //!     mode: ControlMode::Idle,
 //!     autonomy: Autonomy::Off,
 //!     teleop_seq: 0,
+//!     refusals: Default::default(),
 //!     world: None,
 //! };
 //! let bytes = wire::encode(&state)?;

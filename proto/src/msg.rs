@@ -89,10 +89,17 @@ pub enum ControlMode {
 pub enum HoldReason {
     /// No operator input within the deadman timeout.
     Deadman,
-    /// The plan went stale (or the cloud was lost) during an autonomous pick.
-    StalePlan,
+    /// The supervising operator's heartbeat was lost during an autonomous pick.
+    SupervisorLost,
     /// Inverse kinematics found no safe step towards the target.
     IkFailed,
+    /// The control tick started more than two periods late: the arm holds for that tick
+    /// rather than apply the whole gap in one step.
+    Overrun,
+    /// The driver reported a measurement that is not finite, or failed.
+    DriverFault,
+    /// The control loop missed several deadlines in a row and its watchdog held the arm.
+    Watchdog,
 }
 
 /// What the simulated world reports with each state; a real robot has none.
@@ -168,8 +175,112 @@ pub struct RobotState {
     pub autonomy: Autonomy,
     /// Sequence number of the last teleop command the edge accepted (0: none yet).
     pub teleop_seq: u64,
+    /// The commands the edge refused.
+    pub refusals: Refusals,
     /// The simulated world's counts, when a simulator runs.
     pub world: Option<WorldReport>,
+}
+
+/// Which command was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum CommandKind {
+    /// A [`TeleopCommand`].
+    Teleop,
+    /// An [`AutonomyRequest`] asking for this action.
+    Autonomy(AutonomyAction),
+    /// A [`Heartbeat`].
+    Heartbeat,
+}
+
+/// Why the edge refused a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[non_exhaustive]
+pub enum RefusalReason {
+    /// It names another robot.
+    WrongRobot,
+    /// Its sequence number is not above the last one accepted from its sender's session.
+    StaleSeq,
+    /// Its sequence number jumps further ahead of its session's last than any sender could.
+    SeqJump,
+    /// It is older than the edge accepts (`[edge.control.commands] max_age_ms`).
+    TooOld,
+    /// Its stamp lies ahead of the edge's clock (`[edge.control.commands] max_ahead_ms`).
+    FromFuture,
+    /// The hand maps to a target far outside the workspace.
+    OutsideWorkspace,
+    /// The robot is emergency-stopped: only a clear is taken.
+    EStopped,
+}
+
+impl RefusalReason {
+    /// Every reason, for counters.
+    pub const ALL: [RefusalReason; 7] = [
+        RefusalReason::WrongRobot,
+        RefusalReason::StaleSeq,
+        RefusalReason::SeqJump,
+        RefusalReason::TooOld,
+        RefusalReason::FromFuture,
+        RefusalReason::OutsideWorkspace,
+        RefusalReason::EStopped,
+    ];
+
+    /// Snake-case name, as in counters.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            RefusalReason::WrongRobot => "wrong_robot",
+            RefusalReason::StaleSeq => "stale_seq",
+            RefusalReason::SeqJump => "seq_jump",
+            RefusalReason::TooOld => "too_old",
+            RefusalReason::FromFuture => "from_future",
+            RefusalReason::OutsideWorkspace => "outside_workspace",
+            RefusalReason::EStopped => "estopped",
+        }
+    }
+}
+
+/// One refused command, as the operator is shown it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CommandRefusal {
+    /// What was refused.
+    pub command: CommandKind,
+    /// The station that sent it.
+    pub station: String,
+    /// Its sequence number.
+    pub seq: u64,
+    /// Why.
+    pub reason: RefusalReason,
+}
+
+/// The commands an edge refused since it started.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Refusals {
+    /// How many.
+    pub count: u64,
+    /// The latest.
+    pub last: Option<CommandRefusal>,
+}
+
+/// Who sent a command: a station and one run of it.
+///
+/// Each run of a station draws a random `session`; its sequence numbers start at 1 and rise by
+/// one per command. The edge tracks sequences per origin, so one sender's numbers, however
+/// wrong, never block another's.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Origin {
+    /// Station id.
+    pub station: String,
+    /// Random nonce of this run of the station.
+    pub session: u64,
+}
+
+impl Origin {
+    /// An origin for `station` with a fresh random session.
+    pub fn new(station: &str) -> Self {
+        Self {
+            station: station.to_owned(),
+            session: rand::random(),
+        }
+    }
 }
 
 impl Message for RobotState {
@@ -177,6 +288,9 @@ impl Message for RobotState {
     const NAME: &'static str = "RobotState";
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
+        if let Some(last) = &self.refusals.last {
+            id("refusals.last.station", &last.station)?;
+        }
         max_len("joints", self.joints.len(), MAX_JOINTS)?;
         finite_all("joints", &self.joints)?;
         self.ee.validate("ee")?;
@@ -196,7 +310,9 @@ impl Message for RobotState {
 pub struct TeleopCommand {
     /// Robot the command is for.
     pub robot: String,
-    /// Strictly increasing per operator session; older ones are refused.
+    /// Who sent it.
+    pub origin: Origin,
+    /// From 1, strictly increasing per origin; older ones are refused.
     pub seq: u64,
     /// Time the hand pose was sampled, Unix ns.
     pub stamp_ns: u64,
@@ -217,6 +333,7 @@ impl Message for TeleopCommand {
     const NAME: &'static str = "TeleopCommand";
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
+        id("origin.station", &self.origin.station)?;
         self.hand.validate("hand")
     }
 }
@@ -239,7 +356,10 @@ pub enum AutonomyAction {
 pub struct AutonomyRequest {
     /// Robot the request is for.
     pub robot: String,
-    /// Strictly increasing per operator session.
+    /// Who sent it.
+    pub origin: Origin,
+    /// From 1, strictly increasing per origin (shared with its teleop commands). An e-stop
+    /// is taken whatever its number.
     pub seq: u64,
     /// Time of the request, Unix ns.
     pub stamp_ns: u64,
@@ -251,7 +371,75 @@ impl Message for AutonomyRequest {
     const KIND: u8 = 3;
     const NAME: &'static str = "AutonomyRequest";
     fn validate(&self) -> Result<(), Error> {
-        id("robot", &self.robot)
+        id("robot", &self.robot)?;
+        id("origin.station", &self.origin.station)
+    }
+}
+
+/// A station's sign that its operator is there, sent a few times a second whether or not
+/// they drive: while the robot picks on its own, losing the supervising station's heartbeat
+/// holds the arm.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Heartbeat {
+    /// Robot supervised.
+    pub robot: String,
+    /// Who sent it.
+    pub origin: Origin,
+    /// From 1, strictly increasing per origin (its own sequence, apart from commands').
+    pub seq: u64,
+    /// When it was sent, Unix ns.
+    pub stamp_ns: u64,
+}
+
+impl Message for Heartbeat {
+    const KIND: u8 = 24;
+    const NAME: &'static str = "Heartbeat";
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)?;
+        id("origin.station", &self.origin.station)
+    }
+}
+
+/// Most segments in an [`EdgePath`].
+pub const MAX_PATH_SEGMENTS: usize = 16;
+
+/// What the edge is moving the tool along.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PathSource {
+    /// The remaining legs of the autonomous pick of this goal.
+    Pick {
+        /// Item picked.
+        goal: GoalId,
+    },
+    /// The servo's target: where the operator's hand has the tool go.
+    Servo,
+    /// Nothing: the arm holds or waits.
+    Idle,
+}
+
+/// The path the edge will move the tool along from now, published by the edge: the path
+/// executed, as opposed to the cloud's [`Plan`], which is guidance.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EdgePath {
+    /// Robot moving.
+    pub robot: String,
+    /// Increases by one per path published.
+    pub seq: u64,
+    /// When it was computed, Unix ns.
+    pub stamp_ns: u64,
+    /// Whose path it is.
+    pub source: PathSource,
+    /// Consecutive segments, the one under way first; empty for [`PathSource::Idle`].
+    pub segments: Vec<MinJerk>,
+}
+
+impl Message for EdgePath {
+    const KIND: u8 = 25;
+    const NAME: &'static str = "EdgePath";
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)?;
+        max_len("segments", self.segments.len(), MAX_PATH_SEGMENTS)?;
+        self.segments.iter().try_for_each(MinJerk::validate)
     }
 }
 

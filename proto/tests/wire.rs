@@ -30,6 +30,7 @@ fn robot_state() -> RobotState {
             phase: PickPhase::ToBin,
         },
         teleop_seq: 3,
+        refusals: Default::default(),
         world: Some(WorldReport {
             collisions: 2,
             in_bin: vec![3],
@@ -40,6 +41,10 @@ fn robot_state() -> RobotState {
 fn teleop() -> TeleopCommand {
     TeleopCommand {
         robot: "r1".into(),
+        origin: Origin {
+            station: "tester".into(),
+            session: 1,
+        },
         seq: 300,
         stamp_ns: 2,
         hand: pose(),
@@ -52,6 +57,10 @@ fn teleop() -> TeleopCommand {
 fn request() -> AutonomyRequest {
     AutonomyRequest {
         robot: "r1".into(),
+        origin: Origin {
+            station: "tester".into(),
+            session: 1,
+        },
         seq: 1,
         stamp_ns: 3,
         action: AutonomyAction::EStop,

@@ -6,7 +6,7 @@ use std::time::Duration;
 use atmas_proto::bus::{self, Publisher, Subscription};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, HoldReason, IntentUpdate, Pose,
+    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, HoldReason, IntentUpdate, Origin, Pose,
     RobotState, Scene, SceneRequest, TeleopCommand,
 };
 use atmas_proto::time::now_ns;
@@ -45,6 +45,10 @@ impl Operator {
                 seq += 1;
                 let cmd = TeleopCommand {
                     robot: ROBOT.into(),
+                    origin: Origin {
+                        station: "tester".into(),
+                        session: 1,
+                    },
                     seq,
                     stamp_ns: now_ns(),
                     hand: Pose::at(at),
@@ -81,6 +85,10 @@ impl Operator {
         self.requests
             .put(&AutonomyRequest {
                 robot: ROBOT.into(),
+                origin: Origin {
+                    station: "tester".into(),
+                    session: 1,
+                },
                 seq: now_ns() / 1_000,
                 stamp_ns: now_ns(),
                 action,
@@ -236,7 +244,7 @@ async fn losing_the_cloud_mid_pick_holds_the_arm() {
 
     bus::close(&rig.sessions[0], PATIENCE).await;
     let held = state_where(&mut rig.states, "the hold", |s| s.autonomy == Autonomy::Off).await;
-    assert_eq!(held.mode, ControlMode::Hold(HoldReason::StalePlan));
+    assert_eq!(held.mode, ControlMode::Hold(HoldReason::SupervisorLost));
     assert!(held.world.expect("simulated").in_bin.is_empty());
     drop(rig.cloud);
     drop(operator);

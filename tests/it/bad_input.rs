@@ -98,6 +98,10 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     };
     let bad_teleop = TeleopCommand {
         robot: "panda-1".into(),
+        origin: Origin {
+            station: "tester".into(),
+            session: 1,
+        },
         seq: 10,
         stamp_ns: 0,
         hand,
@@ -109,6 +113,10 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
 
     let bad_request = AutonomyRequest {
         robot: "panda-1".into(),
+        origin: Origin {
+            station: "tester".into(),
+            session: 1,
+        },
         seq: 10,
         stamp_ns: 0,
         action: AutonomyAction::Grant,
@@ -117,6 +125,10 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     let [garbage, old, _] = bad_payloads(&bad_request);
     let invalid = unvalidated(&AutonomyRequest {
         robot: "no/such robot".into(),
+        origin: Origin {
+            station: "tester".into(),
+            session: 1,
+        },
         ..bad_request.clone()
     });
     publish_raw(
@@ -252,6 +264,10 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
         good.clone(),
         TeleopCommand {
             robot: "panda-2".into(),
+            origin: Origin {
+                station: "tester".into(),
+                session: 1,
+            },
             seq: 11,
             ..good.clone()
         },

@@ -228,6 +228,7 @@ pub(crate) fn idle_state(robot: &str, seq: u64) -> RobotState {
         mode: ControlMode::Idle,
         autonomy: Autonomy::Off,
         teleop_seq: 0,
+        refusals: Default::default(),
         world: None,
     }
 }
