@@ -23,8 +23,14 @@ pub struct EdgeConfig {
     pub site: String,
     /// Robot id, unique within the site.
     pub robot: String,
-    /// Control-loop rate, Hz.
+    /// Control-loop rate, Hz (at most 1000).
     pub rate_hz: f64,
+    /// FIFO real-time priority of the control loop's thread (1–98), 0 to leave it at normal
+    /// priority. Without the permission for it the loop runs at normal priority and says so.
+    pub realtime_priority: i32,
+    /// The e-stop latch: a file that exists while the robot is emergency-stopped, so that an
+    /// edge restarted after a stop comes up stopped. None keeps the latch in memory only.
+    pub estop_latch: Option<PathBuf>,
     /// Seconds between health reports.
     pub health_period_s: f64,
     /// The robot driver.
@@ -41,6 +47,8 @@ impl Default for EdgeConfig {
             site: "lab".into(),
             robot: "panda-1".into(),
             rate_hz: 500.0,
+            realtime_priority: 80,
+            estop_latch: None,
             health_period_s: 1.0,
             driver: DriverConfig::default(),
             control: ControlConfig::default(),
@@ -282,10 +290,19 @@ impl EdgeConfig {
     pub fn validate(&self) -> Result<(), Error> {
         atmas_proto::validate::id("site", &self.site)?;
         atmas_proto::validate::id("robot", &self.robot)?;
-        if !(self.rate_hz.is_finite() && (1.0..=10_000.0).contains(&self.rate_hz)) {
+        if !(self.rate_hz.is_finite() && (1.0..=1_000.0).contains(&self.rate_hz)) {
             return Err(Error::Config {
                 field: "rate_hz",
-                reason: format!("{} is outside 1..=10000 Hz", self.rate_hz),
+                reason: format!("{} is outside 1..=1000 Hz", self.rate_hz),
+            });
+        }
+        if !(0..=98).contains(&self.realtime_priority) {
+            return Err(Error::Config {
+                field: "realtime_priority",
+                reason: format!(
+                    "{} is outside 0..=98 (0: normal priority)",
+                    self.realtime_priority
+                ),
             });
         }
         if !(self.health_period_s.is_finite() && self.health_period_s >= 0.01) {

@@ -4,85 +4,49 @@
 //! Data flows one way through a tick: commands queued since the last tick are admitted, the
 //! watchdogs run, the mode decides the tool target (the operator's hand, the autonomous pick,
 //! or none), the servo turns it into joint targets within limits, and the driver moves.
+//!
+//! A stop always wins: an e-stop is taken whatever its sequence number, age or robot name, and
+//! while stopped every teleop command and grant is refused with the reason and the hand mapping
+//! stays released; after a clear the arm moves only once the clutch is pressed anew.
 
+use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{
-    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, HoldReason, IntentUpdate, Plan,
-    RobotState, TeleopCommand,
+    Autonomy, AutonomyAction, AutonomyRequest, CommandKind, CommandRefusal, ControlMode,
+    Heartbeat, HoldReason, IntentUpdate, Origin, PathSource, RefusalReason, Refusals, RobotState,
+    TeleopCommand,
 };
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use crate::driver::Driver;
+use crate::admission::{CommandLimits, Sequences};
+use crate::driver::{Driver, Measurement};
 use crate::executor::{Pick, PickConfig};
 use crate::ik::Goal;
 use crate::servo::{Servo, ServoOptions};
 use crate::teleop::{Rejected, Teleop, TeleopConfig, isometry};
 use crate::world::World;
 
-/// Why a command was refused; each has its own counter.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Refused {
-    /// The command names another robot.
-    WrongRobot,
-    /// Its sequence number is not above the last accepted one.
-    StaleSeq,
-    /// The hand maps to a target far outside the workspace.
-    OutsideWorkspace,
-}
-
-impl Refused {
-    /// Counter suffix.
-    pub const fn as_str(self) -> &'static str {
-        match self {
-            Refused::WrongRobot => "wrong_robot",
-            Refused::StaleSeq => "stale_seq",
-            Refused::OutsideWorkspace => "outside_workspace",
-        }
-    }
-}
-
-/// Counts of accepted and refused commands on one topic.
+/// Counts of accepted and refused commands of one kind.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct GateCounts {
     /// Commands accepted.
     pub accepted: u64,
-    /// Refused for naming another robot.
-    pub wrong_robot: u64,
-    /// Refused for an old sequence number.
-    pub stale_seq: u64,
-    /// Refused for a target outside the workspace.
-    pub outside_workspace: u64,
+    /// Refused, per reason, in the order of [`RefusalReason::ALL`].
+    pub refused: [u64; RefusalReason::ALL.len()],
 }
 
-/// Admits commands for one robot in strictly increasing sequence order.
-#[derive(Debug, Clone, Default)]
-struct Gate {
-    last_seq: u64,
-    counts: GateCounts,
-}
-
-impl Gate {
-    fn admit(&mut self, own: &str, robot: &str, seq: u64) -> Result<(), Refused> {
-        let verdict = if robot != own {
-            Err(Refused::WrongRobot)
-        } else if seq <= self.last_seq {
-            Err(Refused::StaleSeq)
-        } else {
-            Ok(())
-        };
-        match verdict {
-            // Counted as accepted only once every later check has passed too.
-            Ok(()) => self.last_seq = seq,
-            Err(why) => self.refuse(why),
-        }
-        verdict
+impl GateCounts {
+    /// Refusals for `why`.
+    pub fn refused_for(&self, why: RefusalReason) -> u64 {
+        RefusalReason::ALL
+            .iter()
+            .position(|&r| r == why)
+            .map_or(0, |i| self.refused[i])
     }
 
-    fn refuse(&mut self, why: Refused) {
-        match why {
-            Refused::WrongRobot => self.counts.wrong_robot += 1,
-            Refused::StaleSeq => self.counts.stale_seq += 1,
-            Refused::OutsideWorkspace => self.counts.outside_workspace += 1,
+    fn refuse(&mut self, why: RefusalReason) {
+        if let Some(i) = RefusalReason::ALL.iter().position(|&r| r == why) {
+            self.refused[i] += 1;
         }
     }
 }
@@ -93,8 +57,10 @@ impl Gate {
 pub struct ControlConfig {
     /// No operator input for this long stops the arm, s.
     pub deadman_s: f64,
-    /// No plan for this long during a pick holds the arm, s.
-    pub plan_timeout_s: f64,
+    /// No heartbeat from the supervising station for this long during a pick holds the arm, s.
+    pub supervisor_timeout_s: f64,
+    /// How recent a command must be.
+    pub commands: CommandLimits,
     /// The hand-to-tool mapping.
     pub teleop: TeleopConfig,
     /// The autonomous pick.
@@ -105,7 +71,8 @@ impl Default for ControlConfig {
     fn default() -> Self {
         Self {
             deadman_s: 0.2,
-            plan_timeout_s: 0.1,
+            supervisor_timeout_s: 0.2,
+            commands: CommandLimits::default(),
             teleop: TeleopConfig::default(),
             pick: PickConfig::default(),
         }
@@ -120,7 +87,7 @@ impl ControlConfig {
         let p = &self.pick;
         for (field, v) in [
             ("control.deadman_s", self.deadman_s),
-            ("control.plan_timeout_s", self.plan_timeout_s),
+            ("control.supervisor_timeout_s", self.supervisor_timeout_s),
             ("control.teleop.scale", t.scale),
             ("control.teleop.reach_radius", t.reach_radius),
             ("control.teleop.max_speed", t.max_speed),
@@ -159,6 +126,12 @@ impl ControlConfig {
             if !v.is_finite() {
                 return Err(bad(field, format!("{v} is not finite")));
             }
+        }
+        if self.commands.max_age_ms == 0 {
+            return Err(bad(
+                "control.commands.max_age_ms",
+                "0 ms would refuse every command".into(),
+            ));
         }
         if !(0.0..=1.0).contains(&p.min_confidence) {
             return Err(bad(
@@ -207,8 +180,16 @@ pub struct ControlCounts {
     pub picks_done: u64,
     /// Picks stopped by the operator.
     pub takeovers: u64,
-    /// Watchdog holds.
+    /// Watchdog holds (deadman, lost supervisor).
     pub holds: u64,
+    /// E-stops taken.
+    pub estops: u64,
+    /// Ticks more than two periods late, held instead of stepped.
+    pub overruns: u64,
+    /// Measurements from the driver that were not finite.
+    pub driver_faults: u64,
+    /// Ticks after the loop's external watchdog held the arm.
+    pub watchdog_trips: u64,
 }
 
 /// A grant's pick, to be checked against the world off the control loop.
@@ -257,10 +238,33 @@ fn max_difference(a: &[f64], b: &[f64]) -> f64 {
         .fold(0.0, f64::max)
 }
 
+fn finite(m: &Measurement) -> bool {
+    m.joints.iter().all(|v| v.is_finite())
+        && m.ee.position.iter().all(|v| v.is_finite())
+        && m.ee.orientation.iter().all(|v| v.is_finite())
+        && m.gripper.opening.is_finite()
+}
+
 /// How long the servo may stall short of its target, tick after tick, before the arm holds. A
 /// target in reach can give a tick or two without gain (a joint limit clips the step, or the
 /// target moves off as fast as the arm can follow); an unreachable one gives none for good.
 const STALL_HOLD_S: f64 = 0.1;
+
+/// What moves the arm next, as the edge publishes it: its source and min-jerk segments.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedPath {
+    /// Whose path.
+    pub source: PathSource,
+    /// The segments, the one under way first.
+    pub segments: Vec<MinJerk>,
+}
+
+/// The supervising station of a pick, and when it was last heard from.
+#[derive(Debug, Clone)]
+struct Supervisor {
+    origin: Origin,
+    heard: f64,
+}
 
 /// One robot's control state.
 #[derive(Debug)]
@@ -274,30 +278,40 @@ pub struct Controller {
     /// Seconds since start, advanced by each tick.
     clock: f64,
     estopped: bool,
+    /// After a clear, the clutch must be released and pressed again before the arm follows.
+    await_press: bool,
     autonomy: Autonomy,
     hold: Option<HoldReason>,
-    teleop: Gate,
-    requests: Gate,
+    /// A hold for this tick only (an overrun, the loop's watchdog).
+    tick_hold: Option<HoldReason>,
+    /// Sequences of teleop commands and autonomy requests, which share one per origin.
+    commands: Sequences,
+    heartbeats: Sequences,
+    teleop_counts: GateCounts,
+    request_counts: GateCounts,
+    heartbeat_counts: GateCounts,
+    refusals: Refusals,
+    last_teleop_seq: u64,
     mapping: Teleop,
     grip: bool,
     clutch: bool,
     pick: Option<Pick>,
-    /// A grant's pick is being checked off the loop.
-    checking: bool,
-    /// When the running pick started.
-    pick_started: f64,
+    /// A grant's pick is being checked off the loop, for this station.
+    checking: Option<Origin>,
+    supervisor: Option<Supervisor>,
     /// When an IK hold was last logged.
     ik_warned: Option<f64>,
     /// Since when the servo has stalled short of its target, tick after tick.
     stalled: Option<f64>,
-    /// The control period the pick is checked at, s.
+    /// The control period, s: picks are checked at it and a tick later than two is held.
     period: f64,
     /// When the operator was last heard from.
     last_input: Option<f64>,
     intent: Option<(f64, IntentUpdate)>,
-    plan: Option<(f64, Plan)>,
     /// The tool pose measured at the last tick.
     tool: Isometry3<f64>,
+    /// The last finite measurement, reported while the driver gives none.
+    measured: Option<Measurement>,
     /// Resets so far: a pick checked in an earlier trial's world is void.
     trial: u64,
     counts: ControlCounts,
@@ -305,68 +319,60 @@ pub struct Controller {
 
 impl Controller {
     /// A controller for `robot` driving `driver`.
-    pub fn new(robot: String, mut driver: Box<dyn Driver>, config: ControlConfig) -> Self {
-        let servo = driver
-            .arm()
-            .map(|arm| Servo::new(arm.chain().clone(), ServoOptions::default()));
-        let (joints_out, tool) = match driver.arm() {
-            Some(arm) => (
-                arm.joints().to_vec(),
-                arm.chain().forward(arm.joints()).unwrap_or_default(),
-            ),
-            None => (Vec::new(), Isometry3::identity()),
-        };
-        Self {
+    pub fn new(robot: String, driver: Box<dyn Driver>, config: ControlConfig) -> Self {
+        let mut c = Self {
             robot,
             driver,
             mapping: Teleop::new(config.teleop),
             config,
-            servo,
-            joints_out,
+            servo: None,
+            joints_out: Vec::new(),
             seq: 0,
             clock: 0.0,
             estopped: false,
+            await_press: false,
             autonomy: Autonomy::Off,
             hold: None,
-            teleop: Gate::default(),
-            requests: Gate::default(),
+            tick_hold: None,
+            commands: Sequences::default(),
+            heartbeats: Sequences::default(),
+            teleop_counts: GateCounts::default(),
+            request_counts: GateCounts::default(),
+            heartbeat_counts: GateCounts::default(),
+            refusals: Refusals::default(),
+            last_teleop_seq: 0,
             grip: false,
             clutch: false,
             pick: None,
-            checking: false,
-            pick_started: 0.0,
+            checking: None,
+            supervisor: None,
             ik_warned: None,
             stalled: None,
             period: 0.002,
             last_input: None,
             intent: None,
-            plan: None,
-            tool,
+            tool: Isometry3::identity(),
+            measured: None,
             trial: 0,
             counts: ControlCounts::default(),
-        }
+        };
+        c.start_trial();
+        c
     }
 
-    /// Starts a new trial on `driver` (the world as at start, the arm at its ready pose): no
-    /// pick, hold or clutch carries over. The sequence numbers, the clock and the counts do,
-    /// so that states and health stay monotonic. Refused while emergency-stopped: only an
-    /// explicit clear releases that.
-    pub fn reset(&mut self, mut driver: Box<dyn Driver>) -> Result<(), String> {
-        if self.estopped {
-            return Err("the robot is emergency-stopped; clear the stop first".into());
-        }
-        self.servo = driver
+    /// Puts the per-trial state as at the start of a trial on the current driver.
+    fn start_trial(&mut self) {
+        self.servo = self
+            .driver
             .arm()
             .map(|arm| Servo::new(arm.chain().clone(), ServoOptions::default()));
-        (self.joints_out, self.tool) = match driver.arm() {
+        (self.joints_out, self.tool) = match self.driver.arm() {
             Some(arm) => (
                 arm.joints().to_vec(),
                 arm.chain().forward(arm.joints()).unwrap_or_default(),
             ),
             None => (Vec::new(), Isometry3::identity()),
         };
-        self.driver = driver;
-        self.trial += 1;
         self.autonomy = Autonomy::Off;
         self.hold = None;
         self.stalled = None;
@@ -374,12 +380,37 @@ impl Controller {
         self.grip = false;
         self.clutch = false;
         self.pick = None;
-        self.checking = false;
+        self.checking = None;
+        self.supervisor = None;
         self.last_input = None;
         self.intent = None;
-        self.plan = None;
+        self.measured = None;
+    }
+
+    /// Starts emergency-stopped, as when the stop was latched before a restart.
+    pub fn latched(mut self) -> Self {
+        self.estopped = true;
+        self
+    }
+
+    /// Starts a new trial on `driver` (the world as at start, the arm at its ready pose): no
+    /// pick, hold or clutch carries over. The sequence numbers, the clock and the counts do,
+    /// so that states and health stay monotonic. Refused while emergency-stopped: only an
+    /// explicit clear releases that.
+    pub fn reset(&mut self, driver: Box<dyn Driver>) -> Result<(), RefusalReason> {
+        if self.estopped {
+            return Err(RefusalReason::EStopped);
+        }
+        self.driver = driver;
+        self.trial += 1;
+        self.start_trial();
         tracing::info!(robot = %self.robot, trial = self.trial, "new trial");
         Ok(())
+    }
+
+    /// The robot controlled.
+    pub fn robot(&self) -> &str {
+        &self.robot
     }
 
     /// Sequence number of the last state published.
@@ -387,26 +418,99 @@ impl Controller {
         self.seq
     }
 
-    /// Takes a teleop command, or says why not.
-    pub fn teleop(&mut self, cmd: &TeleopCommand) -> Result<(), Refused> {
-        self.teleop.admit(&self.robot, &cmd.robot, cmd.seq)?;
-        self.last_input = Some(self.clock);
-        let verdict = self.follow(cmd);
-        match verdict {
-            Ok(()) => self.teleop.counts.accepted += 1,
-            Err(why) => self.teleop.refuse(why),
+    /// Whether the robot is emergency-stopped.
+    pub fn estopped(&self) -> bool {
+        self.estopped
+    }
+
+    fn refuse(
+        &mut self,
+        command: CommandKind,
+        origin: &Origin,
+        seq: u64,
+        reason: RefusalReason,
+    ) -> RefusalReason {
+        match command {
+            CommandKind::Teleop => self.teleop_counts.refuse(reason),
+            CommandKind::Autonomy(_) => self.request_counts.refuse(reason),
+            CommandKind::Heartbeat => self.heartbeat_counts.refuse(reason),
         }
-        verdict
+        self.refusals.count += 1;
+        self.refusals.last = Some(CommandRefusal {
+            command,
+            station: origin.station.clone(),
+            seq,
+            reason,
+        });
+        reason
+    }
+
+    /// The checks every command but an e-stop passes: this robot, recent, in sequence.
+    fn admit(
+        &mut self,
+        robot: &str,
+        origin: &Origin,
+        seq: u64,
+        stamp_ns: u64,
+        now_ns: u64,
+        heartbeat: bool,
+    ) -> Result<(), RefusalReason> {
+        if robot != self.robot {
+            return Err(RefusalReason::WrongRobot);
+        }
+        self.config.commands.check_stamp(stamp_ns, now_ns)?;
+        let sequences = if heartbeat {
+            &mut self.heartbeats
+        } else {
+            &mut self.commands
+        };
+        sequences.admit(origin, seq, self.clock)
+    }
+
+    /// Takes a teleop command received at `now_ns` (Unix ns), or says why not.
+    pub fn teleop(&mut self, cmd: &TeleopCommand, now_ns: u64) -> Result<(), RefusalReason> {
+        let kind = CommandKind::Teleop;
+        let admitted = self
+            .admit(&cmd.robot, &cmd.origin, cmd.seq, cmd.stamp_ns, now_ns, false)
+            .and_then(|()| {
+                if self.estopped {
+                    // The hand's moves while stopped must not become a target after the clear.
+                    self.mapping.release();
+                    self.clutch = cmd.clutch;
+                    return Err(RefusalReason::EStopped);
+                }
+                Ok(())
+            });
+        if let Err(why) = admitted {
+            return Err(self.refuse(kind, &cmd.origin, cmd.seq, why));
+        }
+        self.last_input = Some(self.clock);
+        self.last_teleop_seq = cmd.seq;
+        match self.follow(cmd) {
+            Ok(()) => {
+                self.teleop_counts.accepted += 1;
+                Ok(())
+            }
+            Err(why) => Err(self.refuse(kind, &cmd.origin, cmd.seq, why)),
+        }
     }
 
     /// Acts on an admitted teleop command.
-    fn follow(&mut self, cmd: &TeleopCommand) -> Result<(), Refused> {
+    fn follow(&mut self, cmd: &TeleopCommand) -> Result<(), RefusalReason> {
         if self.hold == Some(HoldReason::Deadman) {
             tracing::info!(robot = %self.robot, "operator input is back");
             self.hold = None;
         }
         let pressed = cmd.clutch && !self.clutch;
         self.clutch = cmd.clutch;
+        if self.await_press {
+            if !cmd.clutch {
+                self.await_press = false;
+            }
+            // A clutch held through the stop and the clear moves nothing until pressed anew.
+            self.grip = cmd.grip;
+            return Ok(());
+        }
         if let Some(pick) = &self.pick {
             // Pressing the clutch takes the arm back; a clutch held through the grant does
             // not, or the operator could never let go of the arm.
@@ -415,20 +519,45 @@ impl Controller {
             }
             tracing::info!(robot = %self.robot, goal = pick.goal(), phase = ?pick.phase(), "operator took over");
             self.counts.takeovers += 1;
-            self.pick = None;
-            self.autonomy = Autonomy::Off;
+            self.stop_pick();
         }
-        if pressed && self.hold == Some(HoldReason::SupervisorLost) {
+        if pressed
+            && matches!(
+                self.hold,
+                Some(HoldReason::SupervisorLost | HoldReason::DriverFault)
+            )
+            && self.measured.is_some()
+        {
             self.hold = None;
         }
         self.grip = cmd.grip;
         self.mapping.view_age(cmd.view_age_ms);
         self.mapping
             .hand(&cmd.hand, cmd.clutch, &self.tool)
-            .map_err(|Rejected::OutsideWorkspace| Refused::OutsideWorkspace)
+            .map_err(|Rejected::OutsideWorkspace| RefusalReason::OutsideWorkspace)
     }
 
-    /// Sets the control period autonomous picks are checked at (the loop's tick), s.
+    /// Takes a heartbeat from a station received at `now_ns`, or says why not.
+    pub fn heartbeat(&mut self, beat: &Heartbeat, now_ns: u64) -> Result<(), RefusalReason> {
+        if let Err(why) = self.admit(
+            &beat.robot,
+            &beat.origin,
+            beat.seq,
+            beat.stamp_ns,
+            now_ns,
+            true,
+        ) {
+            return Err(self.refuse(CommandKind::Heartbeat, &beat.origin, beat.seq, why));
+        }
+        self.heartbeat_counts.accepted += 1;
+        if let Some(s) = self.supervisor.as_mut().filter(|s| s.origin == beat.origin) {
+            s.heard = self.clock;
+        }
+        Ok(())
+    }
+
+    /// Sets the control period, s: picks are checked at it, and a tick later than two periods
+    /// holds the arm instead of stepping it.
     pub fn set_period(&mut self, period: f64) {
         if period.is_finite() && period > 0.0 {
             self.period = period;
@@ -442,33 +571,56 @@ impl Controller {
         }
     }
 
-    /// Takes the latest plan for this robot.
-    pub fn plan(&mut self, plan: Plan) {
-        if plan.robot == self.robot {
-            self.plan = Some((self.clock, plan));
+    /// Stops the arm at once: what an e-stop does, whatever its sequence number, age or sender.
+    pub fn estop(&mut self) {
+        self.counts.estops += 1;
+        if !self.estopped {
+            tracing::warn!(robot = %self.robot, "emergency stop");
         }
+        self.estopped = true;
+        self.stop_pick();
+        self.mapping.release();
+        self.checking = None;
     }
 
-    /// Takes an autonomy request, or says why not.
+    /// Takes an autonomy request received at `now_ns`, or says why not.
     ///
     /// A grant that passes the quick checks returns the collision check of its pick, which
     /// takes milliseconds, too long for a control tick: run it off the loop
     /// ([`PickCheck::run`]) and hand the outcome to [`Controller::checked`]. The arm stays
     /// where it is meanwhile.
-    pub fn autonomy(&mut self, req: &AutonomyRequest) -> Result<Option<PickCheck>, Refused> {
-        self.requests.admit(&self.robot, &req.robot, req.seq)?;
-        self.requests.counts.accepted += 1;
+    pub fn autonomy(
+        &mut self,
+        req: &AutonomyRequest,
+        now_ns: u64,
+    ) -> Result<Option<PickCheck>, RefusalReason> {
+        if req.action == AutonomyAction::EStop {
+            self.request_counts.accepted += 1;
+            self.estop();
+            return Ok(None);
+        }
+        let kind = CommandKind::Autonomy(req.action);
+        let admitted = self
+            .admit(&req.robot, &req.origin, req.seq, req.stamp_ns, now_ns, false)
+            .and_then(|()| {
+                if self.estopped && req.action == AutonomyAction::Grant {
+                    return Err(RefusalReason::EStopped);
+                }
+                Ok(())
+            });
+        if let Err(why) = admitted {
+            return Err(self.refuse(kind, &req.origin, req.seq, why));
+        }
+        self.request_counts.accepted += 1;
         match req.action {
-            AutonomyAction::EStop => {
-                self.estopped = true;
-                self.stop_pick();
-                tracing::warn!(robot = %self.robot, "emergency stop");
-            }
+            AutonomyAction::EStop => {}
             AutonomyAction::ClearEStop => {
                 if self.estopped {
-                    tracing::info!(robot = %self.robot, "emergency stop cleared");
+                    tracing::info!(robot = %self.robot, station = %req.origin.station, "emergency stop cleared");
+                    self.estopped = false;
+                    self.await_press = true;
+                    self.mapping.release();
                 }
-                self.estopped = false;
             }
             AutonomyAction::Revoke => {
                 if let Some(pick) = &self.pick {
@@ -478,12 +630,12 @@ impl Controller {
                 self.stop_pick();
             }
             AutonomyAction::Grant => {
-                if self.pick.is_some() || self.checking {
+                if self.pick.is_some() || self.checking.is_some() {
                     return Ok(None);
                 }
                 match self.plan_pick() {
                     Ok(check) => {
-                        self.checking = true;
+                        self.checking = Some(req.origin.clone());
                         return Ok(Some(check));
                     }
                     Err(reason) => self.refuse_grant(reason),
@@ -499,7 +651,10 @@ impl Controller {
             // Its world is gone; the reset already cleared the request.
             return;
         }
-        self.checking = false;
+        let Some(origin) = self.checking.take() else {
+            // A stop or a takeover came first.
+            return;
+        };
         let result = outcome.result.and_then(|pick| {
             if self.estopped {
                 return Err("the robot was emergency-stopped while its path was checked".into());
@@ -515,7 +670,7 @@ impl Controller {
         match result {
             Ok(pick) => {
                 tracing::info!(
-                    robot = %self.robot, goal = pick.goal(),
+                    robot = %self.robot, goal = pick.goal(), station = %origin.station,
                     seconds = pick.duration(), "autonomous pick started"
                 );
                 self.counts.picks_started += 1;
@@ -526,7 +681,11 @@ impl Controller {
                 self.hold = None;
                 self.mapping.release();
                 self.pick = Some(pick);
-                self.pick_started = self.clock;
+                // The granting station supervises; the pick gets one timeout from its start.
+                self.supervisor = Some(Supervisor {
+                    origin,
+                    heard: self.clock,
+                });
             }
             Err(reason) => self.refuse_grant(reason),
         }
@@ -540,14 +699,12 @@ impl Controller {
 
     fn stop_pick(&mut self) {
         self.pick = None;
+        self.supervisor = None;
         self.autonomy = Autonomy::Off;
     }
 
     /// The pick a grant would start now, still to be checked, or the reason there is none.
     fn plan_pick(&mut self) -> Result<PickCheck, String> {
-        if self.estopped {
-            return Err("the robot is emergency-stopped".into());
-        }
         let (Some(arm), Some(servo)) = (self.driver.arm(), self.servo.as_mut()) else {
             return Err("this robot driver replays a recording and cannot execute a pick".into());
         };
@@ -569,22 +726,6 @@ impl Controller {
                 self.config.pick.min_confidence * 100.0
             ));
         }
-        match &self.plan {
-            None => return Err("no plan has arrived from the cloud".into()),
-            Some((heard, _)) if self.clock - heard > max_age => {
-                return Err(format!(
-                    "the plan is stale ({:.2} s old)",
-                    self.clock - heard
-                ));
-            }
-            Some((_, plan)) if plan.goal != goal => {
-                return Err(format!(
-                    "the plan (goal {}) disagrees with the prediction (goal {goal})",
-                    plan.goal
-                ));
-            }
-            Some(_) => {}
-        }
         let tool = arm
             .chain()
             .forward(arm.joints())
@@ -600,18 +741,61 @@ impl Controller {
         })
     }
 
+    /// Notes that the loop's external watchdog held the arm: this tick holds too.
+    pub fn watchdog_tripped(&mut self) {
+        self.counts.watchdog_trips += 1;
+        self.tick_hold = Some(HoldReason::Watchdog);
+    }
+
     /// Advances the arm by `dt` seconds and reports its state at `now_ns`.
+    ///
+    /// A `dt` over two control periods (the loop stalled) is not applied to the motion: the
+    /// arm holds for this tick and the pick resumes where it was on the next.
     pub fn tick(&mut self, dt: f64, now_ns: u64) -> RobotState {
+        let dt = if dt.is_finite() { dt.max(0.0) } else { 0.0 };
         self.clock += dt;
-        let dt = if self.estopped { 0.0 } else { dt };
+        if dt > 2.0 * self.period {
+            self.counts.overruns += 1;
+            self.tick_hold.get_or_insert(HoldReason::Overrun);
+        }
+        let step = if self.estopped || self.tick_hold.is_some() {
+            0.0
+        } else {
+            dt
+        };
         if !self.estopped {
             self.watchdogs();
-            self.command(dt);
         }
-        let m = self.driver.step(dt);
+        if step > 0.0 {
+            self.command(step);
+        } else {
+            self.hold_still();
+        }
+        let m = self.driver.step(step);
+        let m = if finite(&m) {
+            if self.hold == Some(HoldReason::DriverFault) && self.measured.is_none() {
+                tracing::info!(robot = %self.robot, "the driver measures again");
+            }
+            self.measured = Some(m.clone());
+            m
+        } else {
+            self.driver_fault();
+            match &self.measured {
+                Some(last) => last.clone(),
+                None => Measurement {
+                    joints: Vec::new(),
+                    ee: atmas_proto::msg::Pose::at([0.0; 3]),
+                    gripper: atmas_proto::msg::Gripper {
+                        opening: 0.0,
+                        holding: None,
+                    },
+                    world: None,
+                },
+            }
+        };
         self.tool = isometry(&m.ee);
         self.seq += 1;
-        RobotState {
+        let state = RobotState {
             robot: self.robot.clone(),
             seq: self.seq,
             stamp_ns: now_ns,
@@ -620,22 +804,37 @@ impl Controller {
             gripper: m.gripper,
             mode: self.mode(),
             autonomy: self.autonomy.clone(),
-            teleop_seq: self.teleop.last_seq,
-            refusals: Default::default(),
+            teleop_seq: self.last_teleop_seq,
+            refusals: self.refusals.clone(),
             world: m.world,
+        };
+        self.tick_hold = None;
+        state
+    }
+
+    fn driver_fault(&mut self) {
+        self.counts.driver_faults += 1;
+        if self.hold != Some(HoldReason::DriverFault) || self.measured.is_some() {
+            tracing::error!(robot = %self.robot, "the driver measured a non-finite value: holding");
         }
+        self.measured = None;
+        self.hold = Some(HoldReason::DriverFault);
+        self.stop_pick();
+        self.mapping.release();
     }
 
     fn mode(&self) -> ControlMode {
         if self.estopped {
             ControlMode::EStop
+        } else if let Some(reason) = self.tick_hold {
+            ControlMode::Hold(reason)
         } else if self.servo.is_none() {
             self.driver.mode()
         } else if self.pick.is_some() {
             ControlMode::Autonomous
         } else if let Some(reason) = self.hold {
             ControlMode::Hold(reason)
-        } else if self.mapping.engaged() {
+        } else if self.mapping.engaged() && !self.await_press {
             ControlMode::Teleop
         } else {
             ControlMode::Idle
@@ -646,6 +845,16 @@ impl Controller {
         if self.servo.is_none() {
             return;
         }
+        if let Some(s) = &self.supervisor {
+            if self.clock - s.heard > self.config.supervisor_timeout_s {
+                tracing::warn!(robot = %self.robot, station = %s.origin.station, "the supervising station went silent: holding");
+                self.counts.holds += 1;
+                self.hold = Some(HoldReason::SupervisorLost);
+                self.stop_pick();
+            }
+            // The supervisor, not the hand, watches a pick.
+            return;
+        }
         let silent = self
             .last_input
             .is_some_and(|t| self.clock - t > self.config.deadman_s);
@@ -653,23 +862,19 @@ impl Controller {
             tracing::warn!(robot = %self.robot, "no operator input: stopping (deadman)");
             self.counts.holds += 1;
             self.hold = Some(HoldReason::Deadman);
-            self.stop_pick();
             self.mapping.release();
         }
-        if self.pick.is_some() {
-            // The cloud sends plans at its window's rate until it sees the pick begin, then on
-            // every tick: it gets one timeout from the start to catch up.
-            let heard = self
-                .plan
-                .as_ref()
-                .map_or(self.pick_started, |(t, _)| t.max(self.pick_started));
-            let stale = self.clock - heard > self.config.plan_timeout_s;
-            if stale {
-                tracing::warn!(robot = %self.robot, "no fresh plan from the cloud: holding");
-                self.counts.holds += 1;
-                self.hold = Some(HoldReason::SupervisorLost);
-                self.stop_pick();
-            }
+    }
+
+    /// Commands the joints where they are.
+    fn hold_still(&mut self) {
+        let close = match &self.pick {
+            Some(pick) => pick.closed(),
+            None => self.grip,
+        };
+        if let Some(arm) = self.driver.arm() {
+            self.joints_out.copy_from_slice(arm.joints());
+            arm.command(&self.joints_out, close);
         }
     }
 
@@ -691,11 +896,18 @@ impl Controller {
                     tracing::info!(robot = %self.robot, goal = pick.goal(), "pick done: control back to the operator");
                     self.counts.picks_done += 1;
                     self.pick = None;
+                    self.supervisor = None;
                     self.autonomy = Autonomy::Off;
+                    // The operator's silence during the pick is no reason to stop now.
+                    self.last_input = Some(self.clock);
                     (None, false)
                 }
             }
-        } else if self.hold == Some(HoldReason::Deadman) {
+        } else if matches!(
+            self.hold,
+            Some(HoldReason::Deadman | HoldReason::SupervisorLost | HoldReason::DriverFault)
+        ) || self.await_press
+        {
             (None, self.grip)
         } else {
             (self.mapping.advance(dt), self.grip)
@@ -741,14 +953,60 @@ impl Controller {
         arm.command(&self.joints_out, close);
     }
 
+    /// The path the arm will follow from `now_ns`: the pick's remaining legs while it runs,
+    /// the way to the servo's target while the operator drives, nothing otherwise.
+    pub fn path(&self, now_ns: u64) -> PlannedPath {
+        if let Some(pick) = &self.pick {
+            return PlannedPath {
+                source: PathSource::Pick { goal: pick.goal() },
+                segments: pick.remaining(now_ns),
+            };
+        }
+        let driving = !self.estopped
+            && self.hold.is_none()
+            && !self.await_press
+            && self.servo.is_some()
+            && self.mapping.engaged();
+        match self.mapping.wanted().filter(|_| driving) {
+            Some(wanted) => {
+                let start: [f64; 3] = self.tool.translation.vector.into();
+                let end: [f64; 3] = wanted.translation.vector.into();
+                let distance = (0..3)
+                    .map(|i| (end[i] - start[i]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                PlannedPath {
+                    source: PathSource::Servo,
+                    segments: vec![MinJerk {
+                        start,
+                        end,
+                        // At the target's speed limit, timed as a min-jerk move (peak 1.875×).
+                        duration_s: (1.875 * distance / self.config.teleop.max_speed)
+                            .min(atmas_proto::minjerk::MAX_DURATION_S),
+                        start_ns: now_ns,
+                    }],
+                }
+            }
+            None => PlannedPath {
+                source: PathSource::Idle,
+                segments: Vec::new(),
+            },
+        }
+    }
+
     /// Teleop command counts.
     pub fn teleop_counts(&self) -> GateCounts {
-        self.teleop.counts
+        self.teleop_counts
     }
 
     /// Autonomy request counts.
     pub fn request_counts(&self) -> GateCounts {
-        self.requests.counts
+        self.request_counts
+    }
+
+    /// Heartbeat counts.
+    pub fn heartbeat_counts(&self) -> GateCounts {
+        self.heartbeat_counts
     }
 
     /// What the controller did.
@@ -773,13 +1031,17 @@ mod tests {
         Controller::new("r1".into(), Box::new(replay), ControlConfig::default())
     }
 
+    fn origin(session: u64) -> Origin {
+        Origin {
+            station: "tester".into(),
+            session,
+        }
+    }
+
     fn teleop(robot: &str, seq: u64) -> TeleopCommand {
         TeleopCommand {
             robot: robot.into(),
-            origin: Origin {
-                station: "tester".into(),
-                session: 1,
-            },
+            origin: origin(1),
             seq,
             stamp_ns: 0,
             hand: Pose::at([0.0; 3]),
@@ -792,10 +1054,7 @@ mod tests {
     fn request(seq: u64, action: AutonomyAction) -> AutonomyRequest {
         AutonomyRequest {
             robot: "r1".into(),
-            origin: Origin {
-                station: "tester".into(),
-                session: 1,
-            },
+            origin: origin(1),
             seq,
             stamp_ns: 0,
             action,
@@ -803,36 +1062,66 @@ mod tests {
     }
 
     #[test]
-    fn teleop_gate_refuses_other_robots_and_old_sequences() {
+    fn teleop_refuses_other_robots_and_old_sequences_and_reports_the_last() {
         let mut c = controller();
-        assert_eq!(c.teleop(&teleop("r1", 5)), Ok(()));
-        assert_eq!(c.teleop(&teleop("r2", 6)), Err(Refused::WrongRobot));
-        assert_eq!(c.teleop(&teleop("r1", 5)), Err(Refused::StaleSeq));
-        assert_eq!(c.teleop(&teleop("r1", 4)), Err(Refused::StaleSeq));
-        assert_eq!(c.teleop(&teleop("r1", 9)), Ok(()));
-        let counts = c.teleop_counts();
+        assert_eq!(c.teleop(&teleop("r1", 5), 0), Ok(()));
         assert_eq!(
-            (counts.accepted, counts.wrong_robot, counts.stale_seq),
-            (2, 1, 2)
+            c.teleop(&teleop("r2", 6), 0),
+            Err(RefusalReason::WrongRobot)
         );
-        assert_eq!(counts.outside_workspace, 0);
-        assert_eq!(c.tick(0.002, 1).teleop_seq, 9);
+        assert_eq!(c.teleop(&teleop("r1", 5), 0), Err(RefusalReason::StaleSeq));
+        assert_eq!(c.teleop(&teleop("r1", 4), 0), Err(RefusalReason::StaleSeq));
+        assert_eq!(c.teleop(&teleop("r1", 9), 0), Ok(()));
+        let counts = c.teleop_counts();
+        assert_eq!(counts.accepted, 2);
+        assert_eq!(counts.refused_for(RefusalReason::WrongRobot), 1);
+        assert_eq!(counts.refused_for(RefusalReason::StaleSeq), 2);
+        let state = c.tick(0.002, 1);
+        assert_eq!(state.teleop_seq, 9);
+        assert_eq!(state.refusals.count, 3);
+        assert_eq!(
+            state.refusals.last,
+            Some(CommandRefusal {
+                command: CommandKind::Teleop,
+                station: "tester".into(),
+                seq: 4,
+                reason: RefusalReason::StaleSeq,
+            })
+        );
+    }
+
+    #[test]
+    fn commands_too_old_or_from_the_future_are_refused() {
+        let mut c = controller();
+        let now = 10_000_000_000;
+        let at = |seq, stamp_ns| TeleopCommand {
+            stamp_ns,
+            ..teleop("r1", seq)
+        };
+        assert_eq!(c.teleop(&at(1, now - 600_000_000), now), Err(RefusalReason::TooOld));
+        assert_eq!(
+            c.teleop(&at(2, now + 200_000_000), now),
+            Err(RefusalReason::FromFuture)
+        );
+        assert_eq!(c.teleop(&at(3, now - 10_000_000), now), Ok(()));
     }
 
     #[test]
     fn estop_freezes_the_arm_until_cleared() {
         let mut c = controller();
+        // Long ticks, so the replay moves visibly in one.
+        c.set_period(0.5);
         let before = c.tick(0.5, 1).ee.position;
         let moving = c.tick(0.5, 1).ee.position;
         assert_ne!(before, moving, "the replay moves");
-        c.autonomy(&request(1, AutonomyAction::EStop))
+        c.autonomy(&request(1, AutonomyAction::EStop), 0)
             .expect("admitted");
         let a = c.tick(0.5, 2);
         let b = c.tick(0.5, 3);
         assert_eq!(a.mode, ControlMode::EStop);
         assert_eq!(a.ee.position, moving);
         assert_eq!(b.ee.position, moving);
-        c.autonomy(&request(2, AutonomyAction::ClearEStop))
+        c.autonomy(&request(2, AutonomyAction::ClearEStop), 0)
             .expect("admitted");
         let c2 = c.tick(0.5, 4);
         assert_eq!(c2.mode, ControlMode::Replay);
@@ -840,16 +1129,44 @@ mod tests {
     }
 
     #[test]
+    fn an_estop_is_taken_whatever_its_number_age_or_name() {
+        let mut c = controller();
+        c.autonomy(&request(50, AutonomyAction::Revoke), 0)
+            .expect("admitted");
+        let stop = AutonomyRequest {
+            robot: "someone-else".into(),
+            seq: 1,
+            stamp_ns: u64::MAX,
+            ..request(1, AutonomyAction::EStop)
+        };
+        assert!(c.autonomy(&stop, 0).is_ok());
+        assert_eq!(c.tick(0.002, 1).mode, ControlMode::EStop);
+        assert_eq!(c.counts().estops, 1);
+    }
+
+    #[test]
     fn a_grant_on_a_replay_is_refused_with_a_reason() {
         let mut c = controller();
-        c.autonomy(&request(1, AutonomyAction::Grant))
+        c.autonomy(&request(1, AutonomyAction::Grant), 0)
             .expect("admitted");
         match c.tick(0.002, 1).autonomy {
             Autonomy::Refused { reason } => assert!(reason.contains("replays")),
             other => panic!("expected a refusal, got {other:?}"),
         }
-        c.autonomy(&request(2, AutonomyAction::Revoke))
+        c.autonomy(&request(2, AutonomyAction::Revoke), 0)
             .expect("admitted");
         assert_eq!(c.tick(0.002, 2).autonomy, Autonomy::Off);
+    }
+
+    #[test]
+    fn a_late_tick_holds_instead_of_stepping() {
+        let mut c = controller();
+        c.set_period(0.002);
+        let a = c.tick(0.002, 1);
+        let b = c.tick(0.150, 2);
+        assert_eq!(b.mode, ControlMode::Hold(HoldReason::Overrun));
+        assert_eq!(a.ee.position, b.ee.position, "the gap is not applied");
+        assert_eq!(c.counts().overruns, 1);
+        assert_eq!(c.tick(0.002, 3).mode, ControlMode::Replay, "one tick only");
     }
 }

@@ -1,6 +1,9 @@
 //! The robot-driver interface: what the control loop needs from the arm, simulated, replayed
 //! or real.
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use atmas_proto::msg::{ControlMode, Gripper, Pose, WorldReport};
 
 use crate::chain::Chain;
@@ -19,6 +22,29 @@ pub struct Measurement {
     pub world: Option<WorldReport>,
 }
 
+/// Holds an arm from outside its control loop: what the loop's watchdog uses when the loop
+/// itself has stopped ticking. The driver keeps the arm still while it is held; the loop lets
+/// go once it runs again.
+#[derive(Debug, Clone, Default)]
+pub struct HoldSwitch(Arc<AtomicBool>);
+
+impl HoldSwitch {
+    /// Holds the arm.
+    pub fn hold(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+
+    /// Lets go.
+    pub fn release(&self) {
+        self.0.store(false, Ordering::SeqCst);
+    }
+
+    /// Whether the arm is held.
+    pub fn held(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+}
+
 /// A robot the control loop drives.
 pub trait Driver: Send + std::fmt::Debug {
     /// The mode the arm is in while this driver runs it undisturbed.
@@ -30,6 +56,12 @@ pub trait Driver: Send + std::fmt::Debug {
     /// The arm's command interface; `None` for a driver that does not follow commands (a
     /// replay), which can therefore neither be teleoperated nor run an autonomous pick.
     fn arm(&mut self) -> Option<&mut dyn Arm>;
+
+    /// The switch that holds the arm from another thread, for a driver whose arm could move
+    /// on its own while the loop is stalled; `None` when nothing moves between steps.
+    fn hold_switch(&self) -> Option<HoldSwitch> {
+        None
+    }
 }
 
 /// An arm that follows joint targets.

@@ -7,6 +7,7 @@
 //! run once through the same servo the arm uses, against the known world, and refused if any
 //! link would touch anything or the arm could not follow.
 
+use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{GoalId, PickPhase};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
@@ -183,11 +184,17 @@ impl Pick {
     }
 
     /// Advances by `dt` and says where the tool should be; `None` once the pick is done.
+    ///
+    /// A step crosses at most one leg's end and the next leg starts from its beginning, so
+    /// however long `dt` is no stage is skipped: the grasp and the release always get their
+    /// full time.
     pub fn advance(&mut self, dt: f64) -> Option<Waypoint> {
         self.t += dt;
-        while self.leg < self.legs.len() && self.t > self.legs[self.leg].duration {
-            self.t -= self.legs[self.leg].duration;
+        if let Some(leg) = self.legs.get(self.leg)
+            && self.t > leg.duration
+        {
             self.leg += 1;
+            self.t = 0.0;
         }
         let leg = self.legs.get(self.leg)?;
         let tau = (self.t / leg.duration).clamp(0.0, 1.0);
@@ -203,6 +210,31 @@ impl Pick {
             close: leg.close,
             phase: leg.phase,
         })
+    }
+
+    /// Whether the gripper is to be closed in the stage now.
+    pub fn closed(&self) -> bool {
+        self.legs.get(self.leg).is_some_and(|l| l.close)
+    }
+
+    /// The tool's path from the leg under way to the end, each leg a minimum-jerk segment
+    /// timed from `now_ns` (Unix ns) as the pick stands: the leg under way began `t` ago.
+    pub fn remaining(&self, now_ns: u64) -> Vec<MinJerk> {
+        let mut start_ns = now_ns.saturating_sub((self.t * 1e9) as u64);
+        self.legs
+            .iter()
+            .skip(self.leg)
+            .map(|leg| {
+                let segment = MinJerk {
+                    start: leg.from.translation.vector.into(),
+                    end: leg.to.translation.vector.into(),
+                    duration_s: leg.duration,
+                    start_ns,
+                };
+                start_ns = start_ns.saturating_add((leg.duration * 1e9) as u64);
+                segment
+            })
+            .collect()
     }
 
     /// Runs the whole pick through `servo` from joints `q` at ticks of `dt`, against `world`:

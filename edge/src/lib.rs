@@ -29,7 +29,7 @@
 //!         clutch: true,
 //!         grip: false,
 //!         view_age_ms: 0,
-//!     })
+//!     }, 0)
 //!     .expect("in sequence, in the workspace");
 //!     state = arm.tick(0.002, seq);
 //! }
@@ -52,18 +52,22 @@
 //! # Ok::<(), atmas_edge::Error>(())
 //! ```
 
+mod admission;
 mod camera;
 mod chain;
 mod config;
+mod control_loop;
 mod controller;
 mod driver;
 mod error;
 mod executor;
 mod geometry;
 mod ik;
+mod latch;
 mod node;
 mod render;
 mod replay;
+mod rt;
 mod servo;
 mod sim;
 mod teleop;
@@ -72,14 +76,16 @@ mod world;
 pub use camera::{Camera, SimCamera, View};
 pub use chain::{Chain, ChainJoint, ChainLink, JointKind, PANDA_BASE, PANDA_HAND, SHIPPED_PANDA};
 pub use config::{CameraConfig, DriverConfig, EdgeConfig};
+pub use admission::{CommandLimits, Sequences};
 pub use controller::{
-    CheckedPick, ControlConfig, ControlCounts, Controller, GateCounts, PickCheck, Refused,
+    CheckedPick, ControlConfig, ControlCounts, Controller, GateCounts, PickCheck, PlannedPath,
 };
-pub use driver::{Arm, Driver, Measurement};
+pub use driver::{Arm, Driver, HoldSwitch, Measurement};
 pub use error::Error;
 pub use executor::{Pick, PickConfig, Waypoint, grasp_orientation};
 pub use geometry::{Aabb, Shape, Solid};
 pub use ik::{Goal, Outcome, Residual, Solver, SolverOptions, Tolerance};
+pub use latch::Latch;
 pub use node::run;
 pub use replay::{Replay, SHIPPED_REACH};
 pub use servo::{Servo, ServoOptions, Tracking};

@@ -1,102 +1,58 @@
-//! The edge node: the control loop on the bus.
+//! The edge node: the control loop's thread on one side, the bus on the other.
+//!
+//! The loop ([`crate::control_loop`]) owns the controller and the driver. This side declares
+//! the keys, feeds the loop's queues from Zenoh's receive threads, publishes what the loop
+//! produces, answers scene and reset queries from what it last saw, builds drivers and checks
+//! picks off the loop, keeps the e-stop latch file, and reports health. A failed publish or
+//! reply is counted and logged at a bounded rate; it never ends the node.
 
 use std::future::Future;
-use std::time::{Duration, Instant};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
-use atmas_proto::bus::{Publisher, Queryable, Subscription};
+use atmas_proto::bus::{Listener, Publisher, Queryable, Request};
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    AutonomyRequest, CameraFrame, Counter, GoalId, IntentUpdate, NodeKind, Plan, ResetDone,
-    ResetRequest, RobotState, Scene, SceneRequest, TeleopCommand,
+    AutonomyAction, AutonomyRequest, CameraFrame, ControlMode, Counter, EdgePath, Heartbeat,
+    IntentUpdate, NodeKind, ResetDone, ResetRequest, RobotState, Scene, SceneRequest,
+    TeleopCommand,
 };
 use atmas_proto::time::now_ns;
-use tokio::time::MissedTickBehavior;
 use zenoh::Session;
 
 use crate::camera::{Camera, SimCamera, View};
 use crate::config::EdgeConfig;
-use crate::controller::{ControlCounts, Controller, GateCounts};
-use crate::geometry::Solid;
+use crate::control_loop::{self, Control, Inbox, LoopSettings, Outbox, Output, Snapshot};
+use crate::controller::Controller;
+use crate::driver::Driver;
+use crate::latch::Latch;
 use crate::world::World;
-use crate::{Error, Refused};
-
-/// How late control ticks start, for health reports and `atmas bench edge`.
-#[derive(Debug, Default)]
-struct Timing {
-    ticks: u64,
-    /// Ticks whose work ended after the next tick was due.
-    misses: u64,
-    /// Lateness of each tick's start in µs since the last report.
-    late_us: Vec<u32>,
-}
-
-impl Timing {
-    fn record(&mut self, due: tokio::time::Instant, period: Duration) {
-        let now = tokio::time::Instant::now();
-        let late = now.saturating_duration_since(due);
-        self.ticks += 1;
-        if late > period {
-            self.misses += 1;
-        }
-        self.late_us
-            .push(u32::try_from(late.as_micros()).unwrap_or(u32::MAX));
-    }
-
-    /// Counters for the ticks since the last report, then forgets their lateness.
-    fn counters(&mut self) -> Vec<Counter> {
-        self.late_us.sort_unstable();
-        let at = |q: f64| {
-            let n = self.late_us.len();
-            if n == 0 {
-                return 0;
-            }
-            u64::from(self.late_us[((n - 1) as f64 * q).round() as usize])
-        };
-        let counters = vec![
-            counter("control.ticks", self.ticks),
-            counter("control.deadline_misses", self.misses),
-            counter("control.late_us.p50", at(0.5)),
-            counter("control.late_us.p99", at(0.99)),
-            counter("control.late_us.max", at(1.0)),
-        ];
-        self.late_us.clear();
-        counters
-    }
-}
-
-/// What the camera sees at one instant.
-#[derive(Debug)]
-struct Snapshot {
-    scene: Scene,
-    arm: Vec<(usize, Solid)>,
-    stamp_ns: u64,
-}
+use crate::Error;
 
 /// Renders and publishes camera frames off the control loop: rendering a stereo pair takes
 /// milliseconds, several control ticks.
 #[derive(Debug)]
 struct CameraTask {
     snapshots: tokio::sync::mpsc::Sender<Snapshot>,
-    stats: std::sync::Arc<CameraStats>,
+    stats: Arc<CameraStats>,
     task: tokio::task::JoinHandle<()>,
 }
 
 #[derive(Debug, Default)]
 struct CameraStats {
-    published: std::sync::atomic::AtomicU64,
+    published: AtomicU64,
     /// Snapshots offered while the last one was still rendering.
-    skipped: std::sync::atomic::AtomicU64,
-    failed: std::sync::atomic::AtomicU64,
+    skipped: AtomicU64,
+    failed: AtomicU64,
 }
 
 impl CameraTask {
     fn start(mut camera: Box<dyn Camera>, eyes: [Publisher<CameraFrame>; 2]) -> Self {
         let (snapshots, mut rx) = tokio::sync::mpsc::channel::<Snapshot>(1);
-        let stats = std::sync::Arc::new(CameraStats::default());
-        let counts = std::sync::Arc::clone(&stats);
+        let stats = Arc::new(CameraStats::default());
+        let counts = Arc::clone(&stats);
         let task = tokio::spawn(async move {
-            use std::sync::atomic::Ordering::Relaxed;
             while let Some(snap) = rx.recv().await {
                 let rendered = tokio::task::spawn_blocking(move || {
                     let view = View {
@@ -118,14 +74,14 @@ impl CameraTask {
                         for (eye, frame) in eyes.iter().zip(&frames) {
                             if let Err(e) = eye.put(frame).await {
                                 tracing::warn!("camera frame not published: {e}");
-                                counts.failed.fetch_add(1, Relaxed);
+                                counts.failed.fetch_add(1, Ordering::Relaxed);
                             }
                         }
-                        counts.published.fetch_add(1, Relaxed);
+                        counts.published.fetch_add(1, Ordering::Relaxed);
                     }
                     Err(e) => {
                         tracing::warn!("camera frame not rendered: {e}");
-                        counts.failed.fetch_add(1, Relaxed);
+                        counts.failed.fetch_add(1, Ordering::Relaxed);
                     }
                 }
             }
@@ -140,18 +96,16 @@ impl CameraTask {
     /// Hands the renderer a snapshot, unless it is still busy with the last one.
     fn offer(&self, snapshot: Snapshot) {
         if self.snapshots.try_send(snapshot).is_err() {
-            self.stats
-                .skipped
-                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            self.stats.skipped.fetch_add(1, Ordering::Relaxed);
         }
     }
 
     fn counters(&self) -> [Counter; 3] {
-        use std::sync::atomic::Ordering::Relaxed;
+        let s = &self.stats;
         [
-            counter("camera.pairs_published", self.stats.published.load(Relaxed)),
-            counter("camera.skipped", self.stats.skipped.load(Relaxed)),
-            counter("camera.failed", self.stats.failed.load(Relaxed)),
+            counter("camera.pairs_published", s.published.load(Ordering::Relaxed)),
+            counter("camera.skipped", s.skipped.load(Ordering::Relaxed)),
+            counter("camera.failed", s.failed.load(Ordering::Relaxed)),
         ]
     }
 
@@ -162,12 +116,36 @@ impl CameraTask {
     }
 }
 
+/// Failures on this side of the node, by what failed.
+#[derive(Debug, Default)]
+struct Failures {
+    publish: u64,
+    reply: u64,
+    latch: u64,
+}
+
+impl Failures {
+    /// Counts and logs a failure of `what`, sparsely: a broken link must not flood the log.
+    fn note(count: &mut u64, what: &str, e: &dyn std::fmt::Display) {
+        *count += 1;
+        if *count <= 10 || count.is_power_of_two() {
+            tracing::warn!("{what} failed (#{count}): {e}");
+        }
+    }
+}
+
+/// A reset being carried out: the query waits for the driver to be built and swapped in.
+#[derive(Debug)]
+struct PendingReset {
+    request: Request<ResetRequest>,
+    /// The driver being built, until it is handed to the loop.
+    build: Option<tokio::task::JoinHandle<Result<Box<dyn Driver>, Error>>>,
+}
+
 /// Runs the edge node on `session` until `shutdown` resolves.
 ///
-/// Each control tick drains the teleop, autonomy, intent and plan queues into the controller,
-/// advances it and publishes the robot state; the scene is published when an item changes
-/// hands and answered to queries; the robot's liveliness token lives as long as this function
-/// runs.
+/// The control loop runs on its own thread at `rate_hz`; the robot's liveliness token lives
+/// as long as this function runs.
 pub async fn run(
     session: Session,
     config: EdgeConfig,
@@ -176,25 +154,57 @@ pub async fn run(
     config.validate()?;
     let keys = Keys::new(&config.site)?;
     let robot = config.robot.as_str();
+    let latch = config.estop_latch.clone().map(Latch::new);
+    let mut latched = latch.as_ref().is_some_and(Latch::engaged);
     let mut controller = Controller::new(robot.to_owned(), config.build_driver()?, config.control);
+    if latched {
+        tracing::warn!(%robot, "the robot was emergency-stopped before this start: it stays stopped until the stop is cleared");
+        controller = controller.latched();
+    }
 
+    let inbox = Arc::new(Inbox::new());
+    let outbox = Arc::new(Outbox::new());
     let state = Publisher::<RobotState>::declare(&session, keys.robot(robot, Topic::State)).await?;
+    let path = Publisher::<EdgePath>::declare(&session, keys.robot(robot, Topic::Path)).await?;
     let scene_key = keys.robot(robot, Topic::Scene);
     let scenes = Publisher::<Scene>::declare(&session, scene_key.clone()).await?;
     let mut scene_queries = Queryable::<SceneRequest>::declare(&session, scene_key, 16).await?;
     let mut resets =
         Queryable::<ResetRequest>::declare(&session, keys.robot(robot, Topic::Reset), 16).await?;
-    let mut teleop =
-        Subscription::<TeleopCommand>::declare(&session, keys.robot(robot, Topic::Teleop), 1024)
-            .await?;
-    let mut requests =
-        Subscription::<AutonomyRequest>::declare(&session, keys.robot(robot, Topic::Autonomy), 64)
-            .await?;
-    let mut intents =
-        Subscription::<IntentUpdate>::declare(&session, keys.robot(robot, Topic::Intent), 64)
-            .await?;
-    let mut plans =
-        Subscription::<Plan>::declare(&session, keys.robot(robot, Topic::Plan), 64).await?;
+    let teleop = Listener::<TeleopCommand>::declare(&session, keys.robot(robot, Topic::Teleop), {
+        let inbox = Arc::clone(&inbox);
+        move |cmd| inbox.teleop.push(cmd).is_ok()
+    })
+    .await?;
+    let requests =
+        Listener::<AutonomyRequest>::declare(&session, keys.robot(robot, Topic::Autonomy), {
+            let inbox = Arc::clone(&inbox);
+            move |req| {
+                if req.action == AutonomyAction::EStop {
+                    inbox.estop();
+                    true
+                } else {
+                    inbox.autonomy.push(req).is_ok()
+                }
+            }
+        })
+        .await?;
+    let heartbeats =
+        Listener::<Heartbeat>::declare(&session, keys.robot(robot, Topic::Heartbeat), {
+            let inbox = Arc::clone(&inbox);
+            move |beat| inbox.heartbeats.push(beat).is_ok()
+        })
+        .await?;
+    let intents =
+        Listener::<IntentUpdate>::declare(&session, keys.robot(robot, Topic::Intent), {
+            let inbox = Arc::clone(&inbox);
+            move |update| {
+                // The newest prediction is the one that matters: make room for it.
+                inbox.intents.force_push(update);
+                true
+            }
+        })
+        .await?;
     let health = HealthReporter::declare(&session, &keys, NodeKind::Edge, robot).await?;
     let camera = if config.camera.enabled {
         let eyes = [
@@ -213,155 +223,196 @@ pub async fn run(
         .declare_token(keys.robot(robot, Topic::Alive))
         .await
         .map_err(atmas_proto::Error::from)?;
+    let mut scene = match controller.driver().arm() {
+        Some(arm) => arm.world().scene(),
+        None => World::shelf(robot).scene(),
+    };
+    let control = control_loop::spawn(
+        controller,
+        Arc::clone(&inbox),
+        Arc::clone(&outbox),
+        LoopSettings {
+            rate_hz: config.rate_hz,
+            camera_hz: camera.as_ref().map(|_| config.camera.rate_hz),
+            health_period_s: config.health_period_s,
+            priority: config.realtime_priority,
+        },
+    )
+    .map_err(|source| Error::Io {
+        path: "<edge control thread>".into(),
+        source,
+    })?;
     tracing::info!(%robot, site = keys.site(), rate_hz = config.rate_hz, "edge running");
 
-    let scene_of = |c: &mut Controller| -> Scene {
-        match c.driver().arm() {
-            Some(arm) => arm.world().scene(),
-            // A replay records a reach to the default shelf; that is the scene it plays in.
-            None => World::shelf(robot).scene(),
-        }
-    };
-    scenes.put(&scene_of(&mut controller)).await?;
-
-    let period = Duration::from_secs_f64(1.0 / config.rate_hz);
-    controller.set_period(period.as_secs_f64());
-    // At most one grant is checked at a time.
-    let (checked_tx, mut checked) = tokio::sync::mpsc::channel(1);
-    let mut control = tokio::time::interval(period);
-    control.set_missed_tick_behavior(MissedTickBehavior::Skip);
-    let mut shutter = tokio::time::interval(Duration::from_secs_f64(1.0 / config.camera.rate_hz));
-    shutter.set_missed_tick_behavior(MissedTickBehavior::Skip);
-    let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
-    report.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut failed = Failures::default();
     let mut published: u64 = 0;
     let mut scene_replies: u64 = 0;
     let mut trials: u64 = 0;
-    let mut timing = Timing::default();
-    let mut last_tick = Instant::now();
-    let mut hands: (Option<GoalId>, usize) = (None, 0);
+    let (checked_tx, mut checked) = tokio::sync::mpsc::channel(1);
+    let mut reset: Option<PendingReset> = None;
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
             () = &mut shutdown => break,
-            due = control.tick() => {
-                while let Some(d) = teleop.try_recv() {
-                    if let Err(why) = controller.teleop(&d.msg) {
-                        tracing::debug!(seq = d.msg.seq, "teleop refused: {}", why.as_str());
-                    }
-                }
-                while let Some(d) = requests.try_recv() {
-                    match controller.autonomy(&d.msg) {
-                        Ok(check) => {
-                            tracing::info!(action = ?d.msg.action, "autonomy request");
-                            if let Some(check) = check {
-                                let done = checked_tx.clone();
-                                tokio::task::spawn_blocking(move || {
-                                    // The loop is gone only if the node is stopping.
-                                    let _ = done.blocking_send(check.run());
-                                });
+            () = outbox.ready.notified() => {
+                while let Some(out) = outbox.pop() {
+                    match out {
+                        Output::State(s) => {
+                            if let Some(latch) = &latch {
+                                keep_latch(latch, &s, &mut latched, &mut failed);
+                            }
+                            match state.put(&s).await {
+                                Ok(()) => published += 1,
+                                Err(e) => Failures::note(&mut failed.publish, "state publish", &e),
                             }
                         }
-                        Err(why) => tracing::warn!(
-                            seq = d.msg.seq, "autonomy request refused: {}", why.as_str()
-                        ),
+                        Output::Path(p) => {
+                            if let Err(e) = path.put(&p).await {
+                                Failures::note(&mut failed.publish, "path publish", &e);
+                            }
+                        }
+                        Output::Scene(s) => {
+                            if let Err(e) = scenes.put(&s).await {
+                                Failures::note(&mut failed.publish, "scene publish", &e);
+                            }
+                            scene = s;
+                        }
+                        Output::Snapshot(snap) => {
+                            if let Some(camera) = &camera {
+                                camera.offer(snap);
+                            }
+                        }
+                        Output::Check(check) => {
+                            let done = checked_tx.clone();
+                            tokio::task::spawn_blocking(move || {
+                                // The node is gone only if it is stopping.
+                                let _ = done.blocking_send(check.run());
+                            });
+                        }
+                        Output::ResetDone(outcome) => {
+                            let Some(pending) = reset.take() else { continue };
+                            let sent = match outcome {
+                                Ok(state_seq) => {
+                                    trials += 1;
+                                    pending.request.reply(&ResetDone {
+                                        robot: robot.to_owned(),
+                                        state_seq,
+                                    }).await
+                                }
+                                Err(why) => {
+                                    let reason = match why {
+                                        atmas_proto::msg::RefusalReason::EStopped => {
+                                            "the robot is emergency-stopped; clear the stop first".to_owned()
+                                        }
+                                        other => format!("refused: {}", other.as_str()),
+                                    };
+                                    tracing::warn!("reset refused: {reason}");
+                                    pending.request.refuse(reason).await
+                                }
+                            };
+                            if let Err(e) = sent {
+                                Failures::note(&mut failed.reply, "reset reply", &e);
+                            }
+                        }
+                        Output::Counters(mut counters) => {
+                            counters.extend([
+                                counter("state.published", published),
+                                counter("scene.replies", scene_replies),
+                                counter("trials.started", trials),
+                                counter("publish.failed", failed.publish),
+                                counter("reply.failed", failed.reply),
+                                counter("latch.failed", failed.latch),
+                            ]);
+                            counters.extend(teleop.stats().counters("teleop"));
+                            counters.extend(requests.stats().counters("autonomy"));
+                            counters.extend(heartbeats.stats().counters("heartbeat"));
+                            counters.extend(intents.stats().counters("intent"));
+                            if let Some(camera) = &camera {
+                                counters.extend(camera.counters());
+                            }
+                            if let Err(e) = health.publish(counters).await {
+                                Failures::note(&mut failed.publish, "health publish", &e);
+                            }
+                        }
                     }
                 }
-                while let Ok(outcome) = checked.try_recv() {
-                    controller.checked(outcome);
-                }
-                while let Some(d) = intents.try_recv() {
-                    controller.intent(d.msg);
-                }
-                while let Some(d) = plans.try_recv() {
-                    controller.plan(d.msg);
-                }
-                let now = Instant::now();
-                let dt = now.duration_since(last_tick).as_secs_f64();
-                last_tick = now;
-                let s = controller.tick(dt, now_ns());
-                let moved = (
-                    s.gripper.holding,
-                    s.world.as_ref().map_or(0, |w| w.in_bin.len()),
-                );
-                state.put(&s).await?;
-                published += 1;
-                if moved != hands {
-                    hands = moved;
-                    scenes.put(&scene_of(&mut controller)).await?;
-                }
-                timing.record(due, period);
             }
-            _ = shutter.tick(), if camera.is_some() => {
-                if let (Some(camera), Some(arm)) = (camera.as_ref(), controller.driver().arm()) {
-                    let mut bodies = Vec::new();
-                    if arm.chain().bodies(arm.joints(), &mut bodies).is_ok() {
-                        camera.offer(Snapshot {
-                            scene: arm.world().scene(),
-                            arm: bodies,
-                            stamp_ns: now_ns(),
+            Some(outcome) = checked.recv() => {
+                if inbox.control.push(Control::Checked(outcome)).is_err() {
+                    tracing::warn!("the control loop's queue is full: a checked pick was dropped");
+                }
+            }
+            Some(request) = scene_queries.recv() => {
+                match request.reply(&scene).await {
+                    Ok(()) => scene_replies += 1,
+                    Err(e) => Failures::note(&mut failed.reply, "scene reply", &e),
+                }
+            }
+            Some(request) = resets.recv() => {
+                let refusal = if request.body.robot != robot {
+                    Some(format!("this edge drives {robot}, not {}", request.body.robot))
+                } else if reset.is_some() {
+                    Some("busy: a reset is already under way".to_owned())
+                } else {
+                    None
+                };
+                match refusal {
+                    Some(reason) => {
+                        tracing::warn!("reset refused: {reason}");
+                        if let Err(e) = request.refuse(reason).await {
+                            Failures::note(&mut failed.reply, "reset reply", &e);
+                        }
+                    }
+                    None => {
+                        let config = config.clone();
+                        reset = Some(PendingReset {
+                            request,
+                            build: Some(tokio::task::spawn_blocking(move || config.build_driver())),
                         });
                     }
                 }
             }
-            Some(request) = scene_queries.recv() => {
-                if let Err(e) = request.reply(&scene_of(&mut controller)).await {
-                    tracing::warn!("scene reply failed: {e}");
-                } else {
-                    scene_replies += 1;
+            built = async {
+                match reset.as_mut().and_then(|r| r.build.as_mut()) {
+                    Some(build) => build.await,
+                    None => std::future::pending().await,
                 }
-            }
-            Some(request) = resets.recv() => {
-                let outcome = if request.body.robot != robot {
-                    Err(format!("this edge drives {robot}, not {}", request.body.robot))
-                } else {
-                    config
-                        .build_driver()
-                        .map_err(|e| format!("the robot could not be rebuilt: {e}"))
-                        .and_then(|driver| controller.reset(driver))
-                };
-                let sent = match outcome {
-                    Ok(()) => {
-                        trials += 1;
-                        hands = (None, 0);
-                        scenes.put(&scene_of(&mut controller)).await?;
-                        request
-                            .reply(&ResetDone {
-                                robot: robot.to_owned(),
-                                state_seq: controller.seq(),
-                            })
-                            .await
+            } => {
+                let Some(mut pending) = reset.take() else { continue };
+                pending.build = None;
+                let driver = match built {
+                    Ok(Ok(driver)) => driver,
+                    Ok(Err(e)) => {
+                        let reason = format!("the robot could not be rebuilt: {e}");
+                        if let Err(e) = pending.request.refuse(reason).await {
+                            Failures::note(&mut failed.reply, "reset reply", &e);
+                        }
+                        continue;
                     }
-                    Err(reason) => {
-                        tracing::warn!("reset refused: {reason}");
-                        request.refuse(reason).await
+                    Err(e) => {
+                        if let Err(e) = pending.request.refuse(format!("the robot could not be rebuilt: {e}")).await {
+                            Failures::note(&mut failed.reply, "reset reply", &e);
+                        }
+                        continue;
                     }
                 };
-                if let Err(e) = sent {
-                    tracing::warn!("reset reply failed: {e}");
+                match inbox.control.push(Control::Reset(driver)) {
+                    Ok(()) => reset = Some(pending),
+                    Err(_) => {
+                        if let Err(e) = pending.request.refuse("busy: the control loop's queue is full").await {
+                            Failures::note(&mut failed.reply, "reset reply", &e);
+                        }
+                    }
                 }
-            }
-            _ = report.tick() => {
-                let mut counters = vec![
-                    counter("state.published", published),
-                    counter("scene.replies", scene_replies),
-                    counter("trials.started", trials),
-                ];
-                counters.extend(timing.counters());
-                counters.extend(teleop.stats().counters("teleop"));
-                counters.extend(gate_counters("teleop", controller.teleop_counts()));
-                counters.extend(requests.stats().counters("autonomy"));
-                counters.extend(gate_counters("autonomy", controller.request_counts()));
-                counters.extend(intents.stats().counters("intent"));
-                counters.extend(plans.stats().counters("plan"));
-                counters.extend(control_counters(controller.counts()));
-                if let Some(camera) = &camera {
-                    counters.extend(camera.counters());
-                }
-                health.publish(counters).await?;
             }
         }
     }
+    tokio::task::spawn_blocking(move || control.stop())
+        .await
+        .map_err(|_| Error::Io {
+            path: "<edge control thread>".into(),
+            source: std::io::Error::other("the control loop did not stop cleanly"),
+        })?;
     if let Some(camera) = camera {
         camera.stop().await;
     }
@@ -370,23 +421,20 @@ pub async fn run(
     Ok(())
 }
 
-fn gate_counters(topic: &str, c: GateCounts) -> [Counter; 4] {
-    let rejected = |why: Refused| format!("{topic}.rejected.{}", why.as_str());
-    [
-        counter(format!("{topic}.accepted"), c.accepted),
-        counter(rejected(Refused::WrongRobot), c.wrong_robot),
-        counter(rejected(Refused::StaleSeq), c.stale_seq),
-        counter(rejected(Refused::OutsideWorkspace), c.outside_workspace),
-    ]
-}
-
-fn control_counters(c: ControlCounts) -> [Counter; 6] {
-    [
-        counter("control.ik_failures", c.ik_failures),
-        counter("control.holds", c.holds),
-        counter("autonomy.refused", c.grants_refused),
-        counter("autonomy.picks_started", c.picks_started),
-        counter("autonomy.picks_done", c.picks_done),
-        counter("autonomy.takeovers", c.takeovers),
-    ]
+/// Keeps the latch file in step with the state about to be published: written before a state
+/// reports the stop, removed once one reports it cleared.
+fn keep_latch(latch: &Latch, state: &RobotState, latched: &mut bool, failed: &mut Failures) {
+    let stopped = state.mode == ControlMode::EStop;
+    if stopped == *latched {
+        return;
+    }
+    let done = if stopped {
+        latch.engage(&state.robot, now_ns())
+    } else {
+        latch.release()
+    };
+    match done {
+        Ok(()) => *latched = stopped,
+        Err(e) => Failures::note(&mut failed.latch, "the e-stop latch", &e),
+    }
 }

@@ -6,7 +6,7 @@ use atmas_proto::msg::{ControlMode, Gripper, Pose, WorldReport};
 use nalgebra::Isometry3;
 
 use crate::chain::Chain;
-use crate::driver::{Arm, Driver, Measurement};
+use crate::driver::{Arm, Driver, HoldSwitch, Measurement};
 use crate::error::Error;
 use crate::geometry::Solid;
 use crate::world::World;
@@ -24,6 +24,7 @@ pub struct Simulator {
     opening: f64,
     close: bool,
     bodies: Vec<(usize, Solid)>,
+    hold: HoldSwitch,
 }
 
 impl Simulator {
@@ -38,6 +39,7 @@ impl Simulator {
             opening: 1.0,
             close: false,
             bodies: Vec::new(),
+            hold: HoldSwitch::default(),
         })
     }
 
@@ -57,6 +59,7 @@ impl Driver for Simulator {
     }
 
     fn step(&mut self, dt: f64) -> Measurement {
+        let dt = if self.hold.held() { 0.0 } else { dt };
         for ((q, &target), joint) in self.q.iter_mut().zip(&self.target).zip(self.chain.joints()) {
             let reach = joint.velocity() * dt;
             *q += (target - *q).clamp(-reach, reach);
@@ -104,6 +107,10 @@ impl Driver for Simulator {
 
     fn arm(&mut self) -> Option<&mut dyn Arm> {
         Some(self)
+    }
+
+    fn hold_switch(&self) -> Option<HoldSwitch> {
+        Some(self.hold.clone())
     }
 }
 

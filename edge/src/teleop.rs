@@ -149,6 +149,11 @@ impl Teleop {
         Ok(())
     }
 
+    /// Where the hand has the tool go: the target moves there within the speed limits.
+    pub fn wanted(&self) -> Option<Isometry3<f64>> {
+        self.wanted
+    }
+
     /// Whether the operator holds the clutch.
     pub fn engaged(&self) -> bool {
         self.anchor.is_some()

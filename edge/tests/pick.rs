@@ -1,10 +1,9 @@
 //! The autonomous pick and the watchdogs, on the simulator, without a bus.
 
 use atmas_edge::{ControlConfig, Controller, EdgeConfig};
-use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{
-    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, GoalId, HoldReason, IntentUpdate,
-    Origin, Plan, Pose, RobotState, TeleopCommand,
+    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, GoalId, Heartbeat, HoldReason,
+    IntentUpdate, Origin, Pose, RefusalReason, RobotState, TeleopCommand,
 };
 
 const DT: f64 = 0.002;
@@ -31,18 +30,6 @@ fn predict(c: &mut Controller, goal: GoalId, confidence: f64, seq: u64) {
         predicted: Some(goal),
         confidence,
     });
-    c.plan(Plan {
-        robot: "r1".into(),
-        seq,
-        goal,
-        library_version: 1,
-        segment: MinJerk {
-            start: [0.3, 0.0, 0.45],
-            end: [0.6, 0.0, 0.4],
-            duration_s: 1.0,
-            start_ns: 0,
-        },
-    });
 }
 
 fn hand(seq: u64, clutch: bool) -> TeleopCommand {
@@ -61,23 +48,46 @@ fn hand(seq: u64, clutch: bool) -> TeleopCommand {
     }
 }
 
+/// The operator's panel: its requests and heartbeats come from a run of their own, so their
+/// numbers need not interleave with the hand's.
+fn panel() -> Origin {
+    Origin {
+        station: "tester".into(),
+        session: 2,
+    }
+}
+
 /// Sends `action`, running a grant's path check at once, as the node does off its loop.
 fn grant(c: &mut Controller, seq: u64, action: AutonomyAction) {
     let check = c
-        .autonomy(&AutonomyRequest {
-            robot: "r1".into(),
-            origin: Origin {
-                station: "tester".into(),
-                session: 1,
+        .autonomy(
+            &AutonomyRequest {
+                robot: "r1".into(),
+                origin: panel(),
+                seq,
+                stamp_ns: 0,
+                action,
             },
-            seq,
-            stamp_ns: 0,
-            action,
-        })
+            0,
+        )
         .expect("admitted");
     if let Some(check) = check {
         c.checked(check.run());
     }
+}
+
+/// The panel's heartbeat.
+fn beat(c: &mut Controller, seq: u64) {
+    c.heartbeat(
+        &Heartbeat {
+            robot: "r1".into(),
+            origin: panel(),
+            seq,
+            stamp_ns: 0,
+        },
+        0,
+    )
+    .expect("admitted");
 }
 
 /// Ticks with the operator present and the cloud predicting `goal`, until `done` or 20 s.
@@ -86,7 +96,8 @@ fn run(c: &mut Controller, goal: GoalId, mut done: impl FnMut(&RobotState) -> bo
     for tick in 1..10_000u64 {
         if tick % 5 == 0 {
             predict(c, goal, 0.9, tick);
-            c.teleop(&hand(tick, false)).expect("admitted");
+            c.teleop(&hand(tick, false), 0).expect("admitted");
+            beat(c, tick);
         }
         state = c.tick(DT, tick);
         if done(&state) {
@@ -101,7 +112,7 @@ fn each_item_is_picked_into_the_bin_without_a_collision() {
     for goal in 1..=3 {
         let mut c = controller();
         predict(&mut c, goal, 0.9, 1);
-        c.teleop(&hand(1, false)).expect("admitted");
+        c.teleop(&hand(1, false), 0).expect("admitted");
         grant(&mut c, 1, AutonomyAction::Grant);
         let first = c.tick(DT, 0);
         assert!(
@@ -127,17 +138,18 @@ fn each_item_is_picked_into_the_bin_without_a_collision() {
 fn pressing_the_clutch_takes_over_within_the_tick() {
     let mut c = controller();
     predict(&mut c, 2, 0.9, 1);
-    c.teleop(&hand(1, false)).expect("admitted");
+    c.teleop(&hand(1, false), 0).expect("admitted");
     grant(&mut c, 1, AutonomyAction::Grant);
     let mut state = c.tick(DT, 0);
     for tick in 1..300u64 {
         predict(&mut c, 2, 0.9, tick + 1);
-        c.teleop(&hand(tick + 1, false)).expect("admitted");
+        c.teleop(&hand(tick + 1, false), 0).expect("admitted");
+        beat(&mut c, tick);
         state = c.tick(DT, tick);
     }
     assert_eq!(state.mode, ControlMode::Autonomous);
     let before = state.joints.clone();
-    c.teleop(&hand(400, true)).expect("admitted");
+    c.teleop(&hand(400, true), 0).expect("admitted");
     let after = c.tick(DT, 400);
     assert_eq!(after.mode, ControlMode::Teleop, "the operator has the arm");
     assert_eq!(after.autonomy, Autonomy::Off);
@@ -154,19 +166,23 @@ fn pressing_the_clutch_takes_over_within_the_tick() {
 }
 
 #[test]
-fn a_stale_plan_mid_pick_holds_the_arm() {
+fn a_silent_supervisor_mid_pick_holds_the_arm_and_a_silent_cloud_does_not() {
     let mut c = controller();
     predict(&mut c, 3, 0.9, 1);
-    c.teleop(&hand(1, false)).expect("admitted");
+    c.teleop(&hand(1, false), 0).expect("admitted");
     grant(&mut c, 1, AutonomyAction::Grant);
     let mut ticks_to_hold = None;
     for tick in 1..500u64 {
-        // The cloud goes silent after 0.2 s; the operator stays.
+        // The cloud is never heard from again; the panel goes silent after 0.2 s. The hand
+        // keeps sending, which does not count: the panel granted the pick.
         if tick < 100 {
-            predict(&mut c, 3, 0.9, tick + 1);
+            beat(&mut c, tick);
         }
-        c.teleop(&hand(tick + 1, false)).expect("admitted");
+        c.teleop(&hand(tick + 1, false), 0).expect("admitted");
         let state = c.tick(DT, tick);
+        if tick < 100 {
+            assert_eq!(state.mode, ControlMode::Autonomous, "tick {tick}");
+        }
         if state.mode == ControlMode::Hold(HoldReason::SupervisorLost) {
             ticks_to_hold = Some(tick - 99);
             assert_eq!(state.autonomy, Autonomy::Off);
@@ -174,13 +190,13 @@ fn a_stale_plan_mid_pick_holds_the_arm() {
         }
     }
     let ticks = ticks_to_hold.expect("the arm holds");
-    assert!(ticks as f64 * DT <= 0.1 + DT, "held after {ticks} ticks");
+    assert!(ticks as f64 * DT <= 0.2 + DT, "held after {ticks} ticks");
 }
 
 #[test]
 fn silence_from_the_operator_stops_the_arm() {
     let mut c = controller();
-    c.teleop(&hand(1, true)).expect("admitted");
+    c.teleop(&hand(1, true), 0).expect("admitted");
     let mut state = c.tick(DT, 0);
     assert_eq!(state.mode, ControlMode::Teleop);
     let mut ticks = 0;
@@ -192,7 +208,7 @@ fn silence_from_the_operator_stops_the_arm() {
     assert_eq!(state.mode, ControlMode::Hold(HoldReason::Deadman));
     assert!(ticks as f64 * DT <= 0.2 + DT, "stopped after {ticks} ticks");
     // Input returning releases the hold.
-    c.teleop(&hand(2, false)).expect("admitted");
+    c.teleop(&hand(2, false), 0).expect("admitted");
     assert_eq!(c.tick(DT, 0).mode, ControlMode::Idle);
 }
 
@@ -239,7 +255,7 @@ fn drive(
             c.teleop(&TeleopCommand {
                 hand: Pose::at([p[0], p[1], 1.0 + p[2]]),
                 ..hand(seq, true)
-            })
+            }, 0)
             .expect("admitted");
             predict(c, goal, 0.9, seq);
             state = c.tick(DT, seq);
@@ -281,7 +297,7 @@ fn a_path_through_the_shelf_is_refused() {
         [0.0; 3],
         &[[0.15, 0.0, -0.23], [0.32, 0.0, -0.23]],
     );
-    c.teleop(&hand(seq, false)).expect("admitted");
+    c.teleop(&hand(seq, false), 0).expect("admitted");
     predict(&mut c, 2, 0.9, seq);
     grant(&mut c, seq, AutonomyAction::Grant);
     match c.tick(DT, 0).autonomy {
@@ -329,7 +345,7 @@ fn a_target_out_of_reach_holds_the_last_safe_configuration() {
         c.teleop(&TeleopCommand {
             hand: Pose::at([0.55, 0.0, 1.45]),
             ..hand(seq, true)
-        })
+        }, 0)
         .expect("admitted");
         state = c.tick(DT, seq);
         seq += 1;
@@ -344,7 +360,7 @@ fn a_target_out_of_reach_holds_the_last_safe_configuration() {
     c.teleop(&TeleopCommand {
         hand: Pose::at([0.55, 0.0, 1.45]),
         ..hand(seq, true)
-    })
+    }, 0)
     .expect("admitted");
     let after = c.tick(DT, seq);
     assert_eq!(after.joints, held, "the arm stays where it was safe");
@@ -366,7 +382,7 @@ fn a_moment_without_progress_is_not_a_hold() {
         c.teleop(&TeleopCommand {
             hand: Pose::at([p[0], p[1], 1.0 + p[2]]),
             ..hand(seq, true)
-        })
+        }, 0)
         .expect("admitted");
         c.tick(DT, seq)
     };
@@ -416,11 +432,11 @@ fn a_reset_puts_the_arm_back_and_is_refused_while_emergency_stopped() {
     };
     let mut c = controller();
     let start = c.tick(DT, 0).ee.position;
-    c.teleop(&hand(1, true)).expect("engaged");
+    c.teleop(&hand(1, true), 0).expect("engaged");
     c.teleop(&TeleopCommand {
         hand: Pose::at([0.1, 0.0, 1.0]),
         ..hand(2, true)
-    })
+    }, 0)
     .expect("in the workspace");
     let mut moved = start;
     for _ in 0..500 {
@@ -445,10 +461,10 @@ fn a_reset_puts_the_arm_back_and_is_refused_while_emergency_stopped() {
         seq: 3,
         stamp_ns: 0,
         action: AutonomyAction::EStop,
-    })
+    }, 0)
     .expect("admitted");
     let refused = c
         .reset(config.build_driver().expect("a simulator"))
         .expect_err("no reset while emergency-stopped");
-    assert!(refused.contains("emergency"), "{refused}");
+    assert_eq!(refused, RefusalReason::EStopped);
 }

@@ -344,6 +344,49 @@ impl<M: Message> Subscription<M> {
     }
 }
 
+/// A subscription that hands each valid message to a callback on Zenoh's receive thread, for
+/// consumers that are not Tokio tasks (a real-time loop's lock-free queues). The callback
+/// returns `false` when it had to drop the message, which is counted as overflow.
+#[derive(Debug)]
+pub struct Listener<M> {
+    stats: Arc<SubscriptionStats>,
+    _inner: zenoh::pubsub::Subscriber<()>,
+    _message: PhantomData<fn(M)>,
+}
+
+impl<M: Message> Listener<M> {
+    /// Subscribes to `M` on `key` (wildcards allowed), calling `take` with each valid one.
+    pub async fn declare(
+        session: &Session,
+        key: String,
+        take: impl Fn(M) -> bool + Send + Sync + 'static,
+    ) -> Result<Self, Error> {
+        let stats = Arc::new(SubscriptionStats::default());
+        let counting = Arc::clone(&stats);
+        let inner = session
+            .declare_subscriber(key)
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes();
+                if let Ok(msg) = counting.decode::<M>(sample.key_expr().as_str(), &bytes)
+                    && !take(msg)
+                {
+                    counting.overflow.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .await?;
+        Ok(Self {
+            stats,
+            _inner: inner,
+            _message: PhantomData,
+        })
+    }
+
+    /// Its counters.
+    pub fn stats(&self) -> Arc<SubscriptionStats> {
+        Arc::clone(&self.stats)
+    }
+}
+
 /// A query received by a [`Queryable`], already decoded.
 #[derive(Debug)]
 pub struct Request<Req> {

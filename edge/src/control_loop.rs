@@ -1,0 +1,541 @@
+//! The control loop on a thread of its own, ticking to absolute deadlines, with a watchdog
+//! thread beside it.
+//!
+//! Nothing on the loop waits for the network: Zenoh's receive threads push commands into
+//! bounded lock-free queues ([`Inbox`]), the loop drains them at the start of each tick, and
+//! what it produces (states, paths, scenes, camera snapshots, pick checks, counters) goes out
+//! through another ([`Outbox`]) that the node's Tokio side publishes from. An e-stop does not
+//! queue at all: it rings a doorbell the loop reads every tick, after the queues, so no flood
+//! of other commands can delay or drop it.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::thread::JoinHandle;
+
+use atmas_proto::health::counter;
+use atmas_proto::msg::{
+    AutonomyRequest, Counter, EdgePath, GoalId, Heartbeat, IntentUpdate, PathSource, RefusalReason,
+    RobotState, Scene, TeleopCommand,
+};
+use atmas_proto::time::now_ns;
+use crossbeam_queue::ArrayQueue;
+
+use crate::controller::{CheckedPick, ControlCounts, Controller, GateCounts, PickCheck};
+use crate::driver::{Driver, HoldSwitch};
+use crate::geometry::Solid;
+use crate::rt;
+use crate::world::World;
+
+/// Loop deadlines missed in a row before the watchdog holds the arm.
+const WATCHDOG_MISSES: u64 = 5;
+/// How often the path is published while it keeps its source, s.
+const PATH_PERIOD_S: f64 = 1.0 / 30.0;
+
+/// What the loop is handed besides commands.
+#[derive(Debug)]
+pub(crate) enum Control {
+    /// A grant's pick came back from its check.
+    Checked(CheckedPick),
+    /// A new trial on this freshly built driver.
+    Reset(Box<dyn Driver>),
+}
+
+/// Commands for the loop, filled from Zenoh's threads.
+#[derive(Debug)]
+pub(crate) struct Inbox {
+    pub(crate) teleop: ArrayQueue<TeleopCommand>,
+    pub(crate) autonomy: ArrayQueue<AutonomyRequest>,
+    pub(crate) heartbeats: ArrayQueue<Heartbeat>,
+    pub(crate) intents: ArrayQueue<IntentUpdate>,
+    pub(crate) control: ArrayQueue<Control>,
+    /// E-stops heard since the loop last looked.
+    estops: AtomicU64,
+    stop: AtomicBool,
+}
+
+impl Inbox {
+    pub(crate) fn new() -> Self {
+        Self {
+            teleop: ArrayQueue::new(1024),
+            autonomy: ArrayQueue::new(64),
+            heartbeats: ArrayQueue::new(64),
+            intents: ArrayQueue::new(64),
+            control: ArrayQueue::new(8),
+            estops: AtomicU64::new(0),
+            stop: AtomicBool::new(false),
+        }
+    }
+
+    /// Rings the e-stop doorbell: the next tick stops the arm.
+    pub(crate) fn estop(&self) {
+        self.estops.fetch_add(1, Ordering::SeqCst);
+    }
+}
+
+/// What the camera sees at one instant.
+#[derive(Debug)]
+pub(crate) struct Snapshot {
+    pub(crate) scene: Scene,
+    pub(crate) arm: Vec<(usize, Solid)>,
+    pub(crate) stamp_ns: u64,
+}
+
+/// What the loop hands the node to publish or act on.
+#[derive(Debug)]
+pub(crate) enum Output {
+    State(RobotState),
+    Path(EdgePath),
+    Scene(Scene),
+    Snapshot(Snapshot),
+    Check(PickCheck),
+    /// A reset was carried out (the first state of the new trial is above this sequence
+    /// number) or refused.
+    ResetDone(Result<u64, RefusalReason>),
+    Counters(Vec<Counter>),
+}
+
+/// The loop's output queue and the Tokio side's wake-up.
+#[derive(Debug)]
+pub(crate) struct Outbox {
+    queue: ArrayQueue<Output>,
+    pub(crate) ready: tokio::sync::Notify,
+    dropped: AtomicU64,
+}
+
+impl Outbox {
+    pub(crate) fn new() -> Self {
+        Self {
+            queue: ArrayQueue::new(1024),
+            ready: tokio::sync::Notify::new(),
+            dropped: AtomicU64::new(0),
+        }
+    }
+
+    fn push(&self, out: Output) {
+        if self.queue.push(out).is_err() {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    pub(crate) fn pop(&self) -> Option<Output> {
+        self.queue.pop()
+    }
+}
+
+/// How the loop runs.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct LoopSettings {
+    pub(crate) rate_hz: f64,
+    /// Camera snapshots per second, if a camera runs.
+    pub(crate) camera_hz: Option<f64>,
+    pub(crate) health_period_s: f64,
+    /// FIFO priority to ask for, 0 for none.
+    pub(crate) priority: i32,
+}
+
+/// How late ticks start.
+#[derive(Debug, Default)]
+struct Timing {
+    ticks: u64,
+    /// Ticks that started after the next tick was due.
+    misses: u64,
+    /// Lateness of each tick's start in µs since the last report.
+    late_us: Vec<u32>,
+}
+
+impl Timing {
+    fn record(&mut self, late_ns: u64, period_ns: u64) {
+        self.ticks += 1;
+        if late_ns > period_ns {
+            self.misses += 1;
+        }
+        self.late_us
+            .push(u32::try_from(late_ns / 1_000).unwrap_or(u32::MAX));
+    }
+
+    /// Counters for the ticks since the last report, then forgets their lateness.
+    fn counters(&mut self) -> [Counter; 5] {
+        self.late_us.sort_unstable();
+        let at = |q: f64| {
+            let n = self.late_us.len();
+            if n == 0 {
+                return 0;
+            }
+            u64::from(self.late_us[((n - 1) as f64 * q).round() as usize])
+        };
+        let counters = [
+            counter("control.ticks", self.ticks),
+            counter("control.deadline_misses", self.misses),
+            counter("control.late_us.p50", at(0.5)),
+            counter("control.late_us.p99", at(0.99)),
+            counter("control.late_us.max", at(1.0)),
+        ];
+        self.late_us.clear();
+        counters
+    }
+}
+
+/// The running loop and its watchdog.
+#[derive(Debug)]
+pub(crate) struct LoopHandle {
+    inbox: Arc<Inbox>,
+    control: Option<JoinHandle<()>>,
+    watchdog: Option<JoinHandle<()>>,
+}
+
+impl LoopHandle {
+    /// Stops both threads and waits for them.
+    pub(crate) fn stop(mut self) {
+        self.inbox.stop.store(true, Ordering::SeqCst);
+        for thread in [self.control.take(), self.watchdog.take()].into_iter().flatten() {
+            if thread.join().is_err() {
+                tracing::error!("an edge control thread panicked");
+            }
+        }
+    }
+}
+
+impl Drop for LoopHandle {
+    fn drop(&mut self) {
+        self.inbox.stop.store(true, Ordering::SeqCst);
+    }
+}
+
+/// What the loop and its watchdog share.
+#[derive(Debug, Default)]
+struct Pulse {
+    /// Ticks finished.
+    ticks: AtomicU64,
+    /// Set by the watchdog when it held the arm; the loop reports and clears it.
+    tripped: AtomicBool,
+    /// The current driver's hold switch.
+    hold: Mutex<Option<HoldSwitch>>,
+}
+
+/// Starts the loop on `controller` and its watchdog.
+pub(crate) fn spawn(
+    mut controller: Controller,
+    inbox: Arc<Inbox>,
+    outbox: Arc<Outbox>,
+    settings: LoopSettings,
+) -> std::io::Result<LoopHandle> {
+    let period_ns = (1e9 / settings.rate_hz) as u64;
+    controller.set_period(period_ns as f64 * 1e-9);
+    let pulse = Arc::new(Pulse {
+        hold: Mutex::new(controller.driver().hold_switch()),
+        ..Pulse::default()
+    });
+    let control = std::thread::Builder::new().name("edge-control".into()).spawn({
+        let (inbox, pulse) = (Arc::clone(&inbox), Arc::clone(&pulse));
+        move || {
+            prepare_thread("control loop", settings.priority);
+            Ticker::new(controller, inbox, outbox, pulse, settings, period_ns).run();
+        }
+    })?;
+    let watchdog = std::thread::Builder::new().name("edge-watchdog".into()).spawn({
+        let inbox = Arc::clone(&inbox);
+        // Above the loop, so it runs even if the loop spins.
+        let priority = if settings.priority > 0 {
+            (settings.priority + 1).min(99)
+        } else {
+            0
+        };
+        move || {
+            prepare_thread("control watchdog", priority);
+            watch(&inbox, &pulse, period_ns);
+        }
+    })?;
+    Ok(LoopHandle {
+        inbox,
+        control: Some(control),
+        watchdog: Some(watchdog),
+    })
+}
+
+fn prepare_thread(what: &str, priority: i32) {
+    rt::tight_timer_slack();
+    if priority > 0 {
+        match rt::make_realtime(priority) {
+            Ok(()) => tracing::info!(priority, "{what} runs at real-time FIFO priority"),
+            Err(e) => tracing::info!(
+                "{what} runs at normal priority: SCHED_FIFO {priority} was refused ({e}); grant CAP_SYS_NICE or an rtprio limit for it"
+            ),
+        }
+    }
+}
+
+/// Holds the arm when the loop has not finished a tick for [`WATCHDOG_MISSES`] periods.
+fn watch(inbox: &Inbox, pulse: &Pulse, period_ns: u64) {
+    let mut seen = pulse.ticks.load(Ordering::SeqCst);
+    let mut since = rt::monotonic_ns();
+    let mut tripped = false;
+    let mut trips: u64 = 0;
+    let mut next = since + period_ns;
+    while !inbox.stop.load(Ordering::SeqCst) {
+        rt::sleep_until(next);
+        next += period_ns;
+        let now = rt::monotonic_ns();
+        if now > next {
+            next = now + period_ns;
+        }
+        let ticks = pulse.ticks.load(Ordering::SeqCst);
+        if ticks != seen {
+            (seen, since, tripped) = (ticks, now, false);
+            continue;
+        }
+        if !tripped && now - since > WATCHDOG_MISSES * period_ns {
+            tripped = true;
+            trips += 1;
+            let switch = pulse.hold.lock().unwrap_or_else(PoisonError::into_inner);
+            if let Some(switch) = switch.as_ref() {
+                switch.hold();
+            }
+            pulse.tripped.store(true, Ordering::SeqCst);
+            if trips <= 10 || trips.is_power_of_two() {
+                tracing::warn!(
+                    trips,
+                    "the control loop missed {WATCHDOG_MISSES} deadlines in a row: arm held"
+                );
+            }
+        }
+    }
+}
+
+/// The loop's own state.
+struct Ticker {
+    controller: Controller,
+    inbox: Arc<Inbox>,
+    outbox: Arc<Outbox>,
+    pulse: Arc<Pulse>,
+    settings: LoopSettings,
+    period_ns: u64,
+    timing: Timing,
+    path_seq: u64,
+    /// What the last path published was of, and when.
+    path_sent: Option<(PathSource, u64)>,
+    camera_due: u64,
+    health_due: u64,
+    /// Who holds what: the scene is published again when it changes.
+    hands: (Option<GoalId>, usize),
+}
+
+impl Ticker {
+    fn new(
+        controller: Controller,
+        inbox: Arc<Inbox>,
+        outbox: Arc<Outbox>,
+        pulse: Arc<Pulse>,
+        settings: LoopSettings,
+        period_ns: u64,
+    ) -> Self {
+        Self {
+            controller,
+            inbox,
+            outbox,
+            pulse,
+            settings,
+            period_ns,
+            timing: Timing::default(),
+            path_seq: 0,
+            path_sent: None,
+            camera_due: 0,
+            health_due: 0,
+            hands: (None, 0),
+        }
+    }
+
+    fn run(mut self) {
+        let start = rt::monotonic_ns();
+        let mut next = start + self.period_ns;
+        let mut last = start;
+        self.health_due = start + (self.settings.health_period_s * 1e9) as u64;
+        self.scene();
+        while !self.inbox.stop.load(Ordering::SeqCst) {
+            rt::sleep_until(next);
+            let woke = rt::monotonic_ns();
+            self.timing.record(woke.saturating_sub(next), self.period_ns);
+            let dt = woke.saturating_sub(last) as f64 * 1e-9;
+            last = woke;
+            self.tick(dt, woke);
+            self.pulse.ticks.fetch_add(1, Ordering::SeqCst);
+            self.outbox.ready.notify_one();
+            next += self.period_ns;
+            let done = rt::monotonic_ns();
+            if done > next {
+                // Deadlines that passed while this tick ran are skipped, keeping the phase.
+                next += (done - next).div_ceil(self.period_ns) * self.period_ns;
+            }
+        }
+    }
+
+    fn tick(&mut self, dt: f64, mono_ns: u64) {
+        let now = now_ns();
+        let c = &mut self.controller;
+        while let Some(cmd) = self.inbox.teleop.pop() {
+            if let Err(why) = c.teleop(&cmd, now) {
+                tracing::debug!(seq = cmd.seq, station = %cmd.origin.station, "teleop refused: {}", why.as_str());
+            }
+        }
+        while let Some(req) = self.inbox.autonomy.pop() {
+            match c.autonomy(&req, now) {
+                Ok(check) => {
+                    tracing::info!(action = ?req.action, station = %req.origin.station, "autonomy request");
+                    if let Some(check) = check {
+                        self.outbox.push(Output::Check(check));
+                    }
+                }
+                Err(why) => tracing::warn!(
+                    seq = req.seq, station = %req.origin.station, action = ?req.action,
+                    "autonomy request refused: {}", why.as_str()
+                ),
+            }
+        }
+        while let Some(beat) = self.inbox.heartbeats.pop() {
+            if let Err(why) = c.heartbeat(&beat, now) {
+                tracing::debug!(seq = beat.seq, station = %beat.origin.station, "heartbeat refused: {}", why.as_str());
+            }
+        }
+        while let Some(update) = self.inbox.intents.pop() {
+            c.intent(update);
+        }
+        let mut reset = false;
+        while let Some(control) = self.inbox.control.pop() {
+            match control {
+                Control::Checked(outcome) => c.checked(outcome),
+                Control::Reset(driver) => {
+                    let hold = driver.hold_switch();
+                    let done = c.reset(driver).map(|()| c.seq());
+                    if done.is_ok() {
+                        *self.pulse.hold.lock().unwrap_or_else(PoisonError::into_inner) = hold;
+                        reset = true;
+                    }
+                    self.outbox.push(Output::ResetDone(done));
+                }
+            }
+        }
+        // After the queues, so that a clear queued before the stop cannot undo it.
+        for _ in 0..self.inbox.estops.swap(0, Ordering::SeqCst) {
+            c.estop();
+        }
+        if self.pulse.tripped.swap(false, Ordering::SeqCst) {
+            c.watchdog_tripped();
+            if let Some(switch) = self
+                .pulse
+                .hold
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .as_ref()
+            {
+                switch.release();
+            }
+        }
+        let state = c.tick(dt, now);
+        let hands = (
+            state.gripper.holding,
+            state.world.as_ref().map_or(0, |w| w.in_bin.len()),
+        );
+        self.outbox.push(Output::State(state));
+        if reset || hands != self.hands {
+            self.hands = hands;
+            self.scene();
+        }
+        self.path(now);
+        if let Some(hz) = self.settings.camera_hz
+            && mono_ns >= self.camera_due
+        {
+            self.camera_due = mono_ns + (1e9 / hz) as u64;
+            self.snapshot(now);
+        }
+        if mono_ns >= self.health_due {
+            self.health_due = mono_ns + (self.settings.health_period_s * 1e9) as u64;
+            self.counters();
+        }
+    }
+
+    fn scene(&mut self) {
+        let robot = self.controller.robot().to_owned();
+        let scene = match self.controller.driver().arm() {
+            Some(arm) => arm.world().scene(),
+            // A replay records a reach to the default shelf; that is the scene it plays in.
+            None => World::shelf(&robot).scene(),
+        };
+        self.outbox.push(Output::Scene(scene));
+    }
+
+    fn path(&mut self, now: u64) {
+        let path = self.controller.path(now);
+        let due = match self.path_sent {
+            Some((source, at)) => {
+                source != path.source
+                    || (path.source != PathSource::Idle
+                        && now.saturating_sub(at) as f64 * 1e-9 >= PATH_PERIOD_S)
+            }
+            None => true,
+        };
+        if !due {
+            return;
+        }
+        self.path_sent = Some((path.source, now));
+        self.path_seq += 1;
+        self.outbox.push(Output::Path(EdgePath {
+            robot: self.controller.robot().to_owned(),
+            seq: self.path_seq,
+            stamp_ns: now,
+            source: path.source,
+            segments: path.segments,
+        }));
+    }
+
+    fn snapshot(&mut self, now: u64) {
+        if let Some(arm) = self.controller.driver().arm() {
+            let mut bodies = Vec::new();
+            if arm.chain().bodies(arm.joints(), &mut bodies).is_ok() {
+                self.outbox.push(Output::Snapshot(Snapshot {
+                    scene: arm.world().scene(),
+                    arm: bodies,
+                    stamp_ns: now,
+                }));
+            }
+        }
+    }
+
+    fn counters(&mut self) {
+        let c = &self.controller;
+        let mut counters: Vec<Counter> = self.timing.counters().into();
+        counters.extend(gate_counters("teleop", c.teleop_counts()));
+        counters.extend(gate_counters("autonomy", c.request_counts()));
+        counters.extend(gate_counters("heartbeat", c.heartbeat_counts()));
+        counters.extend(control_counters(c.counts()));
+        counters.push(counter(
+            "control.outputs_dropped",
+            self.outbox.dropped.load(Ordering::Relaxed),
+        ));
+        self.outbox.push(Output::Counters(counters));
+    }
+}
+
+fn gate_counters(topic: &str, c: GateCounts) -> Vec<Counter> {
+    std::iter::once(counter(format!("{topic}.accepted"), c.accepted))
+        .chain(RefusalReason::ALL.iter().map(|&why| {
+            counter(
+                format!("{topic}.rejected.{}", why.as_str()),
+                c.refused_for(why),
+            )
+        }))
+        .collect()
+}
+
+fn control_counters(c: ControlCounts) -> [Counter; 10] {
+    [
+        counter("control.ik_failures", c.ik_failures),
+        counter("control.holds", c.holds),
+        counter("control.estops", c.estops),
+        counter("control.overruns", c.overruns),
+        counter("control.driver_faults", c.driver_faults),
+        counter("control.watchdog_trips", c.watchdog_trips),
+        counter("autonomy.refused", c.grants_refused),
+        counter("autonomy.picks_started", c.picks_started),
+        counter("autonomy.picks_done", c.picks_done),
+        counter("autonomy.takeovers", c.takeovers),
+    ]
+}

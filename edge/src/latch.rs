@@ -1,0 +1,88 @@
+//! The e-stop latch on disk: a small file that exists while the robot is emergency-stopped,
+//! so that a restarted edge comes up stopped until someone clears the stop.
+//!
+//! The file is written and synced before the stop is acknowledged (the first state that
+//! reports it), and removed only once a clear was accepted: a crash in between leaves the
+//! robot stopped, the safe side.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use crate::Error;
+
+/// The latch file of one robot.
+#[derive(Debug, Clone)]
+pub struct Latch {
+    path: PathBuf,
+}
+
+impl Latch {
+    /// The latch at `path`.
+    pub fn new(path: PathBuf) -> Self {
+        Self { path }
+    }
+
+    /// Its file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Whether a stop was latched and never cleared. A file that cannot be checked counts as
+    /// latched.
+    pub fn engaged(&self) -> bool {
+        !matches!(self.path.try_exists(), Ok(false))
+    }
+
+    /// Latches the stop: the file and its directory entry are on disk when this returns.
+    pub fn engage(&self, robot: &str, stamp_ns: u64) -> Result<(), Error> {
+        let io = |source| Error::Io {
+            path: self.path.clone(),
+            source,
+        };
+        if let Some(dir) = self.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        let mut file = std::fs::File::create(&self.path).map_err(io)?;
+        writeln!(file, "{robot} emergency-stopped at {stamp_ns} ns (Unix)").map_err(io)?;
+        file.sync_all().map_err(io)?;
+        sync_dir(&self.path).map_err(io)
+    }
+
+    /// Releases the latch after an accepted clear.
+    pub fn release(&self) -> Result<(), Error> {
+        match std::fs::remove_file(&self.path) {
+            Ok(()) => sync_dir(&self.path),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+            Err(e) => Err(e),
+        }
+        .map_err(|source| Error::Io {
+            path: self.path.clone(),
+            source,
+        })
+    }
+}
+
+fn sync_dir(path: &Path) -> std::io::Result<()> {
+    match path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        Some(dir) => std::fs::File::open(dir)?.sync_all(),
+        None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn engaged_until_released_across_instances() {
+        let dir = std::env::temp_dir().join(format!("atmas-latch-{}", std::process::id()));
+        let latch = Latch::new(dir.join("sub").join("panda-1.estop"));
+        assert!(!latch.engaged());
+        latch.engage("panda-1", 1).expect("written");
+        assert!(Latch::new(latch.path().to_owned()).engaged(), "a new edge sees it");
+        latch.release().expect("removed");
+        assert!(!latch.engaged());
+        latch.release().expect("releasing twice is fine");
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
