@@ -123,7 +123,11 @@ mod tests {
     fn each_origin_has_its_own_sequence() {
         let mut s = Sequences::default();
         let (a, b) = (origin("a", 1), origin("b", 7));
-        assert_eq!(s.admit(&a, 1_000_000, 0.0), Ok(()), "a baseline at any number");
+        assert_eq!(
+            s.admit(&a, 1_000_000, 0.0),
+            Ok(()),
+            "a baseline at any number"
+        );
         assert_eq!(s.admit(&b, 1, 0.0), Ok(()), "b is not behind a");
         assert_eq!(s.admit(&a, 1_000_000, 0.0), Err(RefusalReason::StaleSeq));
         assert_eq!(s.admit(&a, 999_999, 0.0), Err(RefusalReason::StaleSeq));
@@ -139,7 +143,10 @@ mod tests {
         s.admit(&a, 5, 0.0).expect("baseline");
         assert_eq!(s.admit(&a, u64::MAX, 0.0), Err(RefusalReason::SeqJump));
         assert_eq!(s.admit(&a, 6, 0.0), Ok(()), "the real sender goes on");
-        assert_eq!(s.admit(&a, 6 + JUMP_SLACK + 1, 0.0), Err(RefusalReason::SeqJump));
+        assert_eq!(
+            s.admit(&a, 6 + JUMP_SLACK + 1, 0.0),
+            Err(RefusalReason::SeqJump)
+        );
         // Ten seconds of silence allow a gap of 100 000 more.
         assert_eq!(s.admit(&a, 90_000, 10.0), Ok(()));
     }
@@ -148,7 +155,8 @@ mod tests {
     fn the_table_is_bounded_and_forgets_the_oldest() {
         let mut s = Sequences::default();
         for i in 0..(MAX_ORIGINS as u64 + 5) {
-            s.admit(&origin("flood", i), 1, i as f64).expect("new origin");
+            s.admit(&origin("flood", i), 1, i as f64)
+                .expect("new origin");
         }
         assert_eq!(s.entries.len(), MAX_ORIGINS);
         // The oldest were dropped: their next command is a new baseline.

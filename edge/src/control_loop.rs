@@ -187,7 +187,10 @@ impl LoopHandle {
     /// Stops both threads and waits for them.
     pub(crate) fn stop(mut self) {
         self.inbox.stop.store(true, Ordering::SeqCst);
-        for thread in [self.control.take(), self.watchdog.take()].into_iter().flatten() {
+        for thread in [self.control.take(), self.watchdog.take()]
+            .into_iter()
+            .flatten()
+        {
             if thread.join().is_err() {
                 tracing::error!("an edge control thread panicked");
             }
@@ -225,26 +228,30 @@ pub(crate) fn spawn(
         hold: Mutex::new(controller.driver().hold_switch()),
         ..Pulse::default()
     });
-    let control = std::thread::Builder::new().name("edge-control".into()).spawn({
-        let (inbox, pulse) = (Arc::clone(&inbox), Arc::clone(&pulse));
-        move || {
-            prepare_thread("control loop", settings.priority);
-            Ticker::new(controller, inbox, outbox, pulse, settings, period_ns).run();
-        }
-    })?;
-    let watchdog = std::thread::Builder::new().name("edge-watchdog".into()).spawn({
-        let inbox = Arc::clone(&inbox);
-        // Above the loop, so it runs even if the loop spins.
-        let priority = if settings.priority > 0 {
-            (settings.priority + 1).min(99)
-        } else {
-            0
-        };
-        move || {
-            prepare_thread("control watchdog", priority);
-            watch(&inbox, &pulse, period_ns);
-        }
-    })?;
+    let control = std::thread::Builder::new()
+        .name("edge-control".into())
+        .spawn({
+            let (inbox, pulse) = (Arc::clone(&inbox), Arc::clone(&pulse));
+            move || {
+                prepare_thread("control loop", settings.priority);
+                Ticker::new(controller, inbox, outbox, pulse, settings, period_ns).run();
+            }
+        })?;
+    let watchdog = std::thread::Builder::new()
+        .name("edge-watchdog".into())
+        .spawn({
+            let inbox = Arc::clone(&inbox);
+            // Above the loop, so it runs even if the loop spins.
+            let priority = if settings.priority > 0 {
+                (settings.priority + 1).min(99)
+            } else {
+                0
+            };
+            move || {
+                prepare_thread("control watchdog", priority);
+                watch(&inbox, &pulse, period_ns);
+            }
+        })?;
     Ok(LoopHandle {
         inbox,
         control: Some(control),
@@ -353,7 +360,8 @@ impl Ticker {
         while !self.inbox.stop.load(Ordering::SeqCst) {
             rt::sleep_until(next);
             let woke = rt::monotonic_ns();
-            self.timing.record(woke.saturating_sub(next), self.period_ns);
+            self.timing
+                .record(woke.saturating_sub(next), self.period_ns);
             let dt = woke.saturating_sub(last) as f64 * 1e-9;
             last = woke;
             self.tick(dt, woke);
@@ -406,7 +414,11 @@ impl Ticker {
                     let hold = driver.hold_switch();
                     let done = c.reset(driver).map(|()| c.seq());
                     if done.is_ok() {
-                        *self.pulse.hold.lock().unwrap_or_else(PoisonError::into_inner) = hold;
+                        *self
+                            .pulse
+                            .hold
+                            .lock()
+                            .unwrap_or_else(PoisonError::into_inner) = hold;
                         reset = true;
                     }
                     self.outbox.push(Output::ResetDone(done));

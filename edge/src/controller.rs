@@ -11,8 +11,8 @@
 
 use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{
-    Autonomy, AutonomyAction, AutonomyRequest, CommandKind, CommandRefusal, ControlMode,
-    Heartbeat, HoldReason, IntentUpdate, Origin, PathSource, RefusalReason, Refusals, RobotState,
+    Autonomy, AutonomyAction, AutonomyRequest, CommandKind, CommandRefusal, ControlMode, Heartbeat,
+    HoldReason, IntentUpdate, Origin, PathSource, RefusalReason, Refusals, RobotState,
     TeleopCommand,
 };
 use nalgebra::Isometry3;
@@ -471,7 +471,14 @@ impl Controller {
     pub fn teleop(&mut self, cmd: &TeleopCommand, now_ns: u64) -> Result<(), RefusalReason> {
         let kind = CommandKind::Teleop;
         let admitted = self
-            .admit(&cmd.robot, &cmd.origin, cmd.seq, cmd.stamp_ns, now_ns, false)
+            .admit(
+                &cmd.robot,
+                &cmd.origin,
+                cmd.seq,
+                cmd.stamp_ns,
+                now_ns,
+                false,
+            )
             .and_then(|()| {
                 if self.estopped {
                     // The hand's moves while stopped must not become a target after the clear.
@@ -601,7 +608,14 @@ impl Controller {
         }
         let kind = CommandKind::Autonomy(req.action);
         let admitted = self
-            .admit(&req.robot, &req.origin, req.seq, req.stamp_ns, now_ns, false)
+            .admit(
+                &req.robot,
+                &req.origin,
+                req.seq,
+                req.stamp_ns,
+                now_ns,
+                false,
+            )
             .and_then(|()| {
                 if self.estopped && req.action == AutonomyAction::Grant {
                     return Err(RefusalReason::EStopped);
@@ -1098,7 +1112,10 @@ mod tests {
             stamp_ns,
             ..teleop("r1", seq)
         };
-        assert_eq!(c.teleop(&at(1, now - 600_000_000), now), Err(RefusalReason::TooOld));
+        assert_eq!(
+            c.teleop(&at(1, now - 600_000_000), now),
+            Err(RefusalReason::TooOld)
+        );
         assert_eq!(
             c.teleop(&at(2, now + 200_000_000), now),
             Err(RefusalReason::FromFuture)

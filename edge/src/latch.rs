@@ -79,7 +79,10 @@ mod tests {
         let latch = Latch::new(dir.join("sub").join("panda-1.estop"));
         assert!(!latch.engaged());
         latch.engage("panda-1", 1).expect("written");
-        assert!(Latch::new(latch.path().to_owned()).engaged(), "a new edge sees it");
+        assert!(
+            Latch::new(latch.path().to_owned()).engaged(),
+            "a new edge sees it"
+        );
         latch.release().expect("removed");
         assert!(!latch.engaged());
         latch.release().expect("releasing twice is fine");

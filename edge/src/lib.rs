@@ -73,10 +73,10 @@ mod sim;
 mod teleop;
 mod world;
 
+pub use admission::{CommandLimits, Sequences};
 pub use camera::{Camera, SimCamera, View};
 pub use chain::{Chain, ChainJoint, ChainLink, JointKind, PANDA_BASE, PANDA_HAND, SHIPPED_PANDA};
 pub use config::{CameraConfig, DriverConfig, EdgeConfig};
-pub use admission::{CommandLimits, Sequences};
 pub use controller::{
     CheckedPick, ControlConfig, ControlCounts, Controller, GateCounts, PickCheck, PlannedPath,
 };

@@ -21,6 +21,7 @@ use atmas_proto::msg::{
 use atmas_proto::time::now_ns;
 use zenoh::Session;
 
+use crate::Error;
 use crate::camera::{Camera, SimCamera, View};
 use crate::config::EdgeConfig;
 use crate::control_loop::{self, Control, Inbox, LoopSettings, Outbox, Output, Snapshot};
@@ -28,7 +29,6 @@ use crate::controller::Controller;
 use crate::driver::Driver;
 use crate::latch::Latch;
 use crate::world::World;
-use crate::Error;
 
 /// Renders and publishes camera frames off the control loop: rendering a stereo pair takes
 /// milliseconds, several control ticks.
@@ -103,7 +103,10 @@ impl CameraTask {
     fn counters(&self) -> [Counter; 3] {
         let s = &self.stats;
         [
-            counter("camera.pairs_published", s.published.load(Ordering::Relaxed)),
+            counter(
+                "camera.pairs_published",
+                s.published.load(Ordering::Relaxed),
+            ),
             counter("camera.skipped", s.skipped.load(Ordering::Relaxed)),
             counter("camera.failed", s.failed.load(Ordering::Relaxed)),
         ]
@@ -195,16 +198,15 @@ pub async fn run(
             move |beat| inbox.heartbeats.push(beat).is_ok()
         })
         .await?;
-    let intents =
-        Listener::<IntentUpdate>::declare(&session, keys.robot(robot, Topic::Intent), {
-            let inbox = Arc::clone(&inbox);
-            move |update| {
-                // The newest prediction is the one that matters: make room for it.
-                inbox.intents.force_push(update);
-                true
-            }
-        })
-        .await?;
+    let intents = Listener::<IntentUpdate>::declare(&session, keys.robot(robot, Topic::Intent), {
+        let inbox = Arc::clone(&inbox);
+        move |update| {
+            // The newest prediction is the one that matters: make room for it.
+            inbox.intents.force_push(update);
+            true
+        }
+    })
+    .await?;
     let health = HealthReporter::declare(&session, &keys, NodeKind::Edge, robot).await?;
     let camera = if config.camera.enabled {
         let eyes = [

@@ -75,7 +75,11 @@ mod tests {
         let start = monotonic_ns();
         sleep_until(start + 2_000_000);
         let woke = monotonic_ns();
-        assert!(woke >= start + 2_000_000, "woke {} ns early", start + 2_000_000 - woke);
+        assert!(
+            woke >= start + 2_000_000,
+            "woke {} ns early",
+            start + 2_000_000 - woke
+        );
         // A deadline in the past returns at once.
         let before = monotonic_ns();
         sleep_until(start);

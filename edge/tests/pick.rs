@@ -252,10 +252,13 @@ fn drive(
             let f = (k as f64 / steps as f64).min(1.0);
             let p: Vec<f64> = (0..3).map(|i| at[i] + f * (w[i] - at[i])).collect();
             seq += 1;
-            c.teleop(&TeleopCommand {
-                hand: Pose::at([p[0], p[1], 1.0 + p[2]]),
-                ..hand(seq, true)
-            }, 0)
+            c.teleop(
+                &TeleopCommand {
+                    hand: Pose::at([p[0], p[1], 1.0 + p[2]]),
+                    ..hand(seq, true)
+                },
+                0,
+            )
             .expect("admitted");
             predict(c, goal, 0.9, seq);
             state = c.tick(DT, seq);
@@ -342,10 +345,13 @@ fn a_target_out_of_reach_holds_the_last_safe_configuration() {
     let (mut state, mut seq) = drive(&mut c, 2, 1, [0.0; 3], &[[0.55, 0.0, 0.45]]);
     // The arm holds once it has stalled for a tenth of a second.
     for _ in 0..100 {
-        c.teleop(&TeleopCommand {
-            hand: Pose::at([0.55, 0.0, 1.45]),
-            ..hand(seq, true)
-        }, 0)
+        c.teleop(
+            &TeleopCommand {
+                hand: Pose::at([0.55, 0.0, 1.45]),
+                ..hand(seq, true)
+            },
+            0,
+        )
         .expect("admitted");
         state = c.tick(DT, seq);
         seq += 1;
@@ -357,10 +363,13 @@ fn a_target_out_of_reach_holds_the_last_safe_configuration() {
     );
     assert!(c.counts().ik_failures >= 1);
     let held = state.joints.clone();
-    c.teleop(&TeleopCommand {
-        hand: Pose::at([0.55, 0.0, 1.45]),
-        ..hand(seq, true)
-    }, 0)
+    c.teleop(
+        &TeleopCommand {
+            hand: Pose::at([0.55, 0.0, 1.45]),
+            ..hand(seq, true)
+        },
+        0,
+    )
     .expect("admitted");
     let after = c.tick(DT, seq);
     assert_eq!(after.joints, held, "the arm stays where it was safe");
@@ -379,10 +388,13 @@ fn a_moment_without_progress_is_not_a_hold() {
     let mut seq = 0;
     let mut follow = |c: &mut Controller, p: [f64; 3]| {
         seq += 1;
-        c.teleop(&TeleopCommand {
-            hand: Pose::at([p[0], p[1], 1.0 + p[2]]),
-            ..hand(seq, true)
-        }, 0)
+        c.teleop(
+            &TeleopCommand {
+                hand: Pose::at([p[0], p[1], 1.0 + p[2]]),
+                ..hand(seq, true)
+            },
+            0,
+        )
         .expect("admitted");
         c.tick(DT, seq)
     };
@@ -433,10 +445,13 @@ fn a_reset_puts_the_arm_back_and_is_refused_while_emergency_stopped() {
     let mut c = controller();
     let start = c.tick(DT, 0).ee.position;
     c.teleop(&hand(1, true), 0).expect("engaged");
-    c.teleop(&TeleopCommand {
-        hand: Pose::at([0.1, 0.0, 1.0]),
-        ..hand(2, true)
-    }, 0)
+    c.teleop(
+        &TeleopCommand {
+            hand: Pose::at([0.1, 0.0, 1.0]),
+            ..hand(2, true)
+        },
+        0,
+    )
     .expect("in the workspace");
     let mut moved = start;
     for _ in 0..500 {
@@ -452,16 +467,19 @@ fn a_reset_puts_the_arm_back_and_is_refused_while_emergency_stopped() {
     );
     assert_eq!(after.mode, ControlMode::Idle);
 
-    c.autonomy(&AutonomyRequest {
-        robot: "r1".into(),
-        origin: Origin {
-            station: "tester".into(),
-            session: 1,
+    c.autonomy(
+        &AutonomyRequest {
+            robot: "r1".into(),
+            origin: Origin {
+                station: "tester".into(),
+                session: 1,
+            },
+            seq: 3,
+            stamp_ns: 0,
+            action: AutonomyAction::EStop,
         },
-        seq: 3,
-        stamp_ns: 0,
-        action: AutonomyAction::EStop,
-    }, 0)
+        0,
+    )
     .expect("admitted");
     let refused = c
         .reset(config.build_driver().expect("a simulator"))

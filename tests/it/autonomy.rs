@@ -1,108 +1,21 @@
 //! Variable Autonomy across the bus: the operator's reach is predicted by the cloud, the grant
-//! goes to the edge, and the edge picks the item on its own, holding when the cloud is lost.
+//! goes to the edge, and the edge picks the item on its own, watched by the granting station's
+//! heartbeat, not by the cloud.
 
 use std::time::Duration;
 
-use atmas_proto::bus::{self, Publisher, Subscription};
+use atmas_proto::bus::{self, Subscription};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, HoldReason, IntentUpdate, Origin, Pose,
-    RobotState, Scene, SceneRequest, TeleopCommand,
+    Autonomy, AutonomyAction, ControlMode, EdgePath, HoldReason, IntentUpdate, PathSource,
+    RobotState, Scene, SceneRequest,
 };
-use atmas_proto::time::now_ns;
-use tokio::sync::watch;
 
 use crate::harness::*;
+use crate::station::Station;
 
 const ROBOT: &str = "panda-1";
 const BOTTLE: atmas_proto::msg::GoalId = 2;
-
-/// A test operator: its hand streams at 100 Hz, and the test moves it.
-struct Operator {
-    hand: watch::Sender<([f64; 3], bool)>,
-    requests: Publisher<AutonomyRequest>,
-    task: tokio::task::JoinHandle<()>,
-}
-
-impl Operator {
-    async fn start(session: &zenoh::Session, keys: &Keys) -> Self {
-        let teleop = Publisher::<TeleopCommand>::declare(session, keys.robot(ROBOT, Topic::Teleop))
-            .await
-            .expect("teleop publisher");
-        let requests =
-            Publisher::<AutonomyRequest>::declare(session, keys.robot(ROBOT, Topic::Autonomy))
-                .await
-                .expect("request publisher");
-        assert!(teleop.wait_matched(PATIENCE).await.expect("matching"));
-        assert!(requests.wait_matched(PATIENCE).await.expect("matching"));
-        let (hand, rx) = watch::channel(([0.0, 0.0, 1.0], false));
-        let task = tokio::spawn(async move {
-            let mut tick = tokio::time::interval(Duration::from_millis(10));
-            let mut seq = now_ns() / 1_000;
-            loop {
-                tick.tick().await;
-                let (at, clutch) = *rx.borrow();
-                seq += 1;
-                let cmd = TeleopCommand {
-                    robot: ROBOT.into(),
-                    origin: Origin {
-                        station: "tester".into(),
-                        session: 1,
-                    },
-                    seq,
-                    stamp_ns: now_ns(),
-                    hand: Pose::at(at),
-                    clutch,
-                    grip: false,
-                    view_age_ms: 0,
-                };
-                if teleop.put(&cmd).await.is_err() {
-                    return;
-                }
-            }
-        });
-        Self {
-            hand,
-            requests,
-            task,
-        }
-    }
-
-    /// Moves the hand by `offset` over `seconds` with the clutch held, then lets go.
-    async fn reach(&self, offset: [f64; 3], seconds: f64) {
-        let steps = (seconds * 100.0) as u32;
-        for k in 1..=steps {
-            let f = f64::from(k) / f64::from(steps);
-            let s = f * f * (3.0 - 2.0 * f);
-            let at = [s * offset[0], s * offset[1], 1.0 + s * offset[2]];
-            self.hand.send_replace((at, true));
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        self.hand.send_modify(|(_, clutch)| *clutch = false);
-    }
-
-    async fn request(&self, action: AutonomyAction) {
-        self.requests
-            .put(&AutonomyRequest {
-                robot: ROBOT.into(),
-                origin: Origin {
-                    station: "tester".into(),
-                    session: 1,
-                },
-                seq: now_ns() / 1_000,
-                stamp_ns: now_ns(),
-                action,
-            })
-            .await
-            .expect("request sent");
-    }
-}
-
-impl Drop for Operator {
-    fn drop(&mut self) {
-        self.task.abort();
-    }
-}
 
 /// Waits for a state from `states` that satisfies `wanted`.
 async fn state_where(
@@ -124,7 +37,7 @@ async fn state_where(
 
 /// Reaches towards the bottle until the cloud predicts it, then grants autonomy.
 async fn reach_and_grant(
-    operator: &Operator,
+    operator: &Station,
     intents: &mut Subscription<IntentUpdate>,
     states: &mut Subscription<RobotState>,
 ) {
@@ -218,8 +131,30 @@ async fn a_granted_pick_puts_the_predicted_item_in_the_bin() {
     assert_eq!(scene.goals.len(), 3);
     assert_eq!((scene.camera.width, scene.camera.height), (640, 480));
 
-    let operator = Operator::start(rig.observer(), &rig.keys).await;
+    let mut paths =
+        Subscription::<EdgePath>::declare(rig.observer(), rig.keys.robot(ROBOT, Topic::Path), 4096)
+            .await
+            .expect("subscribe");
+    let operator = Station::start(rig.observer(), &rig.keys, ROBOT, "station-1").await;
     reach_and_grant(&operator, &mut rig.intents, &mut rig.states).await;
+    // The edge says what it executes: the pick's remaining legs, ending over the bin.
+    let pick = tokio::time::timeout(PATIENCE, async {
+        loop {
+            let p = paths.recv().await.expect("path stream").msg;
+            if p.source == (PathSource::Pick { goal: BOTTLE }) {
+                return p;
+            }
+        }
+    })
+    .await
+    .expect("the pick's path is published");
+    assert!(pick.segments.len() >= 2, "{pick:?}");
+    let end = pick.segments.last().expect("segments").end;
+    let bin = scene.bin.center;
+    assert!(
+        (end[0] - bin[0]).abs() < 0.15 && (end[1] - bin[1]).abs() < 0.15 && end[2] > bin[2],
+        "the path ends over the bin at {bin:?}: {end:?}"
+    );
     let done = state_where(&mut rig.states, "the bottle in the bin", |s| {
         s.world.as_ref().is_some_and(|w| w.in_bin.contains(&BOTTLE))
     })
@@ -237,16 +172,49 @@ async fn a_granted_pick_puts_the_predicted_item_in_the_bin() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn losing_the_cloud_mid_pick_holds_the_arm() {
+async fn losing_the_cloud_mid_pick_does_not_stop_the_pick() {
     let mut rig = Rig::start("cloudloss").await;
-    let operator = Operator::start(rig.observer(), &rig.keys).await;
+    let operator = Station::start(rig.observer(), &rig.keys, ROBOT, "station-1").await;
     reach_and_grant(&operator, &mut rig.intents, &mut rig.states).await;
 
+    // The cloud's session goes away mid-pick; the edge planned the pick itself.
     bus::close(&rig.sessions[0], PATIENCE).await;
+    drop(rig.cloud);
+    let done = state_where(&mut rig.states, "the bottle in the bin", |s| {
+        s.world.as_ref().is_some_and(|w| w.in_bin.contains(&BOTTLE)) || s.autonomy == Autonomy::Off
+    })
+    .await;
+    assert!(
+        done.world
+            .as_ref()
+            .is_some_and(|w| w.in_bin.contains(&BOTTLE)),
+        "the pick ended early: {:?} {:?}",
+        done.mode,
+        done.autonomy
+    );
+    drop(operator);
+    rig.edge.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn losing_the_supervising_station_mid_pick_holds_the_arm() {
+    let mut rig = Rig::start("supervisor").await;
+    let operator = Station::start(rig.observer(), &rig.keys, ROBOT, "station-1").await;
+    reach_and_grant(&operator, &mut rig.intents, &mut rig.states).await;
+
+    operator.beat(false);
+    let stopped_beating = atmas_proto::time::now_ns();
     let held = state_where(&mut rig.states, "the hold", |s| s.autonomy == Autonomy::Off).await;
     assert_eq!(held.mode, ControlMode::Hold(HoldReason::SupervisorLost));
     assert!(held.world.expect("simulated").in_bin.is_empty());
-    drop(rig.cloud);
+    // The last beat went out at most 100 ms before it stopped; the edge holds 200 ms after
+    // hearing it. The slack covers delivery on a loaded machine.
+    let after_ms = held.stamp_ns.saturating_sub(stopped_beating) as f64 * 1e-6;
+    assert!(
+        after_ms <= 200.0 + 100.0,
+        "held {after_ms:.0} ms after the heartbeat stopped"
+    );
     drop(operator);
     rig.edge.stop().await;
+    rig.cloud.stop().await;
 }

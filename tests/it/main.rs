@@ -15,6 +15,8 @@ mod play;
 mod processes;
 mod record;
 mod routing;
+mod safety;
+mod station;
 mod study;
 mod up;
 mod webdriver;

@@ -1,0 +1,273 @@
+//! The edge's safety behaviour on the simulator, without a bus: the e-stop latch, a stalled
+//! loop during a pick, and a driver that measures NaN.
+
+use atmas_edge::{Arm, ControlConfig, Controller, Driver, EdgeConfig, Measurement};
+use atmas_proto::msg::{
+    Autonomy, AutonomyAction, AutonomyRequest, ControlMode, Heartbeat, HoldReason, IntentUpdate,
+    Origin, PickPhase, Pose, RefusalReason, TeleopCommand,
+};
+use atmas_proto::wire;
+
+const DT: f64 = 0.002;
+
+fn sim() -> Box<dyn Driver> {
+    EdgeConfig {
+        robot: "r1".into(),
+        ..EdgeConfig::default()
+    }
+    .build_driver()
+    .expect("the default simulator")
+}
+
+fn controller(driver: Box<dyn Driver>) -> Controller {
+    let mut c = Controller::new("r1".into(), driver, ControlConfig::default());
+    c.set_period(DT);
+    c
+}
+
+fn origin() -> Origin {
+    Origin {
+        station: "station-1".into(),
+        session: 9,
+    }
+}
+
+/// The station's commands, in one sequence.
+struct Station {
+    seq: u64,
+    beats: u64,
+}
+
+impl Station {
+    fn hand(&mut self, c: &mut Controller, x: f64, clutch: bool) -> Result<(), RefusalReason> {
+        self.seq += 1;
+        c.teleop(
+            &TeleopCommand {
+                robot: "r1".into(),
+                origin: origin(),
+                seq: self.seq,
+                stamp_ns: 0,
+                hand: Pose::at([x, 0.0, 1.0]),
+                clutch,
+                grip: false,
+                view_age_ms: 0,
+            },
+            0,
+        )
+    }
+
+    fn request(&mut self, c: &mut Controller, action: AutonomyAction) {
+        self.seq += 1;
+        let check = c
+            .autonomy(
+                &AutonomyRequest {
+                    robot: "r1".into(),
+                    origin: origin(),
+                    seq: self.seq,
+                    stamp_ns: 0,
+                    action,
+                },
+                0,
+            )
+            .expect("admitted");
+        if let Some(check) = check {
+            c.checked(check.run());
+        }
+    }
+
+    fn beat(&mut self, c: &mut Controller) {
+        self.beats += 1;
+        c.heartbeat(
+            &Heartbeat {
+                robot: "r1".into(),
+                origin: origin(),
+                seq: self.beats,
+                stamp_ns: 0,
+            },
+            0,
+        )
+        .expect("admitted");
+    }
+}
+
+fn x(c: &mut Controller) -> f64 {
+    c.tick(DT, 0).ee.position[0]
+}
+
+#[test]
+fn teleop_while_stopped_moves_nothing_and_a_clear_needs_a_fresh_press() {
+    let mut c = controller(sim());
+    let mut op = Station { seq: 0, beats: 0 };
+    op.hand(&mut c, 0.0, true).expect("engaged");
+    let start = x(&mut c);
+    op.request(&mut c, AutonomyAction::EStop);
+    // The hand moves 10 cm with the clutch held through the stop: refused, nothing moves.
+    for _ in 0..200 {
+        assert_eq!(op.hand(&mut c, 0.1, true), Err(RefusalReason::EStopped));
+        let s = c.tick(DT, 0);
+        assert_eq!(s.mode, ControlMode::EStop);
+        assert_eq!(
+            s.refusals.last.as_ref().map(|r| r.reason),
+            Some(RefusalReason::EStopped)
+        );
+    }
+    op.request(&mut c, AutonomyAction::ClearEStop);
+    // Still held after the clear: the arm stays.
+    for _ in 0..300 {
+        op.hand(&mut c, 0.1, true).expect("admitted");
+        assert!((x(&mut c) - start).abs() < 1e-6, "moved with the old press");
+    }
+    assert_eq!(c.tick(DT, 0).mode, ControlMode::Idle);
+    // Released, pressed anew and moved: the arm follows the new motion only.
+    op.hand(&mut c, 0.1, false).expect("admitted");
+    op.hand(&mut c, 0.1, true).expect("admitted");
+    for _ in 0..300 {
+        op.hand(&mut c, 0.15, true).expect("admitted");
+        c.tick(DT, 0);
+    }
+    let moved = x(&mut c) - start;
+    assert!(
+        (moved - 0.05).abs() < 2e-3,
+        "followed the new press by {moved} m"
+    );
+    // A grant while stopped is refused with the reason.
+    op.request(&mut c, AutonomyAction::EStop);
+    op.seq += 1;
+    let refused = c.autonomy(
+        &AutonomyRequest {
+            robot: "r1".into(),
+            origin: origin(),
+            seq: op.seq,
+            stamp_ns: 0,
+            action: AutonomyAction::Grant,
+        },
+        0,
+    );
+    assert_eq!(refused.err(), Some(RefusalReason::EStopped));
+}
+
+fn predict(c: &mut Controller, goal: u32) {
+    c.intent(IntentUpdate {
+        robot: "r1".into(),
+        seq: 1,
+        state_seq: 1,
+        state_stamp_ns: 0,
+        library_version: 1,
+        beliefs: Vec::new(),
+        predicted: Some(goal),
+        confidence: 0.9,
+    });
+}
+
+#[test]
+fn a_stalled_loop_holds_and_the_grasp_gets_its_full_time() {
+    let mut c = controller(sim());
+    let mut op = Station { seq: 0, beats: 0 };
+    predict(&mut c, 2);
+    op.request(&mut c, AutonomyAction::Grant);
+    let mut grasp_ticks = 0;
+    let mut stalled = false;
+    for tick in 0..20_000u64 {
+        if tick % 25 == 0 {
+            op.beat(&mut c);
+        }
+        let phase = match c.tick(DT, 0).autonomy {
+            Autonomy::Executing { phase, .. } => phase,
+            Autonomy::Off => break,
+            other => panic!("{other:?}"),
+        };
+        if phase == PickPhase::Grasp {
+            grasp_ticks += 1;
+            if !stalled {
+                // The loop stalls for 150 ms as the grasp begins.
+                stalled = true;
+                let s = c.tick(0.150, 0);
+                assert_eq!(s.mode, ControlMode::Hold(HoldReason::Overrun));
+                assert!(
+                    matches!(
+                        s.autonomy,
+                        Autonomy::Executing {
+                            phase: PickPhase::Grasp,
+                            ..
+                        }
+                    ),
+                    "{:?}",
+                    s.autonomy
+                );
+            }
+        }
+    }
+    assert!(stalled, "the pick reached its grasp");
+    let expected = (ControlConfig::default().pick.gripper_s / DT) as i64;
+    assert!(
+        (grasp_ticks - expected).abs() <= 2,
+        "the grasp lasted {grasp_ticks} ticks, not {expected}"
+    );
+    assert_eq!(c.counts().overruns, 1);
+    assert_eq!(c.counts().picks_done, 1);
+}
+
+/// A simulator whose measurements turn NaN while `broken` says so.
+#[derive(Debug)]
+struct Faulty {
+    inner: Box<dyn Driver>,
+    broken: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl Driver for Faulty {
+    fn mode(&self) -> ControlMode {
+        self.inner.mode()
+    }
+    fn step(&mut self, dt: f64) -> Measurement {
+        let mut m = self.inner.step(dt);
+        if self.broken.load(std::sync::atomic::Ordering::SeqCst) {
+            m.joints[3] = f64::NAN;
+            m.ee.position[0] = f64::NAN;
+        }
+        m
+    }
+    fn arm(&mut self) -> Option<&mut dyn Arm> {
+        self.inner.arm()
+    }
+}
+
+#[test]
+fn a_nan_from_the_driver_holds_and_every_state_still_goes_out() {
+    let broken = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut c = controller(Box::new(Faulty {
+        inner: sim(),
+        broken: broken.clone(),
+    }));
+    let mut op = Station { seq: 0, beats: 0 };
+    op.hand(&mut c, 0.0, true).expect("engaged");
+    op.hand(&mut c, 0.1, true).expect("admitted");
+    for _ in 0..50 {
+        c.tick(DT, 0);
+    }
+    let before = c.tick(DT, 0);
+    broken.store(true, std::sync::atomic::Ordering::SeqCst);
+    for _ in 0..50 {
+        op.hand(&mut c, 0.1, true).expect("admitted");
+        let s = c.tick(DT, 0);
+        assert_eq!(s.mode, ControlMode::Hold(HoldReason::DriverFault));
+        // What is reported is the last finite measurement, so the state can be published.
+        wire::encode(&s).expect("a state that encodes");
+        assert!(s.joints.iter().all(|q| q.is_finite()));
+    }
+    assert_eq!(c.counts().driver_faults, 50);
+    broken.store(false, std::sync::atomic::Ordering::SeqCst);
+    let back = c.tick(DT, 0);
+    assert_eq!(
+        back.mode,
+        ControlMode::Hold(HoldReason::DriverFault),
+        "held until pressed"
+    );
+    let drift = (back.ee.position[0] - before.ee.position[0]).abs();
+    assert!(
+        drift < 0.01,
+        "the arm kept moving by {drift} m while faulty"
+    );
+    op.hand(&mut c, 0.1, false).expect("admitted");
+    op.hand(&mut c, 0.1, true).expect("admitted");
+    assert_eq!(c.tick(DT, 0).mode, ControlMode::Teleop);
+}

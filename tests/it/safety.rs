@@ -1,0 +1,251 @@
+//! Stops always win, across the bus: against forged numbers, skewed clocks, a clutch held
+//! through the stop, and an edge restart.
+
+use std::time::Duration;
+
+use atmas_proto::bus::Subscription;
+use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::msg::{
+    AutonomyAction, AutonomyRequest, CommandKind, ControlMode, Origin, RefusalReason, RobotState,
+};
+use atmas_proto::time::now_ns;
+
+use crate::harness::*;
+use crate::station::Station;
+
+const ROBOT: &str = "panda-1";
+
+/// An edge on one session and a second session for the stations and the observer.
+struct Rig {
+    keys: Keys,
+    sessions: Vec<zenoh::Session>,
+    states: Subscription<RobotState>,
+    edge: Option<Running>,
+    config: atmas_edge::EdgeConfig,
+    dir: tempfile::TempDir,
+}
+
+impl Rig {
+    async fn start(prefix: &str) -> Self {
+        let site = unique_site(prefix);
+        let keys = Keys::new(&site).expect("valid site");
+        let dir = tempfile::tempdir().expect("temp dir");
+        let sessions = mesh(2).await;
+        let (mut config, _, _) = configs(&site, dir.path());
+        config.estop_latch = Some(dir.path().join("estop").join(ROBOT));
+        let states = Subscription::<RobotState>::declare(
+            &sessions[1],
+            keys.robot(ROBOT, Topic::State),
+            4096,
+        )
+        .await
+        .expect("subscribe");
+        let mut rig = Self {
+            keys,
+            sessions,
+            states,
+            edge: None,
+            config,
+            dir,
+        };
+        rig.start_edge();
+        rig
+    }
+
+    fn start_edge(&mut self) {
+        let config = self.config.clone();
+        self.edge = Some(spawn(&self.sessions[0], |s, stop| {
+            atmas_edge::run(s, config, stop)
+        }));
+    }
+
+    async fn stop_edge(&mut self) {
+        if let Some(edge) = self.edge.take() {
+            edge.stop().await;
+        }
+    }
+
+    fn observer(&self) -> &zenoh::Session {
+        &self.sessions[1]
+    }
+
+    async fn station(&self, name: &str) -> Station {
+        Station::start(self.observer(), &self.keys, ROBOT, name).await
+    }
+
+    /// The next state that satisfies `wanted`, failing with `what` after a while.
+    async fn until(&mut self, what: &str, wanted: impl Fn(&RobotState) -> bool) -> RobotState {
+        tokio::time::timeout(PATIENCE, async {
+            loop {
+                let s = self.states.recv().await.expect("state stream").msg;
+                if wanted(&s) {
+                    return s;
+                }
+            }
+        })
+        .await
+        .unwrap_or_else(|_| panic!("timed out waiting for {what}"))
+    }
+
+    /// States for `seconds`.
+    async fn watch(&mut self, seconds: f64) -> Vec<RobotState> {
+        let mut seen = Vec::new();
+        let _ = tokio::time::timeout(Duration::from_secs_f64(seconds), async {
+            while let Some(d) = self.states.recv().await {
+                seen.push(d.msg);
+            }
+        })
+        .await;
+        seen
+    }
+}
+
+fn last_count(states: &[RobotState]) -> u64 {
+    states.last().map_or(0, |s| s.refusals.count)
+}
+
+fn moved(a: &RobotState, b: &RobotState) -> f64 {
+    a.joints
+        .iter()
+        .zip(&b.joints)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_forged_sequence_blocks_no_one_and_another_stations_stop_wins() {
+    let mut rig = Rig::start("forged").await;
+    let driver = rig.station("station-1").await;
+    // One forged request under the driver's own origin and one under a new one, both at the
+    // largest number there is.
+    for origin in [
+        Origin {
+            station: "station-1".into(),
+            session: 0,
+        },
+        Origin::new("forger"),
+    ] {
+        driver
+            .send(AutonomyRequest {
+                robot: ROBOT.into(),
+                origin,
+                seq: u64::MAX,
+                stamp_ns: now_ns(),
+                action: AutonomyAction::Revoke,
+            })
+            .await;
+    }
+    driver.hold([0.08, 0.0, 0.0], 0.6).await;
+    let driving = rig
+        .until("the arm driven", |s| s.mode == ControlMode::Teleop)
+        .await;
+    let other = rig.station("station-2").await;
+    other.request(AutonomyAction::EStop).await;
+    let stopped = rig
+        .until("the stop", |s| s.mode == ControlMode::EStop)
+        .await;
+    assert!(stopped.seq > driving.seq);
+    // Nothing moves after the stop, whatever the driver's hand does.
+    driver.hand([0.15, 0.05, 0.0], true);
+    let after = rig.watch(0.5).await;
+    assert!(!after.is_empty());
+    for s in &after {
+        assert_eq!(s.mode, ControlMode::EStop);
+        assert!(moved(s, &stopped) < 1e-9, "moved after the stop");
+    }
+    let last = after.last().expect("states");
+    let refusal = last
+        .refusals
+        .last
+        .as_ref()
+        .expect("the driver's teleop refused");
+    assert_eq!(refusal.reason, RefusalReason::EStopped);
+    assert_eq!(refusal.command, CommandKind::Teleop);
+    assert_eq!(refusal.station, "station-1");
+    drop((driver, other));
+    rig.stop_edge().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_station_whose_clock_runs_ahead_is_refused_but_can_still_stop() {
+    let mut rig = Rig::start("skew").await;
+    let skewed = Station::skewed(
+        rig.observer(),
+        &rig.keys,
+        ROBOT,
+        "station-fast",
+        10_000_000_000,
+    )
+    .await;
+    let refused = rig
+        .until("the skewed teleop refused", |s| {
+            s.refusals
+                .last
+                .as_ref()
+                .is_some_and(|r| r.station == "station-fast")
+        })
+        .await;
+    assert_eq!(
+        refused.refusals.last.expect("refusal").reason,
+        RefusalReason::FromFuture
+    );
+    skewed.request(AutonomyAction::EStop).await;
+    rig.until("the stop", |s| s.mode == ControlMode::EStop)
+        .await;
+    drop(skewed);
+    rig.stop_edge().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn after_a_clear_nothing_moves_until_the_clutch_is_pressed_again_and_the_latch_survives_a_restart()
+ {
+    let mut rig = Rig::start("latch").await;
+    let latch = rig.config.estop_latch.clone().expect("a latch file");
+    let op = rig.station("station-1").await;
+    op.request(AutonomyAction::EStop).await;
+    rig.until("the stop", |s| s.mode == ControlMode::EStop)
+        .await;
+    assert!(
+        latch.exists(),
+        "the latch is on disk once the stop is reported"
+    );
+
+    // A restarted edge comes up stopped.
+    rig.stop_edge().await;
+    rig.start_edge();
+    let first = rig
+        .until("the new edge's first state", |s| s.seq <= 5)
+        .await;
+    assert_eq!(first.mode, ControlMode::EStop);
+
+    // The hand moves with the clutch held through the clear: nothing moves.
+    op.hold([0.05, 0.0, 0.0], 0.3).await;
+    op.request(AutonomyAction::ClearEStop).await;
+    let cleared = rig
+        .until("the clear", |s| s.mode != ControlMode::EStop)
+        .await;
+    assert!(
+        !latch.exists(),
+        "the latch is gone once the clear is reported"
+    );
+    op.hold([0.10, 0.0, 0.0], 0.3).await;
+    for s in rig.watch(0.3).await {
+        assert!(moved(&s, &cleared) < 1e-9, "moved without a fresh press");
+        assert_ne!(s.mode, ControlMode::Teleop);
+    }
+    // Released and pressed anew: the arm follows.
+    op.hand([0.10, 0.0, 0.0], false);
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    op.hand([0.10, 0.0, 0.0], true);
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    op.hold([0.15, 0.0, 0.0], 0.3).await;
+    let driven = rig
+        .until("the arm driven", |s| {
+            s.mode == ControlMode::Teleop && moved(s, &cleared) > 1e-3
+        })
+        .await;
+    assert!(driven.ee.position[0] > cleared.ee.position[0]);
+    drop(op);
+    rig.stop_edge().await;
+    drop(rig.dir);
+}
