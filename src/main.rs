@@ -63,7 +63,9 @@ enum Command {
     /// Record a running system's bus to MCAP (raw and Foxglove channels), or serve it live
     /// to Foxglove.
     Record(record::RecordArgs),
-    /// Put a recording's raw messages back on the bus, byte for byte, at their recorded pace.
+    /// Put a recording's raw messages back on the bus, byte for byte, at their recorded pace;
+    /// its commands only with `--include-commands`, onto a site with a live robot only with
+    /// `--force`.
     Play(play::PlayArgs),
     /// Write the operator's composited view now as a PNG (the paper's Fig. 3).
     Snapshot(snapshot::SnapshotArgs),
