@@ -4,7 +4,7 @@
 use std::sync::Arc;
 
 use atmas_proto::minjerk::MinJerk;
-use atmas_proto::msg::{ControlMode, GoalBelief, IntentUpdate, Plan, RobotState};
+use atmas_proto::msg::{GoalBelief, IntentUpdate, Plan, RobotState};
 
 use crate::intent::{GoalSet, Predictor, PredictorSettings};
 
@@ -48,8 +48,8 @@ impl Tracker {
     }
 
     /// Feeds `state` if it is due (states come in at the robot's rate, inference runs at one
-    /// state per `period_ns`) and returns the update when the posterior changed, or on every
-    /// due state while the robot runs an autonomous pick.
+    /// state per `period_ns`) and returns the update when the posterior changed, whatever the
+    /// robot's mode.
     pub fn observe(&mut self, state: &RobotState, period_ns: u64, speed: f64) -> Option<Update> {
         let t = state.stamp_ns;
         let due = *self.next_due_ns.get_or_insert(t);
@@ -66,10 +66,11 @@ impl Tracker {
             next
         });
         let y = state.ee.position;
-        // A robot picking on its own holds still unless its plan stays fresh, so it gets one on
-        // every inference tick, not only when a window completes.
-        let changed = self.predictor.observe(y);
-        if !changed && state.mode != ControlMode::Autonomous {
+        // An unchanged posterior would only repeat the last plan. The edge once took the plan's
+        // freshness as the sign that someone supervises a pick and was sent one every tick for
+        // it; it watches the operator's heartbeat for that now, so a picking robot is told only
+        // what is new, like any other, and the cloud's load does not grow with its autonomy.
+        if !self.predictor.observe(y) {
             return None;
         }
         self.seq += 1;
@@ -119,7 +120,7 @@ impl Tracker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use atmas_proto::msg::{Autonomy, Gripper, Pose};
+    use atmas_proto::msg::{Autonomy, ControlMode, Gripper, Pose};
 
     fn tracker() -> Tracker {
         let demos =
@@ -176,28 +177,35 @@ mod tests {
     }
 
     #[test]
-    fn a_robot_picking_on_its_own_gets_a_plan_every_tick() {
+    fn an_autonomous_robot_gets_no_more_updates_than_a_teleoperated_one() {
         let demos =
             crate::reach::ReachModel::new(1).demonstrations(&atmas_proto::layout::shelf_goals(), 2);
         let lib = crate::library::learn("pick", 1, 0, &demos, &Default::default()).expect("learns");
         let goals = GoalSet::from_library(&lib).expect("usable");
-        let mut t = Tracker::new(&PredictorSettings::default(), goals);
         let period = 10_000_000;
-        let mut updates = |mode| {
+        // The same hand path twice, from a fresh tracker each time; only the mode differs.
+        let updates = |mode| {
+            let mut t = Tracker::new(&PredictorSettings::default(), Arc::clone(&goals));
             (0..50u64)
-                .filter(|i| {
-                    let s = RobotState {
+                .map(|i| {
+                    let mut s = RobotState {
                         mode,
-                        ..state(
-                            i * period + 1_000_000_000 * (mode == ControlMode::Autonomous) as u64,
-                        )
+                        ..state(i * period)
                     };
-                    t.observe(&s, period, 0.25).is_some()
+                    s.ee.position[0] += 0.002 * i as f64;
+                    t.observe(&s, period, 0.25)
                 })
-                .count()
+                .collect::<Vec<_>>()
         };
-        // The paper's window of 10 updates once per 10 states; a pick needs every one.
-        assert_eq!(updates(ControlMode::Teleop), 5);
-        assert_eq!(updates(ControlMode::Autonomous), 50);
+        let teleop = updates(ControlMode::Teleop);
+        let autonomous = updates(ControlMode::Autonomous);
+        // The paper's window of 10 changes the posterior once per 10 states.
+        assert_eq!(teleop.iter().flatten().count(), 5);
+        assert_eq!(
+            autonomous.iter().flatten().count(),
+            5,
+            "picking on its own earns no extra plan"
+        );
+        assert_eq!(autonomous, teleop, "the same updates on the same states");
     }
 }
