@@ -63,7 +63,7 @@ pub(crate) enum Bench {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
         /// Control rate, Hz.
-        #[arg(long, default_value_t = 500.0)]
+        #[arg(long = "rate", alias = "rate-hz", default_value_t = 500.0)]
         rate_hz: f64,
     },
 }

@@ -1,19 +1,88 @@
 //! `atmas bench edge`: the edge node's control loop under teleoperation, measured by the node
-//! itself (tick lateness and deadline misses in its health reports).
+//! itself (tick lateness and deadline misses in its health reports), and beside it, in the
+//! same run, the same controller ticked by a Tokio interval timer, as the edge did before its
+//! loop had a thread of its own.
 
 use std::time::Duration;
 
 use anyhow::Context;
-use atmas_edge::EdgeConfig;
+use atmas_edge::{Controller, EdgeConfig};
 use atmas_proto::bus::{Publisher, Subscription};
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{NodeHealth, NodeKind, Origin, Pose, TeleopCommand};
+use atmas_proto::msg::{NodeHealth, NodeKind, Origin, Pose, RobotState, TeleopCommand};
 use atmas_proto::time::now_ns;
+use tokio::time::MissedTickBehavior;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 
+/// Streams the hand at 100 Hz for `total`: it circles 10 cm wide, forward of where the clutch
+/// engaged (the start pose has the elbow folded to its limit, so the arm can reach forwards
+/// only), and the servo works on every tick.
+async fn hand(
+    teleop: Publisher<TeleopCommand>,
+    robot: String,
+    total: Duration,
+) -> anyhow::Result<()> {
+    let origin = Origin::new("bench");
+    let started = tokio::time::Instant::now();
+    let mut tick = tokio::time::interval(Duration::from_millis(10));
+    let mut seq = 0;
+    while started.elapsed() < total {
+        tick.tick().await;
+        let t = started.elapsed().as_secs_f64();
+        let phase = t * std::f64::consts::TAU / 4.0;
+        seq += 1;
+        teleop
+            .put(&TeleopCommand {
+                robot: robot.clone(),
+                origin: origin.clone(),
+                seq,
+                stamp_ns: now_ns(),
+                hand: Pose::at([0.05 * (1.0 - phase.cos()), 0.05 * phase.sin(), 1.0]),
+                clutch: true,
+                grip: false,
+                view_age_ms: 0,
+            })
+            .await?;
+    }
+    Ok(())
+}
+
+/// Lateness figures of one loop.
+#[derive(Debug)]
+struct Figures {
+    ticks: u64,
+    misses: u64,
+    window_s: f64,
+    p50_us: u64,
+    p99_us: u64,
+    max_us: u64,
+}
+
+impl Figures {
+    fn print(&self, name: &str, rate_hz: f64) {
+        println!(
+            "  {name}: ticks {} ({:.1} Hz of {rate_hz}), deadline misses {} ({:.3} %), tick-start lateness p50 {} µs, p99 {} µs, max {} µs",
+            self.ticks,
+            self.ticks as f64 / self.window_s,
+            self.misses,
+            100.0 * self.misses as f64 / self.ticks.max(1) as f64,
+            self.p50_us,
+            self.p99_us,
+            self.max_us
+        );
+    }
+}
+
+fn percentile(sorted: &[u64], q: f64) -> u64 {
+    if sorted.is_empty() {
+        return 0;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
 /// Runs the edge on `edge_session` and a scripted operator on `operator_session` for
-/// `seconds` after a second of warm-up, and prints what the edge reported.
+/// `seconds` after a second of warm-up, then the Tokio-timer loop for as long, and prints both.
 pub(crate) async fn run(
     edge_session: Session,
     operator_session: Session,
@@ -38,82 +107,129 @@ pub(crate) async fn run(
             .await?;
     let stop = CancellationToken::new();
     let edge = tokio::spawn({
-        let stop = stop.clone();
-        async move { atmas_edge::run(edge_session, config, stop.cancelled_owned()).await }
+        let (stop, config) = (stop.clone(), config.clone());
+        let session = edge_session.clone();
+        async move { atmas_edge::run(session, config, stop.cancelled_owned()).await }
     });
     teleop.wait_matched(Duration::from_secs(10)).await?;
-
-    // The hand circles 10 cm wide, forward of where the clutch engaged (the start pose has
-    // the elbow folded to its limit, so the arm can reach forwards only), and the servo works
-    // on every tick.
-    let started = tokio::time::Instant::now();
     let warmup = Duration::from_secs(1);
     let total = warmup + Duration::from_secs_f64(seconds);
-    let mut hand = tokio::time::interval(Duration::from_millis(10));
-    let origin = Origin::new("bench");
-    let mut seq = 0;
+    let driving = tokio::spawn(hand(teleop, robot.clone(), total));
+    let started = tokio::time::Instant::now();
     let mut reports: Vec<NodeHealth> = Vec::new();
     while started.elapsed() < total {
-        tokio::select! {
-            _ = hand.tick() => {
-                let t = started.elapsed().as_secs_f64();
-                let phase = t * std::f64::consts::TAU / 4.0;
-                seq += 1;
-                teleop
-                    .put(&TeleopCommand {
-                        robot: robot.clone(),
-                        origin: origin.clone(),
-                        seq,
-                        stamp_ns: now_ns(),
-                        hand: Pose::at([0.05 * (1.0 - phase.cos()), 0.05 * phase.sin(), 1.0]),
-                        clutch: true,
-                        grip: false,
-                        view_age_ms: 0,
-                    })
-                    .await?;
-            }
-            Some(report) = health.recv() => {
-                if started.elapsed() > warmup + Duration::from_millis(500) {
-                    reports.push(report.msg);
-                }
-            }
+        if let Ok(Some(report)) =
+            tokio::time::timeout(Duration::from_millis(100), health.recv()).await
+            && started.elapsed() > warmup + Duration::from_millis(500)
+        {
+            reports.push(report.msg);
         }
     }
+    driving.await.context("hand task")??;
     stop.cancel();
     edge.await.context("edge task")??;
-
     let (Some(first), Some(last)) = (reports.first(), reports.last()) else {
         anyhow::bail!("the edge sent no health report in {seconds} s");
     };
-    let ticks = last.counter("control.ticks") - first.counter("control.ticks");
-    let misses = last.counter("control.deadline_misses") - first.counter("control.deadline_misses");
-    let window = last.uptime_s - first.uptime_s;
-    let worst = |name: &str| reports.iter().map(|r| r.counter(name)).max().unwrap_or(0);
-    let median = |name: &str| {
-        let mut v: Vec<u64> = reports.iter().map(|r| r.counter(name)).collect();
-        v.sort_unstable();
-        v[v.len() / 2]
+    let delta = |name: &str| last.counter(name) - first.counter(name);
+    let mut p99s: Vec<u64> = reports
+        .iter()
+        .map(|r| r.counter("control.late_us.p99"))
+        .collect();
+    let mut p50s: Vec<u64> = reports
+        .iter()
+        .map(|r| r.counter("control.late_us.p50"))
+        .collect();
+    p99s.sort_unstable();
+    p50s.sort_unstable();
+    let node = Figures {
+        ticks: delta("control.ticks"),
+        misses: delta("control.deadline_misses"),
+        window_s: last.uptime_s - first.uptime_s,
+        p50_us: percentile(&p50s, 0.5),
+        p99_us: percentile(&p99s, 0.5),
+        max_us: reports
+            .iter()
+            .map(|r| r.counter("control.late_us.max"))
+            .max()
+            .unwrap_or(0),
     };
     println!(
-        "edge control loop, {rate_hz} Hz, kinematic simulator, Panda servo, teleop at 100 Hz over TCP loopback, {window:.1} s in {} health windows",
-        reports.len().saturating_sub(1)
+        "edge control loop, {rate_hz} Hz, kinematic simulator, Panda servo, teleop at 100 Hz over TCP loopback, {:.1} s each",
+        node.window_s
     );
+    node.print("edge node (own thread, absolute deadlines)", rate_hz);
     println!(
-        "  ticks {ticks} ({:.1} Hz achieved), deadline misses {misses} ({:.3} %)",
-        ticks as f64 / window,
-        100.0 * misses as f64 / ticks.max(1) as f64
+        "    ({} health windows; p50/p99 are the median window's; IK holds {}, teleop accepted {}, overruns {}, watchdog trips {})",
+        reports.len().saturating_sub(1),
+        delta("control.ik_failures"),
+        delta("teleop.accepted"),
+        delta("control.overruns"),
+        delta("control.watchdog_trips"),
     );
-    println!(
-        "  tick start lateness: p50 {} µs, p99 {} µs (median window), worst window p99 {} µs, max {} µs",
-        median("control.late_us.p50"),
-        median("control.late_us.p99"),
-        worst("control.late_us.p99"),
-        worst("control.late_us.max")
-    );
-    println!(
-        "  IK holds {}, teleop accepted {}",
-        last.counter("control.ik_failures"),
-        last.counter("teleop.accepted")
-    );
+
+    let timer = tokio_timer_loop(&edge_session, &operator_session, &config, seconds).await?;
+    timer.print("Tokio interval timer, same controller", rate_hz);
     Ok(())
+}
+
+/// The same controller, subscriptions and state publishing on a `tokio::time::interval`, the
+/// way the edge ticked before; lateness measured against each tick's due instant.
+async fn tokio_timer_loop(
+    edge_session: &Session,
+    operator_session: &Session,
+    config: &EdgeConfig,
+    seconds: f64,
+) -> anyhow::Result<Figures> {
+    let keys = Keys::new(&config.site)?;
+    let robot = config.robot.clone();
+    let mut controller = Controller::new(robot.clone(), config.build_driver()?, config.control);
+    let period = Duration::from_secs_f64(1.0 / config.rate_hz);
+    controller.set_period(period.as_secs_f64());
+    let mut commands = Subscription::<TeleopCommand>::declare(
+        edge_session,
+        keys.robot(&robot, Topic::Teleop),
+        1024,
+    )
+    .await?;
+    let state =
+        Publisher::<RobotState>::declare(edge_session, keys.robot(&robot, Topic::State)).await?;
+    let teleop =
+        Publisher::<TeleopCommand>::declare(operator_session, keys.robot(&robot, Topic::Teleop))
+            .await?;
+    teleop.wait_matched(Duration::from_secs(10)).await?;
+    let warmup = Duration::from_secs(1);
+    let total = warmup + Duration::from_secs_f64(seconds);
+    let driving = tokio::spawn(hand(teleop, robot, total));
+    let mut control = tokio::time::interval(period);
+    control.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let started = tokio::time::Instant::now();
+    let (mut ticks, mut misses, mut late_us) = (0u64, 0u64, Vec::new());
+    let mut last = std::time::Instant::now();
+    while started.elapsed() < total {
+        let due = control.tick().await;
+        let late = tokio::time::Instant::now().saturating_duration_since(due);
+        while let Some(d) = commands.try_recv() {
+            let _ = controller.teleop(&d.msg, now_ns());
+        }
+        let now = std::time::Instant::now();
+        let s = controller.tick(now.duration_since(last).as_secs_f64(), now_ns());
+        last = now;
+        state.put(&s).await?;
+        if started.elapsed() > warmup {
+            ticks += 1;
+            misses += u64::from(late > period);
+            late_us.push(late.as_micros() as u64);
+        }
+    }
+    driving.await.context("hand task")??;
+    late_us.sort_unstable();
+    Ok(Figures {
+        ticks,
+        misses,
+        window_s: seconds,
+        p50_us: percentile(&late_us, 0.5),
+        p99_us: percentile(&late_us, 0.99),
+        max_us: late_us.last().copied().unwrap_or(0),
+    })
 }
