@@ -1,5 +1,9 @@
 //! AR markers: the assistive plan drawn into the operator's stereo view (paper Section III-C,
-//! Fig. 3).
+//! Fig. 3), and, while the robot picks on its own, the path it executes.
+//!
+//! A path is a list of minimum-jerk segments ([`PathOverlay`]): the cloud's plan is one, the
+//! edge's own path ([`atmas_proto::msg::EdgePath`]) the remaining legs of its pick;
+//! [`PathOverlay::choose`] says which the operator is shown.
 //!
 //! The markers are burnt into each eye's frame rather than drawn by the console on top, so
 //! that any viewer (a web page, an HMD) shows the same guidance, and so that both eyes get a
@@ -48,7 +52,11 @@
 //! ```
 
 use atmas_proto::camera::{depth, project, rotate};
-use atmas_proto::msg::{CameraFrame, Encoding, Eye, Goal, IntentUpdate, Plan, Scene, StereoCamera};
+use atmas_proto::minjerk::MinJerk;
+use atmas_proto::msg::{
+    CameraFrame, ControlMode, EdgePath, Encoding, Eye, Goal, GoalId, IntentUpdate, PathSource,
+    Plan, RobotState, Scene, StereoCamera,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
@@ -382,8 +390,9 @@ pub struct Marker {
     pub color: [u8; 3],
 }
 
-/// What to draw over one frame: the scene (for the camera and the items), and the plan and
-/// prediction the operator is shown, if any.
+/// What to draw over one frame: the scene (for the camera and the items), and the cloud's plan
+/// and prediction the operator is shown, if any. The one-plan form of a [`PathOverlay`], which
+/// [`Overlay::path`] gives.
 #[derive(Debug, Clone, Copy)]
 pub struct Overlay<'a> {
     /// The scene; its `camera` projects everything.
@@ -396,7 +405,7 @@ pub struct Overlay<'a> {
     pub now_ns: u64,
 }
 
-impl Overlay<'_> {
+impl<'a> Overlay<'a> {
     /// Confidence the overlay shows: the intent's, or 0 without one (a plan nobody vouches
     /// for is shown as unsure).
     pub fn confidence(&self) -> f64 {
@@ -404,13 +413,113 @@ impl Overlay<'_> {
     }
 
     /// The predicted item, if the intent names one the scene has.
-    pub fn predicted(&self) -> Option<&Goal> {
+    pub fn predicted(&self) -> Option<&'a Goal> {
         let id = self.intent?.predicted?;
+        self.scene.goals.iter().find(|g| g.id == id)
+    }
+
+    /// The same drawing as a path of the plan's one segment.
+    pub fn path(&self) -> PathOverlay<'a> {
+        PathOverlay {
+            scene: self.scene,
+            segments: self
+                .plan
+                .map_or(&[][..], |p| std::slice::from_ref(&p.segment)),
+            confidence: self.confidence(),
+            framed: self.intent.and_then(|i| i.predicted),
+            now_ns: self.now_ns,
+        }
+    }
+}
+
+/// Whose path the markers show.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PathShown {
+    /// The edge's: the remaining legs of the pick the robot executes on its own.
+    Robot,
+    /// The cloud's plan: guidance towards the predicted item while the operator drives.
+    Cloud,
+}
+
+impl PathShown {
+    /// Its name in the console's status: `robot` or `cloud`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            PathShown::Robot => "robot",
+            PathShown::Cloud => "cloud",
+        }
+    }
+}
+
+/// What to draw over one frame: a path of consecutive minimum-jerk segments, the colour of
+/// its markers and the item framed.
+#[derive(Debug, Clone, Copy)]
+pub struct PathOverlay<'a> {
+    /// The scene; its `camera` projects everything.
+    pub scene: &'a Scene,
+    /// The path, the segment under way (or next) first; what remains of it from `now_ns`
+    /// becomes markers.
+    pub segments: &'a [MinJerk],
+    /// Confidence in the prediction, which colours the markers ([`MarkerStyle::colour`]).
+    pub confidence: f64,
+    /// The item framed, if the scene has it.
+    pub framed: Option<GoalId>,
+    /// The instant drawn, Unix ns: how much of the path remains.
+    pub now_ns: u64,
+}
+
+impl<'a> PathOverlay<'a> {
+    /// What the operator is shown, and whose path it is (none when there is none to draw).
+    ///
+    /// While `state` has the robot autonomous, the edge's `path`: the legs it is executing,
+    /// with the item it picks framed. The cloud's plan is guidance for a hand and the cloud no
+    /// longer refreshes it during a pick, so showing it then would show a path the arm does
+    /// not take; an autonomous robot without a path yet shows no markers rather than that.
+    /// Otherwise the cloud's `plan`, with the predicted item framed, as the operator drives.
+    /// The intent's confidence colours either (none: unsure).
+    pub fn choose(
+        scene: &'a Scene,
+        state: Option<&RobotState>,
+        path: Option<&'a EdgePath>,
+        plan: Option<&'a Plan>,
+        intent: Option<&IntentUpdate>,
+        now_ns: u64,
+    ) -> (Self, Option<PathShown>) {
+        let predicted = intent.and_then(|i| i.predicted);
+        let mut overlay = Self {
+            scene,
+            segments: &[],
+            confidence: intent.map_or(0.0, |i| i.confidence),
+            framed: predicted,
+            now_ns,
+        };
+        let shown = if state.is_some_and(|s| s.mode == ControlMode::Autonomous) {
+            let path = path.filter(|p| !p.segments.is_empty());
+            if let Some(path) = path {
+                overlay.segments = &path.segments;
+                if let PathSource::Pick { goal } = path.source {
+                    overlay.framed = Some(goal);
+                }
+            }
+            path.map(|_| PathShown::Robot)
+        } else {
+            if let Some(plan) = plan {
+                overlay.segments = std::slice::from_ref(&plan.segment);
+            }
+            plan.map(|_| PathShown::Cloud)
+        };
+        (overlay, shown)
+    }
+
+    /// The framed item, if the scene has it.
+    pub fn framed_goal(&self) -> Option<&'a Goal> {
+        let id = self.framed?;
         self.scene.goals.iter().find(|g| g.id == id)
     }
 }
 
-/// The markers of `plan`'s remaining path in `eye`'s image, from the hand to the goal.
+/// The markers of `plan`'s remaining path in `eye`'s image, from the hand to the goal: the
+/// [`path_markers`] of its one segment.
 ///
 /// The remaining path runs from where the segment is at `now_ns` to its end. A minimum-jerk
 /// segment is a straight line, so the markers are evenly spaced on that line, not in time:
@@ -427,24 +536,70 @@ pub fn markers(
     now_ns: u64,
     style: &MarkerStyle,
 ) -> Vec<Marker> {
-    let segment = &plan.segment;
-    let here = segment.position_at_phase(segment.phase(now_ns));
-    let end = segment.end;
-    let remaining = distance(here, end);
-    // Written so that a NaN remaining distance is done too.
-    if remaining.is_nan() || remaining < DONE_WITHIN_M {
+    path_markers(
+        camera,
+        eye,
+        std::slice::from_ref(&plan.segment),
+        confidence,
+        now_ns,
+        style,
+    )
+}
+
+/// The markers of what remains of a path of consecutive `segments` in `eye`'s image, in path
+/// order.
+///
+/// What remains of each segment runs from where it is at `now_ns` (its start if it has not
+/// begun) to its end; segments done by then (less than [`DONE_WITHIN_M`] left) give none.
+/// The count is ⌈total remaining / spacing⌉, at most `max_markers`, and at least one per
+/// segment left, so that every corner of the path, the grasp among them, is marked. Each
+/// segment takes one and a share of the rest in proportion to its length; its `n` sit at k/n
+/// of its remaining line, k = 1..=n, evenly in distance (a minimum-jerk segment is straight,
+/// and even in phase would bunch them where the motion is slow), the last on its end, the
+/// tool's own position not covered. Beyond `max_markers` segments the later ones are not
+/// marked. One segment gives exactly the markers of a plan ([`markers`]). Points behind the
+/// camera or outside the image are dropped.
+pub fn path_markers(
+    camera: &StereoCamera,
+    eye: Eye,
+    segments: &[MinJerk],
+    confidence: f64,
+    now_ns: u64,
+    style: &MarkerStyle,
+) -> Vec<Marker> {
+    // An unvalidated style must not panic: the bounds are constants in order, and no more
+    // legs are kept than markers.
+    let most = style.max_markers.clamp(1, MAX_MARKERS);
+    let legs: Vec<([f64; 3], [f64; 3], f64)> = segments
+        .iter()
+        .filter_map(|s| {
+            let here = s.position(now_ns);
+            let remaining = distance(here, s.end);
+            // Written so that a NaN remaining distance is done too.
+            (remaining >= DONE_WITHIN_M).then_some((here, s.end, remaining))
+        })
+        .take(most)
+        .collect();
+    if legs.is_empty() {
         return Vec::new();
     }
-    // max/min, not clamp: an unvalidated style must not panic.
-    let most = style.max_markers.min(MAX_MARKERS) as f64;
-    let count = (remaining / style.spacing_m).ceil().min(most).max(1.0) as usize;
+    let total: f64 = legs.iter().map(|l| l.2).sum();
+    let count = ((total / style.spacing_m).ceil().min(most as f64).max(0.0) as usize)
+        .clamp(legs.len(), most);
+    let lengths: Vec<f64> = legs.iter().map(|l| l.2).collect();
     let color = style.colour(confidence);
     let (width, height) = (f64::from(camera.width), f64::from(camera.height));
-    (1..=count)
-        .filter_map(|k| {
-            let f = k as f64 / count as f64;
-            // This form lands exactly on `end` at f = 1.
-            let point: [f64; 3] = std::array::from_fn(|i| here[i] * (1.0 - f) + end[i] * f);
+    legs.iter()
+        .zip(share(count, &lengths))
+        .flat_map(|(&(here, end, _), n)| {
+            (1..=n).map(move |k| {
+                let f = k as f64 / n as f64;
+                // This form lands exactly on `end` at f = 1.
+                let point: [f64; 3] = std::array::from_fn(|i| here[i] * (1.0 - f) + end[i] * f);
+                point
+            })
+        })
+        .filter_map(|point| {
             let center = project(camera, eye, point)?;
             if !((0.0..width).contains(&center[0]) && (0.0..height).contains(&center[1])) {
                 return None;
@@ -461,6 +616,25 @@ pub fn markers(
             })
         })
         .collect()
+}
+
+/// `count` markers shared between segments of these (positive) `lengths`: one each, the rest
+/// in proportion to length, by largest remainder so the shares add up. `count` is at least
+/// the number of segments.
+fn share(count: usize, lengths: &[f64]) -> Vec<usize> {
+    let total: f64 = lengths.iter().sum();
+    let spare = count.saturating_sub(lengths.len());
+    let ideal: Vec<f64> = lengths.iter().map(|l| spare as f64 * l / total).collect();
+    let mut shares: Vec<usize> = ideal.iter().map(|x| x.floor() as usize).collect();
+    let left = spare.saturating_sub(shares.iter().sum());
+    let mut order: Vec<usize> = (0..lengths.len()).collect();
+    let remainder = |i: usize| ideal[i] - ideal[i].floor();
+    // Stable: of equal remainders, the earlier segment, nearer in time, gets the marker.
+    order.sort_by(|&a, &b| remainder(b).total_cmp(&remainder(a)));
+    for &i in order.iter().take(left) {
+        shares[i] += 1;
+    }
+    shares.iter().map(|n| n + 1).collect()
 }
 
 /// The rectangle `[x_min, y_min, x_max, y_max]` (pixel coordinates) around the projection of
@@ -492,31 +666,55 @@ pub fn item_box(camera: &StereoCamera, eye: Eye, goal: &Goal) -> Option<[f64; 4]
     Some(rect)
 }
 
-/// Draws `overlay` over `image`, which is `eye`'s view through `overlay.scene.camera`: a frame
-/// around the predicted item, then the plan's markers on top, far ones first so near ones
-/// cover them. Hard-edged discs (no anti-aliasing) with a dark ring, so they stay crisp through
-/// the JPEG that follows and a test can find their colour at their centre. Without a plan there
-/// are no markers and without a prediction no frame; whether a mode shows them (FTW does not)
-/// is the caller's decision.
+/// Draws `overlay` over `image`, which is `eye`'s view through `overlay.scene.camera`: the
+/// [`draw_path`] of [`Overlay::path`]. Without a plan there are no markers and without a
+/// prediction no frame; whether a mode shows them (FTW does not) is the caller's decision.
 pub fn draw(image: &mut Image, overlay: &Overlay<'_>, eye: Eye, style: &MarkerStyle) {
+    draw_path(image, &overlay.path(), eye, style);
+}
+
+/// Draws `overlay` over `image`, which is `eye`'s view through `overlay.scene.camera`: a frame
+/// around the framed item, then the path's markers on top, far ones first so near ones cover
+/// them. Hard-edged discs (no anti-aliasing) with a dark ring, so they stay crisp through the
+/// JPEG that follows and a test can find their colour at their centre. Without segments there
+/// are no markers and without an item no frame.
+pub fn draw_path(image: &mut Image, overlay: &PathOverlay<'_>, eye: Eye, style: &MarkerStyle) {
     let camera = &overlay.scene.camera;
-    let confidence = overlay.confidence();
-    if let Some(rect) = overlay.predicted().and_then(|g| item_box(camera, eye, g)) {
-        draw_rectangle(image, rect, style, style.colour(confidence));
+    let colour = style.colour(overlay.confidence);
+    if let Some(rect) = overlay.framed_goal().and_then(|g| item_box(camera, eye, g)) {
+        draw_rectangle(image, rect, style, colour);
     }
-    if let Some(plan) = overlay.plan {
-        let markers = markers(camera, eye, plan, confidence, overlay.now_ns, style);
+    if !overlay.segments.is_empty() {
+        let markers = path_markers(
+            camera,
+            eye,
+            overlay.segments,
+            overlay.confidence,
+            overlay.now_ns,
+            style,
+        );
         draw_markers(image, markers, style);
     }
+}
+
+/// `frame` with `overlay` drawn on it, JPEG-encoded at `quality`: the [`compose_path`] of
+/// [`Overlay::path`].
+pub fn compose(
+    frame: &CameraFrame,
+    overlay: &Overlay<'_>,
+    style: &MarkerStyle,
+    quality: u8,
+) -> Result<CameraFrame, Error> {
+    compose_path(frame, &overlay.path(), style, quality)
 }
 
 /// `frame` with `overlay` drawn on it, JPEG-encoded at `quality`, for the operator to see.
 /// Robot, eye, sequence number and capture stamp are the frame's, so the viewer's latency
 /// still measures from capture. A frame of another size than the scene's camera is an
 /// [`Error::FrameSize`]: its markers would be misplaced.
-pub fn compose(
+pub fn compose_path(
     frame: &CameraFrame,
-    overlay: &Overlay<'_>,
+    overlay: &PathOverlay<'_>,
     style: &MarkerStyle,
     quality: u8,
 ) -> Result<CameraFrame, Error> {
@@ -532,7 +730,7 @@ pub fn compose(
         });
     }
     let mut image = Image::decode(frame)?;
-    draw(&mut image, overlay, frame.eye, style);
+    draw_path(&mut image, overlay, frame.eye, style);
     Ok(CameraFrame {
         robot: frame.robot.clone(),
         eye: frame.eye,
