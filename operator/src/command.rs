@@ -4,12 +4,22 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 use atmas_proto::bus::Publisher;
 use atmas_proto::msg::{AutonomyAction, AutonomyRequest, Heartbeat, Origin, Pose, TeleopCommand};
 use atmas_proto::time::now_ns;
+use tokio::time::MissedTickBehavior;
 
 use crate::Error;
+
+/// Time between heartbeats: ten a second, so that the edge's 200 ms supervision deadline
+/// survives a lost or late one.
+pub(crate) const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
+
+/// A failing heartbeat is logged at most this often: at 10 Hz a lost bus would otherwise
+/// flood the log with one line per beat.
+const FAILURE_LOG_PERIOD: Duration = Duration::from_secs(5);
 
 /// Counts of what was sent.
 #[derive(Debug, Default)]
@@ -20,6 +30,21 @@ pub(crate) struct Sent {
     pub(crate) requests: AtomicU64,
     /// Heartbeats.
     pub(crate) heartbeats: AtomicU64,
+    /// Heartbeats whose publication failed.
+    pub(crate) heartbeat_failures: AtomicU64,
+}
+
+/// What was sent so far.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct SentCounts {
+    /// Teleop commands.
+    pub(crate) teleop: u64,
+    /// Autonomy requests.
+    pub(crate) requests: u64,
+    /// Heartbeats.
+    pub(crate) heartbeats: u64,
+    /// Heartbeats whose publication failed.
+    pub(crate) heartbeat_failures: u64,
 }
 
 /// The station's command publishers.
@@ -120,12 +145,44 @@ impl Commands {
         Ok(())
     }
 
-    /// What was sent so far: teleop commands, autonomy requests, heartbeats.
-    pub(crate) fn sent(&self) -> (u64, u64, u64) {
-        (
-            self.sent.teleop.load(Ordering::Relaxed),
-            self.sent.requests.load(Ordering::Relaxed),
-            self.sent.heartbeats.load(Ordering::Relaxed),
-        )
+    /// Sends a heartbeat every [`HEARTBEAT_PERIOD`] in which `present` says the operator is
+    /// there, for as long as it is polled: it never returns. A failed publication is counted
+    /// and logged at a bounded rate but never ends it, as a bus that recovers should find the
+    /// heartbeats going again; meanwhile the edge holds any pick, the safe side.
+    pub(crate) async fn beat(&self, mut present: impl FnMut() -> bool) {
+        let mut tick = tokio::time::interval(HEARTBEAT_PERIOD);
+        // A stalled runtime sends one late beat, not a burst that would pass for presence.
+        tick.set_missed_tick_behavior(MissedTickBehavior::Delay);
+        let mut logged: Option<Instant> = None;
+        let mut unlogged = 0u64;
+        loop {
+            tick.tick().await;
+            if !present() {
+                continue;
+            }
+            if let Err(e) = self.heartbeat().await {
+                self.sent.heartbeat_failures.fetch_add(1, Ordering::Relaxed);
+                unlogged += 1;
+                if logged.is_none_or(|at| at.elapsed() >= FAILURE_LOG_PERIOD) {
+                    tracing::warn!(
+                        failed = unlogged,
+                        "heartbeat not sent ({e}); the edge holds a pick it supervises until \
+                         heartbeats get through"
+                    );
+                    logged = Some(Instant::now());
+                    unlogged = 0;
+                }
+            }
+        }
+    }
+
+    /// What was sent so far.
+    pub(crate) fn sent(&self) -> SentCounts {
+        SentCounts {
+            teleop: self.sent.teleop.load(Ordering::Relaxed),
+            requests: self.sent.requests.load(Ordering::Relaxed),
+            heartbeats: self.sent.heartbeats.load(Ordering::Relaxed),
+            heartbeat_failures: self.sent.heartbeat_failures.load(Ordering::Relaxed),
+        }
     }
 }

@@ -3,19 +3,24 @@
 //!
 //! Down the socket go the composited camera frames (binary: eye, pair number, then the JPEG)
 //! and a status message ten times a second; up it come the page's input (hand poses with a
-//! clutch, autonomy requests, taking and releasing control) and a note of each frame it
-//! displayed, which closes the glass-to-glass latency loop on the node's own clock. Every
-//! input is checked before anything moves: a malformed or out-of-range message is answered
-//! with an error and dropped.
+//! clutch, autonomy requests, taking and releasing control), a heartbeat ten times a second,
+//! and a note of each frame it displayed, which closes the glass-to-glass latency loop on the
+//! node's own clock. Every input is checked before anything moves: a malformed or
+//! out-of-range message is answered with an error and dropped.
+//!
+//! A person is only there while their page is: the station sends the edge heartbeats while a
+//! page holds control and has sent its own heartbeat within [`PAGE_HEARTBEAT_WITHIN`], so a
+//! closed, crashed or frozen tab stops them and the edge holds a pick it was supervising.
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use atmas_proto::msg::{
-    Autonomy, AutonomyAction, CameraFrame, ControlMode, Eye, Method, Pose, RobotState,
+    Autonomy, AutonomyAction, CameraFrame, CommandKind, CommandRefusal, ControlMode, Eye,
+    HoldReason, Method, Pose, RefusalReason, RobotState,
 };
 use atmas_proto::time::now_ns;
 use axum::Router;
@@ -31,8 +36,8 @@ use tokio::sync::{broadcast, mpsc};
 use crate::Error;
 use crate::command::Commands;
 use crate::config::ConsoleConfig;
-use crate::markers::{self, MarkerStyle, Overlay};
-use crate::seen::SeenRx;
+use crate::markers::{self, MarkerStyle, PathOverlay, PathShown};
+use crate::seen::{Seen, SeenRx};
 
 const PAGE: &str = include_str!("../console/index.html");
 
@@ -43,6 +48,10 @@ const LATENCY_WINDOW: usize = 600;
 /// Farthest from the tracking origin a console hand may be, m: the page integrates key and
 /// stick motion, and a hand kilometres away is a bug in it, not an intent.
 const HAND_RANGE_M: f64 = 5.0;
+/// A page that holds control counts as its operator being there while its last heartbeat is
+/// younger than this: three of its 100 ms beats, so one late timer does not drop a pick, and
+/// with the edge's 200 ms deadline a closed tab holds the arm within half a second.
+pub(crate) const PAGE_HEARTBEAT_WITHIN: Duration = Duration::from_millis(300);
 
 /// Who may drive the robot from the console.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -62,6 +71,7 @@ struct Counts {
     frames_undecodable: AtomicU64,
     inputs_rejected: AtomicU64,
     hands_sent: AtomicU64,
+    page_heartbeats: AtomicU64,
 }
 
 /// The displayed-frame latencies, capture to display, and per-eye display rate.
@@ -127,6 +137,8 @@ struct Hub {
     frames: broadcast::Sender<Bytes>,
     /// The page that drives, if one does.
     control: Mutex<Option<u64>>,
+    /// When each open page last sent its heartbeat.
+    beats: Mutex<HashMap<u64, Instant>>,
     next_page: AtomicU64,
     /// (eye, pair, capture time) of the frames recently sent.
     recent: Mutex<VecDeque<(Eye, u64, u64)>>,
@@ -140,6 +152,18 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
+impl Hub {
+    /// Whether a person is at the console: a page holds control and its heartbeat is fresh.
+    fn person_present(&self) -> bool {
+        let Some(holder) = *lock(&self.control) else {
+            return false;
+        };
+        lock(&self.beats)
+            .get(&holder)
+            .is_some_and(|at| at.elapsed() < PAGE_HEARTBEAT_WITHIN)
+    }
+}
+
 /// The running console.
 #[derive(Debug)]
 pub(crate) struct Console {
@@ -148,6 +172,8 @@ pub(crate) struct Console {
     compose: mpsc::Sender<CameraFrame>,
     server: tokio::task::JoinHandle<()>,
     compositor: tokio::task::JoinHandle<()>,
+    /// A person's heartbeats, when a person drives from here.
+    heartbeats: Option<tokio::task::JoinHandle<()>>,
 }
 
 impl Console {
@@ -177,6 +203,7 @@ impl Console {
             commands,
             frames,
             control: Mutex::new(None),
+            beats: Mutex::new(HashMap::new()),
             next_page: AtomicU64::new(1),
             recent: Mutex::new(VecDeque::with_capacity(RECENT_FRAMES)),
             latency: Mutex::new(Latency::default()),
@@ -195,12 +222,18 @@ impl Console {
         // Two frames in flight at most (one per eye); more would only queue staleness.
         let (compose, rx) = mpsc::channel(2);
         let compositor = tokio::spawn(composite(Arc::clone(&hub), rx, style));
+        // A simulated operator's heartbeats come with its input, not from here.
+        let heartbeats = (driver == Driver::Person).then(|| {
+            let hub = Arc::clone(&hub);
+            tokio::spawn(async move { hub.commands.beat(|| hub.person_present()).await })
+        });
         Ok(Self {
             addr,
             hub,
             compose,
             server,
             compositor,
+            heartbeats,
         })
     }
 
@@ -243,6 +276,10 @@ impl Console {
                 c.inputs_rejected.load(Ordering::Relaxed),
             ),
             counter("console.hands_sent", c.hands_sent.load(Ordering::Relaxed)),
+            counter(
+                "console.page_heartbeats",
+                c.page_heartbeats.load(Ordering::Relaxed),
+            ),
         ];
         let latency = lock(&self.hub.latency);
         if let Some([p50, p95, p99]) = latency.percentiles() {
@@ -264,6 +301,9 @@ impl Console {
     pub(crate) fn stop(self) {
         self.server.abort();
         self.compositor.abort();
+        if let Some(task) = self.heartbeats {
+            task.abort();
+        }
     }
 }
 
@@ -275,21 +315,12 @@ async fn composite(hub: Arc<Hub>, mut rx: mpsc::Receiver<CameraFrame>, style: Ma
         let quality = hub.config.jpeg_quality;
         let style = Arc::clone(&style);
         let done = tokio::task::spawn_blocking(move || -> Result<CameraFrame, Error> {
-            let shows = seen.method.is_some_and(Method::shows_markers);
-            match (&seen.scene, shows) {
-                (Some(scene), true) => {
-                    let overlay = Overlay {
-                        scene,
-                        plan: seen.plan.as_ref().map(|(_, p)| p),
-                        intent: seen.intent.as_ref().map(|(_, i)| i),
-                        now_ns: now_ns(),
-                    };
-                    markers::compose(&frame, &overlay, &style, quality)
-                }
+            match overlay(&seen, now_ns()) {
+                Some((overlay, _)) => markers::compose_path(&frame, &overlay, &style, quality),
                 // FTW shows the camera as it is, and so does a view with no scene to draw in;
                 // the frame is still decoded, so that a broken one is skipped here rather
                 // than shown as a broken image.
-                _ => markers::Image::decode(&frame).map(|_| frame),
+                None => markers::Image::decode(&frame).map(|_| frame),
             }
         })
         .await;
@@ -322,6 +353,23 @@ async fn composite(hub: Arc<Hub>, mut rx: mpsc::Receiver<CameraFrame>, style: Ma
         // No page open is not an error.
         let _ = hub.frames.send(Bytes::from(bytes));
     }
+}
+
+/// What the view shows over the frames, and whose path: none in FTW, which shows the camera as
+/// it is, nor without a scene to draw in.
+fn overlay(seen: &Seen, now_ns: u64) -> Option<(PathOverlay<'_>, Option<PathShown>)> {
+    let scene = seen.scene.as_ref()?;
+    if !seen.method.is_some_and(Method::shows_markers) {
+        return None;
+    }
+    Some(PathOverlay::choose(
+        scene,
+        seen.state.as_ref(),
+        seen.path.as_ref().map(|(_, p)| p),
+        seen.plan.as_ref().map(|(_, p)| p),
+        seen.intent.as_ref().map(|(_, i)| i),
+        now_ns,
+    ))
 }
 
 async fn page() -> Html<&'static str> {
@@ -400,6 +448,7 @@ async fn page_session(mut socket: WebSocket, hub: Arc<Hub>) {
             }
         }
     }
+    lock(&hub.beats).remove(&id);
     let mut control = lock(&hub.control);
     if *control == Some(id) {
         *control = None;
@@ -424,6 +473,8 @@ enum Input {
     Control { take: bool },
     /// The page displayed frame `seq` of `eye`.
     Shown { eye: EyeName, seq: u64 },
+    /// The page is alive: it sends this ten times a second, whatever its operator does.
+    Heartbeat,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize)]
@@ -448,6 +499,11 @@ async fn input(hub: &Hub, id: u64, page: &mut Page, text: &str) -> Result<(), St
         serde_json::from_str(text).map_err(|e| format!("malformed console input: {e}"))?;
     let has_control = || *lock(&hub.control) == Some(id);
     match message {
+        Input::Heartbeat => {
+            lock(&hub.beats).insert(id, Instant::now());
+            hub.counts.page_heartbeats.fetch_add(1, Ordering::Relaxed);
+            Ok(())
+        }
         Input::Shown { eye, seq } => {
             let eye = match eye {
                 EyeName::Left => Eye::Left,
@@ -575,6 +631,7 @@ fn status(hub: &Hub, id: Option<u64>, page: Option<&Page>) -> serde_json::Value 
     };
     let latency = lock(&hub.latency);
     let view_age = page.and_then(Page::view_age_ms);
+    let path = overlay(&seen, now_ns()).and_then(|(_, shown)| shown);
     json!({
         "type": "status",
         "robot": hub.commands.robot(),
@@ -585,10 +642,12 @@ fn status(hub: &Hub, id: Option<u64>, page: Option<&Page>) -> serde_json::Value 
         "confidence": seen.intent.as_ref().map(|(_, i)| i.confidence),
         "beliefs": beliefs,
         "library_version": seen.intent.as_ref().map(|(_, i)| i.library_version),
+        "path": path.map(PathShown::as_str),
         "link": {
             "state_age_ms": state_age,
             "intent_age_ms": seen.intent.as_ref().map(|(at, _)| age_ms(*at)),
             "plan_age_ms": seen.plan.as_ref().map(|(at, _)| age_ms(*at)),
+            "path_age_ms": seen.path.as_ref().map(|(at, _)| age_ms(*at)),
         },
         "latency_ms": latency.percentiles().map(|[p50, p95, p99]| json!({ "p50": p50, "p95": p95, "p99": p99 })),
         "fps": latency.fps(),
@@ -598,14 +657,86 @@ fn status(hub: &Hub, id: Option<u64>, page: Option<&Page>) -> serde_json::Value 
     })
 }
 
+/// The mode's name in the status, and what the page shows for it.
+fn mode_texts(mode: ControlMode) -> (&'static str, &'static str) {
+    match mode {
+        ControlMode::Idle => ("idle", "idle"),
+        ControlMode::Replay => ("replay", "replaying a recording"),
+        ControlMode::Teleop => ("teleop", "following the hand"),
+        ControlMode::Autonomous => ("autonomous", "picking on its own"),
+        ControlMode::Hold(why) => ("hold", hold_text(why)),
+        ControlMode::EStop => ("e-stop", "emergency-stopped"),
+    }
+}
+
+/// Why the arm holds, for the operator.
+fn hold_text(why: HoldReason) -> &'static str {
+    match why {
+        HoldReason::Deadman => "held: no operator input (deadman)",
+        HoldReason::SupervisorLost => "held: supervising operator lost",
+        HoldReason::IkFailed => "held: no safe step towards the target",
+        HoldReason::Overrun => "held: control tick overran",
+        HoldReason::DriverFault => "held: driver fault",
+        HoldReason::Watchdog => "held: control loop watchdog",
+    }
+}
+
+/// The hold reason's name in the status.
+fn hold_name(why: HoldReason) -> &'static str {
+    match why {
+        HoldReason::Deadman => "deadman",
+        HoldReason::SupervisorLost => "supervisor_lost",
+        HoldReason::IkFailed => "ik_failed",
+        HoldReason::Overrun => "overrun",
+        HoldReason::DriverFault => "driver_fault",
+        HoldReason::Watchdog => "watchdog",
+    }
+}
+
+/// What was refused, for the operator.
+fn command_text(command: CommandKind) -> &'static str {
+    match command {
+        CommandKind::Teleop => "teleop",
+        CommandKind::Autonomy(AutonomyAction::Grant) => "hand-over to the robot",
+        CommandKind::Autonomy(AutonomyAction::Revoke) => "take-back",
+        CommandKind::Autonomy(AutonomyAction::EStop) => "e-stop",
+        CommandKind::Autonomy(AutonomyAction::ClearEStop) => "e-stop clear",
+        CommandKind::Heartbeat => "heartbeat",
+    }
+}
+
+/// Why it was refused, for the operator.
+fn refusal_text(reason: RefusalReason) -> &'static str {
+    match reason {
+        RefusalReason::WrongRobot => "it names another robot",
+        RefusalReason::StaleSeq => "it is out of order (a later command was already taken)",
+        RefusalReason::SeqJump => "its sequence number jumps too far ahead",
+        RefusalReason::TooOld => "it arrived too late",
+        RefusalReason::FromFuture => "it is stamped ahead of the robot's clock",
+        RefusalReason::OutsideWorkspace => "the hand is far outside the workspace",
+        RefusalReason::EStopped => "robot is emergency-stopped",
+        // A reason added to the protocol later still shows, by its name.
+        _ => reason.as_str(),
+    }
+}
+
+/// A refusal as the page shows it: "teleop from station-1 refused: robot is emergency-stopped".
+fn refusal_json(r: &CommandRefusal) -> serde_json::Value {
+    let command = command_text(r.command);
+    json!({
+        "command": command,
+        "station": r.station,
+        "seq": r.seq,
+        "reason": r.reason.as_str(),
+        "text": format!("{command} from {} refused: {}", r.station, refusal_text(r.reason)),
+    })
+}
+
 fn robot_json(s: &RobotState) -> serde_json::Value {
-    let mode = match s.mode {
-        ControlMode::Idle => "idle".to_owned(),
-        ControlMode::Replay => "replay".into(),
-        ControlMode::Teleop => "teleop".into(),
-        ControlMode::Autonomous => "autonomous".into(),
-        ControlMode::Hold(why) => format!("hold ({why:?})").to_lowercase(),
-        ControlMode::EStop => "e-stop".into(),
+    let (mode, mode_text) = mode_texts(s.mode);
+    let hold = match s.mode {
+        ControlMode::Hold(why) => Some(hold_name(why)),
+        _ => None,
     };
     let autonomy = match &s.autonomy {
         Autonomy::Off => json!({ "state": "off" }),
@@ -617,11 +748,69 @@ fn robot_json(s: &RobotState) -> serde_json::Value {
     json!({
         "seq": s.seq,
         "mode": mode,
+        "mode_text": mode_text,
+        "hold": hold,
         "autonomy": autonomy,
+        "refusals": {
+            "count": s.refusals.count,
+            "last": s.refusals.last.as_ref().map(refusal_json),
+        },
         "ee": s.ee.position,
         "holding": s.gripper.holding,
         "gripper": s.gripper.opening,
         "collisions": s.world.as_ref().map(|w| w.collisions),
         "in_bin": s.world.as_ref().map(|w| w.in_bin.clone()),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_refusal_reads_as_what_from_whom_and_why() {
+        let refusal = CommandRefusal {
+            command: CommandKind::Teleop,
+            station: "station-1".into(),
+            seq: 12,
+            reason: RefusalReason::EStopped,
+        };
+        let shown = refusal_json(&refusal);
+        assert_eq!(
+            shown["text"],
+            "teleop from station-1 refused: robot is emergency-stopped"
+        );
+        assert_eq!(shown["reason"], "estopped");
+        assert_eq!(shown["seq"], 12);
+        let grant = CommandRefusal {
+            command: CommandKind::Autonomy(AutonomyAction::Grant),
+            reason: RefusalReason::TooOld,
+            ..refusal
+        };
+        assert_eq!(
+            refusal_json(&grant)["text"],
+            "hand-over to the robot from station-1 refused: it arrived too late"
+        );
+    }
+
+    #[test]
+    fn every_hold_has_its_own_name_and_text() {
+        let all = [
+            HoldReason::Deadman,
+            HoldReason::SupervisorLost,
+            HoldReason::IkFailed,
+            HoldReason::Overrun,
+            HoldReason::DriverFault,
+            HoldReason::Watchdog,
+        ];
+        let names: std::collections::BTreeSet<_> = all.iter().map(|&w| hold_name(w)).collect();
+        let texts: std::collections::BTreeSet<_> = all.iter().map(|&w| hold_text(w)).collect();
+        assert_eq!((names.len(), texts.len()), (all.len(), all.len()));
+        assert!(texts.iter().all(|t| t.starts_with("held: ")));
+        assert_eq!(
+            mode_texts(ControlMode::Hold(HoldReason::SupervisorLost)),
+            ("hold", "held: supervising operator lost")
+        );
+        assert_eq!(hold_text(HoldReason::Overrun), "held: control tick overran");
+    }
 }

@@ -832,6 +832,24 @@ mod tests {
     use super::*;
 
     #[test]
+    fn shares_add_up_give_every_leg_one_and_follow_the_lengths() {
+        assert_eq!(share(9, &[0.32]), vec![9]);
+        assert_eq!(share(3, &[0.5, 0.01, 0.01]), vec![1, 1, 1]);
+        assert_eq!(share(12, &[0.4, 0.1, 0.2]), vec![6, 2, 4]);
+        for (count, lengths) in [
+            (12, vec![0.3, 0.02, 0.25, 0.001]),
+            (5, vec![1.0, 1.0, 1.0, 1.0, 1.0]),
+            (7, vec![0.1, 0.1, 0.1]),
+        ] {
+            let shares = share(count, &lengths);
+            assert_eq!(shares.iter().sum::<usize>(), count, "{lengths:?}");
+            assert!(shares.iter().all(|&n| n >= 1), "{shares:?}");
+        }
+        // Equal remainders go to the nearer leg.
+        assert_eq!(share(7, &[0.1, 0.1, 0.1]), vec![3, 2, 2]);
+    }
+
+    #[test]
     fn the_colour_steps_at_the_documented_thresholds() {
         let s = MarkerStyle::default();
         assert_eq!((s.medium_from, s.high_from), (0.5, 0.8));

@@ -7,8 +7,8 @@ use atmas_proto::bus::{self, Publisher, Subscription};
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    AutonomyRequest, CameraFrame, Heartbeat, IntentUpdate, NodeKind, Plan, RobotState, Scene,
-    SceneRequest, TeleopCommand,
+    AutonomyRequest, CameraFrame, EdgePath, Heartbeat, IntentUpdate, NodeKind, Plan, RobotState,
+    Scene, SceneRequest, TeleopCommand,
 };
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
@@ -26,9 +26,11 @@ use crate::study;
 
 /// Runs the operator node on `session` until `shutdown` resolves.
 ///
-/// It watches its robot (state, inference, plan, scene, camera), serves the console, and
-/// drives the robot from the configured input: a scripted hand, the simulated participant's
-/// study trials, or a person at the console.
+/// It watches its robot (state, inference, plan, the edge's path, scene, camera), serves the
+/// console, and drives the robot from the configured input: a scripted hand, the simulated
+/// participant's study trials, or a person at the console. Heartbeats tell the edge its
+/// operator is there: ten a second for as long as a scripted or simulated input runs, and for
+/// a person while a console page holds control and shows it is alive.
 pub async fn run(
     session: Session,
     config: OperatorConfig,
@@ -44,6 +46,8 @@ pub async fn run(
             .await?;
     let mut plans =
         Subscription::<Plan>::declare(&session, keys.robot(robot, Topic::Plan), 256).await?;
+    let mut paths =
+        Subscription::<EdgePath>::declare(&session, keys.robot(robot, Topic::Path), 64).await?;
     let mut scenes =
         Subscription::<Scene>::declare(&session, keys.robot(robot, Topic::Scene), 16).await?;
     let commands = Commands::new(
@@ -148,6 +152,11 @@ pub async fn run(
             Some(d) = plans.recv() => {
                 seen_tx.send_modify(|s| s.plan = Some((std::time::Instant::now(), d.msg)));
             }
+            Some(d) = paths.recv() => {
+                if d.msg.robot == robot {
+                    seen_tx.send_modify(|s| s.path = Some((std::time::Instant::now(), d.msg)));
+                }
+            }
             Some(d) = scenes.recv() => {
                 seen_tx.send_modify(|s| s.scene = Some(d.msg));
             }
@@ -165,16 +174,18 @@ pub async fn run(
                 }
             }
             _ = report.tick() => {
-                let (teleop, requests, heartbeats) = commands.sent();
+                let sent = commands.sent();
                 let mut counters = vec![
                     counter("robots.known", known.len() as u64),
-                    counter("teleop.sent", teleop),
-                    counter("autonomy.sent", requests),
-                    counter("heartbeat.sent", heartbeats),
+                    counter("teleop.sent", sent.teleop),
+                    counter("autonomy.sent", sent.requests),
+                    counter("heartbeat.sent", sent.heartbeats),
+                    counter("heartbeat.failed", sent.heartbeat_failures),
                 ];
                 counters.extend(states.stats().counters("state"));
                 counters.extend(intents.stats().counters("intent"));
                 counters.extend(plans.stats().counters("plan"));
+                counters.extend(paths.stats().counters("path"));
                 if let Some((left, right)) = &eyes {
                     counters.extend(left.stats().counters("camera.left"));
                     counters.extend(right.stats().counters("camera.right"));
@@ -198,7 +209,9 @@ pub async fn run(
 
 type InputTask = JoinHandle<Result<(), Error>>;
 
-/// Starts the configured input device as a task.
+/// Starts the configured input device as a task. A scripted or simulated operator is there
+/// for as long as its input runs, so the task sends heartbeats throughout; a person's
+/// heartbeats are the console's.
 fn start_input(
     session: &Session,
     keys: &Keys,
@@ -213,7 +226,10 @@ fn start_input(
             let Some((script, looped)) = config.input.script()? else {
                 return Ok(None);
             };
-            Some(tokio::spawn(play(script, looped, commands.clone())))
+            Some(tokio::spawn(with_heartbeats(
+                commands.clone(),
+                play(script, looped, commands.clone()),
+            )))
         }
         InputConfig::Participant(study) => {
             let (session, keys, id, study, commands, mut seen, tx) = (
@@ -226,10 +242,22 @@ fn start_input(
                 seen_tx.clone(),
             );
             Some(tokio::spawn(async move {
-                study::run(&session, &keys, &id, &study, &commands, &mut seen, &tx).await
+                let trials = study::run(&session, &keys, &id, &study, &commands, &mut seen, &tx);
+                with_heartbeats(commands.clone(), trials).await
             }))
         }
     })
+}
+
+/// Runs `input` with heartbeats alongside, until it ends.
+async fn with_heartbeats(
+    commands: Commands,
+    input: impl Future<Output = Result<(), Error>>,
+) -> Result<(), Error> {
+    tokio::select! {
+        result = input => result,
+        () = commands.beat(|| true) => Ok(()),
+    }
 }
 
 async fn wait(task: &mut Option<InputTask>) -> Result<(), Error> {

@@ -1,9 +1,9 @@
-//! What the operator station has last seen of its robot: the latest state, inference, plan
-//! and scene, shared by the input devices and the console through a watch channel.
+//! What the operator station has last seen of its robot: the latest state, inference, plan,
+//! edge path and scene, shared by the input devices and the console through a watch channel.
 
 use std::time::Instant;
 
-use atmas_proto::msg::{IntentUpdate, Method, Plan, RobotState, Scene};
+use atmas_proto::msg::{EdgePath, IntentUpdate, Method, Plan, RobotState, Scene};
 
 /// The latest of everything about the robot driven.
 #[derive(Debug, Clone, Default)]
@@ -14,6 +14,8 @@ pub(crate) struct Seen {
     pub(crate) intent: Option<(Instant, IntentUpdate)>,
     /// The latest plan, and when it arrived.
     pub(crate) plan: Option<(Instant, Plan)>,
+    /// The path the edge last said it executes, and when it arrived.
+    pub(crate) path: Option<(Instant, EdgePath)>,
     /// The robot's scene.
     pub(crate) scene: Option<Scene>,
     /// The method the operator works with now: what the view shows and the switch allows.
