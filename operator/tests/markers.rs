@@ -1,14 +1,19 @@
 //! The AR markers over the edge's default stereo camera and shelf: where they land in both
-//! eyes, how many there are, how big, what colour, the frame around the predicted item, and
-//! what a broken frame gives.
+//! eyes, how many there are, how big, what colour, the frame around the predicted item, what a
+//! broken frame gives, and which path is drawn: the robot's own legs while it picks, the
+//! cloud's plan otherwise.
 
 use atmas_operator::Error;
-use atmas_operator::markers::{self, Image, MarkerStyle, Overlay, compose, draw};
+use atmas_operator::markers::{
+    self, Image, MarkerStyle, Overlay, PathOverlay, PathShown, compose, draw, draw_path,
+};
 use atmas_proto::camera::{depth, disparity, project};
 use atmas_proto::layout::{READY, default_camera, shelf_goals};
 use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{
-    CameraFrame, Cuboid, Encoding, Eye, GoalBelief, GoalId, IntentUpdate, Plan, Scene, StereoCamera,
+    Autonomy, CameraFrame, ControlMode, Cuboid, EdgePath, Encoding, Eye, GoalBelief, GoalId,
+    Gripper, HoldReason, IntentUpdate, PathSource, PickPhase, Plan, Pose, RobotState, Scene,
+    StereoCamera,
 };
 
 const GREY: [u8; 3] = [128, 128, 128];
@@ -655,4 +660,291 @@ fn a_broken_frame_is_a_typed_error() {
             ..
         })
     ));
+}
+
+/// The box, left of the bottle as the camera sees it.
+const BOX: GoalId = 1;
+
+/// The remaining legs of a pick of the bottle as the edge sends them, 1 s each from
+/// `START_NS`: to the pre-grasp pose, into the grasp, the lift, and over to the bin.
+fn pick_legs() -> Vec<MinJerk> {
+    let bottle = goal(BOTTLE);
+    let points = [
+        READY,
+        [bottle[0] - 0.12, bottle[1], bottle[2]],
+        bottle,
+        [bottle[0], bottle[1], bottle[2] + 0.06],
+        [0.3, -0.5, 0.3],
+    ];
+    points
+        .windows(2)
+        .enumerate()
+        .map(|(i, w)| MinJerk {
+            start: w[0],
+            end: w[1],
+            duration_s: 1.0,
+            start_ns: at(i as f64),
+        })
+        .collect()
+}
+
+fn edge_path() -> EdgePath {
+    EdgePath {
+        robot: "panda-1".into(),
+        seq: 5,
+        stamp_ns: START_NS,
+        source: PathSource::Pick { goal: BOTTLE },
+        segments: pick_legs(),
+    }
+}
+
+fn robot(mode: ControlMode) -> RobotState {
+    RobotState {
+        robot: "panda-1".into(),
+        seq: 41,
+        stamp_ns: START_NS,
+        joints: Vec::new(),
+        ee: Pose::at(READY),
+        gripper: Gripper {
+            opening: 1.0,
+            holding: None,
+        },
+        mode,
+        autonomy: match mode {
+            ControlMode::Autonomous => Autonomy::Executing {
+                goal: BOTTLE,
+                phase: PickPhase::Approach,
+            },
+            _ => Autonomy::Off,
+        },
+        teleop_seq: 0,
+        refusals: Default::default(),
+        world: None,
+    }
+}
+
+/// Distance in pixels from `p` to the image segment from `a` to `b`.
+fn to_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let t = (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (dx * dx + dy * dy)).clamp(0.0, 1.0);
+    ((p[0] - a[0] - t * dx).powi(2) + (p[1] - a[1] - t * dy).powi(2)).sqrt()
+}
+
+/// The cloud plan to the box: far enough from the pick's legs, past its first half, that none
+/// of the pick's markers covers it.
+fn cloud_far_half(plan: &Plan, now_ns: u64) -> Vec<[f64; 3]> {
+    let points = samples(plan, now_ns);
+    let half = points.len() / 2;
+    points[half..].to_vec()
+}
+
+fn colour_of(image: &Image, camera: &StereoCamera, eye: Eye, p: [f64; 3]) -> Option<[u8; 3]> {
+    image.pixel_at(project(camera, eye, p).expect("in front"))
+}
+
+/// A pixel on the left side of the frame around item `id`, halfway down.
+fn frame_pixel(camera: &StereoCamera, eye: Eye, id: GoalId, style: &MarkerStyle) -> (u32, u32) {
+    let rect = projected_box(camera, eye, id);
+    let x = (rect[0] - f64::from(style.box_margin_px)).floor() - 1.0;
+    (x as u32, ((rect[1] + rect[3]) / 2.0) as u32)
+}
+
+#[test]
+fn the_robots_legs_are_marked_on_their_projections_while_it_picks() {
+    let (scene, path, cloud) = (scene(), edge_path(), plan_between(READY, goal(BOX)));
+    // The cloud predicts the box; the robot picks the bottle, which is what is framed.
+    let intent = intent(Some(BOX), 0.9);
+    let style = MarkerStyle::default();
+    let state = robot(ControlMode::Autonomous);
+    let now = at(0.0);
+    let (overlay, shown) = PathOverlay::choose(
+        &scene,
+        Some(&state),
+        Some(&path),
+        Some(&cloud),
+        Some(&intent),
+        now,
+    );
+    assert_eq!(shown, Some(PathShown::Robot));
+    assert_eq!(overlay.segments, &path.segments[..]);
+    let total: f64 = path.segments.iter().map(MinJerk::length).sum();
+    let expected = ((total / style.spacing_m).ceil() as usize).min(style.max_markers);
+    assert_eq!(
+        expected, style.max_markers,
+        "the pick is longer than 12 markers' spacing"
+    );
+    for eye in EYES {
+        let camera = &scene.camera;
+        let legs: Vec<([f64; 2], [f64; 2])> = path
+            .segments
+            .iter()
+            .map(|s| {
+                let a = project(camera, eye, s.start).expect("in front");
+                let b = project(camera, eye, s.end).expect("in front");
+                (a, b)
+            })
+            .collect();
+        let found = markers::path_markers(camera, eye, &path.segments, 0.9, now, &style);
+        assert_eq!(found.len(), expected, "{eye:?}");
+        // Every marker is on a leg, in the order of the path.
+        let mut last_leg = 0;
+        for m in &found {
+            let (leg, off) = legs
+                .iter()
+                .map(|&(a, b)| to_segment(m.center, a, b))
+                .enumerate()
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .expect("legs");
+            assert!(off < 1e-6, "{eye:?}: a marker {off} px off the path");
+            assert!(leg >= last_leg, "{eye:?}: markers out of path order");
+            last_leg = leg;
+        }
+        // Every leg's end is marked, the grasp and the lift among them.
+        for (_, end) in &legs {
+            assert!(
+                found
+                    .iter()
+                    .any(|m| (m.center[0] - end[0]).abs() < 1e-9
+                        && (m.center[1] - end[1]).abs() < 1e-9),
+                "{eye:?}: no marker at leg end {end:?}"
+            );
+        }
+        let mut image = Image::filled(640, 480, GREY);
+        draw_path(&mut image, &overlay, eye, &style);
+        for m in &found {
+            assert_eq!(image.pixel_at(m.center), Some(style.high_colour), "{eye:?}");
+        }
+        for p in cloud_far_half(&cloud, now) {
+            assert_eq!(
+                colour_of(&image, camera, eye, p),
+                Some(GREY),
+                "{eye:?}: the cloud's plan is drawn at {p:?} while the robot picks"
+            );
+        }
+        let (x, y) = frame_pixel(camera, eye, BOTTLE, &style);
+        assert_eq!(
+            image.pixel(x, y),
+            Some(style.high_colour),
+            "the bottle is framed"
+        );
+        let (x, y) = frame_pixel(camera, eye, BOX, &style);
+        assert_eq!(image.pixel(x, y), Some(GREY), "the box is not framed");
+    }
+}
+
+#[test]
+fn legs_done_are_not_marked_and_the_leg_under_way_starts_at_the_tool() {
+    let (scene, path) = (scene(), edge_path());
+    let style = MarkerStyle::default();
+    let camera = &scene.camera;
+    // Halfway into the grasp: the approach is done.
+    let now = at(1.5);
+    let tool = path.segments[1].position(now);
+    let found = markers::path_markers(camera, Eye::Left, &path.segments, 0.9, now, &style);
+    assert!(!found.is_empty());
+    let (approach_start, approach_end) = (
+        project(camera, Eye::Left, path.segments[0].start).expect("in front"),
+        project(camera, Eye::Left, path.segments[0].end).expect("in front"),
+    );
+    let grasp = project(camera, Eye::Left, path.segments[1].end).expect("in front");
+    let tool_px = project(camera, Eye::Left, tool).expect("in front");
+    for m in &found {
+        let on_approach = to_segment(m.center, approach_start, approach_end) < 1e-6
+            && to_segment(m.center, tool_px, grasp) > 1e-6;
+        assert!(!on_approach, "a marker on the leg already done: {m:?}");
+    }
+    // The first marker lies between the tool and the grasp, not on the tool.
+    let first = found[0].center;
+    assert!(to_segment(first, tool_px, grasp) < 1e-6);
+    assert!((first[0] - tool_px[0]).hypot(first[1] - tool_px[1]) > 1.0);
+    // The legs after it still count in full: the bin is marked.
+    let bin = project(camera, Eye::Left, path.segments[3].end).expect("in front");
+    assert!(found.iter().any(|m| m.center == bin));
+    // Once every leg is done, nothing is left to mark.
+    assert!(
+        markers::path_markers(camera, Eye::Left, &path.segments, 0.9, at(4.0), &style).is_empty()
+    );
+}
+
+#[test]
+fn the_cloud_plan_is_drawn_while_the_robot_is_not_autonomous() {
+    let (scene, path, cloud) = (scene(), edge_path(), plan_between(READY, goal(BOX)));
+    let intent = intent(Some(BOX), 0.9);
+    let style = MarkerStyle::default();
+    let now = at(0.0);
+    let states = [
+        Some(robot(ControlMode::Teleop)),
+        Some(robot(ControlMode::Idle)),
+        Some(robot(ControlMode::Hold(HoldReason::SupervisorLost))),
+        None,
+    ];
+    for state in &states {
+        let (overlay, shown) = PathOverlay::choose(
+            &scene,
+            state.as_ref(),
+            Some(&path),
+            Some(&cloud),
+            Some(&intent),
+            now,
+        );
+        let mode = state.as_ref().map(|s| s.mode);
+        assert_eq!(shown, Some(PathShown::Cloud), "{mode:?}");
+        for eye in EYES {
+            let mut image = Image::filled(640, 480, GREY);
+            draw_path(&mut image, &overlay, eye, &style);
+            // The same picture as the one-plan overlay of before.
+            let before = Overlay {
+                scene: &scene,
+                plan: Some(&cloud),
+                intent: Some(&intent),
+                now_ns: now,
+            };
+            assert!(image == drawn(eye, &before, &style), "{mode:?} {eye:?}");
+            for p in samples(&cloud, now) {
+                assert_eq!(
+                    colour_of(&image, &scene.camera, eye, p),
+                    Some(style.high_colour),
+                    "{mode:?} {eye:?}: the cloud's plan at {p:?}"
+                );
+            }
+            // The pick's grasp, lift and bin are not.
+            for leg in &path.segments[1..] {
+                assert_eq!(
+                    colour_of(&image, &scene.camera, eye, leg.end),
+                    Some(GREY),
+                    "{mode:?} {eye:?}: the robot's leg end {:?} drawn",
+                    leg.end
+                );
+            }
+            let (x, y) = frame_pixel(&scene.camera, eye, BOX, &style);
+            assert_eq!(
+                image.pixel(x, y),
+                Some(style.high_colour),
+                "the predicted box is framed"
+            );
+        }
+    }
+}
+
+#[test]
+fn an_autonomous_robot_without_a_path_of_its_own_shows_no_markers() {
+    let (scene, cloud) = (scene(), plan_between(READY, goal(BOX)));
+    let style = MarkerStyle::default();
+    let state = robot(ControlMode::Autonomous);
+    let idle = EdgePath {
+        source: PathSource::Idle,
+        segments: Vec::new(),
+        ..edge_path()
+    };
+    for path in [None, Some(&idle)] {
+        let (overlay, shown) =
+            PathOverlay::choose(&scene, Some(&state), path, Some(&cloud), None, at(0.0));
+        assert_eq!(shown, None);
+        assert!(overlay.segments.is_empty());
+        for eye in EYES {
+            let mut image = Image::filled(640, 480, GREY);
+            draw_path(&mut image, &overlay, eye, &style);
+            assert_eq!(image, Image::filled(640, 480, GREY), "{eye:?}");
+        }
+    }
 }
