@@ -1,14 +1,18 @@
 //! The operator console in a real headless Chromium (Debian's, through chromedriver): the page
 //! loads and shows frames, a held key, a mouse drag and a gamepad stick move the robot, the
-//! switch reaches the edge, the e-stop stops it, bad input is answered with an error, and a
-//! second console waits its turn.
+//! switch reaches the edge, the e-stop stops it, bad input is answered with an error, a
+//! second console waits its turn, and the station's heartbeats live only as long as the page
+//! that holds control.
 
 use std::time::Duration;
 
 use atmas_operator::InputConfig;
 use atmas_proto::bus::Subscription;
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{Autonomy, ControlMode, HoldReason, Method, NodeKind, RobotState};
+use atmas_proto::msg::{
+    Autonomy, ControlMode, Heartbeat, HoldReason, Method, NodeKind, RobotState,
+};
+use atmas_proto::time::now_ns;
 
 use crate::harness::*;
 use crate::webdriver::Browser;
@@ -317,4 +321,88 @@ setTimeout(() => done({ errors, took, pageError }), 8000);
     .await;
     browser.quit().await;
     rig.stop().await;
+}
+
+/// When each heartbeat arrives within `window`, Unix ns, the clock a page's `Date.now()` reads.
+async fn beats_during(beats: &mut Subscription<Heartbeat>, window: Duration) -> Vec<u64> {
+    let end = tokio::time::Instant::now() + window;
+    let mut at = Vec::new();
+    while let Ok(Some(_)) = tokio::time::timeout_at(end, beats.recv()).await {
+        at.push(now_ns());
+    }
+    at
+}
+
+/// How long after `from_ns` the last of `beats` came, if any came after it.
+fn late(beats: &[u64], from_ns: u64) -> Duration {
+    Duration::from_nanos(beats.last().map_or(0, |&b| b.saturating_sub(from_ns)))
+}
+
+/// The page's own heartbeat carries the station's: none while it watches, a steady flow once
+/// it takes control, none within half a second of its script freezing or of the tab going,
+/// so that the edge holds a pick nobody supervises. Only the operator node runs: the page
+/// needs no robot to beat.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_heartbeats_live_as_long_as_the_page_holding_control() {
+    let site = unique_site("console-beats");
+    let keys = Keys::new(&site).expect("valid site");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let s = mesh(2).await;
+    let (_, _, mut operator) = configs(&site, dir.path());
+    let port = free_port();
+    operator.input = InputConfig::Console;
+    operator.console.listen = format!("127.0.0.1:{port}");
+    let mut beats =
+        Subscription::<Heartbeat>::declare(&s[1], keys.robot("panda-1", Topic::Heartbeat), 1024)
+            .await
+            .expect("subscribe");
+    let operator = spawn(&s[0], |s, stop| atmas_operator::run(s, operator, stop));
+    let browser = Browser::start().await;
+    browser.goto(&format!("http://127.0.0.1:{port}/")).await;
+    let b = &browser;
+    eventually("the page watching", || async move {
+        (b.text("control").await == "free").then_some(())
+    })
+    .await;
+    let watching = beats_during(&mut beats, Duration::from_millis(600)).await;
+    assert!(
+        watching.is_empty(),
+        "{} heartbeats while the page only watches",
+        watching.len()
+    );
+
+    take_control(b).await;
+    let flowing = beats_during(&mut beats, Duration::from_secs(1)).await;
+    assert!(
+        flowing.len() >= 5,
+        "{} heartbeats in the second after taking control",
+        flowing.len()
+    );
+
+    // A script stuck for 1.5 s: the page's timers stop, and so do the heartbeats.
+    let (froze_ms, during) = tokio::join!(
+        b.run("const t = Date.now(); while (Date.now() - t < 1500) {} return t;"),
+        beats_during(&mut beats, Duration::from_millis(1500)),
+    );
+    let froze_ns = froze_ms.as_u64().expect("the page's clock") * 1_000_000;
+    let stuck = late(&during, froze_ns);
+    assert!(
+        stuck < Duration::from_millis(500),
+        "heartbeats {stuck:?} into a frozen page"
+    );
+    tokio::time::timeout(PATIENCE, beats.recv())
+        .await
+        .expect("heartbeats once the page runs again");
+
+    // The tab goes: they stop within half a second.
+    b.goto("about:blank").await;
+    let gone = now_ns();
+    let after = beats_during(&mut beats, Duration::from_secs(1)).await;
+    let closed = late(&after, gone);
+    assert!(
+        closed < Duration::from_millis(500),
+        "heartbeats {closed:?} after the page closed"
+    );
+    browser.quit().await;
+    operator.stop().await;
 }
