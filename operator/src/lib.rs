@@ -10,9 +10,11 @@
 //! edge streams one set of frames to every viewer, and what an operator sees follows the plan
 //! and prediction that operator received.
 //!
-//! The AR markers of the assistive modes are drawn here, on the operator's side, into the
-//! frames the edge sends ([`markers`]): the edge then streams one set of frames to every
-//! viewer, and what an operator sees follows the plan and prediction that operator received.
+//! While the robot picks on its own the markers show the path the edge says it executes, not
+//! the cloud's plan, which is guidance for a hand. And while an operator is there (a script or
+//! the simulated participant running, or a person whose console page holds control and is
+//! alive) the node tells the edge so ten times a second: an autonomous pick whose supervising
+//! station falls silent is held.
 //!
 //! ```
 //! use atmas_operator::{HandScript, SHIPPED_HAND};
