@@ -1,17 +1,20 @@
 //! `atmas snapshot`: the operator's composited view now, as a PNG (the paper's Fig. 3).
 //!
-//! It joins the site as its own session, takes the robot's scene, a stereo pair and the latest
-//! prediction and plan, draws the markers as the operator node does, and writes both eyes side
-//! by side (or one).
+//! It joins the site as its own session, takes the robot's scene, a stereo pair, its state and
+//! the latest prediction, plan and edge path, draws the markers as the operator node does (the
+//! edge's path while the robot picks on its own, the cloud's plan otherwise), and writes both
+//! eyes side by side (or one).
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use atmas_operator::markers::{self, Image, MarkerStyle, Overlay};
+use atmas_operator::markers::{self, Image, MarkerStyle, PathOverlay, PathShown};
 use atmas_proto::bus::{self, Subscription};
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{CameraFrame, Eye, IntentUpdate, NodeKind, Plan, Scene, SceneRequest};
+use atmas_proto::msg::{
+    CameraFrame, EdgePath, Eye, IntentUpdate, NodeKind, Plan, RobotState, Scene, SceneRequest,
+};
 use atmas_proto::time::now_ns;
 
 use crate::config::ConfigFile;
@@ -62,7 +65,7 @@ pub(crate) async fn run(args: SnapshotArgs) -> anyhow::Result<()> {
         if markers_drawn {
             "with markers"
         } else {
-            "no markers (no plan yet, or --plain)"
+            "no markers (no path yet, or --plain)"
         }
     );
     Ok(())
@@ -87,6 +90,10 @@ async fn capture(
             .await?;
     let mut plans =
         Subscription::<Plan>::declare(session, keys.robot(robot, Topic::Plan), 64).await?;
+    let mut states =
+        Subscription::<RobotState>::declare(session, keys.robot(robot, Topic::State), 64).await?;
+    let mut paths =
+        Subscription::<EdgePath>::declare(session, keys.robot(robot, Topic::Path), 64).await?;
     let scene: Scene = bus::query(
         session,
         &keys.robot(robot, Topic::Scene),
@@ -97,11 +104,28 @@ async fn capture(
     .with_context(|| format!("asking {robot}'s edge for its scene"))?;
     let (mut l, mut r): (Option<CameraFrame>, Option<CameraFrame>) = (None, None);
     let (mut intent, mut plan): (Option<IntentUpdate>, Option<Plan>) = (None, None);
-    // Frames of one pair share a sequence number; take the first complete pair after a plan
-    // has arrived, or the last pair when the time is up.
+    let (mut state, mut path): (Option<RobotState>, Option<EdgePath>) = (None, None);
+    // Frames of one pair share a sequence number; take the first complete pair once there is
+    // a path to show, or the last pair when the time is up.
     loop {
         let pair = matches!((&l, &r), (Some(a), Some(b)) if a.seq == b.seq);
-        if pair && ((plan.is_some() && intent.is_some()) || args.plain) {
+        let shown = PathOverlay::choose(
+            &scene,
+            state.as_ref(),
+            path.as_ref(),
+            plan.as_ref(),
+            intent.as_ref(),
+            now_ns(),
+        )
+        .1;
+        // The cloud's plan is coloured by its prediction; during a pick the cloud publishes
+        // one only when it changes, so the robot's path is not kept waiting for it.
+        let ready = match shown {
+            Some(PathShown::Robot) => true,
+            Some(PathShown::Cloud) => intent.is_some(),
+            None => false,
+        };
+        if pair && (ready || args.plain) {
             break;
         }
         let left_over = deadline.saturating_duration_since(Instant::now());
@@ -114,17 +138,31 @@ async fn capture(
             Some(d) = right.recv() => r = Some(d.msg),
             Some(d) = intents.recv() => intent = Some(d.msg),
             Some(d) = plans.recv() => plan = Some(d.msg),
+            Some(d) = states.recv() => state = Some(d.msg),
+            Some(d) = paths.recv() => path = Some(d.msg),
             () = tokio::time::sleep(left_over) => {}
         }
     }
     let style = MarkerStyle::default();
-    let overlay = Overlay {
-        scene: &scene,
-        plan: plan.as_ref().filter(|_| !args.plain),
-        intent: intent.as_ref().filter(|_| !args.plain),
-        now_ns: now_ns(),
+    let (overlay, shown) = PathOverlay::choose(
+        &scene,
+        state.as_ref(),
+        path.as_ref(),
+        plan.as_ref(),
+        intent.as_ref(),
+        now_ns(),
+    );
+    // The FTW view: neither markers nor a frame.
+    let (overlay, drawn) = if args.plain {
+        let bare = PathOverlay {
+            segments: &[],
+            framed: None,
+            ..overlay
+        };
+        (bare, false)
+    } else {
+        (overlay, shown.is_some())
     };
-    let drawn = overlay.plan.is_some();
     let mut eyes = Vec::new();
     for (eye, frame) in [(Eye::Left, &l), (Eye::Right, &r)] {
         let wanted = match args.eyes {
@@ -134,7 +172,7 @@ async fn capture(
         };
         if let (true, Some(frame)) = (wanted, frame) {
             let mut image = Image::decode(frame)?;
-            markers::draw(&mut image, &overlay, eye, &style);
+            markers::draw_path(&mut image, &overlay, eye, &style);
             eyes.push(image);
         }
     }

@@ -50,6 +50,8 @@ pub(crate) struct Inbox {
     pub(crate) control: ArrayQueue<Control>,
     /// E-stops heard since the loop last looked.
     estops: AtomicU64,
+    /// A state could not be published since the loop last looked.
+    publish_failed: AtomicBool,
     stop: AtomicBool,
 }
 
@@ -62,6 +64,7 @@ impl Inbox {
             intents: ArrayQueue::new(64),
             control: ArrayQueue::new(8),
             estops: AtomicU64::new(0),
+            publish_failed: AtomicBool::new(false),
             stop: AtomicBool::new(false),
         }
     }
@@ -69,6 +72,11 @@ impl Inbox {
     /// Rings the e-stop doorbell: the next tick stops the arm.
     pub(crate) fn estop(&self) {
         self.estops.fetch_add(1, Ordering::SeqCst);
+    }
+
+    /// Says a state could not be published: the next tick holds the arm.
+    pub(crate) fn publish_failed(&self) {
+        self.publish_failed.store(true, Ordering::SeqCst);
     }
 }
 
@@ -429,6 +437,9 @@ impl Ticker {
         for _ in 0..self.inbox.estops.swap(0, Ordering::SeqCst) {
             c.estop();
         }
+        if self.inbox.publish_failed.swap(false, Ordering::SeqCst) {
+            c.publish_failed();
+        }
         if self.pulse.tripped.swap(false, Ordering::SeqCst) {
             c.watchdog_tripped();
             if let Some(switch) = self
@@ -537,8 +548,9 @@ fn gate_counters(topic: &str, c: GateCounts) -> Vec<Counter> {
         .collect()
 }
 
-fn control_counters(c: ControlCounts) -> [Counter; 10] {
+fn control_counters(c: ControlCounts) -> [Counter; 11] {
     [
+        counter("control.publish_holds", c.publish_holds),
         counter("control.ik_failures", c.ik_failures),
         counter("control.holds", c.holds),
         counter("control.estops", c.estops),

@@ -18,6 +18,8 @@ use atmas_proto::msg::{
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
+use atmas_proto::validate::MAX_TEXT_LEN;
+
 use crate::admission::{CommandLimits, Sequences};
 use crate::driver::{Driver, Measurement};
 use crate::executor::{Pick, PickConfig};
@@ -190,6 +192,8 @@ pub struct ControlCounts {
     pub driver_faults: u64,
     /// Ticks after the loop's external watchdog held the arm.
     pub watchdog_trips: u64,
+    /// Ticks held because a state could not be published.
+    pub publish_holds: u64,
 }
 
 /// A grant's pick, to be checked against the world off the control loop.
@@ -705,8 +709,17 @@ impl Controller {
         }
     }
 
-    fn refuse_grant(&mut self, reason: String) {
+    fn refuse_grant(&mut self, mut reason: String) {
         tracing::info!(robot = %self.robot, "autonomy refused: {reason}");
+        // The state carries it, and a state is bounded.
+        if reason.len() > MAX_TEXT_LEN {
+            let mut end = MAX_TEXT_LEN - 3;
+            while !reason.is_char_boundary(end) {
+                end -= 1;
+            }
+            reason.truncate(end);
+            reason.push_str("...");
+        }
         self.counts.grants_refused += 1;
         self.autonomy = Autonomy::Refused { reason };
     }
@@ -753,6 +766,12 @@ impl Controller {
             dt: self.period,
             trial: self.trial,
         })
+    }
+
+    /// Notes that a state could not be published: this tick holds.
+    pub fn publish_failed(&mut self) {
+        self.counts.publish_holds += 1;
+        self.tick_hold.get_or_insert(HoldReason::PublishFailed);
     }
 
     /// Notes that the loop's external watchdog held the arm: this tick holds too.

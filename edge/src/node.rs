@@ -265,7 +265,11 @@ pub async fn run(
                             }
                             match state.put(&s).await {
                                 Ok(()) => published += 1,
-                                Err(e) => Failures::note(&mut failed.publish, "state publish", &e),
+                                Err(e) => {
+                                    // Nobody would see the arm move: it holds until states go out.
+                                    inbox.publish_failed();
+                                    Failures::note(&mut failed.publish, "state publish", &e);
+                                }
                             }
                         }
                         Output::Path(p) => {

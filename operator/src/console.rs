@@ -678,6 +678,7 @@ fn hold_text(why: HoldReason) -> &'static str {
         HoldReason::Overrun => "held: control tick overran",
         HoldReason::DriverFault => "held: driver fault",
         HoldReason::Watchdog => "held: control loop watchdog",
+        HoldReason::PublishFailed => "held: the robot's state could not be sent",
     }
 }
 
@@ -690,6 +691,7 @@ fn hold_name(why: HoldReason) -> &'static str {
         HoldReason::Overrun => "overrun",
         HoldReason::DriverFault => "driver_fault",
         HoldReason::Watchdog => "watchdog",
+        HoldReason::PublishFailed => "publish_failed",
     }
 }
 
@@ -802,6 +804,7 @@ mod tests {
             HoldReason::Overrun,
             HoldReason::DriverFault,
             HoldReason::Watchdog,
+            HoldReason::PublishFailed,
         ];
         let names: std::collections::BTreeSet<_> = all.iter().map(|&w| hold_name(w)).collect();
         let texts: std::collections::BTreeSet<_> = all.iter().map(|&w| hold_text(w)).collect();

@@ -100,6 +100,8 @@ pub enum HoldReason {
     DriverFault,
     /// The control loop missed several deadlines in a row and its watchdog held the arm.
     Watchdog,
+    /// The edge could not publish its state: nobody would see the arm move.
+    PublishFailed,
 }
 
 /// What the simulated world reports with each state; a real robot has none.

@@ -103,7 +103,8 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
             session: 1,
         },
         seq: 10,
-        stamp_ns: 0,
+        // The edge refuses commands older than half a second.
+        stamp_ns: atmas_proto::time::now_ns(),
         hand,
         clutch: true,
         grip: false,
@@ -258,6 +259,7 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     assert!(teleop.wait_matched(PATIENCE).await.expect("matching"));
     let good = TeleopCommand {
         hand: Pose::at([0.1, 0.2, 0.3]),
+        stamp_ns: atmas_proto::time::now_ns(),
         ..bad_teleop.clone()
     };
     for cmd in [

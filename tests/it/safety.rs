@@ -153,15 +153,17 @@ async fn a_forged_sequence_blocks_no_one_and_another_stations_stop_wins() {
         assert_eq!(s.mode, ControlMode::EStop);
         assert!(moved(s, &stopped) < 1e-9, "moved after the stop");
     }
-    let last = after.last().expect("states");
-    let refusal = last
-        .refusals
-        .last
-        .as_ref()
+    // Every station's teleop is refused while stopped, the driver's among them, and each
+    // refusal is reported.
+    let refusal = after
+        .iter()
+        .filter_map(|s| s.refusals.last.as_ref())
+        .find(|r| r.station == "station-1")
         .expect("the driver's teleop refused");
     assert_eq!(refusal.reason, RefusalReason::EStopped);
     assert_eq!(refusal.command, CommandKind::Teleop);
-    assert_eq!(refusal.station, "station-1");
+    let last = after.last().expect("states");
+    assert!(last.refusals.count > stopped.refusals.count);
     drop((driver, other));
     rig.stop_edge().await;
 }
