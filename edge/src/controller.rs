@@ -288,9 +288,11 @@ pub struct Controller {
     hold: Option<HoldReason>,
     /// A hold for this tick only (an overrun, the loop's watchdog).
     tick_hold: Option<HoldReason>,
-    /// Sequences of teleop commands and autonomy requests, which share one per origin.
-    commands: Sequences,
-    heartbeats: Sequences,
+    /// Sequences per origin, one table per kind of command: each kind travels on its own key
+    /// and queue, so only within a kind does order survive the way to the loop.
+    teleop_seqs: Sequences,
+    request_seqs: Sequences,
+    heartbeat_seqs: Sequences,
     teleop_counts: GateCounts,
     request_counts: GateCounts,
     heartbeat_counts: GateCounts,
@@ -338,8 +340,9 @@ impl Controller {
             autonomy: Autonomy::Off,
             hold: None,
             tick_hold: None,
-            commands: Sequences::default(),
-            heartbeats: Sequences::default(),
+            teleop_seqs: Sequences::default(),
+            request_seqs: Sequences::default(),
+            heartbeat_seqs: Sequences::default(),
             teleop_counts: GateCounts::default(),
             request_counts: GateCounts::default(),
             heartbeat_counts: GateCounts::default(),
@@ -449,24 +452,25 @@ impl Controller {
         reason
     }
 
-    /// The checks every command but an e-stop passes: this robot, recent, in sequence.
+    /// The checks every command but an e-stop passes: this robot, recent, in sequence for its
+    /// kind and origin.
     fn admit(
         &mut self,
+        kind: CommandKind,
         robot: &str,
         origin: &Origin,
         seq: u64,
         stamp_ns: u64,
         now_ns: u64,
-        heartbeat: bool,
     ) -> Result<(), RefusalReason> {
         if robot != self.robot {
             return Err(RefusalReason::WrongRobot);
         }
         self.config.commands.check_stamp(stamp_ns, now_ns)?;
-        let sequences = if heartbeat {
-            &mut self.heartbeats
-        } else {
-            &mut self.commands
+        let sequences = match kind {
+            CommandKind::Teleop => &mut self.teleop_seqs,
+            CommandKind::Autonomy(_) => &mut self.request_seqs,
+            CommandKind::Heartbeat => &mut self.heartbeat_seqs,
         };
         sequences.admit(origin, seq, self.clock)
     }
@@ -475,14 +479,7 @@ impl Controller {
     pub fn teleop(&mut self, cmd: &TeleopCommand, now_ns: u64) -> Result<(), RefusalReason> {
         let kind = CommandKind::Teleop;
         let admitted = self
-            .admit(
-                &cmd.robot,
-                &cmd.origin,
-                cmd.seq,
-                cmd.stamp_ns,
-                now_ns,
-                false,
-            )
+            .admit(kind, &cmd.robot, &cmd.origin, cmd.seq, cmd.stamp_ns, now_ns)
             .and_then(|()| {
                 if self.estopped {
                     // The hand's moves while stopped must not become a target after the clear.
@@ -551,12 +548,12 @@ impl Controller {
     /// Takes a heartbeat from a station received at `now_ns`, or says why not.
     pub fn heartbeat(&mut self, beat: &Heartbeat, now_ns: u64) -> Result<(), RefusalReason> {
         if let Err(why) = self.admit(
+            CommandKind::Heartbeat,
             &beat.robot,
             &beat.origin,
             beat.seq,
             beat.stamp_ns,
             now_ns,
-            true,
         ) {
             return Err(self.refuse(CommandKind::Heartbeat, &beat.origin, beat.seq, why));
         }
@@ -612,14 +609,7 @@ impl Controller {
         }
         let kind = CommandKind::Autonomy(req.action);
         let admitted = self
-            .admit(
-                &req.robot,
-                &req.origin,
-                req.seq,
-                req.stamp_ns,
-                now_ns,
-                false,
-            )
+            .admit(kind, &req.robot, &req.origin, req.seq, req.stamp_ns, now_ns)
             .and_then(|()| {
                 if self.estopped && req.action == AutonomyAction::Grant {
                     return Err(RefusalReason::EStopped);

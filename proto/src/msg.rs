@@ -360,8 +360,8 @@ pub struct AutonomyRequest {
     pub robot: String,
     /// Who sent it.
     pub origin: Origin,
-    /// From 1, strictly increasing per origin (shared with its teleop commands). An e-stop
-    /// is taken whatever its number.
+    /// Strictly increasing per origin among its autonomy requests (a station may number them
+    /// in one sequence with its teleop commands). An e-stop is taken whatever its number.
     pub seq: u64,
     /// Time of the request, Unix ns.
     pub stamp_ns: u64,

@@ -100,10 +100,6 @@ impl Rig {
     }
 }
 
-fn last_count(states: &[RobotState]) -> u64 {
-    states.last().map_or(0, |s| s.refusals.count)
-}
-
 fn moved(a: &RobotState, b: &RobotState) -> f64 {
     a.joints
         .iter()
