@@ -95,7 +95,7 @@ pub(crate) enum Output {
     Path(EdgePath),
     Scene(Scene),
     Snapshot(Snapshot),
-    Check(PickCheck),
+    Check(Box<PickCheck>),
     /// A reset was carried out (the first state of the new trial is above this sequence
     /// number) or refused.
     ResetDone(Result<u64, RefusalReason>),
@@ -397,7 +397,7 @@ impl Ticker {
                 Ok(check) => {
                     tracing::info!(action = ?req.action, station = %req.origin.station, "autonomy request");
                     if let Some(check) = check {
-                        self.outbox.push(Output::Check(check));
+                        self.outbox.push(Output::Check(Box::new(check)));
                     }
                 }
                 Err(why) => tracing::warn!(
