@@ -159,6 +159,9 @@ pub async fn run(
     let robot = config.robot.as_str();
     let latch = config.estop_latch.clone().map(Latch::new);
     let mut latched = latch.as_ref().is_some_and(Latch::engaged);
+    if latch.is_none() {
+        tracing::info!(%robot, "the e-stop latch is kept in memory only: a restarted edge forgets a stop; set [edge] estop_latch to keep it on disk");
+    }
     let mut controller = Controller::new(robot.to_owned(), config.build_driver()?, config.control);
     if latched {
         tracing::warn!(%robot, "the robot was emergency-stopped before this start: it stays stopped until the stop is cleared");

@@ -85,9 +85,11 @@ async fn markers_appear_in_both_eyes_with_the_first_plan() {
     tokio::time::timeout(PATIENCE * 3, async {
         while !done(&after) {
             tokio::select! {
+                // A plan and a frame drawn from it can be ready together: the plan first.
+                biased;
+                Some(_) = plans.recv() => { first_plan_ns.get_or_insert_with(now_ns); }
                 Some(d) = raw_left.recv() => { raw.insert((Eye::Left, d.msg.seq), d.msg); }
                 Some(d) = raw_right.recv() => { raw.insert((Eye::Right, d.msg.seq), d.msg); }
-                Some(_) = plans.recv() => { first_plan_ns.get_or_insert_with(now_ns); }
                 Some(message) = page.next() => {
                     let Ok(Message::Binary(bytes)) = message else { continue };
                     let eye = if bytes[0] == 0 { Eye::Left } else { Eye::Right };
