@@ -160,8 +160,24 @@ pub(crate) async fn run(
     );
     node.print("edge node (own thread, absolute deadlines)", rate_hz);
     println!(
-        "    ({} health windows; p50/p99 are the median window's; IK holds {}, teleop accepted {}, overruns {}, watchdog trips {})",
+        "    ({} health windows; p50/p99 are the median window's; a tick's work p99 {} µs (median window), max {} µs; IK holds {}, teleop accepted {}, overruns {}, watchdog trips {})",
         reports.len().saturating_sub(1),
+        percentile(
+            &{
+                let mut w: Vec<u64> = reports
+                    .iter()
+                    .map(|r| r.counter("control.work_us.p99"))
+                    .collect();
+                w.sort_unstable();
+                w
+            },
+            0.5
+        ),
+        reports
+            .iter()
+            .map(|r| r.counter("control.work_us.max"))
+            .max()
+            .unwrap_or(0),
         delta("control.ik_failures"),
         delta("teleop.accepted"),
         delta("control.overruns"),

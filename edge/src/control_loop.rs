@@ -102,21 +102,56 @@ pub(crate) enum Output {
     Counters(Vec<Counter>),
 }
 
-/// The loop's output queue and the Tokio side's wake-up.
+/// The loop's output queue, and a socket it rings the Tokio side through.
+///
+/// The bell is a byte written to a non-blocking socket: the kernel wakes the reader, and the
+/// loop never takes a lock a thread of normal priority could be holding (waking a Tokio task
+/// directly goes through the scheduler's mutex).
 #[derive(Debug)]
 pub(crate) struct Outbox {
     queue: ArrayQueue<Output>,
-    pub(crate) ready: tokio::sync::Notify,
     dropped: AtomicU64,
+    bell: std::os::unix::net::UnixStream,
+}
+
+/// The Tokio side's end of the [`Outbox`] bell.
+#[derive(Debug)]
+pub(crate) struct Bell(tokio::net::UnixStream);
+
+impl Bell {
+    /// Waits until the loop rang, and silences the rings so far.
+    pub(crate) async fn rung(&mut self) {
+        if self.0.readable().await.is_err() {
+            // The loop's end is gone: nothing more will come.
+            std::future::pending::<()>().await;
+        }
+        let mut rings = [0u8; 256];
+        while let Ok(n) = self.0.try_read(&mut rings) {
+            if n < rings.len() {
+                break;
+            }
+        }
+    }
 }
 
 impl Outbox {
-    pub(crate) fn new() -> Self {
-        Self {
+    /// The outbox and its bell's Tokio end; call within a Tokio runtime.
+    pub(crate) fn new() -> std::io::Result<(Self, Bell)> {
+        let (bell, listener) = std::os::unix::net::UnixStream::pair()?;
+        bell.set_nonblocking(true)?;
+        listener.set_nonblocking(true)?;
+        let outbox = Self {
             queue: ArrayQueue::new(1024),
-            ready: tokio::sync::Notify::new(),
             dropped: AtomicU64::new(0),
-        }
+            bell,
+        };
+        Ok((outbox, Bell(tokio::net::UnixStream::from_std(listener)?)))
+    }
+
+    fn ring(&self) {
+        use std::io::Write;
+        // A full socket means the reader has rings waiting already.
+        let _ = (&self.bell).write(&[1]);
     }
 
     fn push(&self, out: Output) {
@@ -149,6 +184,8 @@ struct Timing {
     misses: u64,
     /// Lateness of each tick's start in µs since the last report.
     late_us: Vec<u32>,
+    /// How long each tick's work took, µs, since the last report.
+    work_us: Vec<u32>,
 }
 
 impl Timing {
@@ -161,24 +198,32 @@ impl Timing {
             .push(u32::try_from(late_ns / 1_000).unwrap_or(u32::MAX));
     }
 
+    fn worked(&mut self, ns: u64) {
+        self.work_us
+            .push(u32::try_from(ns / 1_000).unwrap_or(u32::MAX));
+    }
+
     /// Counters for the ticks since the last report, then forgets their lateness.
-    fn counters(&mut self) -> [Counter; 5] {
+    fn counters(&mut self) -> [Counter; 7] {
         self.late_us.sort_unstable();
-        let at = |q: f64| {
-            let n = self.late_us.len();
-            if n == 0 {
+        self.work_us.sort_unstable();
+        let at = |v: &[u32], q: f64| {
+            if v.is_empty() {
                 return 0;
             }
-            u64::from(self.late_us[((n - 1) as f64 * q).round() as usize])
+            u64::from(v[((v.len() - 1) as f64 * q).round() as usize])
         };
         let counters = [
             counter("control.ticks", self.ticks),
             counter("control.deadline_misses", self.misses),
-            counter("control.late_us.p50", at(0.5)),
-            counter("control.late_us.p99", at(0.99)),
-            counter("control.late_us.max", at(1.0)),
+            counter("control.late_us.p50", at(&self.late_us, 0.5)),
+            counter("control.late_us.p99", at(&self.late_us, 0.99)),
+            counter("control.late_us.max", at(&self.late_us, 1.0)),
+            counter("control.work_us.p99", at(&self.work_us, 0.99)),
+            counter("control.work_us.max", at(&self.work_us, 1.0)),
         ];
         self.late_us.clear();
+        self.work_us.clear();
         counters
     }
 }
@@ -374,9 +419,10 @@ impl Ticker {
             last = woke;
             self.tick(dt, woke);
             self.pulse.ticks.fetch_add(1, Ordering::SeqCst);
-            self.outbox.ready.notify_one();
+            self.outbox.ring();
             next += self.period_ns;
             let done = rt::monotonic_ns();
+            self.timing.worked(done.saturating_sub(woke));
             if done > next {
                 // Deadlines that passed while this tick ran are skipped, keeping the phase.
                 next += (done - next).div_ceil(self.period_ns) * self.period_ns;

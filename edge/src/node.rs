@@ -169,7 +169,11 @@ pub async fn run(
     }
 
     let inbox = Arc::new(Inbox::new());
-    let outbox = Arc::new(Outbox::new());
+    let (outbox, mut bell) = Outbox::new().map_err(|source| Error::Io {
+        path: "<edge control loop bell>".into(),
+        source,
+    })?;
+    let outbox = Arc::new(outbox);
     let state = Publisher::<RobotState>::declare(&session, keys.robot(robot, Topic::State)).await?;
     let path = Publisher::<EdgePath>::declare(&session, keys.robot(robot, Topic::Path)).await?;
     let scene_key = keys.robot(robot, Topic::Scene);
@@ -259,7 +263,7 @@ pub async fn run(
     loop {
         tokio::select! {
             () = &mut shutdown => break,
-            () = outbox.ready.notified() => {
+            () = bell.rung() => {
                 while let Some(out) = outbox.pop() {
                     match out {
                         Output::State(s) => {
