@@ -284,6 +284,28 @@ fn golden_bytes() {
         GOLDEN_RESET_DONE,
     );
     pinned(trial(), GOLDEN_TRIAL);
+    pinned(
+        Heartbeat {
+            robot: "r1".into(),
+            origin: Origin {
+                station: "s1".into(),
+                session: 7,
+            },
+            seq: 3,
+            stamp_ns: 9,
+        },
+        GOLDEN_HEARTBEAT,
+    );
+    pinned(
+        EdgePath {
+            robot: "r1".into(),
+            seq: 2,
+            stamp_ns: 5,
+            source: PathSource::Pick { goal: 1 },
+            segments: vec![plan().segment],
+        },
+        GOLDEN_EDGE_PATH,
+    );
 }
 
 fn trial() -> TrialResult {
@@ -523,4 +545,6 @@ const GOLDEN_DEMO_SET: &str =
     "04140102643103026f7001000000000000e03f000000000000f03f00000000000000400000000000000840";
 const GOLDEN_RESET_REQUEST: &str = "0415027231";
 const GOLDEN_RESET_DONE: &str = "041602723105";
+const GOLDEN_HEARTBEAT: &str = "0418027231027331070309";
+const GOLDEN_EDGE_PATH: &str = "0419027231020500010100000000000000000000000000000000000000000000e03f000000000000e03f0000000000000000000000000000e03f000000000000004005";
 const GOLDEN_TRIAL: &str = "0417026f310272310202030363616e000000000000f83f010101010001";
