@@ -241,3 +241,82 @@ async fn a_killed_cloud_keeps_every_acknowledged_demonstration() {
     }
     bus::close(&observer, Duration::from_secs(1)).await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_edge_process_holds_instead_of_jumping() {
+    use atmas_proto::bus::Subscription;
+    use atmas_proto::keys::Topic;
+    use atmas_proto::msg::{ControlMode, HoldReason, RobotState};
+
+    let site = unique_site("stall");
+    let keys = Keys::new(&site).expect("valid site");
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let port = free_port();
+    let _edge = Node::start("edge", tmp.path(), &config(&site, port, &[], "edge"));
+    let observer = bus::open(&ZenohSettings {
+        config_file: None,
+        listen: vec![],
+        connect: vec![endpoint(port)],
+    })
+    .await
+    .expect("observer session");
+    let mut states =
+        Subscription::<RobotState>::declare(&observer, keys.robot("panda-1", Topic::State), 8192)
+            .await
+            .expect("subscribe");
+    let station = crate::station::Station::start(&observer, &keys, "panda-1", "station-1").await;
+    // The hand moves on throughout, so the servo has somewhere to go every tick.
+    let drive = station.hold([0.15, 0.0, 0.0], 1.5);
+    let stall = async {
+        tokio::time::sleep(Duration::from_millis(700)).await;
+        let pid = _edge.child.id().to_string();
+        let signal = |s: &str| {
+            let status = Command::new("kill")
+                .args([s, &pid])
+                .status()
+                .expect("run kill");
+            assert!(status.success(), "kill {s}");
+        };
+        signal("-STOP");
+        std::thread::sleep(Duration::from_millis(150));
+        signal("-CONT");
+    };
+    let watch = async {
+        let mut seen: Vec<RobotState> = Vec::new();
+        let _ = tokio::time::timeout(Duration::from_millis(2500), async {
+            while let Some(d) = states.recv().await {
+                seen.push(d.msg);
+            }
+        })
+        .await;
+        seen
+    };
+    let ((), (), seen) = tokio::join!(drive, stall, watch);
+    let stalled = seen
+        .windows(2)
+        .find(|w| w[1].stamp_ns - w[0].stamp_ns > 100_000_000)
+        .expect("a gap of over 100 ms in the state stream");
+    let after = &stalled[1];
+    assert!(
+        matches!(
+            after.mode,
+            ControlMode::Hold(HoldReason::Overrun | HoldReason::Watchdog)
+        ),
+        "the first tick after the stall holds: {:?}",
+        after.mode
+    );
+    let jump = after
+        .joints
+        .iter()
+        .zip(&stalled[0].joints)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(jump < 0.01, "the arm jumped {jump} rad across the stall");
+    assert!(
+        seen.iter()
+            .any(|s| s.mode == ControlMode::Teleop && s.stamp_ns > after.stamp_ns),
+        "teleop goes on after the stall"
+    );
+    drop(station);
+    bus::close(&observer, Duration::from_secs(1)).await;
+}
