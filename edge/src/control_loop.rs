@@ -231,6 +231,9 @@ impl Timing {
 /// The running loop and its watchdog.
 #[derive(Debug)]
 pub(crate) struct LoopHandle {
+    /// Held open while the loop runs: the CPUs stay out of deep idle states, whose exit
+    /// latency would come on top of every wake-up.
+    _latency: Option<std::fs::File>,
     inbox: Arc<Inbox>,
     control: Option<JoinHandle<()>>,
     watchdog: Option<JoinHandle<()>>,
@@ -306,10 +309,26 @@ pub(crate) fn spawn(
             }
         })?;
     Ok(LoopHandle {
+        _latency: (settings.priority > 0).then(low_latency).flatten(),
         inbox,
         control: Some(control),
         watchdog: Some(watchdog),
     })
+}
+
+/// Asks the kernel for no CPU idle-exit latency (`/dev/cpu_dma_latency`, PM QoS) for as long as
+/// the returned file is open; `None` where that is not permitted.
+fn low_latency() -> Option<std::fs::File> {
+    use std::io::Write;
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .map_err(|e| tracing::info!("CPU idle states left as they are: /dev/cpu_dma_latency: {e}"))
+        .ok()?;
+    file.write_all(&0i32.to_ne_bytes())
+        .map_err(|e| tracing::info!("CPU idle states left as they are: {e}"))
+        .ok()?;
+    Some(file)
 }
 
 fn prepare_thread(what: &str, priority: i32) {
