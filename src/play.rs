@@ -21,14 +21,6 @@ use atmas_proto::msg::NodeKind;
 use crate::config::ConfigFile;
 use crate::record::RAW_ENCODING;
 
-/// The per-robot topics an edge acts on. Reset is a queryable, but a recording may still hold
-/// puts on its key, and an edge could grow a subscriber there: its channel is left out too.
-const COMMAND_TOPICS: [Topic; 4] = [
-    Topic::Teleop,
-    Topic::Autonomy,
-    Topic::Heartbeat,
-    Topic::Reset,
-];
 /// How long the session may take to reach a router or peer before the live-robot check: with
 /// nobody reached, no token can be seen, and an empty answer would prove nothing.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
@@ -82,7 +74,7 @@ fn site_of(key: &str) -> Option<Keys> {
 fn command_topic(key: &str) -> Option<Topic> {
     let keys = site_of(key)?;
     let robot = keys.robot_of(key)?;
-    COMMAND_TOPICS
+    Topic::COMMANDS
         .into_iter()
         .find(|&topic| keys.robot(robot, topic) == key)
 }
@@ -315,7 +307,7 @@ mod tests {
     #[test]
     fn commands_are_told_by_their_key_in_any_site() {
         let keys = Keys::new("lab").expect("valid site");
-        for topic in COMMAND_TOPICS {
+        for topic in Topic::COMMANDS {
             assert_eq!(command_topic(&keys.robot("panda-1", topic)), Some(topic));
         }
         let other = Keys::new("recorded-elsewhere").expect("valid site");

@@ -290,7 +290,21 @@ pub(crate) fn spawn(
             let (inbox, pulse) = (Arc::clone(&inbox), Arc::clone(&pulse));
             move || {
                 prepare_thread("control loop", settings.priority);
-                Ticker::new(controller, inbox, outbox, pulse, settings, period_ns).run();
+                Ticker {
+                    controller,
+                    inbox,
+                    outbox,
+                    pulse,
+                    settings,
+                    period_ns,
+                    timing: Timing::default(),
+                    path_seq: 0,
+                    path_sent: None,
+                    camera_due: 0,
+                    health_due: 0,
+                    hands: (None, 0),
+                }
+                .run();
             }
         })?;
     let watchdog = std::thread::Builder::new()
@@ -399,30 +413,6 @@ struct Ticker {
 }
 
 impl Ticker {
-    fn new(
-        controller: Controller,
-        inbox: Arc<Inbox>,
-        outbox: Arc<Outbox>,
-        pulse: Arc<Pulse>,
-        settings: LoopSettings,
-        period_ns: u64,
-    ) -> Self {
-        Self {
-            controller,
-            inbox,
-            outbox,
-            pulse,
-            settings,
-            period_ns,
-            timing: Timing::default(),
-            path_seq: 0,
-            path_sent: None,
-            camera_due: 0,
-            health_due: 0,
-            hands: (None, 0),
-        }
-    }
-
     fn run(mut self) {
         let start = rt::monotonic_ns();
         let mut next = start + self.period_ns;
@@ -446,6 +436,11 @@ impl Ticker {
                 // Deadlines that passed while this tick ran are skipped, keeping the phase.
                 next += (done - next).div_ceil(self.period_ns) * self.period_ns;
             }
+        }
+        // Nothing ticks the arm from here on: it is left holding where it is.
+        self.controller.halt();
+        if let Some(switch) = self.controller.driver().hold_switch() {
+            switch.hold();
         }
     }
 

@@ -249,6 +249,19 @@ fn finite(m: &Measurement) -> bool {
         && m.gripper.opening.is_finite()
 }
 
+/// `text` cut to what a state may carry, at a character boundary, marked as cut.
+fn bounded(mut text: String) -> String {
+    if text.len() > MAX_TEXT_LEN {
+        let mut end = MAX_TEXT_LEN - 3;
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        text.truncate(end);
+        text.push_str("...");
+    }
+    text
+}
+
 /// How long the servo may stall short of its target, tick after tick, before the arm holds. A
 /// target in reach can give a tick or two without gain (a joint limit clips the step, or the
 /// target moves off as fast as the arm can follow); an unreachable one gives none for good.
@@ -699,17 +712,9 @@ impl Controller {
         }
     }
 
-    fn refuse_grant(&mut self, mut reason: String) {
+    fn refuse_grant(&mut self, reason: String) {
         tracing::info!(robot = %self.robot, "autonomy refused: {reason}");
-        // The state carries it, and a state is bounded.
-        if reason.len() > MAX_TEXT_LEN {
-            let mut end = MAX_TEXT_LEN - 3;
-            while !reason.is_char_boundary(end) {
-                end -= 1;
-            }
-            reason.truncate(end);
-            reason.push_str("...");
-        }
+        let reason = bounded(reason);
         self.counts.grants_refused += 1;
         self.autonomy = Autonomy::Refused { reason };
     }
@@ -799,7 +804,16 @@ impl Controller {
             if self.hold == Some(HoldReason::DriverFault) && self.measured.is_none() {
                 tracing::info!(robot = %self.robot, "the driver measures again");
             }
-            self.measured = Some(m.clone());
+            match &mut self.measured {
+                // The buffers are reused: no allocation on the loop for the copy.
+                Some(last) => {
+                    last.joints.clone_from(&m.joints);
+                    last.ee = m.ee;
+                    last.gripper = m.gripper;
+                    last.world.clone_from(&m.world);
+                }
+                None => self.measured = Some(m.clone()),
+            }
             m
         } else {
             self.driver_fault();
@@ -887,6 +901,13 @@ impl Controller {
             self.hold = Some(HoldReason::Deadman);
             self.mapping.release();
         }
+    }
+
+    /// Commands the joints where they are, as when the loop stops for good.
+    pub(crate) fn halt(&mut self) {
+        self.stop_pick();
+        self.mapping.release();
+        self.hold_still();
     }
 
     /// Commands the joints where they are.
@@ -1182,6 +1203,19 @@ mod tests {
         c.autonomy(&request(2, AutonomyAction::Revoke), 0)
             .expect("admitted");
         assert_eq!(c.tick(0.002, 2).autonomy, Autonomy::Off);
+    }
+
+    #[test]
+    fn a_long_refusal_reason_is_cut_to_what_a_state_carries() {
+        assert_eq!(bounded("short".into()), "short");
+        let long = bounded("é".repeat(200));
+        assert!(
+            long.len() <= MAX_TEXT_LEN && long.ends_with("..."),
+            "{long}"
+        );
+        let mut c = controller();
+        c.refuse_grant("x".repeat(1000));
+        atmas_proto::wire::encode(&c.tick(0.002, 1)).expect("the state still encodes");
     }
 
     #[test]

@@ -58,6 +58,15 @@ pub enum Topic {
 }
 
 impl Topic {
+    /// The per-robot topics an edge acts on: what a replay must not put back on a live site.
+    /// Reset is a queryable, but a recording may still hold puts on its key.
+    pub const COMMANDS: [Topic; 4] = [
+        Topic::Teleop,
+        Topic::Autonomy,
+        Topic::Heartbeat,
+        Topic::Reset,
+    ];
+
     /// The topic's suffix after `robot/<robot>/`.
     pub const fn suffix(self) -> &'static str {
         match self {
