@@ -29,7 +29,18 @@ impl ConfigFile {
         };
         let text =
             std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+        let mut file: Self =
+            toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        // A Zenoh file is named relative to the config that names it, as a machine's
+        // directory from `atmas deploy certs` holds both side by side.
+        if let Some(zenoh) = file.zenoh.as_mut()
+            && let Some(named) = zenoh.config_file.as_mut()
+            && named.is_relative()
+            && let Some(dir) = path.parent()
+        {
+            *named = dir.join(&*named);
+        }
+        Ok(file)
     }
 
     /// The Zenoh settings for a node of `kind`.
@@ -69,23 +80,25 @@ mod tests {
 
     #[test]
     fn the_deployment_examples_are_valid_configs() {
-        // Paths in them are relative to the repository root, where cargo runs this test.
-        for (file, kind) in [
-            ("config/deploy/cloud.toml", NodeKind::Cloud),
-            ("config/deploy/robot.toml", NodeKind::Edge),
-            ("config/deploy/operator.toml", NodeKind::Operator),
+        for (dir, kind) in [
+            ("cloud", NodeKind::Cloud),
+            ("robot-panda-1", NodeKind::Edge),
+            ("robot-panda-2", NodeKind::Edge),
+            ("station-s1", NodeKind::Operator),
         ] {
-            let file_config = ConfigFile::load(Some(Path::new(file))).expect(file);
+            let file = Path::new("config/deploy").join(dir).join("atmas.toml");
+            let file_config = ConfigFile::load(Some(&file)).expect(dir);
             match kind {
-                NodeKind::Cloud => file_config.cloud.validate().expect(file),
-                NodeKind::Edge => file_config.edge.validate().expect(file),
-                NodeKind::Operator => file_config.operator.validate().expect(file),
+                NodeKind::Cloud => file_config.cloud.validate().expect(dir),
+                NodeKind::Edge => file_config.edge.validate().expect(dir),
+                NodeKind::Operator => file_config.operator.validate().expect(dir),
             }
             let zenoh = file_config.zenoh(kind);
-            assert!(zenoh.config_file.is_some(), "{file} names a Zenoh file");
+            let named = zenoh.config_file.clone().expect("names a Zenoh file");
+            assert_eq!(named, Path::new("config/deploy").join(dir).join("zenoh.json5"));
             zenoh
                 .to_config()
-                .unwrap_or_else(|e| panic!("{file}: its Zenoh file is refused: {e}"));
+                .unwrap_or_else(|e| panic!("{dir}: its Zenoh file is refused: {e}"));
         }
     }
 

@@ -3,6 +3,7 @@
 mod bench;
 mod config;
 mod console_bench;
+mod deploy;
 mod edge_bench;
 mod kinematics;
 mod motion;
@@ -69,6 +70,11 @@ enum Command {
     Play(play::PlayArgs),
     /// Write the operator's composited view now as a PNG (the paper's Fig. 3).
     Snapshot(snapshot::SnapshotArgs),
+    /// Set up a deployment across machines: certificates and configs.
+    Deploy {
+        #[command(subcommand)]
+        what: deploy::Deploy,
+    },
     /// Measure the system.
     Bench {
         #[command(subcommand)]
@@ -101,6 +107,7 @@ async fn main() -> anyhow::Result<()> {
         Command::Motion { what } => motion::run(what).await,
         Command::Intent { what } => replay::run(what),
         Command::Bench { what } => bench::run(what).await,
+        Command::Deploy { what } => deploy::run(what),
         Command::Snapshot(args) => snapshot::run(args).await,
         Command::Record(args) => record::run(args).await,
         Command::Play(args) => play::run(args).await,

@@ -259,6 +259,7 @@ pub async fn run(
     let mut trials: u64 = 0;
     let (checked_tx, mut checked) = tokio::sync::mpsc::channel(1);
     let mut reset: Option<PendingReset> = None;
+    let mut last_mode = None;
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
@@ -267,6 +268,12 @@ pub async fn run(
                 while let Some(out) = outbox.pop() {
                     match out {
                         Output::State(s) => {
+                            if last_mode != Some(s.mode) {
+                                // The robot's own record of when it held or resumed, which
+                                // outlives a network that did not carry the state.
+                                tracing::info!(%robot, mode = ?s.mode, stamp_ns = s.stamp_ns, "mode");
+                                last_mode = Some(s.mode);
+                            }
                             if let Some(latch) = &latch {
                                 keep_latch(latch, &s, &mut latched, &mut failed);
                             }

@@ -39,8 +39,11 @@ pub async fn run(
     config.validate()?;
     let keys = Keys::new(&config.site)?;
     let robot = config.robot.as_str();
+    // Only its own robot's: a station's certificate may see no other robot (the site's access
+    // control refuses the whole subscription otherwise).
     let mut states =
-        Subscription::<RobotState>::declare(&session, keys.every_robot(Topic::State), 4096).await?;
+        Subscription::<RobotState>::declare(&session, keys.robot(robot, Topic::State), 4096)
+            .await?;
     let mut intents =
         Subscription::<IntentUpdate>::declare(&session, keys.robot(robot, Topic::Intent), 256)
             .await?;

@@ -6,7 +6,7 @@
 //! and dropped, and the next one is delivered as usual.
 
 use std::marker::PhantomData;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
@@ -67,8 +67,10 @@ impl ZenohSettings {
     /// The Zenoh configuration these settings describe.
     pub fn to_config(&self) -> Result<zenoh::Config, Error> {
         if let Some(path) = &self.config_file {
-            return zenoh::Config::from_file(path)
-                .map_err(|e| Error::Config(format!("{}: {e}", path.display())));
+            let mut config = zenoh::Config::from_file(path)
+                .map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
+            resolve_tls_paths(&mut config, path.parent().unwrap_or(Path::new("")))?;
+            return Ok(config);
         }
         let mut config = zenoh::Config::default();
         let set = |config: &mut zenoh::Config, key: &str, value: String| {
@@ -87,6 +89,37 @@ impl ZenohSettings {
         set(&mut config, "connect/endpoints", json_list(&self.connect))?;
         Ok(config)
     }
+}
+
+/// Makes the TLS files a Zenoh file names relative to that file's directory, so a machine's
+/// directory of keys and configs works wherever it is copied and whatever the working
+/// directory (Zenoh itself would read them relative to the working directory).
+fn resolve_tls_paths(config: &mut zenoh::Config, dir: &Path) -> Result<(), Error> {
+    const FILES: [&str; 5] = [
+        "root_ca_certificate",
+        "listen_private_key",
+        "listen_certificate",
+        "connect_private_key",
+        "connect_certificate",
+    ];
+    for name in FILES {
+        let key = format!("transport/link/tls/{name}");
+        let Ok(value) = config.get_json(&key) else {
+            continue;
+        };
+        let Ok(Some(file)) = serde_json::from_str::<Option<PathBuf>>(&value) else {
+            continue;
+        };
+        if file.is_relative() {
+            let resolved = dir.join(file);
+            let quoted = serde_json::to_string(&resolved.display().to_string())
+                .map_err(|e| Error::Config(format!("{key}: {e}")))?;
+            config
+                .insert_json5(&key, &quoted)
+                .map_err(|e| Error::Config(format!("{key} = {quoted}: {e}")))?;
+        }
+    }
+    Ok(())
 }
 
 fn json_list(items: &[String]) -> String {

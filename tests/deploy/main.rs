@@ -1,0 +1,43 @@
+//! The deployment across hosts: each machine of a site a network namespace of its own, the
+//! real `atmas` binaries started with the certificates and configs `atmas deploy certs`
+//! makes, exactly as the README's deployment runs them.
+//!
+//! Needs root for `ip netns` (CI runs as root): `cargo test --test deploy`. The tests take
+//! turns, because each runs a whole site and the arm's hold times are measured.
+
+mod access;
+mod faults;
+mod net;
+mod site;
+mod trial;
+
+use std::sync::{Mutex, MutexGuard};
+
+/// Runs `test` on its own runtime once no other deployment test runs.
+fn exclusive<F: Future<Output = ()>>(test: impl FnOnce() -> F) {
+    static TURN: Mutex<()> = Mutex::new(());
+    let _turn: MutexGuard<'_, ()> = TURN.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    assert!(
+        is_root(),
+        "the deployment tests make network namespaces, which needs root (CI runs as root); \
+         run the other tests with `cargo test --workspace --exclude-test deploy`, or as root"
+    );
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("a runtime")
+        .block_on(test());
+}
+
+fn is_root() -> bool {
+    std::process::Command::new("id")
+        .arg("-u")
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
+}
+
+/// One line of figures for RELIABILITY.md.
+fn report(test: &str, figures: serde_json::Value) {
+    println!("{}", serde_json::json!({ "test": test, "figures": figures }));
+}

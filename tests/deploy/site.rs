@@ -1,0 +1,369 @@
+//! A whole site on namespaced hosts: certificates and configs from `atmas deploy certs`, the
+//! real `atmas` binaries started with them, and sessions that act as any of its machines.
+
+use std::collections::HashMap;
+use std::fs::{File, OpenOptions};
+use std::path::PathBuf;
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+use atmas_proto::bus::{self, ZenohSettings};
+use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::msg::{ControlMode, RobotState};
+use atmas_proto::wire;
+use zenoh::Session;
+
+use crate::net::{Host, Net};
+
+pub(crate) const SITE: &str = "store-17";
+pub(crate) const ROBOT_A: &str = "panda-1";
+pub(crate) const ROBOT_B: &str = "panda-2";
+/// The station the site runs: it drives panda-1.
+pub(crate) const STATION: &str = "s1";
+/// A second station's certificate, driving panda-2, that no process uses: the tests act as
+/// it to send panda-2 commands another robot must not hear.
+pub(crate) const STATION_B: &str = "s2";
+
+/// The machines a site can run, by their directory from `atmas deploy certs`.
+pub(crate) const CLOUD: &str = "cloud";
+pub(crate) const EDGE_A: &str = "robot-panda-1";
+pub(crate) const EDGE_B: &str = "robot-panda-2";
+pub(crate) const OPERATOR: &str = "station-s1";
+pub(crate) const OPERATOR_B: &str = "station-s2";
+pub(crate) const ADMIN: &str = "admin";
+pub(crate) const RECORDER: &str = "recorder";
+
+/// Patience for anything that crosses the site.
+pub(crate) const PATIENCE: Duration = Duration::from_secs(30);
+
+/// A running site. Its processes are killed, then its network deleted, on drop.
+#[derive(Debug)]
+pub(crate) struct Site {
+    procs: HashMap<&'static str, Child>,
+    pub(crate) keys: Keys,
+    pub(crate) dir: tempfile::TempDir,
+    hosts: HashMap<&'static str, Host>,
+    net: Net,
+}
+
+impl Site {
+    /// Makes the site's certificates and configs and its hosts (cloud, two robots, one
+    /// station), and starts nothing.
+    pub(crate) fn new() -> Self {
+        let dir = tempfile::tempdir().expect("a temporary directory");
+        let mut net = Net::new();
+        let mut hosts = HashMap::new();
+        for machine in [CLOUD, EDGE_A, EDGE_B, OPERATOR, RECORDER] {
+            hosts.insert(machine, net.host(machine));
+        }
+        let cloud_ip = hosts[CLOUD].ip.to_string();
+        let out = dir.path().join("site");
+        let state = dir.path().join("state");
+        std::fs::create_dir_all(&state).expect("a state directory");
+        std::fs::create_dir_all(dir.path().join("logs")).expect("a log directory");
+        let made = std::process::Command::new(env!("CARGO_BIN_EXE_atmas"))
+            .args(["deploy", "certs", "--site", SITE])
+            .args(["--robots", &format!("{ROBOT_A},{ROBOT_B}")])
+            .args([
+                "--stations",
+                &format!("{STATION}={ROBOT_A},{STATION_B}={ROBOT_B}"),
+            ])
+            .args(["--cloud-address", &cloud_ip])
+            .arg("--state-dir")
+            .arg(&state)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("running atmas deploy certs");
+        assert!(
+            made.status.success(),
+            "atmas deploy certs: {}",
+            String::from_utf8_lossy(&made.stderr)
+        );
+        let site = Self {
+            procs: HashMap::new(),
+            keys: Keys::new(SITE).expect("a valid site"),
+            dir,
+            hosts,
+            net,
+        };
+        site.station_runs_the_participant();
+        site
+    }
+
+    /// The station as a study runs it: the simulated participant doing VA trials, in place of
+    /// the person at the console the generated config expects, and no console to serve.
+    fn station_runs_the_participant(&self) {
+        let path = self.config(OPERATOR);
+        let text = std::fs::read_to_string(&path).expect("the station's config");
+        let mut config: toml::Table = text.parse().expect("the station's config parses");
+        let operator = config
+            .get_mut("operator")
+            .and_then(|o| o.as_table_mut())
+            .expect("an [operator] table");
+        let input: toml::Table = toml::from_str(
+            "kind = \"participant\"\nmethods = [\"va\"]\nseed = 3\ntime_limit_s = 40.0\n",
+        )
+        .expect("a participant");
+        operator.insert("input".into(), input.into());
+        let console: toml::Table = toml::from_str("enabled = false\n").expect("a console");
+        operator.insert("console".into(), console.into());
+        std::fs::write(&path, toml::to_string(&config).expect("serialises"))
+            .expect("writing the station's config");
+    }
+
+    /// A machine's directory.
+    pub(crate) fn machine(&self, machine: &str) -> PathBuf {
+        self.dir.path().join("site").join(machine)
+    }
+
+    fn config(&self, machine: &str) -> PathBuf {
+        self.machine(machine).join("atmas.toml")
+    }
+
+    pub(crate) fn host(&self, machine: &str) -> &Host {
+        &self.hosts[machine]
+    }
+
+    pub(crate) fn net(&self) -> &Net {
+        &self.net
+    }
+
+    pub(crate) fn log_path(&self, machine: &str) -> PathBuf {
+        self.dir.path().join("logs").join(format!("{machine}.log"))
+    }
+
+    /// What a machine's processes wrote, across restarts.
+    pub(crate) fn log(&self, machine: &str) -> String {
+        std::fs::read_to_string(self.log_path(machine)).unwrap_or_default()
+    }
+
+    /// Starts `machine`'s node on its host, with its generated config.
+    pub(crate) fn start(&mut self, machine: &'static str) {
+        let node = match machine {
+            CLOUD => "cloud",
+            EDGE_A | EDGE_B => "edge",
+            OPERATOR => "operator",
+            other => panic!("{other} runs no node"),
+        };
+        let log = self.log_file(machine);
+        let child = self.hosts[machine]
+            .command(env!("CARGO_BIN_EXE_atmas"))
+            .arg(node)
+            .arg("--config")
+            .arg(self.config(machine))
+            .env(
+                "RUST_LOG",
+                std::env::var("ATMAS_TEST_LOG").unwrap_or_else(|_| "info,zenoh=warn".into()),
+            )
+            // Plain text: the tests read the edge's log.
+            .env("NO_COLOR", "1")
+            .stdout(log.try_clone().expect("a log handle"))
+            .stderr(log)
+            .stdin(Stdio::null())
+            .spawn()
+            .expect("starting atmas");
+        self.procs.insert(machine, child);
+    }
+
+    fn log_file(&self, machine: &str) -> File {
+        OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.log_path(machine))
+            .expect("a log file")
+    }
+
+    /// Starts the cloud, both robots and the station, in that order.
+    pub(crate) fn start_all(&mut self) {
+        for machine in [CLOUD, EDGE_A, EDGE_B, OPERATOR] {
+            self.start(machine);
+        }
+    }
+
+    /// Kills `machine`'s node at once (SIGKILL): no shutdown of any kind.
+    pub(crate) fn kill(&mut self, machine: &str) {
+        let mut child = self.procs.remove(machine).expect("the machine runs");
+        child.kill().expect("SIGKILL");
+        child.wait().expect("reaped");
+    }
+
+    /// Whether `machine`'s process is still the one started, and running.
+    pub(crate) fn running(&mut self, machine: &str) -> bool {
+        self.procs
+            .get_mut(machine)
+            .is_some_and(|c| matches!(c.try_wait(), Ok(None)))
+    }
+
+    /// The process id of `machine`'s node.
+    pub(crate) fn pid(&self, machine: &str) -> u32 {
+        self.procs[machine].id()
+    }
+
+    /// A session from the test host that presents `machine`'s certificate.
+    pub(crate) async fn session(&self, machine: &str) -> Session {
+        let settings = ZenohSettings {
+            config_file: Some(self.machine(machine).join("zenoh.json5")),
+            listen: Vec::new(),
+            connect: Vec::new(),
+        };
+        tokio::time::timeout(PATIENCE, bus::open(&settings))
+            .await
+            .unwrap_or_else(|_| panic!("no session as {machine} within {PATIENCE:?}"))
+            .unwrap_or_else(|e| panic!("a session as {machine}: {e}"))
+    }
+
+    /// A Zenoh config presenting `machine`'s certificate that gives up on connecting
+    /// after `timeout` instead of waiting for the router.
+    pub(crate) fn impatient_config(&self, machine: &str, timeout: Duration) -> zenoh::Config {
+        let settings = ZenohSettings {
+            config_file: Some(self.machine(machine).join("zenoh.json5")),
+            listen: Vec::new(),
+            connect: Vec::new(),
+        };
+        let mut config = settings.to_config().expect("the machine's Zenoh file");
+        config
+            .insert_json5("connect/timeout_ms", &timeout.as_millis().to_string())
+            .expect("a timeout");
+        config
+            .insert_json5("connect/exit_on_failure", "true")
+            .expect("exit on failure");
+        config
+    }
+}
+
+impl Drop for Site {
+    fn drop(&mut self) {
+        for child in self.procs.values_mut() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+        if std::thread::panicking() {
+            // What each machine said is how a failure across hosts gets explained.
+            for machine in [CLOUD, EDGE_A, EDGE_B, OPERATOR] {
+                let log = self.log(machine);
+                let lines: Vec<&str> = log.lines().collect();
+                let tail = &lines[lines.len().saturating_sub(40)..];
+                eprintln!("--- {machine} (last {} lines)\n{}", tail.len(), tail.join("\n"));
+            }
+        }
+    }
+}
+
+/// Every message on the site's keys, raw, as one session receives it.
+#[derive(Debug)]
+pub(crate) struct Tap {
+    rx: std::sync::mpsc::Receiver<(String, Vec<u8>)>,
+    seen: Vec<(String, Vec<u8>)>,
+    _sub: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Tap {
+    /// Listens on `key` (wildcards allowed) through `session`.
+    pub(crate) async fn new(session: &Session, key: &str) -> Self {
+        let (tx, rx) = std::sync::mpsc::sync_channel(100_000);
+        let sub = session
+            .declare_subscriber(key.to_owned())
+            .callback(move |s| {
+                let _ = tx.try_send((s.key_expr().as_str().to_owned(), s.payload().to_bytes().to_vec()));
+            })
+            .await
+            .expect("a subscriber");
+        Self {
+            rx,
+            seen: Vec::new(),
+            _sub: sub,
+        }
+    }
+
+    /// Moves everything received so far into [`Tap::seen`].
+    pub(crate) fn drain(&mut self) -> &[(String, Vec<u8>)] {
+        self.seen.extend(self.rx.try_iter());
+        &self.seen
+    }
+
+    /// Whether exactly `bytes` arrived on `key`.
+    pub(crate) fn saw(&mut self, key: &str, bytes: &[u8]) -> bool {
+        self.drain().iter().any(|(k, b)| k == key && b == bytes)
+    }
+
+    /// How many messages arrived on `key`.
+    pub(crate) fn count(&mut self, key: &str) -> usize {
+        self.drain().iter().filter(|(k, _)| k == key).count()
+    }
+
+    /// Forgets what arrived.
+    pub(crate) fn clear(&mut self) {
+        self.drain();
+        self.seen.clear();
+    }
+}
+
+/// Robot states as they arrive, with the test host's receive time.
+#[derive(Debug)]
+pub(crate) struct States {
+    sub: bus::Subscription<RobotState>,
+}
+
+impl States {
+    pub(crate) async fn new(session: &Session, keys: &Keys, robot: &str) -> Self {
+        let sub = bus::Subscription::declare(session, keys.robot(robot, Topic::State), 4096)
+            .await
+            .expect("a state subscription");
+        Self { sub }
+    }
+
+    /// The next state that satisfies `want`, or a panic naming `what` after `patience`.
+    pub(crate) async fn until(
+        &mut self,
+        what: &str,
+        patience: Duration,
+        mut want: impl FnMut(&RobotState) -> bool,
+    ) -> RobotState {
+        let deadline = Instant::now() + patience;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match tokio::time::timeout(left, self.sub.recv()).await {
+                Ok(Some(d)) if want(&d.msg) => return d.msg,
+                Ok(Some(_)) => {}
+                Ok(None) => panic!("the state subscription ended waiting for {what}"),
+                Err(_) => panic!("no {what} within {patience:?}"),
+            }
+        }
+    }
+}
+
+/// The robot moving under the operator's hand: the clutch held, commands accepted.
+pub(crate) fn driven(s: &RobotState) -> bool {
+    s.mode == ControlMode::Teleop && s.teleop_seq > 0
+}
+
+/// The edge's log lines `mode ... stamp_ns=N`: (the mode's debug text, its state's stamp).
+pub(crate) fn mode_changes(log: &str) -> Vec<(String, u64)> {
+    log.lines()
+        .filter(|l| l.contains(" mode=") && l.contains("stamp_ns="))
+        .filter_map(|l| {
+            let mode = l.split("mode=").nth(1)?.split(' ').next()?.to_owned();
+            let stamp = l
+                .split("stamp_ns=")
+                .nth(1)?
+                .split(|c: char| !c.is_ascii_digit())
+                .next()?
+                .parse()
+                .ok()?;
+            Some((mode, stamp))
+        })
+        .collect()
+}
+
+/// The first hold the edge logged at or after `since_ns`, and its stamp.
+pub(crate) fn first_hold_after(log: &str, since_ns: u64) -> Option<(String, u64)> {
+    mode_changes(log)
+        .into_iter()
+        .find(|(mode, stamp)| *stamp >= since_ns && mode.starts_with("Hold"))
+}
+
+/// `msg` encoded, for the tests' forged messages.
+pub(crate) fn encode<M: wire::Message>(msg: &M) -> Vec<u8> {
+    wire::encode(msg).expect("a valid message")
+}
