@@ -367,3 +367,12 @@ pub(crate) fn first_hold_after(log: &str, since_ns: u64) -> Option<(String, u64)
 pub(crate) fn encode<M: wire::Message>(msg: &M) -> Vec<u8> {
     wire::encode(msg).expect("a valid message")
 }
+
+/// Polls `probe` until it holds, or panics after [`PATIENCE`] naming `what`.
+pub(crate) async fn eventually(what: &str, mut probe: impl FnMut() -> bool) {
+    let deadline = Instant::now() + PATIENCE;
+    while !probe() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
