@@ -95,7 +95,10 @@ mod tests {
             }
             let zenoh = file_config.zenoh(kind);
             let named = zenoh.config_file.clone().expect("names a Zenoh file");
-            assert_eq!(named, Path::new("config/deploy").join(dir).join("zenoh.json5"));
+            assert_eq!(
+                named,
+                Path::new("config/deploy").join(dir).join("zenoh.json5")
+            );
             zenoh
                 .to_config()
                 .unwrap_or_else(|e| panic!("{dir}: its Zenoh file is refused: {e}"));

@@ -185,7 +185,11 @@ impl Site {
         let ca_dir = out.join("ca");
         create_dir(&ca_dir)?;
         write_file(&ca_dir.join("ca.pem"), &ca.cert_pem, false)?;
-        write_file(&ca_dir.join("ca.key"), &ca.issuer.key().serialize_pem(), true)?;
+        write_file(
+            &ca_dir.join("ca.key"),
+            &ca.issuer.key().serialize_pem(),
+            true,
+        )?;
         for m in &self.machines {
             let dir = out.join(&m.dir);
             create_dir(&dir)?;
@@ -337,9 +341,21 @@ impl Site {
                 published.push(k.health(NodeKind::Edge, r));
                 vec![
                     Grant::ingress("publishes its own", &["put"], published),
-                    Grant::ingress("listens to its commands", &["declare_subscriber"], heard.clone()),
-                    Grant::ingress("answers its queries", &["declare_queryable", "reply"], queried.clone()),
-                    Grant::ingress("says it is alive", &["liveliness_token"], vec![k.robot(r, Topic::Alive)]),
+                    Grant::ingress(
+                        "listens to its commands",
+                        &["declare_subscriber"],
+                        heard.clone(),
+                    ),
+                    Grant::ingress(
+                        "answers its queries",
+                        &["declare_queryable", "reply"],
+                        queried.clone(),
+                    ),
+                    Grant::ingress(
+                        "says it is alive",
+                        &["liveliness_token"],
+                        vec![k.robot(r, Topic::Alive)],
+                    ),
                     Grant::egress("hears its commands", &["put"], heard),
                     Grant::egress("is asked", &["query"], queried),
                     declarations,
@@ -354,7 +370,11 @@ impl Site {
                 let alive = vec![k.robot(r, Topic::Alive)];
                 vec![
                     Grant::ingress("commands its robot", &["put"], sent),
-                    Grant::ingress("watches its robot", &["declare_subscriber"], robot(r, &WATCHED)),
+                    Grant::ingress(
+                        "watches its robot",
+                        &["declare_subscriber"],
+                        robot(r, &WATCHED),
+                    ),
                     Grant::ingress("asks", &["query"], queried.clone()),
                     Grant::ingress(
                         "watches its robot's liveliness",
@@ -375,7 +395,11 @@ impl Site {
                 vec![
                     Grant::ingress("sends demonstrations", &["put"], vec![demos]),
                     Grant::ingress("asks", &["query"], queried.clone()),
-                    Grant::ingress("watches the library", &["declare_subscriber"], vec![library.clone()]),
+                    Grant::ingress(
+                        "watches the library",
+                        &["declare_subscriber"],
+                        vec![library.clone()],
+                    ),
                     Grant::egress("sees the library", &["put"], vec![library]),
                     Grant::egress("is answered", &["reply"], queried),
                     declarations,
@@ -424,6 +448,12 @@ impl Site {
                 );
                 let _ = writeln!(t, "estop_latch = {:?}", state(format!("estop-{r}")));
                 let _ = writeln!(t, "\n[edge.driver]\nkind = \"sim\"");
+                let _ = writeln!(
+                    t,
+                    "\n# The arm holds within 200 ms of losing its operator or supervisor: this much\n\
+                     # silence, then a tick, with room for the age of the last command.\n\
+                     [edge.control]\ndeadman_s = 0.15\nsupervisor_timeout_s = 0.15"
+                );
             }
             Role::Station { id, robot } => {
                 let _ = writeln!(
@@ -627,7 +657,10 @@ mod tests {
                 for key in &grant.keys {
                     let broad = key == "atmas/store-17/**";
                     let reads_only = grant.flow == "egress"
-                        || grant.messages.iter().all(|m| m.starts_with("declare_") || *m == "liveliness_query");
+                        || grant
+                            .messages
+                            .iter()
+                            .all(|m| m.starts_with("declare_") || *m == "liveliness_query");
                     assert!(
                         !broad || reads_only || m.role == Role::Recorder,
                         "{}: {key} for {:?}",

@@ -7,7 +7,7 @@ use std::time::Duration;
 use atmas_proto::bus;
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    Demonstration, DemoReceipt, LibraryVersions, NodeKind, Scene, SceneRequest, TimedPoint,
+    DemoReceipt, Demonstration, LibraryVersions, NodeKind, Scene, SceneRequest, TimedPoint,
     VersionsRequest,
 };
 use zenoh::Session;
@@ -179,7 +179,11 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
         })
         .await;
         tokio::time::sleep(Duration::from_millis(300)).await;
-        assert_eq!(spied.count(&teleop_b), 0, "panda-1's certificate read panda-2's teleop");
+        assert_eq!(
+            spied.count(&teleop_b),
+            0,
+            "panda-1's certificate read panda-2's teleop"
+        );
         assert!(
             spied_all.drain().is_empty(),
             "panda-1's certificate subscribed to the whole site: {:?}",
@@ -189,29 +193,56 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
         let mut peeked = Tap::new(&station, &state_b).await;
         tap.clear();
         eventually("panda-2's state flowing", || tap.count(&state_b) > 5).await;
-        assert_eq!(peeked.count(&state_b), 0, "the station read panda-2's state");
+        assert_eq!(
+            peeked.count(&state_b),
+            0,
+            "the station read panda-2's state"
+        );
 
         // Queries: the station may ask its robot's scene, not the other robot's, and may not
         // touch the library; the admin may.
         let ask = Duration::from_secs(2);
-        let scene_a: Result<Scene, _> =
-            bus::query(&station, &k.robot(ROBOT_A, Topic::Scene), &SceneRequest {}, ask).await;
-        assert!(scene_a.is_ok(), "the station's own robot's scene: {scene_a:?}");
-        let scene_b: Result<Scene, _> =
-            bus::query(&station, &k.robot(ROBOT_B, Topic::Scene), &SceneRequest {}, ask).await;
+        let scene_a: Result<Scene, _> = bus::query(
+            &station,
+            &k.robot(ROBOT_A, Topic::Scene),
+            &SceneRequest {},
+            ask,
+        )
+        .await;
+        assert!(
+            scene_a.is_ok(),
+            "the station's own robot's scene: {scene_a:?}"
+        );
+        let scene_b: Result<Scene, _> = bus::query(
+            &station,
+            &k.robot(ROBOT_B, Topic::Scene),
+            &SceneRequest {},
+            ask,
+        )
+        .await;
         assert!(scene_b.is_err(), "the station asked panda-2: {scene_b:?}");
         let rollback = VersionsRequest { rollback: Some(1) };
         let by_station: Result<LibraryVersions, _> =
             bus::query(&station, &k.versions(TASK), &rollback, ask).await;
-        assert!(by_station.is_err(), "the station rolled back: {by_station:?}");
+        assert!(
+            by_station.is_err(),
+            "the station rolled back: {by_station:?}"
+        );
         let stored: Result<DemoReceipt, _> =
             bus::query(&station, &k.demos(TASK), &demo("by-station"), ask).await;
-        assert!(stored.is_err(), "the station sent a demonstration: {stored:?}");
+        assert!(
+            stored.is_err(),
+            "the station sent a demonstration: {stored:?}"
+        );
         let admin = site.session(ADMIN).await;
-        let receipt: DemoReceipt =
-            bus::query(&admin, &k.demos(TASK), &demo("by-admin"), Duration::from_secs(10))
-                .await
-                .expect("the admin's demonstration is stored");
+        let receipt: DemoReceipt = bus::query(
+            &admin,
+            &k.demos(TASK),
+            &demo("by-admin"),
+            Duration::from_secs(10),
+        )
+        .await
+        .expect("the admin's demonstration is stored");
         assert_eq!(receipt.id, "by-admin");
         let versions: LibraryVersions = bus::query(
             &admin,

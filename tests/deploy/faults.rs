@@ -1,1 +1,339 @@
-//! Faults survived.
+//! Faults survived: a robot cut off, the station killed, the cloud (the site's router) killed
+//! during a pick and during library updates, and each time the system comes back by itself.
+//!
+//! Hold times are read off the edge's own log (each change of mode with its state's stamp):
+//! a robot cut off from the network cannot tell anyone else when it held. All hosts share
+//! this machine's clock, so the stamps compare with the test's.
+
+use std::collections::BTreeSet;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use atmas_proto::bus;
+use atmas_proto::msg::{
+    ControlMode, DemoReceipt, DemoSet, Demonstration, ExportRequest, LibraryRequest,
+    LibraryVersions, MotionLibrary, RegistryRequest, RegistrySnapshot, TimedPoint, VersionsRequest,
+};
+use atmas_proto::time::now_ns;
+
+use crate::site::*;
+
+/// What the issue asks of every fault that takes the operator away.
+const HOLD_BUDGET_MS: f64 = 200.0;
+
+/// The mode the edge had at `at_ns`, by its log.
+fn mode_at(site: &Site, at_ns: u64) -> Option<String> {
+    mode_changes(&site.log(EDGE_A))
+        .into_iter()
+        .take_while(|(_, stamp)| *stamp <= at_ns)
+        .last()
+        .map(|(mode, _)| mode)
+}
+
+fn moving(mode: &str) -> bool {
+    mode == "Teleop" || mode == "Autonomous"
+}
+
+/// Waits for the edge's log to show a hold after `since_ns`; its reason and delay in ms.
+async fn hold_after(site: &Site, since_ns: u64) -> (String, f64) {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        if let Some((mode, stamp)) = first_hold_after(&site.log(EDGE_A), since_ns) {
+            return (mode, (stamp - since_ns) as f64 / 1e6);
+        }
+        assert!(Instant::now() < deadline, "the arm did not hold within 5 s");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[test]
+fn a_robot_cut_off_for_two_seconds_holds_at_once_and_resumes_by_itself() {
+    crate::exclusive(|| async {
+        let mut site = Site::new();
+        site.start_all();
+        let pids: Vec<u32> = [CLOUD, EDGE_A, EDGE_B, OPERATOR]
+            .map(|m| site.pid(m))
+            .to_vec();
+        let watcher = site.session(RECORDER).await;
+        let mut states = States::new(&watcher, &site.keys, ROBOT_A).await;
+        let edge = site.host(EDGE_A).clone();
+        let mut attempts = 0;
+        let (cut_ns, healed_ns, healed) = loop {
+            attempts += 1;
+            states.until("panda-1 driven", PATIENCE * 2, driven).await;
+            let cut_ns = now_ns();
+            site.net().cut(&edge);
+            tokio::time::sleep(Duration::from_secs(2)).await;
+            site.net().heal(&edge);
+            let healed = Instant::now();
+            let healed_ns = now_ns();
+            // A pick that ended on its own between the state seen and the cut leaves nothing
+            // moving to stop: try again.
+            if mode_at(&site, cut_ns).is_some_and(|m| moving(&m)) || attempts == 3 {
+                break (cut_ns, healed_ns, healed);
+            }
+        };
+        let (reason, hold_ms) = hold_after(&site, cut_ns).await;
+        assert!(
+            hold_ms <= HOLD_BUDGET_MS,
+            "cut off, the arm held after {hold_ms:.1} ms ({reason})"
+        );
+        let back = states
+            .until(
+                "panda-1 driven again after the heal",
+                Duration::from_secs(90),
+                |s| s.stamp_ns > healed_ns && driven(s),
+            )
+            .await;
+        let resume_s = healed.elapsed().as_secs_f64();
+        for (m, pid) in [CLOUD, EDGE_A, EDGE_B, OPERATOR].into_iter().zip(pids) {
+            assert!(site.running(m) && site.pid(m) == pid, "{m} was restarted");
+        }
+        crate::report(
+            "partition_2s",
+            serde_json::json!({
+                "hold_ms": hold_ms, "hold": reason, "resume_s": resume_s,
+                "teleop_seq_after": back.teleop_seq, "attempts": attempts,
+            }),
+        );
+    });
+}
+
+#[test]
+fn a_killed_station_stops_the_arm_within_200_ms() {
+    crate::exclusive(|| async {
+        let mut site = Site::new();
+        site.start_all();
+        let watcher = site.session(RECORDER).await;
+        let mut states = States::new(&watcher, &site.keys, ROBOT_A).await;
+        let mut attempts = 0;
+        let killed_ns = loop {
+            attempts += 1;
+            states.until("panda-1 driven", PATIENCE * 2, driven).await;
+            let killed_ns = now_ns();
+            site.kill(OPERATOR);
+            if mode_at(&site, killed_ns).is_some_and(|m| moving(&m)) || attempts == 3 {
+                break killed_ns;
+            }
+            site.start(OPERATOR);
+        };
+        let (reason, hold_ms) = hold_after(&site, killed_ns).await;
+        assert!(
+            hold_ms <= HOLD_BUDGET_MS,
+            "with its station killed the arm held after {hold_ms:.1} ms ({reason})"
+        );
+        // Nothing moves it until a station is back.
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let held = mode_changes(&site.log(EDGE_A))
+            .into_iter()
+            .filter(|(_, stamp)| *stamp > killed_ns)
+            .all(|(mode, _)| !moving(&mode));
+        assert!(held, "the arm moved after its station died");
+        crate::report(
+            "station_killed",
+            serde_json::json!({ "hold_ms": hold_ms, "hold": reason, "attempts": attempts }),
+        );
+    });
+}
+
+#[test]
+fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_is_back() {
+    crate::exclusive(|| async {
+        let mut site = Site::new();
+        site.start_all();
+        let watcher = site.session(RECORDER).await;
+        let mut states = States::new(&watcher, &site.keys, ROBOT_A).await;
+        let mut attempts = 0;
+        let killed_ns = loop {
+            attempts += 1;
+            states
+                .until("panda-1 picking", Duration::from_secs(120), |s| {
+                    s.mode == ControlMode::Autonomous
+                })
+                .await;
+            let killed_ns = now_ns();
+            site.kill(CLOUD);
+            if mode_at(&site, killed_ns).is_some_and(|m| m == "Autonomous") || attempts == 3 {
+                break killed_ns;
+            }
+            site.start(CLOUD);
+        };
+        // The station's heartbeats came through the router: without it the pick has no
+        // supervisor.
+        let (reason, hold_ms) = hold_after(&site, killed_ns).await;
+        assert!(
+            hold_ms <= HOLD_BUDGET_MS,
+            "the router gone mid-pick, the arm held after {hold_ms:.1} ms ({reason})"
+        );
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let restarted = Instant::now();
+        let restarted_ns = now_ns();
+        site.start(CLOUD);
+        // Every client finds the router again on its own: the edge's states reach the test's
+        // own old session, and the station drives again.
+        let back = states
+            .until(
+                "panda-1 driven after the restart",
+                Duration::from_secs(120),
+                |s| s.stamp_ns > restarted_ns && driven(s),
+            )
+            .await;
+        let resume_s = restarted.elapsed().as_secs_f64();
+        let station = site.session(OPERATOR).await;
+        let registry: RegistrySnapshot = bus::query(
+            &station,
+            &site.keys.registry(),
+            &RegistryRequest {},
+            Duration::from_secs(5),
+        )
+        .await
+        .expect("the restarted cloud answers the station");
+        let robots: BTreeSet<&str> = registry.robots.iter().map(|r| r.robot.as_str()).collect();
+        assert_eq!(robots, BTreeSet::from([ROBOT_A, ROBOT_B]), "{registry:?}");
+        for m in [EDGE_A, EDGE_B, OPERATOR] {
+            assert!(site.running(m), "{m} did not outlive the router");
+        }
+        crate::report(
+            "cloud_killed_mid_pick",
+            serde_json::json!({
+                "hold_ms": hold_ms, "hold": reason, "resume_s": resume_s,
+                "teleop_seq_after": back.teleop_seq, "attempts": attempts,
+            }),
+        );
+    });
+}
+
+/// A valid demonstration, different for every `n`.
+fn demo(n: usize) -> Demonstration {
+    let goals = atmas_proto::layout::shelf_goals();
+    let goal = &goals[n % goals.len()];
+    let start = atmas_proto::layout::READY;
+    let end = goal.pose.position;
+    let wobble = 0.002 * (n % 7) as f64;
+    Demonstration {
+        id: format!("deploy-{n}"),
+        goal: goal.id,
+        operator: "deploy-test".into(),
+        samples: (0..30)
+            .map(|i| {
+                let s = f64::from(i) / 29.0;
+                TimedPoint {
+                    t: 2.0 * s,
+                    p: std::array::from_fn(|k| {
+                        start[k] + (end[k] - start[k]) * s + wobble * (s * (1.0 - s))
+                    }),
+                }
+            })
+            .collect(),
+    }
+}
+
+#[test]
+fn the_cloud_killed_during_library_updates_loses_no_acknowledged_demonstration() {
+    crate::exclusive(|| async {
+        let mut site = Site::new();
+        site.start(CLOUD);
+        let admin = site.session(ADMIN).await;
+        let k = site.keys.clone();
+        let key = k.demos("pick");
+        const DEMOS: usize = 150;
+        let acked = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+        let sending = Arc::new(AtomicBool::new(true));
+        // The admin sends demonstrations one after another, each again until it is
+        // acknowledged (a retry after a lost answer gets the first receipt back).
+        let sender = {
+            let (admin, acked, sending) = (admin.clone(), Arc::clone(&acked), Arc::clone(&sending));
+            tokio::spawn(async move {
+                for n in 0..DEMOS {
+                    let d = demo(n);
+                    loop {
+                        match bus::query::<_, DemoReceipt>(&admin, &key, &d, Duration::from_secs(2))
+                            .await
+                        {
+                            Ok(r) => {
+                                assert_eq!(r.id, d.id);
+                                acked.lock().expect("acks").push(r.id);
+                                // A stream, as from a person demonstrating, not a burst.
+                                tokio::time::sleep(Duration::from_millis(20)).await;
+                                break;
+                            }
+                            Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+                        }
+                    }
+                }
+                sending.store(false, Ordering::Relaxed);
+            })
+        };
+        // Kill it twice while versions are being learned from the stream.
+        let mut kills = 0;
+        let mut acked_at_kill = Vec::new();
+        while kills < 2 {
+            let learned = site
+                .log(CLOUD)
+                .matches("learned a new library version")
+                .count();
+            let n = acked.lock().expect("acks").len();
+            if learned > kills && n >= 5 * (kills + 1) {
+                site.kill(CLOUD);
+                acked_at_kill.push(n);
+                kills += 1;
+                tokio::time::sleep(Duration::from_millis(300)).await;
+                site.start(CLOUD);
+            }
+            assert!(
+                sending.load(Ordering::Relaxed),
+                "the demonstrations ran out before the kills"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        tokio::time::timeout(Duration::from_secs(120), sender)
+            .await
+            .expect("every demonstration acknowledged within 120 s")
+            .expect("the sender");
+        let acked = acked.lock().expect("acks").clone();
+        assert_eq!(acked.len(), DEMOS);
+        let ask = Duration::from_secs(10);
+        let export: DemoSet = bus::query(&admin, &k.export("pick"), &ExportRequest {}, ask)
+            .await
+            .expect("an export");
+        let stored: BTreeSet<&str> = export.demos.iter().map(|d| d.id.as_str()).collect();
+        let lost: Vec<&String> = acked
+            .iter()
+            .filter(|id| !stored.contains(id.as_str()))
+            .collect();
+        assert!(lost.is_empty(), "acknowledged, then lost: {lost:?}");
+        // Every version listed loads whole (decoding checks every number and length), and
+        // the one in use is the newest.
+        let versions: LibraryVersions = bus::query(
+            &admin,
+            &k.versions("pick"),
+            &VersionsRequest { rollback: None },
+            ask,
+        )
+        .await
+        .expect("the versions");
+        let newest = versions.versions.iter().map(|v| v.version).max();
+        assert_eq!(versions.current, newest, "{versions:?}");
+        for v in &versions.versions {
+            let lib: MotionLibrary = bus::query(
+                &admin,
+                &k.library("pick"),
+                &LibraryRequest {
+                    version: Some(v.version),
+                },
+                ask,
+            )
+            .await
+            .unwrap_or_else(|e| panic!("version {} does not load: {e}", v.version));
+            assert_eq!(lib.version, v.version);
+        }
+        crate::report(
+            "cloud_killed_during_updates",
+            serde_json::json!({
+                "kills": kills, "acked_at_kill": acked_at_kill, "acknowledged": acked.len(),
+                "demos_lost": lost.len(), "versions": versions.versions.len(),
+            }),
+        );
+    });
+}

@@ -39,5 +39,8 @@ fn is_root() -> bool {
 
 /// One line of figures for RELIABILITY.md.
 fn report(test: &str, figures: serde_json::Value) {
-    println!("{}", serde_json::json!({ "test": test, "figures": figures }));
+    println!(
+        "{}",
+        serde_json::json!({ "test": test, "figures": figures })
+    );
 }

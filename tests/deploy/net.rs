@@ -90,11 +90,7 @@ impl Net {
         within(&["link", "set", "lo", "up"]);
         within(&["addr", "add", &format!("{addr}/24"), "dev", &inner]);
         within(&["link", "set", &inner, "up"]);
-        let host = Host {
-            ns,
-            ip: addr,
-            link,
-        };
+        let host = Host { ns, ip: addr, link };
         self.hosts.push(host.clone());
         host
     }

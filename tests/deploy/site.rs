@@ -10,7 +10,6 @@ use std::time::{Duration, Instant};
 use atmas_proto::bus::{self, ZenohSettings};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{ControlMode, RobotState};
-use atmas_proto::wire;
 use zenoh::Session;
 
 use crate::net::{Host, Net};
@@ -244,7 +243,11 @@ impl Drop for Site {
                 let log = self.log(machine);
                 let lines: Vec<&str> = log.lines().collect();
                 let tail = &lines[lines.len().saturating_sub(40)..];
-                eprintln!("--- {machine} (last {} lines)\n{}", tail.len(), tail.join("\n"));
+                eprintln!(
+                    "--- {machine} (last {} lines)\n{}",
+                    tail.len(),
+                    tail.join("\n")
+                );
             }
         }
     }
@@ -265,7 +268,10 @@ impl Tap {
         let sub = session
             .declare_subscriber(key.to_owned())
             .callback(move |s| {
-                let _ = tx.try_send((s.key_expr().as_str().to_owned(), s.payload().to_bytes().to_vec()));
+                let _ = tx.try_send((
+                    s.key_expr().as_str().to_owned(),
+                    s.payload().to_bytes().to_vec(),
+                ));
             })
             .await
             .expect("a subscriber");
@@ -363,10 +369,6 @@ pub(crate) fn first_hold_after(log: &str, since_ns: u64) -> Option<(String, u64)
         .find(|(mode, stamp)| *stamp >= since_ns && mode.starts_with("Hold"))
 }
 
-/// `msg` encoded, for the tests' forged messages.
-pub(crate) fn encode<M: wire::Message>(msg: &M) -> Vec<u8> {
-    wire::encode(msg).expect("a valid message")
-}
 
 /// Polls `probe` until it holds, or panics after [`PATIENCE`] naming `what`.
 pub(crate) async fn eventually(what: &str, mut probe: impl FnMut() -> bool) {

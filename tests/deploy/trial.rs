@@ -14,9 +14,10 @@ fn a_va_trial_runs_across_the_hosts_and_the_recorder_records_it() {
         let mut site = Site::new();
         site.start_all();
         let watcher = site.session(RECORDER).await;
-        let mut trials = Subscription::<TrialResult>::declare(&watcher, site.keys.every_trial(), 64)
-            .await
-            .expect("a trial subscription");
+        let mut trials =
+            Subscription::<TrialResult>::declare(&watcher, site.keys.every_trial(), 64)
+                .await
+                .expect("a trial subscription");
         let recording = site.dir.path().join("site.mcap");
         let recorder = site
             .host(RECORDER)
