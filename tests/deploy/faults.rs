@@ -13,7 +13,8 @@ use std::time::{Duration, Instant};
 use atmas_proto::bus;
 use atmas_proto::msg::{
     ControlMode, DemoReceipt, DemoSet, Demonstration, ExportRequest, LibraryRequest,
-    LibraryVersions, MotionLibrary, RegistryRequest, RegistrySnapshot, TimedPoint, VersionsRequest,
+    LibraryVersions, MotionLibrary, RegistryRequest, RegistrySnapshot, RobotState, TimedPoint,
+    VersionsRequest,
 };
 use atmas_proto::time::now_ns;
 
@@ -35,15 +36,53 @@ fn moving(mode: &str) -> bool {
     mode == "Teleop" || mode == "Autonomous"
 }
 
-/// Waits for the edge's log to show a hold after `since_ns`; its reason and delay in ms.
+/// Waits for the edge's log to show the arm stopped (any mode but a moving one) after
+/// `since_ns`; the mode and its delay in ms. A load spike may hold it (an overrun) before the
+/// watchdog does: stopped is stopped.
 async fn hold_after(site: &Site, since_ns: u64) -> (String, f64) {
     let deadline = Instant::now() + Duration::from_secs(5);
     loop {
-        if let Some((mode, stamp)) = first_hold_after(&site.log(EDGE_A), since_ns) {
+        let stopped = mode_changes(&site.log(EDGE_A))
+            .into_iter()
+            .find(|(mode, stamp)| *stamp >= since_ns && !moving(mode));
+        if let Some((mode, stamp)) = stopped {
             return (mode, (stamp - since_ns) as f64 / 1e6);
         }
-        assert!(Instant::now() < deadline, "the arm did not hold within 5 s");
+        assert!(Instant::now() < deadline, "the arm did not stop within 5 s");
         tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Asserts the edge's log shows the arm in no moving mode between `from_ns` and `to_ns`.
+fn stayed_still(site: &Site, from_ns: u64, to_ns: u64, why: &str) {
+    let moved: Vec<(String, u64)> = mode_changes(&site.log(EDGE_A))
+        .into_iter()
+        .filter(|(mode, stamp)| (from_ns..to_ns).contains(stamp) && moving(mode))
+        .collect();
+    assert!(moved.is_empty(), "the arm moved {why}: {moved:?}");
+}
+
+/// Kills `machine` the moment panda-1's state is `wanted`, and again after a restart if by
+/// the edge's log the arm was not yet or no longer in a mode `meant` at that instant (the
+/// state seen is a few ms old); the kill's time and the attempts it took.
+async fn kill_when(
+    site: &mut Site,
+    states: &mut States,
+    machine: &'static str,
+    what: &str,
+    wanted: impl Fn(&RobotState) -> bool,
+    meant: impl Fn(&str) -> bool,
+) -> (u64, u32) {
+    let mut attempts = 0;
+    loop {
+        attempts += 1;
+        states.until(what, Duration::from_secs(120), &wanted).await;
+        let killed_ns = now_ns();
+        site.kill(machine);
+        if mode_at(site, killed_ns).is_some_and(|m| meant(&m)) || attempts == 3 {
+            return (killed_ns, attempts);
+        }
+        site.start(machine);
     }
 }
 
@@ -79,6 +118,8 @@ fn a_robot_cut_off_for_two_seconds_holds_at_once_and_resumes_by_itself() {
             hold_ms <= HOLD_BUDGET_MS,
             "cut off, the arm held after {hold_ms:.1} ms ({reason})"
         );
+        let held_ns = cut_ns + (hold_ms * 1e6) as u64;
+        stayed_still(&site, held_ns, healed_ns, "while it was cut off");
         let back = states
             .until(
                 "panda-1 driven again after the heal",
@@ -107,17 +148,15 @@ fn a_killed_station_stops_the_arm_within_200_ms() {
         site.start_all();
         let watcher = site.session(RECORDER).await;
         let mut states = States::new(&watcher, &site.keys, ROBOT_A).await;
-        let mut attempts = 0;
-        let killed_ns = loop {
-            attempts += 1;
-            states.until("panda-1 driven", PATIENCE * 2, driven).await;
-            let killed_ns = now_ns();
-            site.kill(OPERATOR);
-            if mode_at(&site, killed_ns).is_some_and(|m| moving(&m)) || attempts == 3 {
-                break killed_ns;
-            }
-            site.start(OPERATOR);
-        };
+        let (killed_ns, attempts) = kill_when(
+            &mut site,
+            &mut states,
+            OPERATOR,
+            "panda-1 driven",
+            driven,
+            moving,
+        )
+        .await;
         let (reason, hold_ms) = hold_after(&site, killed_ns).await;
         assert!(
             hold_ms <= HOLD_BUDGET_MS,
@@ -125,11 +164,8 @@ fn a_killed_station_stops_the_arm_within_200_ms() {
         );
         // Nothing moves it until a station is back.
         tokio::time::sleep(Duration::from_millis(500)).await;
-        let held = mode_changes(&site.log(EDGE_A))
-            .into_iter()
-            .filter(|(_, stamp)| *stamp > killed_ns)
-            .all(|(mode, _)| !moving(&mode));
-        assert!(held, "the arm moved after its station died");
+        let held_ns = killed_ns + (hold_ms * 1e6) as u64;
+        stayed_still(&site, held_ns, now_ns(), "after its station died");
         crate::report(
             "station_killed",
             serde_json::json!({ "hold_ms": hold_ms, "hold": reason, "attempts": attempts }),
@@ -144,21 +180,16 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
         site.start_all();
         let watcher = site.session(RECORDER).await;
         let mut states = States::new(&watcher, &site.keys, ROBOT_A).await;
-        let mut attempts = 0;
-        let killed_ns = loop {
-            attempts += 1;
-            states
-                .until("panda-1 picking", Duration::from_secs(120), |s| {
-                    s.mode == ControlMode::Autonomous
-                })
-                .await;
-            let killed_ns = now_ns();
-            site.kill(CLOUD);
-            if mode_at(&site, killed_ns).is_some_and(|m| m == "Autonomous") || attempts == 3 {
-                break killed_ns;
-            }
-            site.start(CLOUD);
-        };
+        let picking = |s: &RobotState| s.mode == ControlMode::Autonomous;
+        let (killed_ns, attempts) = kill_when(
+            &mut site,
+            &mut states,
+            CLOUD,
+            "panda-1 picking",
+            picking,
+            |m| m == "Autonomous",
+        )
+        .await;
         // The station's heartbeats came through the router: without it the pick has no
         // supervisor.
         let (reason, hold_ms) = hold_after(&site, killed_ns).await;

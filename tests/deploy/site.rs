@@ -362,14 +362,6 @@ pub(crate) fn mode_changes(log: &str) -> Vec<(String, u64)> {
         .collect()
 }
 
-/// The first hold the edge logged at or after `since_ns`, and its stamp.
-pub(crate) fn first_hold_after(log: &str, since_ns: u64) -> Option<(String, u64)> {
-    mode_changes(log)
-        .into_iter()
-        .find(|(mode, stamp)| *stamp >= since_ns && mode.starts_with("Hold"))
-}
-
-
 /// Polls `probe` until it holds, or panics after [`PATIENCE`] naming `what`.
 pub(crate) async fn eventually(what: &str, mut probe: impl FnMut() -> bool) {
     let deadline = Instant::now() + PATIENCE;
