@@ -42,6 +42,18 @@ pub struct CloudConfig {
     pub inference_rate_hz: f64,
     /// Mean speed the plan assumes from the end effector to the goal, m/s.
     pub plan_speed_mps: f64,
+    /// States stamped further ahead of this node's clock than this are refused and counted,
+    /// milliseconds; 0 accepts any.
+    pub max_stamp_ahead_ms: u64,
+    /// States stamped further behind this node's clock than this are refused and counted,
+    /// milliseconds; 0 accepts any (to replay an old recording into a cloud).
+    pub max_stamp_behind_ms: u64,
+    /// Demonstrations waiting for the store writer; beyond this they are refused as busy.
+    pub demo_queue: usize,
+    /// Demonstrations accepted per operator and minute (in bursts of up to as many).
+    pub demos_per_minute: u32,
+    /// Demonstrations one operator may have waiting for the store writer at once.
+    pub demos_pending_per_operator: u32,
 }
 
 impl Default for CloudConfig {
@@ -60,6 +72,14 @@ impl Default for CloudConfig {
             predictor: PredictorSettings::default(),
             inference_rate_hz: 100.0,
             plan_speed_mps: 0.25,
+            // NTP keeps synchronised machines within milliseconds; seconds leave room for a
+            // machine still settling after boot. Behind is looser: a state queued through a
+            // congested link or a router restart is late, not forged.
+            max_stamp_ahead_ms: 5_000,
+            max_stamp_behind_ms: 60_000,
+            demo_queue: 64,
+            demos_per_minute: 120,
+            demos_pending_per_operator: 16,
         }
     }
 }
@@ -129,6 +149,19 @@ impl CloudConfig {
         period("health_period_s", self.health_period_s)?;
         period("inference_rate_hz", self.inference_rate_hz)?;
         period("plan_speed_mps", self.plan_speed_mps)?;
+        let at_least_one = |field, v: u64| {
+            if v >= 1 {
+                Ok(())
+            } else {
+                Err(config_error(field, "must be at least 1".into()))
+            }
+        };
+        at_least_one("demo_queue", self.demo_queue as u64)?;
+        at_least_one("demos_per_minute", self.demos_per_minute.into())?;
+        at_least_one(
+            "demos_pending_per_operator",
+            self.demos_pending_per_operator.into(),
+        )?;
         if self.goals.is_empty() {
             return Err(config_error("goals", "no goals".into()));
         }

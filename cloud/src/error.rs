@@ -13,6 +13,20 @@ pub enum Error {
         /// Why.
         reason: String,
     },
+    /// A demonstration refused before it reached the store; the reason names it.
+    #[error("{0}")]
+    Refused(String),
+    /// Too much is waiting; the sender may try again later.
+    #[error("busy: {0}")]
+    Busy(String),
+    /// The sender used up its quota.
+    #[error("quota: operator {operator:?} {limit}")]
+    Quota {
+        /// The operator the demonstration names.
+        operator: String,
+        /// Which limit, and what it is.
+        limit: String,
+    },
     /// There is nothing to learn from.
     #[error("no demonstrations to learn from")]
     NoDemos,
@@ -22,6 +36,16 @@ pub enum Error {
     /// A demonstration with this id is already stored.
     #[error("demonstration id {0:?} is already stored")]
     DuplicateDemo(String),
+    /// A demonstration with this id and content was stored before receipts were kept, so its
+    /// retry cannot be answered with the original receipt.
+    #[error("demonstration id {0:?} is already stored, from before receipts were kept")]
+    ReceiptUnknown(String),
+    /// Learning was superseded by a rollback made while it ran; nothing was stored.
+    #[error("learned version {version} superseded by a rollback made while learning")]
+    Superseded {
+        /// The version it would have been.
+        version: u64,
+    },
     /// No library version with this number is stored.
     #[error("no library version {0}")]
     NoSuchVersion(u64),

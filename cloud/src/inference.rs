@@ -17,8 +17,10 @@ const MIN_PLAN_S: f64 = 0.2;
 #[derive(Debug)]
 pub struct Tracker {
     predictor: Box<dyn Predictor>,
-    /// When the next state is due for inference, on a fixed schedule so that jitter in the
-    /// robot's clock neither drops states nor lets extra ones through.
+    /// When the next state is due for inference, on the cloud's monotonic clock and a fixed
+    /// schedule so that jitter in arrival neither drops states nor lets extra ones through.
+    /// The robot's stamps play no part: a skewed or forged stamp can neither stall a robot's
+    /// inference nor make it run faster.
     next_due_ns: Option<u64>,
     seq: u64,
 }
@@ -47,21 +49,27 @@ impl Tracker {
         self.predictor = settings.build(goals);
     }
 
-    /// Feeds `state` if it is due (states come in at the robot's rate, inference runs at one
-    /// state per `period_ns`) and returns the update when the posterior changed, whatever the
-    /// robot's mode.
-    pub fn observe(&mut self, state: &RobotState, period_ns: u64, speed: f64) -> Option<Update> {
-        let t = state.stamp_ns;
+    /// Feeds `state`, received at `received_ns` on the cloud's monotonic clock, if it is due
+    /// (states come in at the robot's rate, inference runs at one state per `period_ns`) and
+    /// returns the update when the posterior changed, whatever the robot's mode.
+    pub fn observe(
+        &mut self,
+        state: &RobotState,
+        received_ns: u64,
+        period_ns: u64,
+        speed: f64,
+    ) -> Option<Update> {
+        let t = received_ns;
         let due = *self.next_due_ns.get_or_insert(t);
         // Up to half a period early still counts: a 100 Hz robot's jitter must not halve the
-        // rate, and the schedule, not the last stamp, keeps the average at one per period.
+        // rate, and the schedule, not the last arrival, keeps the average at one per period.
         if t.saturating_add(period_ns / 2) < due {
             return None;
         }
         // Behind by more than a period (a gap in the stream): start the schedule afresh.
         let next = due.saturating_add(period_ns);
-        self.next_due_ns = Some(if next + period_ns < t {
-            t + period_ns
+        self.next_due_ns = Some(if next.saturating_add(period_ns) < t {
+            t.saturating_add(period_ns)
         } else {
             next
         });
@@ -156,7 +164,8 @@ mod tests {
         let mut t = tracker();
         stamps_ms
             .filter(|ms| {
-                t.observe(&state((ms * 1e6) as u64), 10_000_000, 0.25)
+                // The robot's stamp is far off on purpose: only the arrival counts.
+                t.observe(&state(u64::MAX - 7), (ms * 1e6) as u64, 10_000_000, 0.25)
                     .is_some()
             })
             .count()
@@ -177,6 +186,25 @@ mod tests {
     }
 
     #[test]
+    fn stamps_and_arrivals_at_the_end_of_the_clock_do_not_overflow() {
+        let mut t = tracker();
+        let mut used = 0;
+        for i in 0..20u64 {
+            let near_end = u64::MAX - 25_000_000 + i * 1_000_000;
+            used += usize::from(
+                t.observe(&state(u64::MAX - i), near_end, 10_000_000, 0.25)
+                    .is_some(),
+            );
+        }
+        assert!(used >= 2, "inference goes on at the end of the clock: {used} used");
+        // A stamp of the far future is only echoed back, never scheduled on.
+        let update = tracker()
+            .observe(&state(u64::MAX), 0, 10_000_000, 0.25)
+            .expect("the first state is used");
+        assert_eq!(update.intent.state_stamp_ns, u64::MAX);
+    }
+
+    #[test]
     fn an_autonomous_robot_gets_no_more_updates_than_a_teleoperated_one() {
         let demos =
             crate::reach::ReachModel::new(1).demonstrations(&atmas_proto::layout::shelf_goals(), 2);
@@ -193,7 +221,7 @@ mod tests {
                         ..state(i * period)
                     };
                     s.ee.position[0] += 0.002 * i as f64;
-                    t.observe(&s, period, 0.25)
+                    t.observe(&s, i * period, period, 0.25)
                 })
                 .collect::<Vec<_>>()
         };

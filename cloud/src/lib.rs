@@ -21,6 +21,7 @@ pub mod inference;
 pub mod intent;
 pub mod library;
 mod node;
+mod quota;
 pub mod reach;
 mod registry;
 mod service;

@@ -2,17 +2,20 @@
 
 use std::collections::HashMap;
 use std::future::Future;
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use atmas_proto::bus::{DeclaredKey, Publisher, Queryable, Request, Subscription};
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    DemoReceipt, DemoSet, Demonstration, ExportRequest, IntentUpdate, LibraryRequest, MAX_EXPORT,
+    DemoSet, Demonstration, ExportRequest, IntentUpdate, LibraryRequest, MAX_EXPORT,
     MotionLibrary, NodeKind, Plan, RegistryRequest, RobotState, VersionsRequest,
 };
-use tokio::sync::mpsc;
+use atmas_proto::time::now_ns;
+use tokio::sync::mpsc::error::TrySendError;
+use tokio::sync::{mpsc, watch};
 use tokio::time::MissedTickBehavior;
 use zenoh::Session;
 use zenoh::sample::SampleKind;
@@ -21,8 +24,9 @@ use crate::Error;
 use crate::config::CloudConfig;
 use crate::inference::Tracker;
 use crate::intent::GoalSet;
+use crate::quota::{self, Quotas};
 use crate::registry::Registry;
-use crate::service::{self, blocking};
+use crate::service::{self, DemoCounts, Job, Learned, blocking};
 use crate::store::Store;
 
 /// Counters the loop keeps besides the bus's own.
@@ -30,9 +34,9 @@ use crate::store::Store;
 struct Counts {
     key_mismatch: u64,
     no_token: u64,
+    stamp_ahead: u64,
+    stamp_behind: u64,
     intents: u64,
-    demos_stored: u64,
-    demos_refused: u64,
     publish_failed: u64,
 }
 
@@ -58,13 +62,13 @@ pub async fn run(
     let learn_settings = config.dmp.learn_settings();
     let path = config.store_path();
     let store = Arc::new(blocking(move || Store::open(&path)).await?);
-    let (first, due) = {
+    let (first, due, rollbacks) = {
         let (store, task, goals) = (Arc::clone(&store), task.clone(), config.goals.clone());
         let (per_goal, seed) = (config.seed_demos_per_goal, config.seed);
         blocking(move || {
             let first = service::prepare(&store, &task, &goals, per_goal, seed, &learn_settings)?;
             let due = service::learning_due(&store, &first)?;
-            Ok((first, due))
+            Ok((first, due, store.rollbacks()?))
         })
         .await?
     };
@@ -101,9 +105,14 @@ pub async fn run(
         Queryable::<ExportRequest>::declare(&session, keys.export(&task), 16).await?;
     let health = HealthReporter::declare(&session, &keys, NodeKind::Cloud, &config.id).await?;
 
-    let (wake, wake_rx) = mpsc::channel::<()>(1);
-    let (learned_tx, mut learned) = mpsc::channel::<MotionLibrary>(4);
-    let (stored_tx, mut stored) = mpsc::channel::<bool>(256);
+    // The learner's wake-up: the rollbacks made when the newest demonstration was stored.
+    let (wake, wake_rx) = watch::channel(rollbacks);
+    if due {
+        tracing::info!("demonstrations arrived after the newest version; learning again");
+        wake.send_modify(|_| {});
+    }
+    let (learned_tx, mut learned) = mpsc::channel::<Learned>(4);
+    let superseded = Arc::new(AtomicU64::new(0));
     let learner = tokio::spawn(service::learner(
         Arc::clone(&store),
         task.clone(),
@@ -111,19 +120,34 @@ pub async fn run(
         Duration::from_millis(config.learn_delay_ms),
         wake_rx,
         learned_tx,
+        Arc::clone(&superseded),
     ));
-    if due {
-        tracing::info!("demonstrations arrived after the newest version; learning again");
-        let _ = wake.try_send(());
-    }
+    // Every library change the loop makes or takes carries the rollbacks made before it; a
+    // learned version from before the last rollback applied is stale and not taken.
+    let mut applied_rollbacks = rollbacks;
+    // One writer in front of the store, behind a bounded queue: a burst beyond it is refused as
+    // busy at once instead of piling up tasks that wait for the store.
+    let (jobs, jobs_rx) = mpsc::channel::<Job>(config.demo_queue);
+    let quotas = Arc::new(Mutex::new(Quotas::new(
+        config.demos_per_minute,
+        config.demos_pending_per_operator,
+    )));
+    let demo_counts = Arc::new(DemoCounts::default());
+    let writer = tokio::spawn(service::writer(
+        Arc::clone(&store),
+        config.goals.clone(),
+        jobs_rx,
+        Arc::clone(&quotas),
+        Arc::clone(&demo_counts),
+        wake,
+    ));
     library_pub.put(&library).await?;
     tracing::info!(
         id = %config.id, site = keys.site(), %task, version = library.version, "cloud running"
     );
 
-    // Demonstration stores in flight; awaited at shutdown so the store is closed when `run`
-    // returns and a restart can open it.
-    let mut in_flight = tokio::task::JoinSet::new();
+    // Inference runs on this node's monotonic clock from here, never on the robots' stamps.
+    let started = Instant::now();
     let period_ns = (1e9 / config.inference_rate_hz) as u64;
     let mut registry = Registry::default();
     let mut outlets: HashMap<String, Outlets> = HashMap::new();
@@ -160,12 +184,18 @@ pub async fn run(
                 }
             }
             Some(first) = states.recv() => {
+                // Read once per batch: the states of a batch were all waiting when it began.
+                let clock = Clock {
+                    wall_ns: now_ns(),
+                    received_ns: u64::try_from(started.elapsed().as_nanos()).unwrap_or(u64::MAX),
+                };
                 // Drain what has queued up before going back to select: at a thousand robots
                 // the per-wake-up cost, not the inference, is what falls behind.
                 let mut next = Some(first);
                 for _ in 0..STATE_BATCH {
                     let Some(d) = next.take() else { break };
-                    if let Some(update) = infer(&keys, &mut registry, &mut counts, &config, &goals, period_ns, d)
+                    if let Some(update) =
+                        infer(&keys, &mut registry, &mut counts, &config, &goals, period_ns, clock, d)
                         && let Some(out) = outlets.get(&update.intent.robot)
                     {
                         let sent = out.intent.put(&update.intent).await;
@@ -193,21 +223,19 @@ pub async fn run(
                 };
                 reply(request, answer).await;
             }
-            Some(_) = in_flight.join_next() => {}
             Some(request) = demo_q.recv() => {
-                in_flight.spawn(store_demo(
-                    Arc::clone(&store), config.goals.clone(), request.body.clone(),
-                    Some(request), wake.clone(), stored_tx.clone(),
-                ));
+                if let Some((job, e)) =
+                    enqueue(&jobs, &quotas, &demo_counts, &config, Job::Query(request))
+                {
+                    job.answer(Err(e)).await;
+                }
             }
             Some(d) = demo_sub.recv() => {
-                in_flight.spawn(store_demo(
-                    Arc::clone(&store), config.goals.clone(), d.msg,
-                    None, wake.clone(), stored_tx.clone(),
-                ));
-            }
-            Some(ok) = stored.recv() => {
-                if ok { counts.demos_stored += 1 } else { counts.demos_refused += 1 }
+                if let Some((job, e)) =
+                    enqueue(&jobs, &quotas, &demo_counts, &config, Job::Put(d.msg))
+                {
+                    tracing::debug!("demonstration {} refused: {e}", job.demo().id);
+                }
             }
             Some(request) = versions_q.recv() => {
                 let rollback = request.body.rollback;
@@ -219,8 +247,9 @@ pub async fn run(
                 .await;
                 let answer = match result {
                     Ok((restored, list)) => {
-                        if let Some(lib) = restored {
+                        if let Some((lib, made)) = restored {
                             tracing::info!(version = lib.version, "rolled the library back");
+                            applied_rollbacks = made;
                             swap(&mut library, &mut goals, lib, &mut registry, &config)?;
                             library_pub.put(&library).await?;
                         }
@@ -245,21 +274,31 @@ pub async fn run(
                 .await;
                 reply(request, answer).await;
             }
-            Some(lib) = learned.recv() => {
-                swap(&mut library, &mut goals, lib, &mut registry, &config)?;
-                library_pub.put(&library).await?;
+            Some(l) = learned.recv() => {
+                if l.rollbacks < applied_rollbacks {
+                    superseded.fetch_add(1, Ordering::Relaxed);
+                    tracing::info!(
+                        version = l.library.version,
+                        "a rollback came after this version was learned; the rollback stands"
+                    );
+                } else {
+                    swap(&mut library, &mut goals, l.library, &mut registry, &config)?;
+                    library_pub.put(&library).await?;
+                }
             }
             _ = report.tick() => {
                 let mut counters = vec![
                     counter("robots.alive", registry.len() as u64),
                     counter("state.rejected.key_mismatch", counts.key_mismatch),
+                    counter("state.rejected.stamp_ahead", counts.stamp_ahead),
+                    counter("state.rejected.stamp_behind", counts.stamp_behind),
                     counter("state.ignored.no_token", counts.no_token),
                     counter("intent.published", counts.intents),
                     counter("intent.publish_failed", counts.publish_failed),
                     counter("library.version", library.version),
-                    counter("demos.stored", counts.demos_stored),
-                    counter("demos.refused", counts.demos_refused),
+                    counter("library.learning_superseded", superseded.load(Ordering::Relaxed)),
                 ];
+                counters.extend(demo_counters(&demo_counts, &jobs, config.demo_queue));
                 counters.extend(states.stats().counters("state"));
                 counters.extend(registry_q.stats().counters("registry"));
                 counters.extend(demo_q.stats().counters("demos.query"));
@@ -269,9 +308,14 @@ pub async fn run(
             }
         }
     }
-    drop(wake);
-    while in_flight.join_next().await.is_some() {}
-    // With every sender gone the learner ends after any learning under way.
+    // The writer stores what is queued (a bounded amount) and ends; with it goes the learner's
+    // wake-up, and the learner ends after any learning under way, so the store is closed when
+    // `run` returns and a restart can open it.
+    drop(jobs);
+    if let Err(e) = writer.await {
+        tracing::warn!("the demonstration writer ended abnormally: {e}");
+    }
+    drop(learned);
     if let Err(e) = learner.await {
         tracing::warn!("the learner ended abnormally: {e}");
     }
@@ -282,7 +326,37 @@ pub async fn run(
 /// Most states handled per wake-up of the loop.
 const STATE_BATCH: usize = 256;
 
+/// When a batch of states is handled.
+#[derive(Debug, Clone, Copy)]
+struct Clock {
+    /// This node's wall clock, Unix ns, to judge the states' stamps by.
+    wall_ns: u64,
+    /// This node's monotonic clock since it started, to schedule inference on.
+    received_ns: u64,
+}
+
+/// Why a stamp is refused, if it is: further from `now_ns` than the config allows.
+fn stamp_refusal(config: &CloudConfig, stamp_ns: u64, now_ns: u64) -> Option<Skew> {
+    let limit = |ms: u64| (ms > 0).then(|| ms.saturating_mul(1_000_000));
+    let ahead = stamp_ns.saturating_sub(now_ns);
+    let behind = now_ns.saturating_sub(stamp_ns);
+    if limit(config.max_stamp_ahead_ms).is_some_and(|l| ahead > l) {
+        Some(Skew::Ahead)
+    } else if limit(config.max_stamp_behind_ms).is_some_and(|l| behind > l) {
+        Some(Skew::Behind)
+    } else {
+        None
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Skew {
+    Ahead,
+    Behind,
+}
+
 /// Registers one state and runs its robot's inference on it.
+#[allow(clippy::too_many_arguments)]
 fn infer(
     keys: &Keys,
     registry: &mut Registry,
@@ -290,12 +364,26 @@ fn infer(
     config: &CloudConfig,
     goals: &Arc<GoalSet>,
     period_ns: u64,
+    clock: Clock,
     d: atmas_proto::bus::Delivery<RobotState>,
 ) -> Option<crate::inference::Update> {
     // A state must come from the robot it names, or one robot could pose as another.
     if keys.robot_of(d.key.as_str()) != Some(d.msg.robot.as_str()) {
         counts.key_mismatch += 1;
         return None;
+    }
+    // Nor is a state taken whose stamp no synchronised clock would give: it would reach the
+    // robot's guidance (the plan starts at the state's stamp) and the registry as if current.
+    match stamp_refusal(config, d.msg.stamp_ns, clock.wall_ns) {
+        Some(Skew::Ahead) => {
+            counts.stamp_ahead += 1;
+            return None;
+        }
+        Some(Skew::Behind) => {
+            counts.stamp_behind += 1;
+            return None;
+        }
+        None => {}
     }
     let Some(robot) = registry.state(d.msg) else {
         counts.no_token += 1;
@@ -305,7 +393,7 @@ fn infer(
         .tracker
         .get_or_insert_with(|| Tracker::new(&config.predictor, Arc::clone(goals)));
     let state = robot.latest.as_ref()?;
-    tracker.observe(state, period_ns, config.plan_speed_mps)
+    tracker.observe(state, clock.received_ns, period_ns, config.plan_speed_mps)
 }
 
 /// Makes `next` the library in use: every robot's predictor moves to it, keeping the robot.
@@ -340,40 +428,86 @@ async fn reply<Req, Rep: atmas_proto::wire::Message>(
     }
 }
 
-/// Checks and durably stores one demonstration; acknowledges only after the commit.
-async fn store_demo(
-    store: Arc<Store>,
-    goals: Vec<atmas_proto::msg::Goal>,
-    demo: Demonstration,
-    request: Option<Request<Demonstration>>,
-    wake: mpsc::Sender<()>,
-    stored: mpsc::Sender<bool>,
-) {
-    let id = demo.id.clone();
-    let result = match service::refusal(&goals, &demo) {
-        Some(reason) => Err(Error::Demo {
-            id: id.clone(),
-            reason,
-        }),
-        None => blocking(move || store.add_demo(&demo)).await,
-    };
-    let ok = result.is_ok();
-    match &result {
-        Ok(_) => {
-            // A full channel means a wake-up is already pending.
-            let _ = wake.try_send(());
+/// Queues `job` for the store writer if its operator's quota and the queue have room;
+/// otherwise hands it back with the refusal, counted.
+fn enqueue(
+    jobs: &mpsc::Sender<Job>,
+    quotas: &Mutex<Quotas>,
+    counts: &DemoCounts,
+    config: &CloudConfig,
+    job: Job,
+) -> Option<(Job, Error)> {
+    let operator = job.demo().operator.clone();
+    let mut q = quotas.lock().unwrap_or_else(|e| e.into_inner());
+    if let Err(why) = q.admit(&operator, Instant::now()) {
+        let e = match why {
+            quota::Refused::Rate => {
+                DemoCounts::bump(&counts.quota_rate);
+                Error::Quota {
+                    operator,
+                    limit: format!(
+                        "sent its {} demonstrations of the minute already",
+                        config.demos_per_minute
+                    ),
+                }
+            }
+            quota::Refused::Pending => {
+                DemoCounts::bump(&counts.quota_pending);
+                Error::Quota {
+                    operator,
+                    limit: format!(
+                        "has {} demonstrations waiting to be stored already",
+                        config.demos_pending_per_operator
+                    ),
+                }
+            }
+            quota::Refused::Operators => {
+                DemoCounts::bump(&counts.quota_operators);
+                Error::Busy(format!(
+                    "{} operators have demonstrations under way; try again later",
+                    quota::MAX_OPERATORS
+                ))
+            }
+        };
+        return Some((job, e));
+    }
+    match jobs.try_send(job) {
+        Ok(()) => None,
+        Err(TrySendError::Full(job) | TrySendError::Closed(job)) => {
+            q.release(&operator, true);
+            DemoCounts::bump(&counts.busy);
+            Some((
+                job,
+                Error::Busy(format!(
+                    "{} demonstrations are waiting to be stored; try again later",
+                    config.demo_queue
+                )),
+            ))
         }
-        Err(e) => tracing::warn!("demonstration refused: {e}"),
     }
-    let _ = stored.send(ok).await;
-    if let Some(request) = request {
-        reply(
-            request,
-            result.map(|n| DemoReceipt {
-                id,
-                stored_for_goal: n,
-            }),
-        )
-        .await;
-    }
+}
+
+/// The demonstration path's health counters.
+fn demo_counters(
+    counts: &DemoCounts,
+    jobs: &mpsc::Sender<Job>,
+    depth: usize,
+) -> Vec<atmas_proto::msg::Counter> {
+    let get = |c: &AtomicU64| c.load(Ordering::Relaxed);
+    vec![
+        counter("demos.stored", get(&counts.stored)),
+        counter("demos.retried", get(&counts.retried)),
+        counter("demos.refused", counts.refused()),
+        counter("demos.refused.invalid", get(&counts.invalid)),
+        counter("demos.refused.duplicate", get(&counts.duplicate)),
+        counter("demos.refused.store_failed", get(&counts.store_failed)),
+        counter("demos.refused.busy", get(&counts.busy)),
+        counter("demos.refused.quota_rate", get(&counts.quota_rate)),
+        counter("demos.refused.quota_pending", get(&counts.quota_pending)),
+        counter("demos.refused.quota_operators", get(&counts.quota_operators)),
+        counter(
+            "demos.queued",
+            depth.saturating_sub(jobs.capacity()) as u64,
+        ),
+    ]
 }

@@ -1,16 +1,21 @@
 //! The motion-library service: demonstrations in, checked and stored durably before they are
 //! acknowledged; learning off the request path; versions out.
 
-use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use atmas_proto::msg::{Demonstration, Goal, LibraryVersion, LibraryVersions, MotionLibrary};
+use atmas_proto::bus::Request;
+use atmas_proto::msg::{
+    DemoReceipt, Demonstration, Goal, LibraryVersion, LibraryVersions, MotionLibrary,
+};
 use atmas_proto::time::now_ns;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, watch};
 
 use crate::Error;
 use crate::dmp::check_demo;
 use crate::library::{LearnSettings, learn};
+use crate::quota::Quotas;
 use crate::reach::ReachModel;
 use crate::store::Store;
 
@@ -39,7 +44,8 @@ pub(crate) async fn blocking<T: Send + 'static>(
         .map_err(|e| Error::Store(format!("store task failed: {e}")))?
 }
 
-/// Learns a new version from every stored demonstration, stores it and makes it current.
+/// Learns a new version from every stored demonstration, stores it and makes it current
+/// (at startup, before anything else can change the library).
 pub(crate) fn learn_version(
     store: &Store,
     task: &str,
@@ -94,41 +100,226 @@ pub(crate) fn learning_due(store: &Store, current: &MotionLibrary) -> Result<boo
     Ok(store.demo_count(None)? != current.demos.len() as u64)
 }
 
+/// A version the learner stored, and the rollbacks made when it read the demonstrations.
+#[derive(Debug)]
+pub(crate) struct Learned {
+    pub(crate) library: MotionLibrary,
+    pub(crate) rollbacks: u64,
+}
+
+/// Learns from the store as it is now, if no rollback came after the demonstrations that asked
+/// for it (whose newest was stored after `rollbacks` rollbacks), and stores the version unless
+/// a rollback comes while it learns.
+///
+/// The rule between the two: a rollback supersedes learning asked for before it. The
+/// demonstrations stay stored and are learned, with every other, when a demonstration arrives
+/// after the rollback; learning under way when the rollback comes is discarded, never stored.
+fn learn_since(
+    store: &Store,
+    task: &str,
+    settings: &LearnSettings,
+    rollbacks: u64,
+) -> Result<Learned, Error> {
+    let snapshot = store.snapshot()?;
+    if snapshot.rollbacks != rollbacks {
+        return Err(Error::Superseded {
+            version: snapshot.next_version,
+        });
+    }
+    let library = learn(
+        task,
+        snapshot.next_version,
+        now_ns(),
+        &snapshot.demos,
+        settings,
+    )?;
+    store.add_learned(&library, snapshot.rollbacks)?;
+    Ok(Learned {
+        library,
+        rollbacks: snapshot.rollbacks,
+    })
+}
+
 /// The learner: after each wake-up (and a pause for more demonstrations) learns a new version
-/// and sends it on. Runs until `wake` closes.
+/// and sends it on. A wake-up carries the rollbacks made when its demonstration was stored.
+/// Runs until `wake`'s sender is gone.
 pub(crate) async fn learner(
     store: Arc<Store>,
     task: String,
     settings: LearnSettings,
     delay: Duration,
-    mut wake: mpsc::Receiver<()>,
-    learned: mpsc::Sender<MotionLibrary>,
+    mut wake: watch::Receiver<u64>,
+    learned: mpsc::Sender<Learned>,
+    superseded: Arc<AtomicU64>,
 ) {
-    while wake.recv().await.is_some() {
+    while wake.changed().await.is_ok() {
         // Gather the wake-ups of `delay`; a closed channel is a shutdown, which ends the learner
         // at once (what it leaves unlearned, the next start learns: `learning_due`).
         let deadline = tokio::time::Instant::now() + delay;
         loop {
-            match tokio::time::timeout_at(deadline, wake.recv()).await {
+            match tokio::time::timeout_at(deadline, wake.changed()).await {
                 Err(_) => break,
-                Ok(Some(())) => {}
-                Ok(None) => return,
+                Ok(Ok(())) => {}
+                Ok(Err(_)) => return,
             }
         }
+        let rollbacks = *wake.borrow_and_update();
         let (store, task) = (Arc::clone(&store), task.clone());
-        match blocking(move || learn_version(&store, &task, &settings)).await {
-            Ok(library) => {
+        match blocking(move || learn_since(&store, &task, &settings, rollbacks)).await {
+            Ok(l) => {
                 tracing::info!(
-                    version = library.version,
-                    demos = library.demos.len(),
+                    version = l.library.version,
+                    demos = l.library.demos.len(),
                     "learned a new library version"
                 );
-                if learned.send(library).await.is_err() {
+                if learned.send(l).await.is_err() {
                     return;
                 }
             }
+            Err(e @ Error::Superseded { .. }) => {
+                superseded.fetch_add(1, Ordering::Relaxed);
+                tracing::info!("{e}; the next demonstration learns again");
+            }
             Err(e) => tracing::error!("learning failed: {e}"),
         }
+    }
+}
+
+/// One demonstration for the store writer, with the query to answer if it came as one.
+#[derive(Debug)]
+pub(crate) enum Job {
+    /// Sent as a query: answered with the receipt or the refusal.
+    Query(Request<Demonstration>),
+    /// Sent as a plain put: nobody to answer.
+    Put(Demonstration),
+}
+
+impl Job {
+    pub(crate) fn demo(&self) -> &Demonstration {
+        match self {
+            Job::Query(r) => &r.body,
+            Job::Put(d) => d,
+        }
+    }
+
+    /// Answers the query, if any, with `answer`.
+    pub(crate) async fn answer(self, answer: Result<DemoReceipt, Error>) {
+        if let Job::Query(request) = self {
+            let sent = match answer {
+                Ok(receipt) => request.reply(&receipt).await,
+                Err(e) => request.refuse(e.to_string()).await,
+            };
+            if let Err(e) = sent {
+                tracing::warn!("reply failed: {e}");
+            }
+        }
+    }
+}
+
+/// What the demonstration path counts, shared by the node's loop and the writer.
+#[derive(Debug, Default)]
+pub(crate) struct DemoCounts {
+    pub(crate) stored: AtomicU64,
+    pub(crate) retried: AtomicU64,
+    pub(crate) invalid: AtomicU64,
+    pub(crate) duplicate: AtomicU64,
+    pub(crate) store_failed: AtomicU64,
+    pub(crate) busy: AtomicU64,
+    pub(crate) quota_rate: AtomicU64,
+    pub(crate) quota_pending: AtomicU64,
+    pub(crate) quota_operators: AtomicU64,
+}
+
+impl DemoCounts {
+    pub(crate) fn bump(counter: &AtomicU64) {
+        counter.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Every demonstration refused, for whatever reason.
+    pub(crate) fn refused(&self) -> u64 {
+        [
+            &self.invalid,
+            &self.duplicate,
+            &self.store_failed,
+            &self.busy,
+            &self.quota_rate,
+            &self.quota_pending,
+            &self.quota_operators,
+        ]
+        .iter()
+        .map(|c| c.load(Ordering::Relaxed))
+        .sum()
+    }
+}
+
+/// The single store writer: checks and durably stores the queued demonstrations one at a time,
+/// acknowledging each only after its commit, and wakes the learner for each new one. Runs until
+/// the queue's sender is gone and the queue is empty.
+pub(crate) async fn writer(
+    store: Arc<Store>,
+    goals: Vec<Goal>,
+    mut jobs: mpsc::Receiver<Job>,
+    quotas: Arc<Mutex<Quotas>>,
+    counts: Arc<DemoCounts>,
+    wake: watch::Sender<u64>,
+) {
+    while let Some(job) = jobs.recv().await {
+        let store = Arc::clone(&store);
+        let checked = match refusal(&goals, job.demo()) {
+            // The reason names the demonstration.
+            Some(reason) => Err((job, Error::Refused(reason))),
+            None => Ok(job),
+        };
+        let (job, result) = match checked {
+            Err((job, e)) => (job, Err(e)),
+            Ok(job) => match tokio::task::spawn_blocking(move || {
+                let result = store.add_demo(job.demo());
+                (job, result)
+            })
+            .await
+            {
+                Ok(done) => done,
+                Err(e) => {
+                    // The job went down with the task: no query left to answer.
+                    tracing::error!("store task failed: {e}");
+                    DemoCounts::bump(&counts.store_failed);
+                    continue;
+                }
+            },
+        };
+        let demo = job.demo();
+        let (id, operator) = (demo.id.clone(), demo.operator.clone());
+        let answer = match result {
+            Ok(added) => {
+                if added.new {
+                    DemoCounts::bump(&counts.stored);
+                    wake.send_modify(|r| *r = (*r).max(added.rollbacks));
+                } else {
+                    DemoCounts::bump(&counts.retried);
+                }
+                Ok(DemoReceipt {
+                    id,
+                    stored_for_goal: added.stored_for_goal,
+                })
+            }
+            Err(e) => {
+                match &e {
+                    Error::Refused(_) => DemoCounts::bump(&counts.invalid),
+                    Error::DuplicateDemo(_) | Error::ReceiptUnknown(_) => {
+                        DemoCounts::bump(&counts.duplicate)
+                    }
+                    _ => DemoCounts::bump(&counts.store_failed),
+                }
+                tracing::warn!("demonstration {id} refused: {e}");
+                Err(e)
+            }
+        };
+        // Released before the answer, so that a sender waiting for it and sending the next at
+        // once finds its place free.
+        if let Ok(mut q) = quotas.lock() {
+            q.release(&operator, false);
+        }
+        job.answer(answer).await;
     }
 }
 

@@ -20,7 +20,13 @@ const VERSIONS: TableDefinition<u64, &[u8]> = TableDefinition::new("versions");
 const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
 /// Demonstrations stored per goal, kept with them so an acknowledgement need not count.
 const PER_GOAL: TableDefinition<u32, u64> = TableDefinition::new("per_goal");
+/// The receipt each demonstration got when it was first stored (its goal's count then), so that
+/// a retry after a lost reply is answered as the first attempt was, across restarts too.
+const RECEIPTS: TableDefinition<&str, u64> = TableDefinition::new("receipts");
 const CURRENT: &str = "current";
+/// Rollbacks made so far: a learner's result is stored only if none came since it read the
+/// demonstrations (see [`Store::add_learned`]).
+const ROLLBACKS: &str = "rollbacks";
 /// Format of the stored values: the postcard layout of demonstrations and libraries as of wire
 /// version 2, which they have kept since. Bump it, with a migration, when either changes.
 const STORE_FORMAT: u8 = 2;
@@ -38,6 +44,30 @@ pub struct VersionInfo {
     pub created_ns: u64,
     /// Demonstrations it was learned from.
     pub demos: usize,
+}
+
+/// What storing one demonstration did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Added {
+    /// Its receipt: demonstrations stored for its goal when it was first stored, itself
+    /// included.
+    pub stored_for_goal: u64,
+    /// Whether it was stored now; `false` for a retry of one already stored with the same
+    /// content, answered with the original receipt.
+    pub new: bool,
+    /// Rollbacks made up to its commit.
+    pub rollbacks: u64,
+}
+
+/// What a learner reads, in one transaction.
+#[derive(Debug, Clone)]
+pub struct Snapshot {
+    /// Every stored demonstration, by id.
+    pub demos: Vec<Demonstration>,
+    /// The number a version learned from them gets.
+    pub next_version: u64,
+    /// Rollbacks made so far.
+    pub rollbacks: u64,
 }
 
 /// The store.
@@ -60,6 +90,7 @@ impl Store {
         tx.open_table(VERSIONS).map_err(store_error)?;
         tx.open_table(META).map_err(store_error)?;
         tx.open_table(PER_GOAL).map_err(store_error)?;
+        tx.open_table(RECEIPTS).map_err(store_error)?;
         tx.commit().map_err(store_error)?;
         let store = Self { db };
         store.recount()?;
@@ -86,13 +117,38 @@ impl Store {
         tx.commit().map_err(store_error)
     }
 
-    /// Stores `demo` durably; refuses an id already stored. Returns how many demonstrations
-    /// its goal now has.
-    pub fn add_demo(&self, demo: &Demonstration) -> Result<u64, Error> {
+    /// Stores `demo` durably and returns its receipt. An id already stored with the same
+    /// content is a retry: nothing is written and the original receipt comes back. The same id
+    /// with other content is refused.
+    pub fn add_demo(&self, demo: &Demonstration) -> Result<Added, Error> {
+        let bytes = wire::encode_as(STORE_FORMAT, demo)?;
         let tx = self.db.begin_write().map_err(store_error)?;
+        let rollbacks = Self::rollbacks_in(&tx)?;
+        {
+            let demos = tx.open_table(DEMOS).map_err(store_error)?;
+            if let Some(stored) = demos.get(demo.id.as_str()).map_err(store_error)? {
+                if stored.value() != bytes.as_slice() {
+                    return Err(Error::DuplicateDemo(demo.id.clone()));
+                }
+                let receipts = tx.open_table(RECEIPTS).map_err(store_error)?;
+                let receipt = receipts.get(demo.id.as_str()).map_err(store_error)?;
+                return match receipt {
+                    Some(n) => Ok(Added {
+                        stored_for_goal: n.value(),
+                        new: false,
+                        rollbacks,
+                    }),
+                    None => Err(Error::ReceiptUnknown(demo.id.clone())),
+                };
+            }
+        }
         let count = Self::insert(&tx, std::slice::from_ref(demo))?;
         tx.commit().map_err(store_error)?;
-        Ok(count)
+        Ok(Added {
+            stored_for_goal: count,
+            new: true,
+            rollbacks,
+        })
     }
 
     /// Stores many demonstrations in one transaction (seeding); refuses any duplicate.
@@ -102,10 +158,12 @@ impl Store {
         tx.commit().map_err(store_error)
     }
 
-    /// Inserts `batch` in `tx`, keeping the per-goal counts; returns the last one's goal count.
+    /// Inserts `batch` in `tx`, keeping the per-goal counts and each one's receipt; returns the
+    /// last one's goal count.
     fn insert(tx: &redb::WriteTransaction, batch: &[Demonstration]) -> Result<u64, Error> {
         let mut demos = tx.open_table(DEMOS).map_err(store_error)?;
         let mut per_goal = tx.open_table(PER_GOAL).map_err(store_error)?;
+        let mut receipts = tx.open_table(RECEIPTS).map_err(store_error)?;
         let mut count = 0;
         for demo in batch {
             if demos.get(demo.id.as_str()).map_err(store_error)?.is_some() {
@@ -121,10 +179,64 @@ impl Store {
                 .get(demo.goal)
                 .map_err(store_error)?
                 .map_or(0, |v| v.value())
-                + 1;
+                .saturating_add(1);
             per_goal.insert(demo.goal, count).map_err(store_error)?;
+            receipts
+                .insert(demo.id.as_str(), count)
+                .map_err(store_error)?;
         }
         Ok(count)
+    }
+
+    fn rollbacks_in(tx: &redb::WriteTransaction) -> Result<u64, Error> {
+        let meta = tx.open_table(META).map_err(store_error)?;
+        let value = meta.get(ROLLBACKS).map_err(store_error)?;
+        Ok(value.map_or(0, |v| v.value()))
+    }
+
+    /// Rollbacks made so far.
+    pub fn rollbacks(&self) -> Result<u64, Error> {
+        let tx = self.db.begin_read().map_err(store_error)?;
+        let meta = tx.open_table(META).map_err(store_error)?;
+        let value = meta.get(ROLLBACKS).map_err(store_error)?;
+        Ok(value.map_or(0, |v| v.value()))
+    }
+
+    /// What a learner needs, read in one transaction so that the rollback count matches the
+    /// demonstrations.
+    pub fn snapshot(&self) -> Result<Snapshot, Error> {
+        let tx = self.db.begin_read().map_err(store_error)?;
+        let table = tx.open_table(DEMOS).map_err(store_error)?;
+        let mut demos = Vec::with_capacity(table.len().map_err(store_error)? as usize);
+        for row in table.iter().map_err(store_error)? {
+            let (_, value) = row.map_err(store_error)?;
+            demos.push(wire::decode_as(STORE_FORMAT, value.value())?);
+        }
+        let versions = tx.open_table(VERSIONS).map_err(store_error)?;
+        let last = versions.last().map_err(store_error)?.map(|(k, _)| k.value());
+        let meta = tx.open_table(META).map_err(store_error)?;
+        let rollbacks = meta.get(ROLLBACKS).map_err(store_error)?;
+        Ok(Snapshot {
+            demos,
+            next_version: last.map_or(1, |v| v.saturating_add(1)),
+            rollbacks: rollbacks.map_or(0, |v| v.value()),
+        })
+    }
+
+    /// Stores a learned `library` and makes it current, unless a rollback came after the
+    /// learner's [`Snapshot`] (whose count is `rollbacks`): then nothing is written and the
+    /// result is [`Error::Superseded`], so a rollback is never undone by learning that started
+    /// before it. Checked and written in one transaction, and redb runs those one at a time.
+    pub fn add_learned(&self, library: &MotionLibrary, rollbacks: u64) -> Result<(), Error> {
+        let bytes = wire::encode_as(STORE_FORMAT, library)?;
+        let tx = self.db.begin_write().map_err(store_error)?;
+        if Self::rollbacks_in(&tx)? != rollbacks {
+            return Err(Error::Superseded {
+                version: library.version,
+            });
+        }
+        Self::put_version(&tx, library, &bytes)?;
+        tx.commit().map_err(store_error)
     }
 
     /// Every stored demonstration, by id.
@@ -162,25 +274,32 @@ impl Store {
     pub fn add_version(&self, library: &MotionLibrary) -> Result<(), Error> {
         let bytes = wire::encode_as(STORE_FORMAT, library)?;
         let tx = self.db.begin_write().map_err(store_error)?;
-        {
-            let mut versions = tx.open_table(VERSIONS).map_err(store_error)?;
-            if versions
-                .get(library.version)
-                .map_err(store_error)?
-                .is_some()
-            {
-                return Err(Error::Store(format!(
-                    "version {} is already stored",
-                    library.version
-                )));
-            }
-            versions
-                .insert(library.version, bytes.as_slice())
-                .map_err(store_error)?;
-            let mut meta = tx.open_table(META).map_err(store_error)?;
-            meta.insert(CURRENT, library.version).map_err(store_error)?;
-        }
+        Self::put_version(&tx, library, &bytes)?;
         tx.commit().map_err(store_error)
+    }
+
+    fn put_version(
+        tx: &redb::WriteTransaction,
+        library: &MotionLibrary,
+        bytes: &[u8],
+    ) -> Result<(), Error> {
+        let mut versions = tx.open_table(VERSIONS).map_err(store_error)?;
+        if versions
+            .get(library.version)
+            .map_err(store_error)?
+            .is_some()
+        {
+            return Err(Error::Store(format!(
+                "version {} is already stored",
+                library.version
+            )));
+        }
+        versions
+            .insert(library.version, bytes)
+            .map_err(store_error)?;
+        let mut meta = tx.open_table(META).map_err(store_error)?;
+        meta.insert(CURRENT, library.version).map_err(store_error)?;
+        Ok(())
     }
 
     /// The number the next version gets.
@@ -216,18 +335,24 @@ impl Store {
         }
     }
 
-    /// Makes stored version `version` current again.
-    pub fn rollback(&self, version: u64) -> Result<MotionLibrary, Error> {
-        let library = self
-            .version(version)?
-            .ok_or(Error::NoSuchVersion(version))?;
+    /// Makes stored version `version` current again and counts the rollback, in one
+    /// transaction; returns the library and the rollbacks made so far.
+    pub fn rollback(&self, version: u64) -> Result<(MotionLibrary, u64), Error> {
         let tx = self.db.begin_write().map_err(store_error)?;
+        let library = {
+            let table = tx.open_table(VERSIONS).map_err(store_error)?;
+            let value = table.get(version).map_err(store_error)?;
+            let value = value.ok_or(Error::NoSuchVersion(version))?;
+            wire::decode_as::<MotionLibrary>(STORE_FORMAT, value.value())?
+        };
+        let rollbacks = Self::rollbacks_in(&tx)?.saturating_add(1);
         {
             let mut meta = tx.open_table(META).map_err(store_error)?;
             meta.insert(CURRENT, version).map_err(store_error)?;
+            meta.insert(ROLLBACKS, rollbacks).map_err(store_error)?;
         }
         tx.commit().map_err(store_error)?;
-        Ok(library)
+        Ok((library, rollbacks))
     }
 
     /// Every stored version, oldest first.
