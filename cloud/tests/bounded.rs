@@ -282,19 +282,24 @@ impl Robot {
 
 /// Registers the robot with the cloud and waits until its states are taken.
 async fn registered(session: &Session, keys: &Keys, robot: &mut Robot) {
-    eventually("the robot registered", || async {
+    let deadline = Instant::now() + PATIENCE;
+    loop {
         robot.send(now_ns()).await;
-        let snapshot: RegistrySnapshot = bus::query(
+        let snapshot = bus::query::<_, RegistrySnapshot>(
             session,
             &keys.registry(),
             &RegistryRequest {},
             Duration::from_secs(1),
         )
-        .await
-        .ok()?;
-        snapshot.get(ROBOT).filter(|e| e.states > 0).map(|_| ())
-    })
-    .await;
+        .await;
+        if let Ok(s) = snapshot
+            && s.get(ROBOT).is_some_and(|e| e.states > 0)
+        {
+            return;
+        }
+        assert!(Instant::now() < deadline, "timed out waiting for the robot to register");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
