@@ -196,7 +196,10 @@ mod tests {
                     .is_some(),
             );
         }
-        assert!(used >= 2, "inference goes on at the end of the clock: {used} used");
+        assert!(
+            used >= 2,
+            "inference goes on at the end of the clock: {used} used"
+        );
         // A stamp of the far future is only echoed back, never scheduled on.
         let update = tracker()
             .observe(&state(u64::MAX), 0, 10_000_000, 0.25)

@@ -10,8 +10,8 @@ use atmas_proto::bus::{DeclaredKey, Publisher, Queryable, Request, Subscription}
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    DemoSet, Demonstration, ExportRequest, IntentUpdate, LibraryRequest, MAX_EXPORT,
-    MotionLibrary, NodeKind, Plan, RegistryRequest, RobotState, VersionsRequest,
+    DemoSet, Demonstration, ExportRequest, IntentUpdate, LibraryRequest, MAX_EXPORT, MotionLibrary,
+    NodeKind, Plan, RegistryRequest, RobotState, VersionsRequest,
 };
 use atmas_proto::time::now_ns;
 use tokio::sync::mpsc::error::TrySendError;
@@ -504,10 +504,10 @@ fn demo_counters(
         counter("demos.refused.busy", get(&counts.busy)),
         counter("demos.refused.quota_rate", get(&counts.quota_rate)),
         counter("demos.refused.quota_pending", get(&counts.quota_pending)),
-        counter("demos.refused.quota_operators", get(&counts.quota_operators)),
         counter(
-            "demos.queued",
-            depth.saturating_sub(jobs.capacity()) as u64,
+            "demos.refused.quota_operators",
+            get(&counts.quota_operators),
         ),
+        counter("demos.queued", depth.saturating_sub(jobs.capacity()) as u64),
     ]
 }

@@ -134,7 +134,11 @@ mod tests {
             q.release("a", false);
         }
         assert_eq!(q.admit("a", t0), Err(Refused::Rate));
-        assert_eq!(q.admit("b", t0), Ok(()), "another operator has its own allowance");
+        assert_eq!(
+            q.admit("b", t0),
+            Ok(()),
+            "another operator has its own allowance"
+        );
         // 20 s is a third of a minute: one more of three.
         let later = t0 + Duration::from_secs(20);
         assert_eq!(q.admit("a", later), Ok(()));

@@ -265,6 +265,15 @@ pub(crate) async fn writer(
 ) {
     while let Some(job) = jobs.recv().await {
         let store = Arc::clone(&store);
+        let (id, operator) = (job.demo().id.clone(), job.demo().operator.clone());
+        // Released before the answer, so that a sender waiting for it and sending the next at
+        // once finds its place free.
+        let release = || {
+            quotas
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .release(&operator, false)
+        };
         let checked = match refusal(&goals, job.demo()) {
             // The reason names the demonstration.
             Some(reason) => Err((job, Error::Refused(reason))),
@@ -280,15 +289,14 @@ pub(crate) async fn writer(
             {
                 Ok(done) => done,
                 Err(e) => {
-                    // The job went down with the task: no query left to answer.
+                    // The query went down with the task: nothing left to answer.
                     tracing::error!("store task failed: {e}");
                     DemoCounts::bump(&counts.store_failed);
+                    release();
                     continue;
                 }
             },
         };
-        let demo = job.demo();
-        let (id, operator) = (demo.id.clone(), demo.operator.clone());
         let answer = match result {
             Ok(added) => {
                 if added.new {
@@ -314,11 +322,7 @@ pub(crate) async fn writer(
                 Err(e)
             }
         };
-        // Released before the answer, so that a sender waiting for it and sending the next at
-        // once finds its place free.
-        if let Ok(mut q) = quotas.lock() {
-            q.release(&operator, false);
-        }
+        release();
         job.answer(answer).await;
     }
 }

@@ -206,14 +206,12 @@ impl Store {
     /// demonstrations.
     pub fn snapshot(&self) -> Result<Snapshot, Error> {
         let tx = self.db.begin_read().map_err(store_error)?;
-        let table = tx.open_table(DEMOS).map_err(store_error)?;
-        let mut demos = Vec::with_capacity(table.len().map_err(store_error)? as usize);
-        for row in table.iter().map_err(store_error)? {
-            let (_, value) = row.map_err(store_error)?;
-            demos.push(wire::decode_as(STORE_FORMAT, value.value())?);
-        }
+        let demos = Self::read_demos(&tx)?;
         let versions = tx.open_table(VERSIONS).map_err(store_error)?;
-        let last = versions.last().map_err(store_error)?.map(|(k, _)| k.value());
+        let last = versions
+            .last()
+            .map_err(store_error)?
+            .map(|(k, _)| k.value());
         let meta = tx.open_table(META).map_err(store_error)?;
         let rollbacks = meta.get(ROLLBACKS).map_err(store_error)?;
         Ok(Snapshot {
@@ -242,6 +240,10 @@ impl Store {
     /// Every stored demonstration, by id.
     pub fn demos(&self) -> Result<Vec<Demonstration>, Error> {
         let tx = self.db.begin_read().map_err(store_error)?;
+        Self::read_demos(&tx)
+    }
+
+    fn read_demos(tx: &redb::ReadTransaction) -> Result<Vec<Demonstration>, Error> {
         let table = tx.open_table(DEMOS).map_err(store_error)?;
         let mut out = Vec::with_capacity(table.len().map_err(store_error)? as usize);
         for row in table.iter().map_err(store_error)? {

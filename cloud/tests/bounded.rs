@@ -130,7 +130,11 @@ fn reach(id: &str, operator: &str, goal: GoalId, samples: usize) -> Demonstratio
     }
 }
 
-async fn submit(session: &Session, keys: &Keys, demo: &Demonstration) -> Result<DemoReceipt, Error> {
+async fn submit(
+    session: &Session,
+    keys: &Keys,
+    demo: &Demonstration,
+) -> Result<DemoReceipt, Error> {
     bus::query(session, &keys.demos(TASK), demo, PATIENCE).await
 }
 
@@ -158,7 +162,10 @@ async fn library_when(
     what: &str,
     ok: impl Fn(&MotionLibrary) -> bool,
 ) -> MotionLibrary {
-    eventually(what, || async { current(session, keys).await.filter(|l| ok(l)) }).await
+    eventually(what, || async {
+        current(session, keys).await.filter(|l| ok(l))
+    })
+    .await
 }
 
 async fn versions(session: &Session, keys: &Keys, rollback: Option<u64>) -> LibraryVersions {
@@ -297,7 +304,10 @@ async fn registered(session: &Session, keys: &Keys, robot: &mut Robot) {
         {
             return;
         }
-        assert!(Instant::now() < deadline, "timed out waiting for the robot to register");
+        assert!(
+            Instant::now() < deadline,
+            "timed out waiting for the robot to register"
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
@@ -329,13 +339,17 @@ async fn skewed_stamps_are_refused_counted_and_do_not_stall_inference() {
         .await;
     assert!(after.state_seq > behind);
     let h = health_when(&mut health, "the skewed states counted", |h| {
-        h.counter("state.rejected.stamp_ahead") == 2 && h.counter("state.rejected.stamp_behind") == 1
+        h.counter("state.rejected.stamp_ahead") == 2
+            && h.counter("state.rejected.stamp_behind") == 1
     })
     .await;
     assert_eq!(h.counter("state.rejected.key_mismatch"), 0);
     // None of them reached inference.
     for refused in [end, ahead, behind] {
-        assert!(!robot.inferred_from.contains(&refused), "state #{refused} was used");
+        assert!(
+            !robot.inferred_from.contains(&refused),
+            "state #{refused} was used"
+        );
     }
     cloud.stop().await;
 }
@@ -424,13 +438,23 @@ async fn a_burst_beyond_the_writer_queue_is_answered_busy_and_the_rest_stored() 
             Err(e) => panic!("{id}: neither stored nor refused as busy: {e}"),
         }
     }
-    assert!(!busy.is_empty(), "a queue of one took a burst of 16");
+    assert!(
+        !busy.is_empty(),
+        "a queue of one took a burst of 16 ({} stored)",
+        stored.len()
+    );
     assert!(!stored.is_empty(), "nothing of the burst was stored");
 
     let ids = stored_ids(&observer, &keys).await;
     assert_eq!(ids.len(), seeded + stored.len());
-    assert!(stored.iter().all(|id| ids.contains(id)), "acknowledged means stored");
-    assert!(busy.iter().all(|id| !ids.contains(id)), "busy means not stored");
+    assert!(
+        stored.iter().all(|id| ids.contains(id)),
+        "acknowledged means stored"
+    );
+    assert!(
+        busy.iter().all(|id| !ids.contains(id)),
+        "busy means not stored"
+    );
     let h = health_when(&mut health, "the burst counted", |h| {
         h.counter("demos.stored") == stored.len() as u64
     })
@@ -440,7 +464,10 @@ async fn a_burst_beyond_the_writer_queue_is_answered_busy_and_the_rest_stored() 
 
     // Busy is not a verdict on the demonstration: sent again, it is stored.
     let again = reach(&busy[0], "tester", 1, 100);
-    assert_eq!(submit(&observer, &keys, &again).await.expect("stored").id, busy[0]);
+    assert_eq!(
+        submit(&observer, &keys, &again).await.expect("stored").id,
+        busy[0]
+    );
     cloud.stop().await;
 }
 
@@ -456,12 +483,18 @@ async fn a_retried_demonstration_gets_its_original_receipt_also_after_a_restart(
     let cloud = Cloud::start(&cloud_session, config(&site, dir.path()));
     library_when(&observer, &keys, "the seeded library", |_| true).await;
 
-    let (one, two) = (reach("mine-1", "tester", 2, 200), reach("mine-2", "tester", 2, 150));
+    let (one, two) = (
+        reach("mine-1", "tester", 2, 200),
+        reach("mine-2", "tester", 2, 150),
+    );
     let first = submit(&observer, &keys, &one).await.expect("stored");
     let second = submit(&observer, &keys, &two).await.expect("stored");
     assert_eq!(second.stored_for_goal, first.stored_for_goal + 1);
     // The reply was lost, say: the same demonstration again.
-    assert_eq!(submit(&observer, &keys, &one).await.expect("a retry"), first);
+    assert_eq!(
+        submit(&observer, &keys, &one).await.expect("a retry"),
+        first
+    );
     // The same id with other content is another demonstration, refused.
     let reason = refusal(submit(&observer, &keys, &reach("mine-1", "tester", 2, 201)).await);
     assert!(reason.contains("already stored"), "{reason}");
@@ -474,8 +507,14 @@ async fn a_retried_demonstration_gets_its_original_receipt_also_after_a_restart(
 
     let cloud = Cloud::start(&cloud_session, config(&site, dir.path()));
     library_when(&observer, &keys, "the restarted cloud", |_| true).await;
-    assert_eq!(submit(&observer, &keys, &one).await.expect("a retry"), first);
-    assert_eq!(submit(&observer, &keys, &two).await.expect("a retry"), second);
+    assert_eq!(
+        submit(&observer, &keys, &one).await.expect("a retry"),
+        first
+    );
+    assert_eq!(
+        submit(&observer, &keys, &two).await.expect("a retry"),
+        second
+    );
     let ids = stored_ids(&observer, &keys).await;
     assert_eq!(ids.iter().filter(|id| id.starts_with("mine-")).count(), 2);
     cloud.stop().await;
@@ -549,13 +588,23 @@ async fn an_operator_over_its_quota_is_refused_and_others_are_not() {
     );
     library_when(&observer, &keys, "the seeded library", |_| true).await;
     for i in 0..3 {
-        submit(&observer, &keys, &reach(&format!("alice-{i}"), "alice", 1, 50))
-            .await
-            .expect("within the quota");
+        submit(
+            &observer,
+            &keys,
+            &reach(&format!("alice-{i}"), "alice", 1, 50),
+        )
+        .await
+        .expect("within the quota");
     }
     let reason = refusal(submit(&observer, &keys, &reach("alice-3", "alice", 1, 50)).await);
-    assert!(reason.starts_with("quota:") && reason.contains("alice"), "{reason}");
-    assert!(reason.contains("3 demonstrations of the minute"), "{reason}");
+    assert!(
+        reason.starts_with("quota:") && reason.contains("alice"),
+        "{reason}"
+    );
+    assert!(
+        reason.contains("3 demonstrations of the minute"),
+        "{reason}"
+    );
     submit(&observer, &keys, &reach("bob-0", "bob", 1, 50))
         .await
         .expect("bob has a quota of his own");

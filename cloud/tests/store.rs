@@ -52,7 +52,11 @@ fn a_retry_gets_its_original_receipt_also_after_reopening() {
     let store = Store::open(&path).expect("reopens");
     assert_eq!(store.add_demo(&a).expect("retry").stored_for_goal, 1);
     assert_eq!(store.add_demo(&b).expect("retry").stored_for_goal, 2);
-    assert_eq!(store.demo_count(None).expect("count"), 2, "nothing stored twice");
+    assert_eq!(
+        store.demo_count(None).expect("count"),
+        2,
+        "nothing stored twice"
+    );
     let c = store.add_demo(&demo("c", 1, 0.64)).expect("stored");
     assert_eq!((c.stored_for_goal, c.new), (3, true));
 }
@@ -80,22 +84,34 @@ fn learning_read_before_a_rollback_is_not_stored_after_it() {
     let read = store.snapshot().expect("snapshot");
     let (rolled, made) = store.rollback(1).expect("rolls back");
     assert_eq!((rolled.version, made), (1, 1));
-    let stale = library::learn("pick", read.next_version, 0, &read.demos, &settings)
-        .expect("learns");
+    let stale =
+        library::learn("pick", read.next_version, 0, &read.demos, &settings).expect("learns");
     assert!(matches!(
         store.add_learned(&stale, read.rollbacks),
         Err(Error::Superseded { version: 3 })
     ));
-    assert_eq!(store.current_version().expect("current"), Some(1), "the rollback stands");
-    assert_eq!(store.versions().expect("versions").len(), 2, "no torn version 3");
+    assert_eq!(
+        store.current_version().expect("current"),
+        Some(1),
+        "the rollback stands"
+    );
+    assert_eq!(
+        store.versions().expect("versions").len(),
+        2,
+        "no torn version 3"
+    );
 
     // Learning that reads after the rollback is stored.
     let fresh = store.snapshot().expect("snapshot");
     assert_eq!(fresh.rollbacks, 1);
-    let lib = library::learn("pick", fresh.next_version, 0, &fresh.demos, &settings)
-        .expect("learns");
+    let lib =
+        library::learn("pick", fresh.next_version, 0, &fresh.demos, &settings).expect("learns");
     store.add_learned(&lib, fresh.rollbacks).expect("stored");
     assert_eq!(store.current_version().expect("current"), Some(3));
     assert!(matches!(store.rollback(9), Err(Error::NoSuchVersion(9))));
-    assert_eq!(store.rollbacks().expect("count"), 1, "a failed rollback is not counted");
+    assert_eq!(
+        store.rollbacks().expect("count"),
+        1,
+        "a failed rollback is not counted"
+    );
 }
