@@ -461,7 +461,17 @@ impl Site {
                     "[operator]\nsite = \"{site}\"\nid = \"{id}\"\nrobot = \"{robot}\"\nmethod = \"va\""
                 );
                 let _ = writeln!(t, "\n[operator.input]\nkind = \"console\"");
-                let _ = writeln!(t, "\n[operator.console]\nlisten = \"0.0.0.0:8080\"");
+                let _ = writeln!(
+                    t,
+                    "\n# The console for the person at this station, in its own browser: open the\n\
+                     # address with the token the node prints. For a headset on the LAN, listen on\n\
+                     # 0.0.0.0, name the station's host in allowed_hosts and serve HTTPS.\n\
+                     [operator.console]\nlisten = \"127.0.0.1:8080\"\n\
+                     # allowed_hosts = [\"{id}.example\"]\n\
+                     # tls_cert = \"/etc/atmas/{dir}/console.crt\"\n\
+                     # tls_key = \"/etc/atmas/{dir}/console.key\"",
+                    dir = m.dir
+                );
             }
             // `atmas motion` and `atmas record` read the site from the operator table.
             Role::Admin | Role::Recorder => {
