@@ -129,6 +129,9 @@ impl DmpConfig {
     }
 }
 
+/// Most demonstrations that may wait for the store writer.
+const MAX_DEMO_QUEUE: usize = 4096;
+
 fn config_error(field: &'static str, reason: String) -> Error {
     Error::Config { field, reason }
 }
@@ -157,6 +160,15 @@ impl CloudConfig {
             }
         };
         at_least_one("demo_queue", self.demo_queue as u64)?;
+        if self.demo_queue > MAX_DEMO_QUEUE {
+            return Err(config_error(
+                "demo_queue",
+                format!(
+                    "{} is more than {MAX_DEMO_QUEUE}: each waiting demonstration may hold megabytes",
+                    self.demo_queue
+                ),
+            ));
+        }
         at_least_one("demos_per_minute", self.demos_per_minute.into())?;
         at_least_one(
             "demos_pending_per_operator",
@@ -191,5 +203,55 @@ impl CloudConfig {
             .unwrap_or_else(|| PathBuf::from("."));
         data.join("atmas")
             .join(format!("{}-{}.redb", self.site, self.task))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn input_bounds_are_checked() {
+        assert!(CloudConfig::default().validate().is_ok());
+        let refused = |c: CloudConfig| match c.validate() {
+            Err(Error::Config { field, .. }) => field,
+            other => panic!("accepted: {other:?}"),
+        };
+        let d = CloudConfig::default;
+        assert_eq!(
+            refused(CloudConfig {
+                demo_queue: 0,
+                ..d()
+            }),
+            "demo_queue"
+        );
+        assert_eq!(
+            refused(CloudConfig {
+                demo_queue: 1 << 20,
+                ..d()
+            }),
+            "demo_queue"
+        );
+        assert_eq!(
+            refused(CloudConfig {
+                demos_per_minute: 0,
+                ..d()
+            }),
+            "demos_per_minute"
+        );
+        assert_eq!(
+            refused(CloudConfig {
+                demos_pending_per_operator: 0,
+                ..d()
+            }),
+            "demos_pending_per_operator"
+        );
+        // Stamp limits of 0 are off, not refused.
+        let off = CloudConfig {
+            max_stamp_ahead_ms: 0,
+            max_stamp_behind_ms: 0,
+            ..d()
+        };
+        assert!(off.validate().is_ok());
     }
 }

@@ -511,3 +511,50 @@ fn demo_counters(
         counter("demos.queued", depth.saturating_sub(jobs.capacity()) as u64),
     ]
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stamps_are_judged_against_both_limits_without_overflow() {
+        let config = CloudConfig {
+            max_stamp_ahead_ms: 5,
+            max_stamp_behind_ms: 60,
+            ..CloudConfig::default()
+        };
+        let now = 1_000_000_000_000;
+        let ms = 1_000_000;
+        assert_eq!(stamp_refusal(&config, now, now), None);
+        assert_eq!(stamp_refusal(&config, now + 5 * ms, now), None);
+        assert_eq!(
+            stamp_refusal(&config, now + 5 * ms + 1, now),
+            Some(Skew::Ahead)
+        );
+        assert_eq!(stamp_refusal(&config, now - 60 * ms, now), None);
+        assert_eq!(
+            stamp_refusal(&config, now - 60 * ms - 1, now),
+            Some(Skew::Behind)
+        );
+        assert_eq!(stamp_refusal(&config, u64::MAX, now), Some(Skew::Ahead));
+        assert_eq!(stamp_refusal(&config, 0, now), Some(Skew::Behind));
+        assert_eq!(stamp_refusal(&config, u64::MAX, 0), Some(Skew::Ahead));
+        assert_eq!(stamp_refusal(&config, 0, u64::MAX), Some(Skew::Behind));
+        let off = CloudConfig {
+            max_stamp_ahead_ms: 0,
+            max_stamp_behind_ms: 0,
+            ..CloudConfig::default()
+        };
+        assert_eq!(stamp_refusal(&off, u64::MAX, 0), None);
+        assert_eq!(stamp_refusal(&off, 0, u64::MAX), None);
+        let huge = CloudConfig {
+            max_stamp_ahead_ms: u64::MAX,
+            ..off
+        };
+        assert_eq!(
+            stamp_refusal(&huge, u64::MAX, 0),
+            None,
+            "a limit past the clock's end"
+        );
+    }
+}
