@@ -3,7 +3,10 @@
 //!
 //! Decoding happens in Zenoh's delivery callback, so a subscription never stops on bad input:
 //! a payload that fails to decode or validate is counted in its [`SubscriptionStats`], logged,
-//! and dropped, and the next one is delivered as usual.
+//! and dropped, and the next one is delivered as usual. Every receive path checks a payload's
+//! length against its kind's [`Message::MAX_BYTES`] first, before its bytes are gathered into
+//! one buffer (a large payload arrives in fragments), so an oversized one costs nothing more
+//! than Zenoh already spent on it.
 
 use std::marker::PhantomData;
 use std::path::PathBuf;
@@ -14,6 +17,7 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 use tokio::sync::mpsc;
 use zenoh::Session;
+use zenoh::bytes::ZBytes;
 use zenoh::key_expr::KeyExpr;
 use zenoh::query::Query;
 
@@ -31,11 +35,19 @@ pub const fn default_port(kind: NodeKind) -> u16 {
     }
 }
 
+/// Largest message a default session reassembles (`transport/link/rx/max_message_size`): the
+/// largest valid payload ([`crate::msg::MAX_PAYLOAD_BYTES`]) and room for Zenoh's own headers
+/// (key, extensions) to spare, rounded to MiB. Zenoh's default, 1 GiB, would let any peer make
+/// a node buffer a gigabyte before a single check runs.
+pub const MAX_MESSAGE_SIZE: usize =
+    (crate::msg::MAX_PAYLOAD_BYTES + 64 * 1024).div_ceil(1 << 20) * (1 << 20);
+
 /// How a node reaches Zenoh (the `[zenoh]` table of a node config).
 ///
 /// With `config_file` set, that Zenoh JSON5 file is used as it is (client, peer or router mode,
 /// endpoints, TLS, access control). Without it, the node is a peer with multicast scouting off,
-/// listening and connecting on the given endpoints.
+/// listening and connecting on the given endpoints, that reassembles no message larger than
+/// [`MAX_MESSAGE_SIZE`].
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ZenohSettings {
@@ -85,6 +97,11 @@ impl ZenohSettings {
         };
         set(&mut config, "listen/endpoints", json_list(&listen))?;
         set(&mut config, "connect/endpoints", json_list(&self.connect))?;
+        set(
+            &mut config,
+            "transport/link/rx/max_message_size",
+            MAX_MESSAGE_SIZE.to_string(),
+        )?;
         Ok(config)
     }
 }
@@ -211,6 +228,7 @@ pub struct SubscriptionStats {
     malformed: AtomicU64,
     version: AtomicU64,
     invalid: AtomicU64,
+    oversized: AtomicU64,
     overflow: AtomicU64,
 }
 
@@ -226,13 +244,14 @@ impl SubscriptionStats {
             Rejection::Malformed => &self.malformed,
             Rejection::Version => &self.version,
             Rejection::Invalid => &self.invalid,
+            Rejection::Oversized => &self.oversized,
         }
         .load(Ordering::Relaxed)
     }
 
     /// Payloads refused for any reason.
     pub fn rejected(&self) -> u64 {
-        [Rejection::Malformed, Rejection::Version, Rejection::Invalid]
+        Rejection::ALL
             .into_iter()
             .map(|c| self.rejected_as(c))
             .sum()
@@ -243,28 +262,28 @@ impl SubscriptionStats {
         self.overflow.load(Ordering::Relaxed)
     }
 
-    /// Counters named `<prefix>.received`, `<prefix>.rejected.malformed` and so on.
+    /// Counters named `<prefix>.received`, `<prefix>.rejected.malformed`, ...,
+    /// `<prefix>.rejected.oversized` and `<prefix>.overflow`.
     pub fn counters(&self, prefix: &str) -> Vec<crate::msg::Counter> {
-        let named = [
-            ("received", self.received()),
-            ("rejected.malformed", self.rejected_as(Rejection::Malformed)),
-            ("rejected.version", self.rejected_as(Rejection::Version)),
-            ("rejected.invalid", self.rejected_as(Rejection::Invalid)),
-            ("overflow", self.overflow()),
-        ];
-        named
-            .into_iter()
-            .map(|(name, value)| crate::msg::Counter {
-                name: format!("{prefix}.{name}"),
-                value,
-            })
-            .collect()
+        let counter = |name: &str, value| crate::msg::Counter {
+            name: format!("{prefix}.{name}"),
+            value,
+        };
+        let mut out = vec![counter("received", self.received())];
+        out.extend(
+            Rejection::ALL
+                .into_iter()
+                .map(|c| counter(&format!("rejected.{}", c.as_str()), self.rejected_as(c))),
+        );
+        out.push(counter("overflow", self.overflow()));
+        out
     }
 
-    /// Decodes `bytes`, counting the outcome; logs refusals sparsely so a flood of garbage
-    /// cannot flood the log.
-    fn decode<M: Message>(&self, key: &str, bytes: &[u8]) -> Result<M, Error> {
-        let decoded = wire::decode::<M>(bytes);
+    /// Decodes `payload`, counting the outcome: its length is checked before its bytes are
+    /// gathered. Logs refusals sparsely so a flood of garbage cannot flood the log.
+    fn decode<M: Message>(&self, key: &str, payload: &ZBytes) -> Result<M, Error> {
+        let decoded =
+            wire::check_len::<M>(payload.len()).and_then(|()| wire::decode(&payload.to_bytes()));
         match &decoded {
             Ok(_) => {
                 self.received.fetch_add(1, Ordering::Relaxed);
@@ -273,6 +292,7 @@ impl SubscriptionStats {
                 let counter = match e.rejection() {
                     Some(Rejection::Version) => &self.version,
                     Some(Rejection::Invalid) => &self.invalid,
+                    Some(Rejection::Oversized) => &self.oversized,
                     _ => &self.malformed,
                 };
                 let n = counter.fetch_add(1, Ordering::Relaxed) + 1;
@@ -313,8 +333,7 @@ impl<M: Message> Subscription<M> {
             .declare_subscriber(key)
             .callback(move |sample| {
                 let key = sample.key_expr().clone().into_owned();
-                let bytes = sample.payload().to_bytes();
-                if let Ok(msg) = counting.decode::<M>(key.as_str(), &bytes)
+                if let Ok(msg) = counting.decode::<M>(key.as_str(), sample.payload())
                     && tx.try_send(Delivery { key, msg }).is_err()
                 {
                     counting.overflow.fetch_add(1, Ordering::Relaxed);
@@ -366,8 +385,7 @@ impl<M: Message> Listener<M> {
         let inner = session
             .declare_subscriber(key)
             .callback(move |sample| {
-                let bytes = sample.payload().to_bytes();
-                if let Ok(msg) = counting.decode::<M>(sample.key_expr().as_str(), &bytes)
+                if let Ok(msg) = counting.decode::<M>(sample.key_expr().as_str(), sample.payload())
                     && !take(msg)
                 {
                     counting.overflow.fetch_add(1, Ordering::Relaxed);
@@ -436,9 +454,10 @@ impl<Req: Message> Queryable<Req> {
         let inner = session
             .declare_queryable(key)
             .callback(move |query| {
-                let bytes = query.payload().map(|p| p.to_bytes()).unwrap_or_default();
+                let empty = ZBytes::new();
+                let payload = query.payload().unwrap_or(&empty);
                 let key = query.key_expr().as_str().to_owned();
-                let refusal = match counting.decode::<Req>(&key, &bytes) {
+                let refusal = match counting.decode::<Req>(&key, payload) {
                     Ok(body) => match tx.try_send(Request { body, query }) {
                         Ok(()) => return,
                         Err(e) => {
@@ -500,12 +519,19 @@ pub async fn query<Req: Message, Rep: Message>(
         .map_err(|_| no_reply())?
         .map_err(|_| no_reply())?;
     match reply.into_result() {
-        Ok(sample) => wire::decode(&sample.payload().to_bytes()),
+        Ok(sample) => decode_payload(sample.payload()),
         Err(err) => {
-            let refusal: Refusal = wire::decode(&err.payload().to_bytes())?;
+            let refusal: Refusal = decode_payload(err.payload())?;
             Err(Error::Refused {
                 reason: refusal.reason,
             })
         }
     }
+}
+
+/// Decodes a payload after checking its length, so an oversized reply is refused before its
+/// fragments are gathered into one buffer.
+fn decode_payload<M: Message>(payload: &ZBytes) -> Result<M, Error> {
+    wire::check_len::<M>(payload.len())?;
+    wire::decode(&payload.to_bytes())
 }

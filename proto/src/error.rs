@@ -5,6 +5,17 @@ use std::time::Duration;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum Error {
+    /// The payload is longer than any valid message of its kind: refused before it is copied
+    /// or decoded.
+    #[error("payload of {len} bytes is more than the {max} a {name} can take")]
+    Oversized {
+        /// Name of the expected type.
+        name: &'static str,
+        /// Bytes received.
+        len: usize,
+        /// The kind's bound, [`crate::wire::Message::MAX_BYTES`].
+        max: usize,
+    },
     /// The payload is shorter than the wire header.
     #[error("payload of {len} bytes is shorter than the {header}-byte wire header")]
     Truncated {
@@ -119,6 +130,28 @@ pub enum Rejection {
     Version,
     /// Decodable, but a field broke a rule (non-finite, too long, out of range).
     Invalid,
+    /// Longer than any valid message of its kind; never copied nor decoded.
+    Oversized,
+}
+
+impl Rejection {
+    /// Every class, for counters.
+    pub const ALL: [Rejection; 4] = [
+        Rejection::Malformed,
+        Rejection::Version,
+        Rejection::Invalid,
+        Rejection::Oversized,
+    ];
+
+    /// Snake-case name, as in counters (`<prefix>.rejected.<name>`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Rejection::Malformed => "malformed",
+            Rejection::Version => "version",
+            Rejection::Invalid => "invalid",
+            Rejection::Oversized => "oversized",
+        }
+    }
 }
 
 impl Error {
@@ -131,6 +164,7 @@ impl Error {
             | Error::Malformed { .. }
             | Error::TrailingBytes { .. } => Some(Rejection::Malformed),
             Error::Version { .. } => Some(Rejection::Version),
+            Error::Oversized { .. } => Some(Rejection::Oversized),
             Error::NonFinite { .. } | Error::TooLong { .. } | Error::Invalid { .. } => {
                 Some(Rejection::Invalid)
             }

@@ -35,6 +35,7 @@ pub mod keys;
 pub mod layout;
 pub mod minjerk;
 pub mod msg;
+mod size;
 pub mod table;
 pub mod time;
 pub mod validate;

@@ -8,8 +8,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::Error;
 use crate::minjerk::MinJerk;
-use crate::validate::{finite, finite_all, id, max_len, positive, text, unit_interval};
-use crate::wire::Message;
+use crate::size::{self, F64, TAG, U32, U64, bytes, seq, varint};
+use crate::validate::{
+    MAX_ID_LEN, MAX_TEXT_LEN, finite, finite_all, id, max_len, positive, text, unit_interval,
+};
+use crate::wire::{HEADER_LEN, Message};
 
 /// Identifies one item (goal) on the shelf.
 pub type GoalId = u32;
@@ -24,10 +27,57 @@ pub const MAX_OBSTACLES: usize = 256;
 pub const MAX_SAMPLES: usize = 100_000;
 /// Most basis functions of a DMP.
 pub const MAX_BASES: usize = 1_000;
-/// Largest camera frame payload, bytes.
-pub const MAX_FRAME_BYTES: usize = 16 * 1024 * 1024;
+/// Largest camera frame payload, bytes: room for a high-quality JPEG of the largest frame, or
+/// raw RGB8 up to about 1920×1440.
+pub const MAX_FRAME_BYTES: usize = 8 * 1024 * 1024;
 /// Largest camera frame side, pixels.
-pub const MAX_FRAME_SIDE: u32 = 8192;
+pub const MAX_FRAME_SIDE: u32 = 4096;
+/// Most pixels in a camera frame (3840×2160): the operator's compositor decodes each frame
+/// into 3 bytes a pixel and draws on it, so this bounds its buffers at 25 MB.
+pub const MAX_FRAME_PIXELS: u64 = 3840 * 2160;
+/// Most demonstration ids a motion library lists.
+pub const MAX_LIBRARY_DEMOS: usize = MAX_SAMPLES;
+/// Most rollout samples of all of a library's primitives together (64 goals of 4000 samples,
+/// or fewer goals of more), so that a library is a few MB, not each primitive's bound times
+/// the goals.
+pub const MAX_LIBRARY_ROLLOUT: usize = 256_000;
+/// Most samples of all the demonstrations of one export together.
+pub const MAX_EXPORT_SAMPLES: usize = 500_000;
+/// Longest refusal reason, bytes: reasons quote the offending input, so they get more room
+/// than a name.
+pub const MAX_REASON_LEN: usize = 4 * 1024;
+
+// Encoded sizes of the parts messages share, for their `MAX_BYTES`.
+const HEADER: usize = HEADER_LEN;
+const ID: usize = bytes(MAX_ID_LEN);
+const TEXT: usize = bytes(MAX_TEXT_LEN);
+const POSE: usize = 7 * F64;
+const ORIGIN: usize = ID + U64;
+const MINJERK: usize = 7 * F64 + U64;
+const CUBOID: usize = 6 * F64;
+const TIMED_POINT: usize = 4 * F64;
+// Command kind with its action, station, seq, reason.
+const COMMAND_REFUSAL: usize = 2 * TAG + ID + U64 + TAG;
+
+/// Checks a frame of `width` × `height` pixels is one the system handles: each side 1 to
+/// [`MAX_FRAME_SIDE`], at most [`MAX_FRAME_PIXELS`] in all.
+pub fn check_frame_size(field: &'static str, width: u32, height: u32) -> Result<(), Error> {
+    let side_ok = |side: u32| (1..=MAX_FRAME_SIDE).contains(&side);
+    if !side_ok(width) || !side_ok(height) {
+        return Err(Error::Invalid {
+            field,
+            reason: format!("{width}×{height} px: each side must be 1..={MAX_FRAME_SIDE}"),
+        });
+    }
+    let pixels = u64::from(width) * u64::from(height);
+    if pixels > MAX_FRAME_PIXELS {
+        return Err(Error::Invalid {
+            field,
+            reason: format!("{width}×{height} px is more than {MAX_FRAME_PIXELS} pixels"),
+        });
+    }
+    Ok(())
+}
 /// Most counters in a health report.
 pub const MAX_COUNTERS: usize = 128;
 /// Most robots in a registry snapshot.
@@ -288,6 +338,26 @@ impl Origin {
 impl Message for RobotState {
     const KIND: u8 = 1;
     const NAME: &'static str = "RobotState";
+    const MAX_BYTES: usize = HEADER
+        + ID
+        + 2 * U64
+        + seq(MAX_JOINTS, F64)
+        + POSE
+        + F64
+        + TAG
+        + U32
+        // ControlMode: Hold carries its reason's tag.
+        + 2 * TAG
+        // Autonomy: Refused's reason is the longest variant.
+        + TAG
+        + size::max(U32 + TAG, TEXT)
+        + U64
+        + U64
+        + TAG
+        + COMMAND_REFUSAL
+        + TAG
+        + U64
+        + seq(MAX_GOALS, U32);
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
         if let Some(last) = &self.refusals.last {
@@ -333,6 +403,7 @@ pub struct TeleopCommand {
 impl Message for TeleopCommand {
     const KIND: u8 = 2;
     const NAME: &'static str = "TeleopCommand";
+    const MAX_BYTES: usize = HEADER + ID + ORIGIN + 2 * U64 + POSE + 2 * TAG + U32;
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
         id("origin.station", &self.origin.station)?;
@@ -372,6 +443,7 @@ pub struct AutonomyRequest {
 impl Message for AutonomyRequest {
     const KIND: u8 = 3;
     const NAME: &'static str = "AutonomyRequest";
+    const MAX_BYTES: usize = HEADER + ID + ORIGIN + 2 * U64 + TAG;
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
         id("origin.station", &self.origin.station)
@@ -396,6 +468,7 @@ pub struct Heartbeat {
 impl Message for Heartbeat {
     const KIND: u8 = 24;
     const NAME: &'static str = "Heartbeat";
+    const MAX_BYTES: usize = HEADER + ID + ORIGIN + 2 * U64;
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
         id("origin.station", &self.origin.station)
@@ -438,6 +511,7 @@ pub struct EdgePath {
 impl Message for EdgePath {
     const KIND: u8 = 25;
     const NAME: &'static str = "EdgePath";
+    const MAX_BYTES: usize = HEADER + ID + 2 * U64 + TAG + U32 + seq(MAX_PATH_SEGMENTS, MINJERK);
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
         max_len("segments", self.segments.len(), MAX_PATH_SEGMENTS)?;
@@ -480,6 +554,8 @@ pub struct IntentUpdate {
 impl Message for IntentUpdate {
     const KIND: u8 = 4;
     const NAME: &'static str = "IntentUpdate";
+    const MAX_BYTES: usize =
+        HEADER + ID + 4 * U64 + seq(MAX_GOALS, U32 + 2 * F64) + TAG + U32 + F64;
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
         max_len("beliefs", self.beliefs.len(), MAX_GOALS)?;
@@ -509,6 +585,7 @@ pub struct Plan {
 impl Message for Plan {
     const KIND: u8 = 5;
     const NAME: &'static str = "Plan";
+    const MAX_BYTES: usize = HEADER + ID + U64 + U32 + U64 + MINJERK;
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
         self.segment.validate()
@@ -588,6 +665,14 @@ pub struct Scene {
 impl Message for Scene {
     const KIND: u8 = 6;
     const NAME: &'static str = "Scene";
+    const MAX_BYTES: usize = HEADER
+        + ID
+        + seq(MAX_GOALS, U32 + TEXT + POSE + 3 * F64)
+        + seq(MAX_OBSTACLES, CUBOID)
+        + CUBOID
+        + 2 * U32
+        + 5 * F64
+        + POSE;
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
         max_len("goals", self.goals.len(), MAX_GOALS)?;
@@ -600,14 +685,7 @@ impl Message for Scene {
         self.shelf.iter().try_for_each(|c| c.validate("shelf"))?;
         self.bin.validate("bin")?;
         let cam = &self.camera;
-        for (field, side) in [("camera.width", cam.width), ("camera.height", cam.height)] {
-            if side == 0 || side > MAX_FRAME_SIDE {
-                return Err(Error::Invalid {
-                    field,
-                    reason: format!("{side} px is outside 1..={MAX_FRAME_SIDE}"),
-                });
-            }
-        }
+        check_frame_size("camera.width", cam.width, cam.height)?;
         positive("camera.fx", cam.fx)?;
         positive("camera.fy", cam.fy)?;
         finite("camera.cx", cam.cx)?;
@@ -660,21 +738,10 @@ pub struct CameraFrame {
 impl Message for CameraFrame {
     const KIND: u8 = 7;
     const NAME: &'static str = "CameraFrame";
+    const MAX_BYTES: usize = HEADER + ID + TAG + 2 * U64 + TAG + 2 * U32 + bytes(MAX_FRAME_BYTES);
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
-        if self.width == 0
-            || self.height == 0
-            || self.width > MAX_FRAME_SIDE
-            || self.height > MAX_FRAME_SIDE
-        {
-            return Err(Error::Invalid {
-                field: "width",
-                reason: format!(
-                    "{}×{} px is not a valid frame size",
-                    self.width, self.height
-                ),
-            });
-        }
+        check_frame_size("width", self.width, self.height)?;
         max_len("data", self.data.len(), MAX_FRAME_BYTES)?;
         if self.encoding == Encoding::Rgb8 {
             let expected = self.width as usize * self.height as usize * 3;
@@ -714,6 +781,7 @@ pub struct Demonstration {
 impl Message for Demonstration {
     const KIND: u8 = 8;
     const NAME: &'static str = "Demonstration";
+    const MAX_BYTES: usize = HEADER + ID + U32 + ID + seq(MAX_SAMPLES, TIMED_POINT);
     fn validate(&self) -> Result<(), Error> {
         id("id", &self.id)?;
         id("operator", &self.operator)?;
@@ -789,11 +857,28 @@ pub struct MotionLibrary {
 impl Message for MotionLibrary {
     const KIND: u8 = 9;
     const NAME: &'static str = "MotionLibrary";
+    const MAX_BYTES: usize = HEADER
+        + ID
+        + 2 * U64
+        + seq(MAX_LIBRARY_DEMOS, ID)
+        + varint(MAX_GOALS as u64)
+        + MAX_GOALS
+            * (U32
+                + 4 * F64
+                + TAG
+                + 2 * seq(MAX_BASES, F64)
+                + seq(MAX_BASES, 3 * F64)
+                + 6 * F64
+                + varint(MAX_SAMPLES as u64))
+        // The rollouts' samples are bounded together, not per primitive.
+        + MAX_LIBRARY_ROLLOUT * 3 * F64;
     fn validate(&self) -> Result<(), Error> {
         id("task", &self.task)?;
-        max_len("demos", self.demos.len(), MAX_SAMPLES)?;
+        max_len("demos", self.demos.len(), MAX_LIBRARY_DEMOS)?;
         self.demos.iter().try_for_each(|d| id("demos", d))?;
         max_len("primitives", self.primitives.len(), MAX_GOALS)?;
+        let rollout: usize = self.primitives.iter().map(|p| p.rollout.len()).sum();
+        max_len("primitives.rollout", rollout, MAX_LIBRARY_ROLLOUT)?;
         for p in &self.primitives {
             let dmp = &p.dmp;
             positive("dmp.k", dmp.k)?;
@@ -891,6 +976,7 @@ impl NodeHealth {
 impl Message for NodeHealth {
     const KIND: u8 = 10;
     const NAME: &'static str = "NodeHealth";
+    const MAX_BYTES: usize = HEADER + TAG + ID + U64 + F64 + seq(MAX_COUNTERS, TEXT + U64);
     fn validate(&self) -> Result<(), Error> {
         id("id", &self.id)?;
         finite("uptime_s", self.uptime_s)?;
@@ -911,9 +997,9 @@ pub struct Refusal {
 impl Message for Refusal {
     const KIND: u8 = 11;
     const NAME: &'static str = "Refusal";
+    const MAX_BYTES: usize = HEADER + bytes(MAX_REASON_LEN);
     fn validate(&self) -> Result<(), Error> {
-        // Reasons quote the offending input, so they get more room than a name.
-        max_len("reason", self.reason.len(), 4 * 1024)
+        max_len("reason", self.reason.len(), MAX_REASON_LEN)
     }
 }
 
@@ -924,6 +1010,7 @@ pub struct RegistryRequest {}
 impl Message for RegistryRequest {
     const KIND: u8 = 12;
     const NAME: &'static str = "RegistryRequest";
+    const MAX_BYTES: usize = HEADER;
     fn validate(&self) -> Result<(), Error> {
         Ok(())
     }
@@ -957,6 +1044,7 @@ impl RegistrySnapshot {
 impl Message for RegistrySnapshot {
     const KIND: u8 = 13;
     const NAME: &'static str = "RegistrySnapshot";
+    const MAX_BYTES: usize = HEADER + seq(MAX_ROBOTS, ID + 2 * U64);
     fn validate(&self) -> Result<(), Error> {
         max_len("robots", self.robots.len(), MAX_ROBOTS)?;
         self.robots
@@ -977,6 +1065,7 @@ pub struct DemoReceipt {
 impl Message for DemoReceipt {
     const KIND: u8 = 14;
     const NAME: &'static str = "DemoReceipt";
+    const MAX_BYTES: usize = HEADER + ID + U64;
     fn validate(&self) -> Result<(), Error> {
         id("id", &self.id)
     }
@@ -992,6 +1081,7 @@ pub struct LibraryRequest {
 impl Message for LibraryRequest {
     const KIND: u8 = 15;
     const NAME: &'static str = "LibraryRequest";
+    const MAX_BYTES: usize = HEADER + TAG + U64;
     fn validate(&self) -> Result<(), Error> {
         Ok(())
     }
@@ -1004,6 +1094,7 @@ pub struct SceneRequest {}
 impl Message for SceneRequest {
     const KIND: u8 = 16;
     const NAME: &'static str = "SceneRequest";
+    const MAX_BYTES: usize = HEADER;
     fn validate(&self) -> Result<(), Error> {
         Ok(())
     }
@@ -1019,6 +1110,7 @@ pub struct VersionsRequest {
 impl Message for VersionsRequest {
     const KIND: u8 = 17;
     const NAME: &'static str = "VersionsRequest";
+    const MAX_BYTES: usize = HEADER + TAG + U64;
     fn validate(&self) -> Result<(), Error> {
         Ok(())
     }
@@ -1047,6 +1139,7 @@ pub struct LibraryVersions {
 impl Message for LibraryVersions {
     const KIND: u8 = 18;
     const NAME: &'static str = "LibraryVersions";
+    const MAX_BYTES: usize = HEADER + TAG + U64 + seq(MAX_SAMPLES, 3 * U64);
     fn validate(&self) -> Result<(), Error> {
         max_len("versions", self.versions.len(), MAX_SAMPLES)
     }
@@ -1059,6 +1152,7 @@ pub struct ExportRequest {}
 impl Message for ExportRequest {
     const KIND: u8 = 19;
     const NAME: &'static str = "ExportRequest";
+    const MAX_BYTES: usize = HEADER;
     fn validate(&self) -> Result<(), Error> {
         Ok(())
     }
@@ -1077,8 +1171,15 @@ pub struct DemoSet {
 impl Message for DemoSet {
     const KIND: u8 = 20;
     const NAME: &'static str = "DemoSet";
+    const MAX_BYTES: usize = HEADER
+        + varint(MAX_EXPORT as u64)
+        + MAX_EXPORT * (ID + U32 + ID + varint(MAX_SAMPLES as u64))
+        // The demonstrations' samples are bounded together, not per demonstration.
+        + MAX_EXPORT_SAMPLES * TIMED_POINT;
     fn validate(&self) -> Result<(), Error> {
         max_len("demos", self.demos.len(), MAX_EXPORT)?;
+        let samples: usize = self.demos.iter().map(|d| d.samples.len()).sum();
+        max_len("demos.samples", samples, MAX_EXPORT_SAMPLES)?;
         self.demos.iter().try_for_each(Message::validate)
     }
 }
@@ -1143,6 +1244,7 @@ pub struct ResetRequest {
 impl Message for ResetRequest {
     const KIND: u8 = 21;
     const NAME: &'static str = "ResetRequest";
+    const MAX_BYTES: usize = HEADER + ID;
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)
     }
@@ -1160,6 +1262,7 @@ pub struct ResetDone {
 impl Message for ResetDone {
     const KIND: u8 = 22;
     const NAME: &'static str = "ResetDone";
+    const MAX_BYTES: usize = HEADER + ID + U64;
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)
     }
@@ -1198,6 +1301,7 @@ pub struct TrialResult {
 impl Message for TrialResult {
     const KIND: u8 = 23;
     const NAME: &'static str = "TrialResult";
+    const MAX_BYTES: usize = HEADER + 2 * ID + 2 * U32 + TAG + TEXT + F64 + U64 + 5 * TAG;
     fn validate(&self) -> Result<(), Error> {
         id("operator", &self.operator)?;
         id("robot", &self.robot)?;
@@ -1205,3 +1309,41 @@ impl Message for TrialResult {
         finite("duration_s", self.duration_s)
     }
 }
+
+/// The largest [`Message::MAX_BYTES`] of any kind: no valid payload on the bus is longer.
+pub const MAX_PAYLOAD_BYTES: usize = {
+    let all = [
+        RobotState::MAX_BYTES,
+        TeleopCommand::MAX_BYTES,
+        AutonomyRequest::MAX_BYTES,
+        Heartbeat::MAX_BYTES,
+        EdgePath::MAX_BYTES,
+        IntentUpdate::MAX_BYTES,
+        Plan::MAX_BYTES,
+        Scene::MAX_BYTES,
+        CameraFrame::MAX_BYTES,
+        Demonstration::MAX_BYTES,
+        MotionLibrary::MAX_BYTES,
+        NodeHealth::MAX_BYTES,
+        Refusal::MAX_BYTES,
+        RegistryRequest::MAX_BYTES,
+        RegistrySnapshot::MAX_BYTES,
+        DemoReceipt::MAX_BYTES,
+        LibraryRequest::MAX_BYTES,
+        SceneRequest::MAX_BYTES,
+        VersionsRequest::MAX_BYTES,
+        LibraryVersions::MAX_BYTES,
+        ExportRequest::MAX_BYTES,
+        DemoSet::MAX_BYTES,
+        ResetRequest::MAX_BYTES,
+        ResetDone::MAX_BYTES,
+        TrialResult::MAX_BYTES,
+    ];
+    let mut largest = 0;
+    let mut i = 0;
+    while i < all.len() {
+        largest = size::max(largest, all[i]);
+        i += 1;
+    }
+    largest
+};

@@ -2,7 +2,9 @@
 //!
 //! Every payload on the bus is `[WIRE_VERSION, M::KIND, postcard(M)...]`. Decoding checks the
 //! header, refuses trailing bytes and then runs the message's own validation, so a value that
-//! comes out of [`decode`] is always finite and within its bounds.
+//! comes out of [`decode`] is always finite and within its bounds. Before any of that, a payload
+//! longer than [`Message::MAX_BYTES`] is refused as [`Error::Oversized`]: no valid message of
+//! the kind is that long, so its bytes need not be copied or parsed to know it is bad.
 
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -20,6 +22,9 @@ pub trait Message: Serialize + DeserializeOwned + Send + 'static {
     const KIND: u8;
     /// Type name for errors and logs.
     const NAME: &'static str;
+    /// Longest payload, header included, that a valid message of this type encodes to: the
+    /// sum of its fields' bounds. Longer payloads are refused unread.
+    const MAX_BYTES: usize;
     /// Checks every number is finite and every length is bounded.
     fn validate(&self) -> Result<(), Error>;
 }
@@ -44,11 +49,28 @@ pub fn encode_as<M: Message>(version: u8, msg: &M) -> Result<Vec<u8>, Error> {
         name: M::NAME,
         source,
     })?;
+    // Validation bounds every field, so this holds unless `MAX_BYTES` is wrong; then the
+    // sender learns it here rather than every receiver refusing the message.
+    check_len::<M>(out.len())?;
     Ok(out)
+}
+
+/// Refuses a payload of `len` bytes as [`Error::Oversized`] when no valid `M` is that long;
+/// for receivers that know a payload's length before they have its bytes in one piece.
+pub fn check_len<M: Message>(len: usize) -> Result<(), Error> {
+    if len > M::MAX_BYTES {
+        return Err(Error::Oversized {
+            name: M::NAME,
+            len,
+            max: M::MAX_BYTES,
+        });
+    }
+    Ok(())
 }
 
 /// [`decode`] of bytes written by [`encode_as`] with format `expected`.
 pub fn decode_as<M: Message>(expected: u8, bytes: &[u8]) -> Result<M, Error> {
+    check_len::<M>(bytes.len())?;
     let Some((header, body)) = bytes.split_first_chunk::<HEADER_LEN>() else {
         return Err(Error::Truncated {
             len: bytes.len(),
