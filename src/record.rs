@@ -15,15 +15,15 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use atmas_proto::bus;
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    AutonomyRequest, CameraFrame, Encoding, Eye, IntentUpdate, NodeHealth, NodeKind, Plan,
-    RobotState, Scene, SceneRequest, TeleopCommand, TrialResult,
+    AutonomyRequest, CameraFrame, Encoding, Eye, IntentUpdate, MAX_PAYLOAD_BYTES, NodeHealth,
+    NodeKind, Plan, RobotState, Scene, SceneRequest, TeleopCommand, TrialResult,
 };
 use atmas_proto::time::now_ns;
 use atmas_proto::wire::{self, Message, WIRE_VERSION};
@@ -40,6 +40,10 @@ use crate::config::ConfigFile;
 /// Samples waiting to be written; beyond this a slow disk drops samples (counted) rather than
 /// stall Zenoh's delivery thread or grow without bound.
 const QUEUE: usize = 8192;
+/// Bytes of samples waiting to be written, at most: a few seconds of both eyes' frames at
+/// their largest, and a bound on the memory a slow disk or a flood of large payloads can take
+/// whatever their count.
+const QUEUE_BYTES: usize = 64 * 1024 * 1024;
 /// The tool and plan markers are redrawn at most this often: the state comes at the control
 /// rate, far faster than a viewer draws.
 const MARKER_PERIOD_NS: u64 = 1_000_000_000 / 30;
@@ -66,6 +70,9 @@ impl RecordOptions {
 pub(crate) struct RecordStats {
     received: AtomicU64,
     dropped: AtomicU64,
+    dropped_bytes: AtomicU64,
+    oversized: AtomicU64,
+    queued_bytes_peak: AtomicU64,
     raw: AtomicU64,
     foxglove: AtomicU64,
     malformed: AtomicU64,
@@ -84,6 +91,9 @@ impl RecordStats {
         serde_json::json!({
             "received": get(&self.received),
             "dropped": get(&self.dropped),
+            "dropped_bytes": get(&self.dropped_bytes),
+            "oversized": get(&self.oversized),
+            "queued_bytes_peak": get(&self.queued_bytes_peak),
             "raw": get(&self.raw),
             "foxglove": get(&self.foxglove),
             "malformed": get(&self.malformed),
@@ -99,6 +109,65 @@ impl RecordStats {
 
 fn bump(c: &AtomicU64) {
     c.fetch_add(1, Ordering::Relaxed);
+}
+
+/// The writer's queue, bounded in samples ([`QUEUE`]) and in bytes: a sample that would take
+/// it past either is dropped and counted, before its payload is copied.
+#[derive(Debug, Clone)]
+struct Queue {
+    tx: mpsc::Sender<Raw>,
+    /// Payload bytes sent and not yet written.
+    queued: Arc<AtomicUsize>,
+    limit: usize,
+    stats: Arc<RecordStats>,
+}
+
+impl Queue {
+    fn new(limit: usize, stats: Arc<RecordStats>) -> (Self, mpsc::Receiver<Raw>) {
+        let (tx, rx) = mpsc::channel(QUEUE);
+        let queue = Self {
+            tx,
+            queued: Arc::new(AtomicUsize::new(0)),
+            limit,
+            stats,
+        };
+        (queue, rx)
+    }
+
+    /// Queues the sample `make` builds, of `len` payload bytes, if there is room for it;
+    /// `make` runs only then.
+    fn offer(&self, len: usize, make: impl FnOnce() -> Raw) -> bool {
+        let reserved = self
+            .queued
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |q| {
+                q.checked_add(len).filter(|&n| n <= self.limit)
+            });
+        let sent = match reserved {
+            Ok(before) => {
+                self.stats
+                    .queued_bytes_peak
+                    .fetch_max((before + len) as u64, Ordering::Relaxed);
+                let sent = self.tx.try_send(make()).is_ok();
+                if !sent {
+                    self.release(len);
+                }
+                sent
+            }
+            Err(_) => false,
+        };
+        if !sent {
+            bump(&self.stats.dropped);
+            self.stats
+                .dropped_bytes
+                .fetch_add(len as u64, Ordering::Relaxed);
+        }
+        sent
+    }
+
+    /// Gives back the room of a written sample.
+    fn release(&self, len: usize) {
+        self.queued.fetch_sub(len, Ordering::AcqRel);
+    }
 }
 
 /// A sample as it came off the bus.
@@ -149,9 +218,9 @@ impl Recorder {
         };
         let port = live.as_ref().map(|l| l.port);
         let stats = Arc::new(RecordStats::default());
-        let (tx, rx) = mpsc::channel(QUEUE);
+        let (queue, rx) = Queue::new(QUEUE_BYTES, Arc::clone(&stats));
         let counting = Arc::clone(&stats);
-        let samples = tx.clone();
+        let samples = queue.clone();
         // The site's root: every key of `keys` lives under it.
         let subscriber = session
             .declare_subscriber(format!("atmas/{}/**", keys.site()))
@@ -160,14 +229,17 @@ impl Recorder {
                     return;
                 }
                 bump(&counting.received);
-                let raw = Raw {
+                let len = sample.payload().len();
+                // No message of any kind is that long; its bytes are not worth a copy.
+                if len > MAX_PAYLOAD_BYTES {
+                    bump(&counting.oversized);
+                    return;
+                }
+                samples.offer(len, || Raw {
                     key: sample.key_expr().as_str().to_owned(),
                     bytes: sample.payload().to_bytes().into_owned(),
                     log_ns: now_ns(),
-                };
-                if samples.try_send(raw).is_err() {
-                    bump(&counting.dropped);
-                }
+                });
             })
             .await
             .map_err(|e| anyhow::anyhow!("subscribing to the site: {e}"))?;
@@ -175,7 +247,7 @@ impl Recorder {
         let writer = Writer {
             keys,
             session: session.clone(),
-            queries: tx,
+            queue,
             file,
             live,
             stats: Arc::clone(&stats),
@@ -217,7 +289,7 @@ impl Recorder {
 struct Writer {
     keys: Keys,
     session: Session,
-    queries: mpsc::Sender<Raw>,
+    queue: Queue,
     file: Option<McapOut>,
     live: Option<Live>,
     stats: Arc<RecordStats>,
@@ -255,7 +327,15 @@ impl Writer {
         result.and(closed)
     }
 
+    /// Writes `raw`, then gives its room in the queue back: its bytes are gone with it.
     fn write(&mut self, raw: Raw) -> anyhow::Result<()> {
+        let len = raw.bytes.len();
+        let written = self.write_one(raw);
+        self.queue.release(len);
+        written
+    }
+
+    fn write_one(&mut self, raw: Raw) -> anyhow::Result<()> {
         if let Some(robot) = self.keys.robot_of(&raw.key)
             && !self.asked.contains(robot)
         {
@@ -282,7 +362,7 @@ impl Writer {
     /// The edge publishes its scene when it changes; a recorder that joins later asks for it.
     fn ask_scene(&self, robot: &str) {
         let key = self.keys.robot(robot, Topic::Scene);
-        let (session, tx) = (self.session.clone(), self.queries.clone());
+        let (session, queue) = (self.session.clone(), self.queue.clone());
         tokio::spawn(async move {
             let reply = bus::query::<SceneRequest, Scene>(
                 &session,
@@ -293,13 +373,11 @@ impl Writer {
             .await;
             // Re-encoding gives the bytes the edge sent: postcard's encoding is canonical.
             if let Ok(bytes) = reply.and_then(|scene| wire::encode(&scene)) {
-                let _ = tx
-                    .send(Raw {
-                        key,
-                        bytes,
-                        log_ns: now_ns(),
-                    })
-                    .await;
+                queue.offer(bytes.len(), || Raw {
+                    key,
+                    bytes,
+                    log_ns: now_ns(),
+                });
             }
         });
     }
@@ -1002,4 +1080,51 @@ pub(crate) async fn run(args: RecordArgs) -> anyhow::Result<()> {
         serde_json::json!({ "t_s": started.elapsed().as_secs_f64(), "done": stats.to_json() })
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn raw(len: usize) -> Raw {
+        Raw {
+            key: "atmas/s/x".into(),
+            bytes: vec![7; len],
+            log_ns: 0,
+        }
+    }
+
+    #[tokio::test]
+    async fn the_queue_is_bounded_in_bytes_and_counts_what_it_drops() {
+        let stats = Arc::new(RecordStats::default());
+        let (queue, mut rx) = Queue::new(1000, Arc::clone(&stats));
+        assert!(queue.offer(600, || raw(600)));
+        // The writer has not caught up: a second one would pass the bound, and is not even built.
+        assert!(!queue.offer(600, || panic!("a dropped sample is not copied")));
+        assert!(queue.offer(400, || raw(400)));
+        assert!(!queue.offer(1, || raw(1)));
+        let counts = stats.to_json();
+        assert_eq!(counts["dropped"], 2);
+        assert_eq!(counts["dropped_bytes"], 601);
+        assert_eq!(counts["queued_bytes_peak"], 1000);
+
+        // Written samples give their room back.
+        let first = rx.recv().await.expect("queued");
+        queue.release(first.bytes.len());
+        assert!(queue.offer(600, || raw(600)));
+        assert_eq!(stats.to_json()["dropped"], 2);
+        assert_eq!(stats.to_json()["queued_bytes_peak"], 1000);
+    }
+
+    #[tokio::test]
+    async fn a_full_channel_gives_its_reservation_back() {
+        let stats = Arc::new(RecordStats::default());
+        let (queue, _rx) = Queue::new(usize::MAX, Arc::clone(&stats));
+        for _ in 0..QUEUE {
+            assert!(queue.offer(1, || raw(1)));
+        }
+        assert!(!queue.offer(5, || raw(5)));
+        assert_eq!(queue.queued.load(Ordering::Acquire), QUEUE);
+        assert_eq!(stats.to_json()["dropped"], 1);
+    }
 }

@@ -18,7 +18,9 @@
 //! # Ok::<(), atmas_edge::Error>(())
 //! ```
 
-use atmas_proto::msg::{CameraFrame, Encoding, Eye, GoalId, Scene, StereoCamera};
+use atmas_proto::msg::{
+    CameraFrame, Encoding, Eye, GoalId, MAX_FRAME_BYTES, Scene, StereoCamera, check_frame_size,
+};
 
 use crate::Error;
 use crate::geometry::Solid;
@@ -90,6 +92,16 @@ impl Camera for SimCamera {
     }
 
     fn capture(&mut self, view: &View<'_>) -> Result<[CameraFrame; 2], Error> {
+        // Receivers refuse frames beyond these bounds; better to say so here, once, than to
+        // render and send frames nobody will show.
+        check_frame_size(
+            "camera.width",
+            self.calibration.width,
+            self.calibration.height,
+        )
+        .map_err(|e| Error::Camera {
+            reason: e.to_string(),
+        })?;
         let too_large = |side: u32| Error::Camera {
             reason: format!("a {side} px side is more than JPEG's 65535"),
         };
@@ -116,6 +128,15 @@ impl Camera for SimCamera {
                 .map_err(|e| Error::Camera {
                     reason: format!("JPEG encoding: {e}"),
                 })?;
+            if data.len() > MAX_FRAME_BYTES {
+                return Err(Error::Camera {
+                    reason: format!(
+                        "a {} byte JPEG is more than a frame carries ({MAX_FRAME_BYTES}); \
+                         lower the quality",
+                        data.len()
+                    ),
+                });
+            }
             self.jpeg_bytes = data.len();
             frame.data = data;
         }

@@ -55,7 +55,7 @@ use atmas_proto::camera::{depth, project, rotate};
 use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{
     CameraFrame, ControlMode, EdgePath, Encoding, Eye, Goal, GoalId, IntentUpdate, PathSource,
-    Plan, RobotState, Scene, StereoCamera,
+    Plan, RobotState, Scene, StereoCamera, check_frame_size,
 };
 use serde::{Deserialize, Serialize};
 
@@ -111,6 +111,9 @@ impl Image {
             seq: frame.seq,
             reason,
         };
+        // Before any buffer is sized by the header: a frame that skipped validation must not
+        // have the decoder allocate for 65535×65535.
+        check_frame_size("width", frame.width, frame.height).map_err(|e| bad(e.to_string()))?;
         let expected = (frame.width as usize)
             .checked_mul(frame.height as usize)
             .and_then(|p| p.checked_mul(3))
@@ -1082,5 +1085,42 @@ mod tests {
         let image = Image::decode(&frame).expect("decodes");
         assert_eq!(image.rgb.len(), 16 * 8 * 3);
         assert!(image.rgb.iter().all(|&v| v.abs_diff(77) <= 1));
+    }
+
+    #[test]
+    fn a_small_jpeg_claiming_a_huge_image_is_refused_before_decoding() {
+        let mut data = Vec::new();
+        jpeg_encoder::Encoder::new(&mut data, 90)
+            .encode(&[77; 16 * 8 * 3], 16, 8, jpeg_encoder::ColorType::Rgb)
+            .expect("encodes");
+        // The baseline frame header: marker, length, precision, height, width.
+        let sof = data
+            .windows(2)
+            .position(|w| w == [0xFF, 0xC0])
+            .expect("a baseline JPEG has an SOF0");
+        data[sof + 5..sof + 9].copy_from_slice(&[0xFF; 4]);
+        let mut frame = CameraFrame {
+            robot: "r".into(),
+            eye: Eye::Right,
+            seq: 9,
+            stamp_ns: 0,
+            encoding: Encoding::Jpeg,
+            width: 16,
+            height: 8,
+            data,
+        };
+        // The frame says 16×8, the JPEG 65535×65535: refused on the JPEG's header.
+        let err = Image::decode(&frame).expect_err("the sizes differ");
+        assert!(
+            matches!(&err, Error::Decode { seq: 9, reason, .. } if reason.contains("65535×65535")),
+            "{err}"
+        );
+        // Both say 65535×65535: refused on the frame's header, past the cap.
+        (frame.width, frame.height) = (65535, 65535);
+        let err = Image::decode(&frame).expect_err("past the cap");
+        assert!(
+            matches!(&err, Error::Decode { reason, .. } if reason.contains("4096")),
+            "{err}"
+        );
     }
 }
