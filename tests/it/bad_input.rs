@@ -196,7 +196,12 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
         Ok(_) => panic!("the registry answered a garbage request"),
         Err(e) => wire::decode::<Refusal>(&e.payload().to_bytes()).expect("a typed refusal"),
     };
-    assert!(refusal.reason.contains("trailing"), "{}", refusal.reason);
+    // An empty request with a byte behind it is longer than any valid one: refused unread.
+    assert!(
+        refusal.reason.contains("more than the"),
+        "{}",
+        refusal.reason
+    );
     // And an empty one, with the reason too, through the typed client.
     match bus::query::<RegistryRequest, RegistrySnapshot>(
         observer,
@@ -223,7 +228,7 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
         .until(NodeKind::Cloud, "cloud-1", "state rejections", |h| {
             rejected_once_each(h, "state")
                 && rejected_once_each(h, "demos.put")
-                && h.counter("registry.rejected.malformed") == 1
+                && h.counter("registry.rejected.oversized") == 1
         })
         .await;
     health
