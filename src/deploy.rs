@@ -14,8 +14,14 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use atmas_proto::bus;
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::NodeKind;
+use atmas_proto::msg::{
+    AutonomyRequest, CameraFrame, Demonstration, EdgePath, ExportRequest, Heartbeat, IntentUpdate,
+    LibraryRequest, NodeHealth, NodeKind, Plan, Refusal, RegistryRequest, ResetDone, ResetRequest,
+    RobotState, Scene, SceneRequest, TeleopCommand, TrialResult, VersionsRequest,
+};
+use atmas_proto::wire::Message;
 use rcgen::{
     BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
     KeyUsagePurpose, SanType,
@@ -24,9 +30,6 @@ use serde_json::{Value, json};
 
 /// The port the cloud's router listens on.
 pub(crate) const ROUTER_PORT: u16 = 7447;
-/// The largest message a link takes whole (Zenoh reassembles fragments up to this): the
-/// biggest message on the bus is a motion library or an export, far below it.
-const MAX_MESSAGE_BYTES: usize = 16 << 20;
 
 #[derive(Debug, clap::Subcommand)]
 pub(crate) enum Deploy {
@@ -213,7 +216,7 @@ impl Site {
             "scouting": { "multicast": { "enabled": false } },
             "transport": {
                 "link": {
-                    "rx": { "max_message_size": MAX_MESSAGE_BYTES },
+                    "rx": { "max_message_size": bus::MAX_MESSAGE_SIZE },
                     "tls": {
                         "root_ca_certificate": "ca.pem",
                         "enable_mtls": true,
@@ -228,6 +231,7 @@ impl Site {
             config["mode"] = "router".into();
             config["listen"] = json!({ "endpoints": [format!("tls/0.0.0.0:{ROUTER_PORT}")] });
             config["access_control"] = self.access_control();
+            config["low_pass_filter"] = self.low_pass_filter();
             format!(
                 "// The cloud server's Zenoh session, the router of site {site}: robots and \
                  stations connect to it\n// over mutual TLS, and its access control gives \
@@ -291,6 +295,144 @@ impl Site {
             "subjects": subjects,
             "policies": policies,
         })
+    }
+
+    /// The router's size limits on what clients send, per key: each kind's own bound
+    /// ([`Message::MAX_BYTES`]), so an oversized payload dies at the router instead of
+    /// crossing the site to be refused by every receiver. Zenoh applies the smallest limit
+    /// whose keys match; anything else keeps the link's reassembly limit.
+    fn low_pass_filter(&self) -> Value {
+        let k = &self.keys;
+        let robot = |t| k.robot("*", t);
+        // A query's answer is the reply or a refusal, whichever is longer.
+        fn answer<M: Message>() -> usize {
+            M::MAX_BYTES.max(Refusal::MAX_BYTES)
+        }
+        let limits: Vec<(&str, &[&str], Vec<String>, usize)> = vec![
+            (
+                "state",
+                &["put"],
+                vec![robot(Topic::State)],
+                RobotState::MAX_BYTES,
+            ),
+            (
+                "teleop",
+                &["put"],
+                vec![robot(Topic::Teleop)],
+                TeleopCommand::MAX_BYTES,
+            ),
+            (
+                "autonomy",
+                &["put"],
+                vec![robot(Topic::Autonomy)],
+                AutonomyRequest::MAX_BYTES,
+            ),
+            (
+                "heartbeat",
+                &["put"],
+                vec![robot(Topic::Heartbeat)],
+                Heartbeat::MAX_BYTES,
+            ),
+            (
+                "path",
+                &["put"],
+                vec![robot(Topic::Path)],
+                EdgePath::MAX_BYTES,
+            ),
+            (
+                "intent",
+                &["put"],
+                vec![robot(Topic::Intent)],
+                IntentUpdate::MAX_BYTES,
+            ),
+            ("plan", &["put"], vec![robot(Topic::Plan)], Plan::MAX_BYTES),
+            (
+                "camera",
+                &["put"],
+                vec![robot(Topic::CameraLeft), robot(Topic::CameraRight)],
+                CameraFrame::MAX_BYTES,
+            ),
+            (
+                "scene",
+                &["put", "reply"],
+                vec![robot(Topic::Scene)],
+                answer::<Scene>(),
+            ),
+            (
+                "scene query",
+                &["query"],
+                vec![robot(Topic::Scene)],
+                SceneRequest::MAX_BYTES,
+            ),
+            (
+                "reset query",
+                &["query"],
+                vec![robot(Topic::Reset)],
+                ResetRequest::MAX_BYTES,
+            ),
+            (
+                "reset reply",
+                &["reply"],
+                vec![robot(Topic::Reset)],
+                answer::<ResetDone>(),
+            ),
+            (
+                "health",
+                &["put"],
+                vec![k.every_health()],
+                NodeHealth::MAX_BYTES,
+            ),
+            (
+                "trial",
+                &["put"],
+                vec![k.every_trial()],
+                TrialResult::MAX_BYTES,
+            ),
+            (
+                "registry query",
+                &["query"],
+                vec![k.registry()],
+                RegistryRequest::MAX_BYTES,
+            ),
+            (
+                "demonstrations",
+                &["put", "query"],
+                vec![k.demos("*")],
+                Demonstration::MAX_BYTES,
+            ),
+            (
+                "library query",
+                &["query"],
+                vec![k.library("*")],
+                LibraryRequest::MAX_BYTES,
+            ),
+            (
+                "versions query",
+                &["query"],
+                vec![k.versions("*")],
+                VersionsRequest::MAX_BYTES,
+            ),
+            (
+                "export query",
+                &["query"],
+                vec![k.export("*")],
+                ExportRequest::MAX_BYTES,
+            ),
+        ];
+        Value::Array(
+            limits
+                .into_iter()
+                .map(|(id, messages, keys, size)| {
+                    json!({
+                        "id": id,
+                        "flows": ["ingress"],
+                        "messages": messages,
+                        "key_exprs": keys,
+                        "size_limit": size,
+                    })
+                })
+                .collect(),
+        )
     }
 
     /// What a machine of `role` may send (ingress) and be sent (egress).

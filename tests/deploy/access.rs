@@ -10,6 +10,7 @@ use atmas_proto::msg::{
     DemoReceipt, Demonstration, LibraryVersions, NodeKind, Scene, SceneRequest, TimedPoint,
     VersionsRequest,
 };
+use atmas_proto::wire::Message as _;
 use zenoh::Session;
 
 use crate::site::*;
@@ -161,6 +162,20 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
                 "the recorder's certificate published on {key}"
             );
         }
+
+        // Size: the router drops a payload on an allowed key that is longer than any message
+        // of the key's kind, before it reaches anyone.
+        let too_long = vec![7u8; atmas_proto::msg::TeleopCommand::MAX_BYTES + 1];
+        let fits = marked(OPERATOR, &teleop_a);
+        tap.clear();
+        put(&station, &teleop_a, too_long.clone()).await;
+        put(&station, &teleop_a, fits.clone()).await;
+        eventually("the station's short payload", || tap.saw(&teleop_a, &fits)).await;
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert!(
+            !tap.saw(&teleop_a, &too_long),
+            "an oversized teleop payload crossed the router"
+        );
 
         // Reading: robot-panda-1's certificate hears none of panda-2's commands, which
         // panda-2's own certificate hears.
