@@ -6,6 +6,7 @@ use atmas_proto::msg::Method;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
+use crate::console::access::ConsoleToken;
 use crate::script::{HandScript, SHIPPED_HAND};
 use crate::study::StudyConfig;
 
@@ -43,6 +44,36 @@ pub struct ConsoleConfig {
     pub stale_view_ms: u32,
     /// JPEG quality of the composited frames, 1–100.
     pub jpeg_quality: u8,
+    /// Origins (`scheme://host[:port]`) whose pages may open the console's socket, besides
+    /// the console's own (the origin whose host is the request's `Host`).
+    pub allowed_origins: Vec<String>,
+    /// Host names (`name` or `name:port`) the console answers to, besides the listen address
+    /// and `localhost`, `127.0.0.1` and `[::1]` at its port: a name without a port matches it
+    /// at any port, as a TLS-terminating proxy forwards it.
+    pub allowed_hosts: Vec<String>,
+    /// A file holding the station's console token (at least 32 URL-safe characters), for an
+    /// address that stays the same across restarts; without one a random token is made at
+    /// every start.
+    pub token_file: Option<PathBuf>,
+    /// The station's console token, set by a program that starts the node and prints the
+    /// console's address itself; never read from or written to a config file.
+    #[serde(skip)]
+    pub token: Option<ConsoleToken>,
+    /// Serve HTTPS with this certificate chain (PEM); `tls_key` is then needed too.
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of `tls_cert` (PEM).
+    pub tls_key: Option<PathBuf>,
+    /// Console sockets open at once; the next is refused with 503.
+    pub max_pages: usize,
+    /// Largest WebSocket message (and frame) a page may send, bytes; a larger one closes its
+    /// socket.
+    pub max_message_bytes: usize,
+    /// A page that has sent nothing, not even a pong, for this long loses control and its
+    /// socket, ms.
+    pub idle_timeout_ms: u32,
+    /// Messages a page may send per second (and in one burst); the excess is dropped, counted
+    /// and the page told.
+    pub max_inputs_per_s: u32,
 }
 
 impl Default for ConsoleConfig {
@@ -52,7 +83,114 @@ impl Default for ConsoleConfig {
             listen: "127.0.0.1:8080".into(),
             stale_view_ms: 250,
             jpeg_quality: 80,
+            allowed_origins: Vec::new(),
+            allowed_hosts: Vec::new(),
+            token_file: None,
+            token: None,
+            tls_cert: None,
+            tls_key: None,
+            max_pages: 8,
+            max_message_bytes: 16 * 1024,
+            idle_timeout_ms: 1000,
+            max_inputs_per_s: 200,
         }
+    }
+}
+
+impl ConsoleConfig {
+    /// The station's token: the one set, else the one in `token_file`, else a new random one.
+    pub fn resolve_token(&self) -> Result<ConsoleToken, Error> {
+        match (&self.token, &self.token_file) {
+            (Some(token), _) => Ok(token.clone()),
+            (None, Some(path)) => ConsoleToken::read(path),
+            (None, None) => ConsoleToken::generate(),
+        }
+    }
+
+    /// Whether the console serves HTTPS.
+    pub fn tls(&self) -> bool {
+        self.tls_cert.is_some()
+    }
+
+    /// The address to open the console at, with its token: the listen address, or loopback
+    /// when it listens on every interface.
+    pub fn url(&self, addr: std::net::SocketAddr, token: &ConsoleToken) -> String {
+        let scheme = if self.tls() { "https" } else { "http" };
+        let ip = match addr.ip() {
+            ip if ip.is_unspecified() => std::net::IpAddr::from([127, 0, 0, 1]),
+            ip => ip,
+        };
+        let host = std::net::SocketAddr::new(ip, addr.port());
+        format!("{scheme}://{host}/?token={}", token.as_str())
+    }
+
+    /// [`url`](Self::url) for the configured listen address, before the node binds it.
+    pub fn listen_url(&self, token: &ConsoleToken) -> Result<String, Error> {
+        let addr = self.listen.parse().map_err(|_| Error::Config {
+            field: "console.listen",
+            reason: format!("{:?} is not an address and port", self.listen),
+        })?;
+        Ok(self.url(addr, token))
+    }
+
+    fn validate(&self) -> Result<(), Error> {
+        let bad = |field, reason: String| Err(Error::Config { field, reason });
+        if self.listen.parse::<std::net::SocketAddr>().is_err() {
+            return bad(
+                "console.listen",
+                format!("{:?} is not an address and port", self.listen),
+            );
+        }
+        if !(1..=100).contains(&self.jpeg_quality) {
+            return bad(
+                "console.jpeg_quality",
+                format!("{} is outside 1–100", self.jpeg_quality),
+            );
+        }
+        for origin in &self.allowed_origins {
+            if let Err(reason) = crate::console::access::check_origin_entry(origin) {
+                return bad("console.allowed_origins", format!("{origin:?}: {reason}"));
+            }
+        }
+        for host in &self.allowed_hosts {
+            if crate::console::access::split_host(host).is_none() {
+                return bad(
+                    "console.allowed_hosts",
+                    format!("{host:?} is not a host name with an optional port"),
+                );
+            }
+        }
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            return bad(
+                "console.tls_cert",
+                "tls_cert and tls_key go together: set both or neither".into(),
+            );
+        }
+        if self.max_pages == 0 || self.max_pages > 1024 {
+            return bad(
+                "console.max_pages",
+                format!("{} is outside 1–1024", self.max_pages),
+            );
+        }
+        if !(256..=1 << 20).contains(&self.max_message_bytes) {
+            return bad(
+                "console.max_message_bytes",
+                format!("{} is outside 256 B–1 MiB", self.max_message_bytes),
+            );
+        }
+        if !(100..=60_000).contains(&self.idle_timeout_ms) {
+            return bad(
+                "console.idle_timeout_ms",
+                format!("{} is outside 100–60000 ms", self.idle_timeout_ms),
+            );
+        }
+        if !(1..=10_000).contains(&self.max_inputs_per_s) {
+            return bad(
+                "console.max_inputs_per_s",
+                format!("{} is outside 1–10000", self.max_inputs_per_s),
+            );
+        }
+        Ok(())
     }
 }
 
@@ -146,18 +284,7 @@ impl OperatorConfig {
         if let InputConfig::Participant(study) = &self.input {
             study.validate()?;
         }
-        if self.console.listen.parse::<std::net::SocketAddr>().is_err() {
-            return Err(Error::Config {
-                field: "console.listen",
-                reason: format!("{:?} is not an address and port", self.console.listen),
-            });
-        }
-        if !(1..=100).contains(&self.console.jpeg_quality) {
-            return Err(Error::Config {
-                field: "console.jpeg_quality",
-                reason: format!("{} is outside 1–100", self.console.jpeg_quality),
-            });
-        }
+        self.console.validate()?;
         Ok(())
     }
 }

@@ -41,6 +41,22 @@ pub enum Error {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// The console's token file is unusable, or no random token could be made.
+    #[error("console token{}: {reason}", path.as_ref().map(|p| format!(" {}", p.display())).unwrap_or_default())]
+    Token {
+        /// The token file, if the token came from one.
+        path: Option<PathBuf>,
+        /// What was wrong.
+        reason: String,
+    },
+    /// The console's TLS certificate or key is unusable.
+    #[error("console TLS {path}: {reason}")]
+    Tls {
+        /// The certificate or key file.
+        path: PathBuf,
+        /// What was wrong with it.
+        reason: String,
+    },
     /// The node stopped while a task still needed it.
     #[error("the operator node stopped: {0}")]
     Stopped(&'static str),

@@ -78,7 +78,8 @@ pub async fn run(
             MarkerStyle::default(),
         )
         .await?;
-        tracing::info!(url = %format!("http://{}/", console.addr()), "console serving");
+        // As Jupyter does: whoever starts the node opens this address, token and all.
+        tracing::info!(addr = %console.addr(), "console: {}", console.url());
         Some(console)
     } else {
         None

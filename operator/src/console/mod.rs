@@ -8,28 +8,37 @@
 //! node's own clock. Every input is checked before anything moves: a malformed or
 //! out-of-range message is answered with an error and dropped.
 //!
+//! Who may connect and drive is [`access`]'s: the console answers only its own host names,
+//! opens sockets only for its own origin (or configured ones), and lets only a page with the
+//! station's token drive, switch or stop; [`session`] bounds what each page may send.
+//!
 //! A person is only there while their page is: the station sends the edge heartbeats while a
 //! page holds control and has sent its own heartbeat within [`PAGE_HEARTBEAT_WITHIN`], so a
 //! closed, crashed or frozen tab stops them and the edge holds a pick it was supervising.
 
-use std::collections::{HashMap, VecDeque};
+pub(crate) mod access;
+mod session;
+mod tls;
+
+use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use atmas_proto::msg::{
     Autonomy, AutonomyAction, CameraFrame, CommandKind, CommandRefusal, ControlMode, Eye,
-    HoldReason, Method, Pose, RefusalReason, RobotState,
+    HoldReason, Method, RefusalReason, RobotState,
 };
 use atmas_proto::time::now_ns;
 use axum::Router;
 use axum::body::Bytes;
-use axum::extract::State;
-use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::ws::WebSocketUpgrade;
+use axum::extract::{RawQuery, Request, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::middleware::Next;
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::get;
-use serde::Deserialize;
 use serde_json::json;
 use tokio::sync::{broadcast, mpsc};
 
@@ -38,8 +47,10 @@ use crate::command::Commands;
 use crate::config::ConsoleConfig;
 use crate::markers::{self, MarkerStyle, PathOverlay, PathShown};
 use crate::seen::{Seen, SeenRx};
+use access::{Access, token_param};
+use session::{Challenge, Page, Slot, page_session};
 
-const PAGE: &str = include_str!("../console/index.html");
+const PAGE: &str = include_str!("../../console/index.html");
 
 /// Frames kept for matching a page's "displayed" note to the frame's capture time.
 const RECENT_FRAMES: usize = 128;
@@ -72,6 +83,27 @@ struct Counts {
     inputs_rejected: AtomicU64,
     hands_sent: AtomicU64,
     page_heartbeats: AtomicU64,
+    /// Requests refused for a `Host` that is not one of the console's names.
+    bad_host: AtomicU64,
+    /// Socket upgrades refused for a foreign `Origin`.
+    foreign_origin: AtomicU64,
+    /// Socket upgrades refused because `max_pages` were open.
+    over_cap: AtomicU64,
+    /// Sockets opened with a token that is not the station's (they watch).
+    token_invalid: AtomicU64,
+    /// Sockets closed for a message over `max_message_bytes`.
+    oversized: AtomicU64,
+    /// Sockets closed for breaking the WebSocket protocol.
+    broken: AtomicU64,
+    /// Sockets closed, and control released, for going quiet.
+    idle_closed: AtomicU64,
+    /// Messages dropped over a page's rate.
+    rate_limited: AtomicU64,
+    /// Replies not sent to a page that does not read them.
+    replies_dropped: AtomicU64,
+    /// E-stop clears asked for, and confirmed and sent.
+    clear_asked: AtomicU64,
+    clear_done: AtomicU64,
 }
 
 /// The displayed-frame latencies, capture to display, and per-eye display rate.
@@ -144,6 +176,13 @@ struct Hub {
     recent: Mutex<VecDeque<(Eye, u64, u64)>>,
     latency: Mutex<Latency>,
     counts: Counts,
+    /// Refused messages by reason.
+    refusals: Mutex<BTreeMap<&'static str, u64>>,
+    access: Access,
+    /// Sockets open.
+    open: AtomicUsize,
+    /// The e-stop clear waiting for its page's confirmation.
+    clear: Mutex<Option<Challenge>>,
 }
 
 /// Locks `m`, recovering the data if a handler panicked while holding it: every value kept
@@ -162,12 +201,32 @@ impl Hub {
             .get(&holder)
             .is_some_and(|at| at.elapsed() < PAGE_HEARTBEAT_WITHIN)
     }
+
+    /// Counts a refused message.
+    fn refused(&self, code: &'static str) {
+        self.counts.inputs_rejected.fetch_add(1, Ordering::Relaxed);
+        *lock(&self.refusals).entry(code).or_default() += 1;
+    }
+
+    /// Forgets page `id`: its heartbeat, its pending e-stop clear and control if it had it.
+    /// Whether it had control.
+    fn release(&self, id: u64) -> bool {
+        lock(&self.beats).remove(&id);
+        lock(&self.clear).take_if(|c| c.page == id);
+        let mut control = lock(&self.control);
+        let had = *control == Some(id);
+        if had {
+            *control = None;
+        }
+        had
+    }
 }
 
 /// The running console.
 #[derive(Debug)]
 pub(crate) struct Console {
     addr: SocketAddr,
+    url: String,
     hub: Arc<Hub>,
     compose: mpsc::Sender<CameraFrame>,
     server: tokio::task::JoinHandle<()>,
@@ -185,6 +244,11 @@ impl Console {
         commands: Commands,
         style: MarkerStyle,
     ) -> Result<Self, Error> {
+        let token = config.resolve_token()?;
+        let tls = match (&config.tls_cert, &config.tls_key) {
+            (Some(cert), Some(key)) => Some(tls::server_config(cert, key)?),
+            _ => None,
+        };
         let listener = tokio::net::TcpListener::bind(&config.listen)
             .await
             .map_err(|source| Error::Listen {
@@ -195,8 +259,10 @@ impl Console {
             address: config.listen.clone(),
             source,
         })?;
+        let url = config.url(addr, &token);
         let (frames, _) = broadcast::channel(8);
         let hub = Arc::new(Hub {
+            access: Access::new(&config, addr, token),
             config,
             driver,
             seen,
@@ -208,17 +274,34 @@ impl Console {
             recent: Mutex::new(VecDeque::with_capacity(RECENT_FRAMES)),
             latency: Mutex::new(Latency::default()),
             counts: Counts::default(),
+            refusals: Mutex::new(BTreeMap::new()),
+            open: AtomicUsize::new(0),
+            clear: Mutex::new(None),
         });
         let app = Router::new()
             .route("/", get(page))
             .route("/ws", get(socket))
             .route("/status", get(status_json))
+            .layer(axum::middleware::from_fn_with_state(
+                Arc::clone(&hub),
+                check_host,
+            ))
             .with_state(Arc::clone(&hub));
-        let server = tokio::spawn(async move {
-            if let Err(e) = axum::serve(listener, app).await {
-                tracing::error!("the console server stopped: {e}");
+        let server = match tls {
+            None => tokio::spawn(async move {
+                if let Err(e) = axum::serve(listener, app).await {
+                    tracing::error!("the console server stopped: {e}");
+                }
+            }),
+            Some(config) => {
+                let listener = tls::TlsListener::new(listener, config)?;
+                tokio::spawn(async move {
+                    if let Err(e) = axum::serve(listener, app).await {
+                        tracing::error!("the console server stopped: {e}");
+                    }
+                })
             }
-        });
+        };
         // Two frames in flight at most (one per eye); more would only queue staleness.
         let (compose, rx) = mpsc::channel(2);
         let compositor = tokio::spawn(composite(Arc::clone(&hub), rx, style));
@@ -229,6 +312,7 @@ impl Console {
         });
         Ok(Self {
             addr,
+            url,
             hub,
             compose,
             server,
@@ -240,6 +324,11 @@ impl Console {
     /// Where the console is served.
     pub(crate) fn addr(&self) -> SocketAddr {
         self.addr
+    }
+
+    /// The address to open it at, with the station's token.
+    pub(crate) fn url(&self) -> &str {
+        &self.url
     }
 
     /// Offers a camera frame for compositing; dropped and counted while the compositor is
@@ -281,6 +370,28 @@ impl Console {
                 c.page_heartbeats.load(Ordering::Relaxed),
             ),
         ];
+        for (name, n) in [
+            ("console.http.bad_host", &c.bad_host),
+            ("console.ws.foreign_origin", &c.foreign_origin),
+            ("console.ws.over_cap", &c.over_cap),
+            ("console.ws.token_invalid", &c.token_invalid),
+            ("console.ws.oversized", &c.oversized),
+            ("console.ws.broken", &c.broken),
+            ("console.ws.idle_closed", &c.idle_closed),
+            ("console.input.rate_limited", &c.rate_limited),
+            ("console.replies_dropped", &c.replies_dropped),
+            ("console.estop_clear.asked", &c.clear_asked),
+            ("console.estop_clear.sent", &c.clear_done),
+        ] {
+            out.push(counter(name, n.load(Ordering::Relaxed)));
+        }
+        out.push(counter(
+            "console.ws.open",
+            self.hub.open.load(Ordering::Relaxed) as u64,
+        ));
+        for (code, n) in lock(&self.hub.refusals).iter() {
+            out.push(counter(format!("console.refused.{code}"), *n));
+        }
         let latency = lock(&self.hub.latency);
         if let Some([p50, p95, p99]) = latency.percentiles() {
             // Whole microseconds: counters are integers.
@@ -377,229 +488,86 @@ async fn page() -> Html<&'static str> {
 }
 
 async fn status_json(State(hub): State<Arc<Hub>>) -> Response {
-    axum::Json(status(&hub, None, None)).into_response()
+    axum::Json(status(&hub, None, None, false)).into_response()
 }
 
-async fn socket(ws: WebSocketUpgrade, State(hub): State<Arc<Hub>>) -> Response {
-    ws.on_upgrade(move |socket| page_session(socket, hub))
-}
-
-/// One open page.
-#[derive(Debug, Default)]
-struct Page {
-    /// Capture time of the newest frame it displayed.
-    shown_capture_ns: Option<u64>,
-}
-
-impl Page {
-    fn view_age_ms(&self) -> Option<u64> {
-        self.shown_capture_ns
-            .map(|c| now_ns().saturating_sub(c) / 1_000_000)
+/// Refuses, before any handler, a request whose `Host` is not one of the console's names:
+/// a page of a name that an attacker rebinds to this address sends that name.
+async fn check_host(State(hub): State<Arc<Hub>>, request: Request, next: Next) -> Response {
+    let host = request
+        .headers()
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok())
+        .or_else(|| request.uri().authority().map(|a| a.as_str()));
+    if !host.is_some_and(|h| hub.access.host_allowed(h)) {
+        hub.counts.bad_host.fetch_add(1, Ordering::Relaxed);
+        return (
+            StatusCode::FORBIDDEN,
+            "the console answers only to its own host names (see allowed_hosts)\n",
+        )
+            .into_response();
     }
+    next.run(request).await
 }
 
-async fn page_session(mut socket: WebSocket, hub: Arc<Hub>) {
-    let id = hub.next_page.fetch_add(1, Ordering::Relaxed);
-    hub.counts.pages.fetch_add(1, Ordering::Relaxed);
-    tracing::info!(page = id, "console page opened");
-    let mut frames = hub.frames.subscribe();
-    let mut tick = tokio::time::interval(Duration::from_millis(100));
-    let mut page = Page::default();
-    loop {
-        tokio::select! {
-            frame = frames.recv() => match frame {
-                Ok(bytes) => {
-                    if socket.send(Message::Binary(bytes)).await.is_err() {
-                        break;
-                    }
-                }
-                // A slow page skips frames; it never holds the others back.
-                Err(broadcast::error::RecvError::Lagged(_)) => {}
-                Err(broadcast::error::RecvError::Closed) => break,
-            },
-            message = socket.recv() => match message {
-                Some(Ok(Message::Text(text))) => {
-                    if let Err(reason) = input(&hub, id, &mut page, text.as_str()).await {
-                        hub.counts.inputs_rejected.fetch_add(1, Ordering::Relaxed);
-                        let reply = json!({ "type": "error", "message": reason }).to_string();
-                        if socket.send(Message::Text(reply.into())).await.is_err() {
-                            break;
-                        }
-                    }
-                }
-                Some(Ok(Message::Binary(_))) => {
-                    hub.counts.inputs_rejected.fetch_add(1, Ordering::Relaxed);
-                    let reply = json!({
-                        "type": "error",
-                        "message": "the console takes JSON text messages only"
-                    });
-                    if socket.send(Message::Text(reply.to_string().into())).await.is_err() {
-                        break;
-                    }
-                }
-                Some(Ok(_)) => {}
-                Some(Err(_)) | None => break,
-            },
-            _ = tick.tick() => {
-                let s = status(&hub, Some(id), Some(&page)).to_string();
-                if socket.send(Message::Text(s.into())).await.is_err() {
-                    break;
-                }
-            }
+/// Opens a page's socket: refused (403) for a foreign origin and (503) when `max_pages` are
+/// open, before the upgrade; a page without the station's token gets a socket that watches.
+async fn socket(
+    State(hub): State<Arc<Hub>>,
+    headers: HeaderMap,
+    RawQuery(query): RawQuery,
+    ws: WebSocketUpgrade,
+) -> Response {
+    // Browsers always send an Origin with a WebSocket; a client without one is no page
+    // another site could have opened, and still needs the token to drive.
+    if let Some(origin) = headers.get(header::ORIGIN) {
+        let host = headers
+            .get(header::HOST)
+            .and_then(|h| h.to_str().ok())
+            .unwrap_or_default();
+        let allowed = origin
+            .to_str()
+            .is_ok_and(|o| hub.access.origin_allowed(o, host));
+        if !allowed {
+            hub.counts.foreign_origin.fetch_add(1, Ordering::Relaxed);
+            return (
+                StatusCode::FORBIDDEN,
+                "pages of this origin may not open the console's socket (see allowed_origins)\n",
+            )
+                .into_response();
         }
     }
-    lock(&hub.beats).remove(&id);
-    let mut control = lock(&hub.control);
-    if *control == Some(id) {
-        *control = None;
-        tracing::info!(page = id, "console page closed; control released");
-    }
-}
-
-/// What a page may send.
-#[derive(Debug, Deserialize)]
-#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
-enum Input {
-    /// The hand pose its keyboard, mouse, gamepad or XR controller produced.
-    Hand {
-        position: [f64; 3],
-        orientation: [f64; 4],
-        clutch: bool,
-        grip: bool,
-    },
-    /// The autonomy switch and the e-stop.
-    Autonomy { action: Switch },
-    /// Take (true) or release (false) control of the robot.
-    Control { take: bool },
-    /// The page displayed frame `seq` of `eye`.
-    Shown { eye: EyeName, seq: u64 },
-    /// The page is alive: it sends this ten times a second, whatever its operator does.
-    Heartbeat,
-}
-
-#[derive(Debug, Clone, Copy, Deserialize)]
-#[serde(rename_all = "snake_case")]
-enum Switch {
-    Grant,
-    Revoke,
-    Estop,
-    ClearEstop,
-}
-
-#[derive(Debug, Clone, Copy, Deserialize)]
-#[serde(rename_all = "snake_case")]
-enum EyeName {
-    Left,
-    Right,
-}
-
-/// Acts on one message from page `id`, or says why not.
-async fn input(hub: &Hub, id: u64, page: &mut Page, text: &str) -> Result<(), String> {
-    let message: Input =
-        serde_json::from_str(text).map_err(|e| format!("malformed console input: {e}"))?;
-    let has_control = || *lock(&hub.control) == Some(id);
-    match message {
-        Input::Heartbeat => {
-            lock(&hub.beats).insert(id, Instant::now());
-            hub.counts.page_heartbeats.fetch_add(1, Ordering::Relaxed);
-            Ok(())
-        }
-        Input::Shown { eye, seq } => {
-            let eye = match eye {
-                EyeName::Left => Eye::Left,
-                EyeName::Right => Eye::Right,
-            };
-            let capture = lock(&hub.recent)
-                .iter()
-                .rev()
-                .find(|(e, s, _)| *e == eye && *s == seq)
-                .map(|&(_, _, c)| c);
-            let Some(capture) = capture else {
-                return Err(format!("frame {seq} of the {eye:?} eye was not sent"));
-            };
-            if page.shown_capture_ns.is_none_or(|c| capture > c) {
-                page.shown_capture_ns = Some(capture);
+    let Some(slot) = Slot::take(&hub) else {
+        hub.counts.over_cap.fetch_add(1, Ordering::Relaxed);
+        return (
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the console has as many pages open as it takes (max_pages)\n",
+        )
+            .into_response();
+    };
+    let authenticated = match token_param(query.as_deref()) {
+        None => false,
+        Some(given) => {
+            let ok = hub.access.token_ok(given);
+            if !ok {
+                hub.counts.token_invalid.fetch_add(1, Ordering::Relaxed);
             }
-            let ms = now_ns().saturating_sub(capture) as f64 * 1e-6;
-            lock(&hub.latency).record(eye, ms);
-            Ok(())
+            ok
         }
-        Input::Control { take } => {
-            if hub.driver == Driver::Simulated {
-                return Err("the simulated operator is driving; this console can only watch and stop the robot".into());
-            }
-            let mut control = lock(&hub.control);
-            match (take, *control) {
-                (true, None) => *control = Some(id),
-                (true, Some(holder)) if holder == id => {}
-                (true, Some(_)) => {
-                    return Err("another console has control; it must release it first".into());
-                }
-                (false, Some(holder)) if holder == id => *control = None,
-                (false, _) => {}
-            }
-            Ok(())
-        }
-        Input::Hand {
-            position,
-            orientation,
-            clutch,
-            grip,
-        } => {
-            if !has_control() {
-                return Err("this console does not have control; take it first".into());
-            }
-            let pose = Pose {
-                position,
-                orientation,
-            };
-            if let Some(v) = position
-                .iter()
-                .find(|v| !(v.is_finite() && v.abs() <= HAND_RANGE_M))
-            {
-                return Err(format!(
-                    "hand position component {v} is outside ±{HAND_RANGE_M} m"
-                ));
-            }
-            pose.validate("hand").map_err(|e| e.to_string())?;
-            let age = page.view_age_ms().unwrap_or(0);
-            hub.commands
-                .hand(pose, clutch, grip, u32::try_from(age).unwrap_or(u32::MAX))
-                .await
-                .map_err(|e| format!("the command could not be sent: {e}"))?;
-            hub.counts.hands_sent.fetch_add(1, Ordering::Relaxed);
-            Ok(())
-        }
-        Input::Autonomy { action } => {
-            let action = match action {
-                // Stopping is every console's right, whoever drives.
-                Switch::Estop => AutonomyAction::EStop,
-                Switch::ClearEstop => AutonomyAction::ClearEStop,
-                Switch::Grant | Switch::Revoke if !has_control() => {
-                    return Err("this console does not have control; take it first".into());
-                }
-                Switch::Grant => {
-                    let method = hub.seen.borrow().method;
-                    if !method.is_some_and(Method::may_switch) {
-                        return Err(format!(
-                            "the autonomy switch is for VA; this session uses {}",
-                            method.map_or("no method", Method::as_str)
-                        ));
-                    }
-                    AutonomyAction::Grant
-                }
-                Switch::Revoke => AutonomyAction::Revoke,
-            };
-            hub.commands
-                .request(action)
-                .await
-                .map_err(|e| format!("the request could not be sent: {e}"))
-        }
-    }
+    };
+    let max = hub.config.max_message_bytes;
+    ws.max_message_size(max)
+        .max_frame_size(max)
+        .on_upgrade(move |socket| page_session(socket, hub, slot, authenticated))
 }
 
 /// The status a page shows, for page `id` when given.
-fn status(hub: &Hub, id: Option<u64>, page: Option<&Page>) -> serde_json::Value {
+fn status(
+    hub: &Hub,
+    id: Option<u64>,
+    page: Option<&Page>,
+    authenticated: bool,
+) -> serde_json::Value {
     let seen = hub.seen.borrow();
     let now = Instant::now();
     let age_ms = |at: Instant| now.duration_since(at).as_secs_f64() * 1e3;
@@ -637,6 +605,7 @@ fn status(hub: &Hub, id: Option<u64>, page: Option<&Page>) -> serde_json::Value 
         "robot": hub.commands.robot(),
         "method": seen.method.map(Method::as_str),
         "control": control,
+        "access": if authenticated { "drive" } else { "watch" },
         "state": seen.state.as_ref().map(robot_json),
         "predicted": seen.intent.as_ref().and_then(|(_, i)| i.predicted),
         "confidence": seen.intent.as_ref().map(|(_, i)| i.confidence),

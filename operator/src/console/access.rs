@@ -1,0 +1,328 @@
+//! Who may reach the console, and who may drive from it.
+//!
+//! Browsers let any page open a WebSocket to `127.0.0.1`, and a name the attacker controls can
+//! be made to resolve to it (DNS rebinding), so the console answers only requests whose `Host`
+//! is one of its own names, opens sockets only for pages of its own origin (or configured
+//! ones), and lets a socket drive only when it presents the station's secret token.
+
+use std::net::IpAddr;
+use std::path::Path;
+
+use subtle::ConstantTimeEq;
+
+use crate::Error;
+use crate::config::ConsoleConfig;
+
+/// Shortest token a token file may hold: 32 characters of 64 possible each is 192 bits.
+const TOKEN_MIN_CHARS: usize = 32;
+/// Longest token accepted, from a file or a page: anything longer is not one of ours.
+const TOKEN_MAX_CHARS: usize = 256;
+
+/// The station's console secret: a page that presents it may drive, one that does not may
+/// only watch. Its `Debug` does not show it, so logging a config does not leak it.
+#[derive(Clone)]
+pub struct ConsoleToken(String);
+
+impl std::fmt::Debug for ConsoleToken {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ConsoleToken(..)")
+    }
+}
+
+impl PartialEq for ConsoleToken {
+    fn eq(&self, other: &Self) -> bool {
+        self.matches(&other.0)
+    }
+}
+
+impl ConsoleToken {
+    /// A new random token: 32 bytes from the operating system's generator, as hex.
+    pub fn generate() -> Result<Self, Error> {
+        use rand::TryRngCore;
+        let mut bytes = [0u8; 32];
+        rand::rngs::OsRng
+            .try_fill_bytes(&mut bytes)
+            .map_err(|e| Error::Token {
+                path: None,
+                reason: format!("the system's random source failed: {e}"),
+            })?;
+        Ok(Self(hex(&bytes)))
+    }
+
+    /// The token in `path` (surrounding whitespace ignored).
+    pub fn read(path: &Path) -> Result<Self, Error> {
+        let bad = |reason: String| Error::Token {
+            path: Some(path.to_owned()),
+            reason,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        Self::new(text.trim()).map_err(bad)
+    }
+
+    /// `text` as a token, if it is long enough and of characters an address carries as they
+    /// are.
+    pub fn new(text: &str) -> Result<Self, String> {
+        let n = text.chars().count();
+        if !(TOKEN_MIN_CHARS..=TOKEN_MAX_CHARS).contains(&n) {
+            return Err(format!(
+                "a token is {TOKEN_MIN_CHARS} to {TOKEN_MAX_CHARS} characters, this one {n}"
+            ));
+        }
+        if let Some(c) = text.chars().find(|c| !url_safe(*c)) {
+            return Err(format!(
+                "{c:?} is not one of A–Z, a–z, 0–9, '-', '_', '.', '~'"
+            ));
+        }
+        Ok(Self(text.to_owned()))
+    }
+
+    /// The token, for the console's address.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// Whether `given` is this token, in time that does not depend on where they differ.
+    pub fn matches(&self, given: &str) -> bool {
+        bool::from(self.0.as_bytes().ct_eq(given.as_bytes()))
+    }
+}
+
+fn url_safe(c: char) -> bool {
+    c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.' | '~')
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A `Host` header (or an allowed host) split into its lowercased name and port; `None` when
+/// it is not one. An IPv6 address keeps its brackets.
+pub(crate) fn split_host(host: &str) -> Option<(String, Option<u16>)> {
+    let host = host.trim().to_ascii_lowercase();
+    if host.is_empty() || host.len() > 255 {
+        return None;
+    }
+    let (name, port) = if let Some(rest) = host.strip_prefix('[') {
+        let (inside, after) = rest.split_once(']')?;
+        inside.parse::<std::net::Ipv6Addr>().ok()?;
+        let port = match after {
+            "" => None,
+            p => Some(p.strip_prefix(':')?.parse().ok()?),
+        };
+        (format!("[{inside}]"), port)
+    } else {
+        match host.split_once(':') {
+            Some((name, port)) => (name.to_owned(), Some(port.parse().ok()?)),
+            None => (host.clone(), None),
+        }
+    };
+    let name_ok = name.starts_with('[')
+        || (!name.is_empty()
+            && name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '.' | '_')));
+    name_ok.then_some((name, port))
+}
+
+/// Why an `allowed_origins` entry is not an origin, if it is not.
+pub(crate) fn check_origin_entry(origin: &str) -> Result<(), String> {
+    let Some((scheme, authority)) = origin.split_once("://") else {
+        return Err("an origin is scheme://host[:port]".into());
+    };
+    if !matches!(scheme, "http" | "https") {
+        return Err(format!("{scheme:?} is not http or https"));
+    }
+    if split_host(authority).is_none() {
+        return Err("an origin has no path, and its host is a name or address".into());
+    }
+    Ok(())
+}
+
+/// The console's access rules, built from its config and the address it is bound to.
+#[derive(Debug)]
+pub(crate) struct Access {
+    port: u16,
+    listen: IpAddr,
+    hosts: Vec<(String, Option<u16>)>,
+    origins: Vec<String>,
+    token: ConsoleToken,
+}
+
+impl Access {
+    pub(crate) fn new(config: &ConsoleConfig, bound: std::net::SocketAddr, token: ConsoleToken) -> Self {
+        Self {
+            port: bound.port(),
+            listen: bound.ip(),
+            hosts: config
+                .allowed_hosts
+                .iter()
+                .filter_map(|h| split_host(h))
+                .collect(),
+            origins: config
+                .allowed_origins
+                .iter()
+                .map(|o| o.trim_end_matches('/').to_ascii_lowercase())
+                .collect(),
+            token,
+        }
+    }
+
+    /// Whether the console answers a request with this `Host` header: its listen address,
+    /// loopback by name or address at its port, any address at its port when it listens on
+    /// all of them (an address is not a name an attacker's DNS can rebind), or a configured
+    /// name.
+    pub(crate) fn host_allowed(&self, host: &str) -> bool {
+        let Some((name, port)) = split_host(host) else {
+            return false;
+        };
+        if self
+            .hosts
+            .iter()
+            .any(|(n, p)| *n == name && (p.is_none() || *p == port))
+        {
+            return true;
+        }
+        if port != Some(self.port) {
+            return false;
+        }
+        let ip = name
+            .trim_start_matches('[')
+            .trim_end_matches(']')
+            .parse::<IpAddr>()
+            .ok();
+        name == "localhost"
+            || ip.is_some_and(|ip| ip.is_loopback() || ip == self.listen || self.listen.is_unspecified())
+    }
+
+    /// Whether a page of `origin` may open the socket, asked with `Host: host` (already
+    /// allowed): the console's own origin, whose host is the one the request was sent to, or
+    /// a configured one. The scheme is not compared: only the console serves at its address,
+    /// over HTTP, or over HTTPS itself or through a proxy.
+    pub(crate) fn origin_allowed(&self, origin: &str, host: &str) -> bool {
+        let origin = origin.trim().to_ascii_lowercase();
+        if self.origins.iter().any(|o| *o == origin) {
+            return true;
+        }
+        let Some((scheme, authority)) = origin.split_once("://") else {
+            return false;
+        };
+        matches!(scheme, "http" | "https")
+            && split_host(authority).is_some()
+            && split_host(authority) == split_host(host)
+    }
+
+    /// Whether `given` is the station's token.
+    pub(crate) fn token_ok(&self, given: &str) -> bool {
+        self.token.matches(given)
+    }
+}
+
+/// The `token` parameter of a query string, if there is one.
+pub(crate) fn token_param(query: Option<&str>) -> Option<&str> {
+    query?
+        .split('&')
+        .find_map(|pair| pair.strip_prefix("token="))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn access(listen: &str, hosts: &[&str], origins: &[&str]) -> Access {
+        let config = ConsoleConfig {
+            allowed_hosts: hosts.iter().map(|h| (*h).to_owned()).collect(),
+            allowed_origins: origins.iter().map(|o| (*o).to_owned()).collect(),
+            ..ConsoleConfig::default()
+        };
+        let token = ConsoleToken::new(&"a".repeat(40)).expect("a token");
+        Access::new(&config, listen.parse().expect("an address"), token)
+    }
+
+    #[test]
+    fn only_the_consoles_own_names_are_answered() {
+        let a = access("127.0.0.1:8080", &["station-1.local", "console.lab:9000"], &[]);
+        for ok in [
+            "127.0.0.1:8080",
+            "localhost:8080",
+            "LOCALHOST:8080",
+            "[::1]:8080",
+            "station-1.local",
+            "station-1.local:8443",
+            "console.lab:9000",
+        ] {
+            assert!(a.host_allowed(ok), "{ok}");
+        }
+        for refused in [
+            "evil.example",
+            "evil.example:8080",
+            "localhost:8081",
+            "localhost",
+            "127.0.0.1",
+            "192.168.1.5:8080",
+            "console.lab:9001",
+            "console.lab",
+            "127.0.0.1:8080:1",
+            "",
+            "[::1",
+            "local host:8080",
+        ] {
+            assert!(!a.host_allowed(refused), "{refused}");
+        }
+        // Listening on every address, every address is the console's, names still are not.
+        let all = access("0.0.0.0:8080", &[], &[]);
+        assert!(all.host_allowed("192.168.1.5:8080"));
+        assert!(all.host_allowed("[fe80::1]:8080"));
+        assert!(!all.host_allowed("evil.example:8080"));
+        assert!(!all.host_allowed("192.168.1.5:80"));
+    }
+
+    #[test]
+    fn only_the_consoles_own_origin_and_configured_ones_open_the_socket() {
+        let a = access("127.0.0.1:8080", &[], &["https://headset.lab:8443"]);
+        assert!(a.origin_allowed("http://127.0.0.1:8080", "127.0.0.1:8080"));
+        assert!(a.origin_allowed("https://LOCALHOST:8080", "localhost:8080"));
+        assert!(a.origin_allowed("https://headset.lab:8443", "127.0.0.1:8080"));
+        assert!(!a.origin_allowed("http://evil.example", "127.0.0.1:8080"));
+        assert!(!a.origin_allowed("http://127.0.0.1:9999", "127.0.0.1:8080"));
+        assert!(!a.origin_allowed("http://localhost:8080", "127.0.0.1:8080"));
+        assert!(!a.origin_allowed("null", "127.0.0.1:8080"));
+        assert!(!a.origin_allowed("file://", "127.0.0.1:8080"));
+        assert!(!a.origin_allowed("ftp://127.0.0.1:8080", "127.0.0.1:8080"));
+    }
+
+    #[test]
+    fn tokens_are_long_random_and_compared_whole() {
+        let t = ConsoleToken::generate().expect("a token");
+        let u = ConsoleToken::generate().expect("a token");
+        assert_eq!(t.as_str().len(), 64);
+        assert_ne!(t, u);
+        assert!(t.matches(t.as_str()));
+        assert!(!t.matches(&t.as_str()[..63]));
+        assert!(!t.matches(""));
+        assert!(!format!("{t:?}").contains(t.as_str()));
+        assert!(ConsoleToken::new("short").is_err());
+        assert!(ConsoleToken::new(&"é".repeat(40)).is_err());
+        assert!(ConsoleToken::new(&"a/".repeat(20)).is_err());
+        assert_eq!(token_param(Some("x=1&token=abc")), Some("abc"));
+        assert_eq!(token_param(Some("tokens=abc")), None);
+        assert_eq!(token_param(None), None);
+    }
+
+    #[test]
+    fn a_token_file_is_read_and_checked() {
+        let dir = std::env::temp_dir().join(format!("atmas-token-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("a directory");
+        let good = dir.join("good");
+        std::fs::write(&good, format!("{}\n", "k".repeat(48))).expect("write");
+        assert_eq!(
+            ConsoleToken::read(&good).expect("read").as_str(),
+            "k".repeat(48)
+        );
+        let bad = dir.join("bad");
+        std::fs::write(&bad, "hunter2").expect("write");
+        let e = ConsoleToken::read(&bad).expect_err("too short").to_string();
+        assert!(e.contains("bad") && e.contains("characters"), "{e}");
+        assert!(ConsoleToken::read(&dir.join("missing")).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

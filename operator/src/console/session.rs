@@ -1,0 +1,548 @@
+//! One page's WebSocket: what it may send, what it is told, and the bounds on both.
+//!
+//! A page is assumed hostile until it shows the station's token: without it, it may watch
+//! (frames, status) and say which frame it displayed, nothing else. Whatever it is, its
+//! messages are bounded in size (a larger one closes the socket) and rate (the excess is
+//! dropped and the page told), and a page that falls silent, not even answering pings, loses
+//! control and its socket after the idle timeout. Writing to the page runs in a task of its
+//! own, so a page that stops reading cannot keep the node from noticing that it went quiet.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use atmas_proto::msg::{AutonomyAction, Eye, Method, Pose};
+use atmas_proto::time::now_ns;
+use axum::body::Bytes;
+use axum::extract::ws::{CloseFrame, Message, WebSocket};
+use futures_util::stream::SplitSink;
+use futures_util::{SinkExt, StreamExt};
+use serde::Deserialize;
+use serde_json::json;
+use tokio::sync::{broadcast, mpsc};
+
+use super::{Driver, HAND_RANGE_M, Hub, lock, status};
+
+/// How long a page has to confirm an e-stop clear it asked for.
+pub(crate) const CLEAR_CONFIRM_WITHIN: Duration = Duration::from_secs(5);
+/// Messages queued for a page that reads slowly; more are dropped (it is sent the newest
+/// status ten times a second anyway).
+const OUTBOX: usize = 32;
+/// How long a closing page's writer may take to flush its last words.
+const FAREWELL_WITHIN: Duration = Duration::from_millis(500);
+/// How often a page is told again that its messages are being dropped.
+const RATE_NOTICE_EVERY: Duration = Duration::from_secs(1);
+/// WebSocket close code for a message too big (RFC 6455, 7.4.1).
+const CLOSE_TOO_BIG: u16 = 1009;
+/// WebSocket close code for a page going away (here: gone quiet).
+const CLOSE_GOING_AWAY: u16 = 1001;
+
+/// An open socket's claim on one of the console's `max_pages` places, given back when the
+/// socket closes or its upgrade fails.
+#[derive(Debug)]
+pub(crate) struct Slot(Arc<Hub>);
+
+impl Slot {
+    /// A place, if one is free.
+    pub(crate) fn take(hub: &Arc<Hub>) -> Option<Self> {
+        let max = hub.config.max_pages;
+        hub.open
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| (n < max).then_some(n + 1))
+            .ok()
+            .map(|_| Self(Arc::clone(hub)))
+    }
+}
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        self.0.open.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+/// A page's messages per second, as a token bucket holding one second's worth.
+#[derive(Debug)]
+struct Bucket {
+    per_s: f64,
+    tokens: f64,
+    at: Instant,
+}
+
+impl Bucket {
+    fn new(per_s: u32) -> Self {
+        Self {
+            per_s: f64::from(per_s),
+            tokens: f64::from(per_s),
+            at: Instant::now(),
+        }
+    }
+
+    fn take(&mut self) -> bool {
+        let now = Instant::now();
+        let refill = now.duration_since(self.at).as_secs_f64() * self.per_s;
+        self.tokens = (self.tokens + refill).min(self.per_s);
+        self.at = now;
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// One open page.
+#[derive(Debug, Default)]
+pub(crate) struct Page {
+    /// Capture time of the newest frame it displayed.
+    shown_capture_ns: Option<u64>,
+}
+
+impl Page {
+    pub(crate) fn view_age_ms(&self) -> Option<u64> {
+        self.shown_capture_ns
+            .map(|c| now_ns().saturating_sub(c) / 1_000_000)
+    }
+}
+
+/// Why the socket ended.
+enum End {
+    Closed,
+    Idle,
+    TooBig,
+    Broken,
+}
+
+pub(crate) async fn page_session(socket: WebSocket, hub: Arc<Hub>, slot: Slot, authenticated: bool) {
+    let _slot = slot;
+    let id = hub.next_page.fetch_add(1, Ordering::Relaxed);
+    hub.counts.pages.fetch_add(1, Ordering::Relaxed);
+    tracing::info!(page = id, authenticated, "console page opened");
+    let (sink, mut stream) = socket.split();
+    let (out, outbox) = mpsc::channel(OUTBOX);
+    let mut writer = tokio::spawn(write_page(sink, outbox, hub.frames.subscribe()));
+    let tell = |reply: serde_json::Value| {
+        if out.try_send(Message::Text(reply.to_string().into())).is_err() {
+            hub.counts.replies_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    };
+    if !authenticated {
+        tell(json!({
+            "type": "error",
+            "code": "watch_only",
+            "message": "this page has no valid console token: it may watch, not drive or stop \
+                        (open the address the operator node printed)",
+        }));
+    }
+    let idle = Duration::from_millis(u64::from(hub.config.idle_timeout_ms));
+    let mut status_tick = tokio::time::interval(Duration::from_millis(100));
+    let mut ping = tokio::time::interval(idle / 4);
+    let mut heard = Instant::now();
+    let mut bucket = Bucket::new(hub.config.max_inputs_per_s);
+    let (mut dropped, mut noticed) = (0u64, None::<Instant>);
+    let mut page = Page::default();
+    let end = loop {
+        tokio::select! {
+            message = stream.next() => {
+                let message = match message {
+                    Some(Ok(m)) => m,
+                    Some(Err(e)) => {
+                        tracing::debug!(page = id, "console socket: {e}");
+                        break if too_big(&e) { End::TooBig } else { End::Broken };
+                    }
+                    None => break End::Closed,
+                };
+                heard = Instant::now();
+                let text = match message {
+                    Message::Text(text) => Some(text),
+                    Message::Binary(_) => None,
+                    Message::Ping(_) | Message::Pong(_) => continue,
+                    Message::Close(_) => break End::Closed,
+                };
+                if !bucket.take() {
+                    dropped += 1;
+                    hub.counts.rate_limited.fetch_add(1, Ordering::Relaxed);
+                    if noticed.is_none_or(|at| at.elapsed() >= RATE_NOTICE_EVERY) {
+                        noticed = Some(Instant::now());
+                        tell(json!({
+                            "type": "error",
+                            "code": "rate_limited",
+                            "message": format!(
+                                "too many messages: {dropped} dropped so far (at most {} a second)",
+                                hub.config.max_inputs_per_s
+                            ),
+                        }));
+                    }
+                    continue;
+                }
+                let outcome = match text {
+                    Some(text) => input(&hub, id, authenticated, &mut page, text.as_str()).await,
+                    None => Err(Refusal::Binary),
+                };
+                match outcome {
+                    Ok(Some(reply)) => tell(reply),
+                    Ok(None) => {}
+                    Err(refusal) => {
+                        hub.refused(refusal.code());
+                        tell(json!({
+                            "type": "error",
+                            "code": refusal.code(),
+                            "message": refusal.to_string(),
+                        }));
+                    }
+                }
+            }
+            () = tokio::time::sleep_until((heard + idle).into()) => break End::Idle,
+            _ = ping.tick() => {
+                let _ = out.try_send(Message::Ping(Bytes::new()));
+            }
+            _ = status_tick.tick() => {
+                let s = status(&hub, Some(id), Some(&page), authenticated).to_string();
+                // A page too slow to take its status gets the next one.
+                let _ = out.try_send(Message::Text(s.into()));
+            }
+            _ = &mut writer => break End::Closed,
+        }
+    };
+    // Control goes first: a page gone quiet must not hold it while its farewell drains.
+    let released = hub.release(id);
+    let farewell = match end {
+        End::Closed => None,
+        End::Broken => {
+            hub.counts.broken.fetch_add(1, Ordering::Relaxed);
+            None
+        }
+        End::Idle => {
+            hub.counts.idle_closed.fetch_add(1, Ordering::Relaxed);
+            Some((CLOSE_GOING_AWAY, "nothing heard from the page: control released"))
+        }
+        End::TooBig => {
+            hub.counts.oversized.fetch_add(1, Ordering::Relaxed);
+            tell(json!({
+                "type": "error",
+                "code": "too_big",
+                "message": format!(
+                    "a message was larger than {} bytes; the socket is closed",
+                    hub.config.max_message_bytes
+                ),
+            }));
+            Some((CLOSE_TOO_BIG, "message too big"))
+        }
+    };
+    if let Some((code, reason)) = farewell {
+        let _ = out.try_send(Message::Close(Some(CloseFrame {
+            code,
+            reason: reason.into(),
+        })));
+    }
+    drop(out);
+    if tokio::time::timeout(FAREWELL_WITHIN, &mut writer).await.is_err() {
+        writer.abort();
+    }
+    tracing::info!(page = id, released, "console page closed");
+}
+
+/// Whether the socket failed on a message over `max_message_bytes`. axum's error hides
+/// tungstenite's type (of a version of its own), not its text: "Space limit exceeded".
+fn too_big(e: &axum::Error) -> bool {
+    e.to_string().contains("Space limit exceeded")
+}
+
+/// Sends the page its frames and what the session has for it, until the session is done.
+async fn write_page(
+    mut sink: SplitSink<WebSocket, Message>,
+    mut outbox: mpsc::Receiver<Message>,
+    mut frames: broadcast::Receiver<Bytes>,
+) {
+    loop {
+        let message = tokio::select! {
+            biased;
+            m = outbox.recv() => match m {
+                Some(m) => m,
+                None => break,
+            },
+            f = frames.recv() => match f {
+                Ok(bytes) => Message::Binary(bytes),
+                // A slow page skips frames; it never holds the others back.
+                Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                Err(broadcast::error::RecvError::Closed) => break,
+            },
+        };
+        let closing = matches!(message, Message::Close(_));
+        if sink.send(message).await.is_err() || closing {
+            break;
+        }
+    }
+    let _ = sink.close().await;
+}
+
+/// Why a page's message was not acted on, as the page is told.
+#[derive(Debug, thiserror::Error)]
+pub(crate) enum Refusal {
+    #[error("malformed console input: {0}")]
+    Malformed(String),
+    #[error("the console takes JSON text messages only")]
+    Binary,
+    #[error("this page has no valid console token: it may watch, not drive, switch or stop")]
+    WatchOnly,
+    #[error("the simulated operator is driving; this console can only watch and stop the robot")]
+    Simulated,
+    #[error("another console has control; it must release it first")]
+    OtherHasControl,
+    #[error("this console does not have control; take it first")]
+    NoControl,
+    #[error("only the page in control may clear the e-stop; take control first")]
+    ClearNeedsControl,
+    #[error("no e-stop clear is waiting for this page's confirmation; ask again")]
+    NoClearPending,
+    #[error("the confirmation came too late; ask again")]
+    ClearExpired,
+    #[error("{0}")]
+    OutOfRange(String),
+    #[error("the autonomy switch is for VA; this session uses {0}")]
+    NotVa(&'static str),
+    #[error("frame {seq} of the {eye:?} eye was not sent")]
+    UnknownFrame { eye: Eye, seq: u64 },
+    #[error("the command could not be sent: {0}")]
+    Send(String),
+}
+
+impl Refusal {
+    /// Its name in the page's error and in the health counters.
+    pub(crate) fn code(&self) -> &'static str {
+        match self {
+            Refusal::Malformed(_) => "malformed",
+            Refusal::Binary => "binary",
+            Refusal::WatchOnly => "watch_only",
+            Refusal::Simulated => "simulated",
+            Refusal::OtherHasControl => "other_has_control",
+            Refusal::NoControl => "no_control",
+            Refusal::ClearNeedsControl => "clear_needs_control",
+            Refusal::NoClearPending => "no_clear_pending",
+            Refusal::ClearExpired => "clear_expired",
+            Refusal::OutOfRange(_) => "out_of_range",
+            Refusal::NotVa(_) => "not_va",
+            Refusal::UnknownFrame { .. } => "unknown_frame",
+            Refusal::Send(_) => "send_failed",
+        }
+    }
+}
+
+/// What a page may send.
+#[derive(Debug, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+enum Input {
+    /// The hand pose its keyboard, mouse, gamepad or XR controller produced.
+    Hand {
+        position: [f64; 3],
+        orientation: [f64; 4],
+        clutch: bool,
+        grip: bool,
+    },
+    /// The autonomy switch, the e-stop, and asking to clear it.
+    Autonomy { action: Switch },
+    /// Confirms the e-stop clear this page asked for, with the challenge it was given.
+    ConfirmClearEstop { challenge: String },
+    /// Take (true) or release (false) control of the robot.
+    Control { take: bool },
+    /// The page displayed frame `seq` of `eye`.
+    Shown { eye: EyeName, seq: u64 },
+    /// The page is alive: it sends this ten times a second, whatever its operator does.
+    Heartbeat,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum Switch {
+    Grant,
+    Revoke,
+    Estop,
+    ClearEstop,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum EyeName {
+    Left,
+    Right,
+}
+
+/// An e-stop clear asked for and not yet confirmed.
+#[derive(Debug)]
+pub(crate) struct Challenge {
+    pub(crate) page: u64,
+    nonce: String,
+    until: Instant,
+}
+
+/// Acts on one message from page `id`: a reply for the page, if it gets one, or why not.
+async fn input(
+    hub: &Hub,
+    id: u64,
+    authenticated: bool,
+    page: &mut Page,
+    text: &str,
+) -> Result<Option<serde_json::Value>, Refusal> {
+    let message: Input =
+        serde_json::from_str(text).map_err(|e| Refusal::Malformed(e.to_string()))?;
+    let has_control = || *lock(&hub.control) == Some(id);
+    match message {
+        Input::Heartbeat => {
+            lock(&hub.beats).insert(id, Instant::now());
+            hub.counts.page_heartbeats.fetch_add(1, Ordering::Relaxed);
+            return Ok(None);
+        }
+        Input::Shown { eye, seq } => {
+            let eye = match eye {
+                EyeName::Left => Eye::Left,
+                EyeName::Right => Eye::Right,
+            };
+            let capture = lock(&hub.recent)
+                .iter()
+                .rev()
+                .find(|(e, s, _)| *e == eye && *s == seq)
+                .map(|&(_, _, c)| c);
+            let Some(capture) = capture else {
+                return Err(Refusal::UnknownFrame { eye, seq });
+            };
+            if page.shown_capture_ns.is_none_or(|c| capture > c) {
+                page.shown_capture_ns = Some(capture);
+            }
+            let ms = now_ns().saturating_sub(capture) as f64 * 1e-6;
+            lock(&hub.latency).record(eye, ms);
+            return Ok(None);
+        }
+        _ if !authenticated => return Err(Refusal::WatchOnly),
+        _ => {}
+    }
+    match message {
+        Input::Heartbeat | Input::Shown { .. } => Ok(None),
+        Input::Control { take } => {
+            if hub.driver == Driver::Simulated {
+                return Err(Refusal::Simulated);
+            }
+            let mut control = lock(&hub.control);
+            match (take, *control) {
+                (true, None) => *control = Some(id),
+                (true, Some(holder)) if holder == id => {}
+                (true, Some(_)) => return Err(Refusal::OtherHasControl),
+                (false, Some(holder)) if holder == id => *control = None,
+                (false, _) => {}
+            }
+            Ok(None)
+        }
+        Input::Hand {
+            position,
+            orientation,
+            clutch,
+            grip,
+        } => {
+            if !has_control() {
+                return Err(Refusal::NoControl);
+            }
+            let pose = Pose {
+                position,
+                orientation,
+            };
+            if let Some(v) = position
+                .iter()
+                .find(|v| !(v.is_finite() && v.abs() <= HAND_RANGE_M))
+            {
+                return Err(Refusal::OutOfRange(format!(
+                    "hand position component {v} is outside ±{HAND_RANGE_M} m"
+                )));
+            }
+            pose.validate("hand")
+                .map_err(|e| Refusal::OutOfRange(e.to_string()))?;
+            let age = page.view_age_ms().unwrap_or(0);
+            hub.commands
+                .hand(pose, clutch, grip, u32::try_from(age).unwrap_or(u32::MAX))
+                .await
+                .map_err(|e| Refusal::Send(e.to_string()))?;
+            hub.counts.hands_sent.fetch_add(1, Ordering::Relaxed);
+            Ok(None)
+        }
+        Input::ConfirmClearEstop { challenge } => confirm_clear(hub, id, &challenge).await,
+        Input::Autonomy { action } => {
+            let action = match action {
+                // Stopping is every authenticated page's right, whoever drives.
+                Switch::Estop => AutonomyAction::EStop,
+                Switch::ClearEstop => return ask_clear(hub, id),
+                Switch::Grant | Switch::Revoke if !has_control() => {
+                    return Err(Refusal::NoControl);
+                }
+                Switch::Grant => {
+                    let method = hub.seen.borrow().method;
+                    if !method.is_some_and(Method::may_switch) {
+                        return Err(Refusal::NotVa(method.map_or("no method", Method::as_str)));
+                    }
+                    AutonomyAction::Grant
+                }
+                Switch::Revoke => AutonomyAction::Revoke,
+            };
+            hub.commands
+                .request(action)
+                .await
+                .map_err(|e| Refusal::Send(e.to_string()))?;
+            Ok(None)
+        }
+    }
+}
+
+/// Page `id` asks to clear the e-stop: it is given a challenge to confirm.
+fn ask_clear(hub: &Hub, id: u64) -> Result<Option<serde_json::Value>, Refusal> {
+    // With a simulated operator no page has control: a page with the token supervises it,
+    // and nobody else could clear the stop.
+    if hub.driver == Driver::Person && *lock(&hub.control) != Some(id) {
+        return Err(Refusal::ClearNeedsControl);
+    }
+    let nonce = nonce();
+    *lock(&hub.clear) = Some(Challenge {
+        page: id,
+        nonce: nonce.clone(),
+        until: Instant::now() + CLEAR_CONFIRM_WITHIN,
+    });
+    hub.counts.clear_asked.fetch_add(1, Ordering::Relaxed);
+    Ok(Some(json!({
+        "type": "confirm_clear_estop",
+        "challenge": nonce,
+        "within_ms": CLEAR_CONFIRM_WITHIN.as_millis() as u64,
+    })))
+}
+
+/// Page `id` confirms the e-stop clear it asked for: the robot is told, if the challenge is
+/// the one it was given, in time, and it still has control.
+async fn confirm_clear(
+    hub: &Hub,
+    id: u64,
+    challenge: &str,
+) -> Result<Option<serde_json::Value>, Refusal> {
+    // Taken whatever the outcome: a challenge answers once.
+    let pending = lock(&hub.clear).take_if(|c| c.page == id);
+    let Some(pending) = pending.filter(|c| nonce_eq(&c.nonce, challenge)) else {
+        return Err(Refusal::NoClearPending);
+    };
+    if Instant::now() > pending.until {
+        return Err(Refusal::ClearExpired);
+    }
+    if hub.driver == Driver::Person && *lock(&hub.control) != Some(id) {
+        return Err(Refusal::ClearNeedsControl);
+    }
+    hub.commands
+        .request(AutonomyAction::ClearEStop)
+        .await
+        .map_err(|e| Refusal::Send(e.to_string()))?;
+    hub.counts.clear_done.fetch_add(1, Ordering::Relaxed);
+    Ok(Some(json!({ "type": "estop_cleared" })))
+}
+
+/// A fresh e-stop clear challenge.
+fn nonce() -> String {
+    use rand::Rng;
+    let bytes: [u8; 16] = rand::rng().random();
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn nonce_eq(a: &str, b: &str) -> bool {
+    use subtle::ConstantTimeEq;
+    bool::from(a.as_bytes().ct_eq(b.as_bytes()))
+}
