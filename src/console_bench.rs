@@ -9,7 +9,7 @@ use std::time::Duration;
 use anyhow::Context;
 use atmas_cloud::CloudConfig;
 use atmas_edge::EdgeConfig;
-use atmas_operator::{ConsoleConfig, OperatorConfig};
+use atmas_operator::{ConsoleConfig, ConsoleToken, OperatorConfig};
 use atmas_proto::bus::Subscription;
 use atmas_proto::keys::Keys;
 use atmas_proto::msg::{NodeHealth, NodeKind};
@@ -38,12 +38,16 @@ pub(crate) async fn run(
         store: Some(store.clone()),
         ..CloudConfig::default()
     };
+    let console = ConsoleConfig {
+        listen: format!("127.0.0.1:{port}"),
+        token: Some(ConsoleToken::generate()?),
+        ..ConsoleConfig::default()
+    };
+    let token = console.resolve_token()?;
+    let url = console.listen_url(&token)?;
     let operator = OperatorConfig {
         site: site.into(),
-        console: ConsoleConfig {
-            listen: format!("127.0.0.1:{port}"),
-            ..ConsoleConfig::default()
-        },
+        console,
         ..OperatorConfig::default()
     };
     let keys = Keys::new(site)?;
@@ -88,7 +92,7 @@ pub(crate) async fn run(
             "--disable-dev-shm-usage",
         ])
         .arg(format!("--user-data-dir={}", profile.display()))
-        .arg(format!("http://127.0.0.1:{port}/"))
+        .arg(&url)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()

@@ -94,10 +94,14 @@ pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
         _ => None,
     };
     if file.operator.console.enabled {
+        // The token is made here, not in the node, so that this line can carry it.
+        let console = &mut file.operator.console;
+        let token = console.resolve_token()?;
         println!(
-            "operator console: http://{}/  (open it in a browser)",
-            file.operator.console.listen
+            "console: {}  (open it in a browser; without the token it only watches)",
+            console.listen_url(&token)?
         );
+        console.token = Some(token);
     }
     let site = file.edge.site.clone();
     if file.cloud.site != site || file.operator.site != site {

@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use atmas_operator::markers::{Image, MarkerStyle};
-use atmas_operator::{ConsoleConfig, InputConfig, OperatorConfig, StudyConfig};
+use atmas_operator::{ConsoleConfig, ConsoleToken, InputConfig, OperatorConfig, StudyConfig};
 use atmas_proto::bus::{self, Publisher, Subscription, ZenohSettings};
 use atmas_proto::camera::project;
 use atmas_proto::keys::{Keys, Topic};
@@ -97,6 +97,9 @@ impl Node {
     }
 }
 
+/// The console token of the tests' station.
+const TOKEN: &str = "node-tests-console-token-0123456789abcdef";
+
 /// A config for `site` with health ten times a second, the console on `console` if given.
 fn config(site: &str, input: InputConfig, console: Option<u16>) -> OperatorConfig {
     OperatorConfig {
@@ -109,6 +112,7 @@ fn config(site: &str, input: InputConfig, console: Option<u16>) -> OperatorConfi
         console: ConsoleConfig {
             enabled: console.is_some(),
             listen: format!("127.0.0.1:{}", console.unwrap_or(0)),
+            token: Some(ConsoleToken::new(TOKEN).expect("a token")),
             ..ConsoleConfig::default()
         },
     }
@@ -284,7 +288,7 @@ struct Page {
 
 impl Page {
     async fn open(port: u16) -> Self {
-        let url = format!("ws://127.0.0.1:{port}/ws");
+        let url = format!("ws://127.0.0.1:{port}/ws?token={TOKEN}");
         let deadline = Instant::now() + PATIENCE;
         let socket = loop {
             match tokio_tungstenite::connect_async(url.as_str()).await {

@@ -4,9 +4,12 @@
 //! second console waits its turn, and the station's heartbeats live only as long as the page
 //! that holds control.
 
+mod client;
+mod hostile;
+
 use std::time::Duration;
 
-use atmas_operator::InputConfig;
+use atmas_operator::{ConsoleToken, InputConfig};
 use atmas_proto::bus::Subscription;
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
@@ -99,8 +102,12 @@ pub(crate) async fn repeated_until<F, Fut>(
 /// One site's cloud, edge (camera on) and operator (console input, VA) in this process, and
 /// an observer of the robot's state and the nodes' health.
 pub(crate) struct Rig {
-    /// The console's page.
+    /// The console's page, with the station's token.
     pub(crate) url: String,
+    /// The console's port.
+    pub(crate) port: u16,
+    /// The station's console token.
+    pub(crate) token: String,
     pub(crate) states: Subscription<RobotState>,
     pub(crate) health: HealthWatch,
     /// Operator, edge, cloud: the order they stop in.
@@ -129,6 +136,8 @@ impl Rig {
         operator.input = InputConfig::Console;
         operator.method = Method::Va;
         operator.console.listen = format!("127.0.0.1:{port}");
+        let token = ConsoleToken::generate().expect("a token");
+        operator.console.token = Some(token.clone());
         let observer = &s[3];
         let health = HealthWatch::new(observer, &keys).await;
         let mut states = Subscription::<RobotState>::declare(
@@ -143,7 +152,9 @@ impl Rig {
         let operator = spawn(&s[2], |s, stop| atmas_operator::run(s, operator, stop));
         until_state(&mut states, "the robot", |_| true).await;
         Self {
-            url: format!("http://127.0.0.1:{port}/"),
+            url: format!("http://127.0.0.1:{port}/?token={}", token.as_str()),
+            port,
+            token: token.as_str().to_owned(),
             states,
             health,
             nodes: vec![operator, edge, cloud],
@@ -248,7 +259,7 @@ const errors = [];
 ws.send(JSON.stringify({ type: "hand", position: [1e6, 0, 0], orientation: [0, 0, 0, 1], clutch: true, grip: false }));
 await new Promise((r) => setTimeout(r, 300));
 const pageError = document.getElementById("error").textContent;
-const second = new WebSocket(`ws://${location.host}/ws`);
+const second = new WebSocket(socketUrl);
 let released = false, took = false;
 second.onmessage = (e) => {
   if (typeof e.data !== "string") return;
@@ -352,13 +363,17 @@ async fn the_heartbeats_live_as_long_as_the_page_holding_control() {
     let port = free_port();
     operator.input = InputConfig::Console;
     operator.console.listen = format!("127.0.0.1:{port}");
+    let token = ConsoleToken::generate().expect("a token");
+    operator.console.token = Some(token.clone());
     let mut beats =
         Subscription::<Heartbeat>::declare(&s[1], keys.robot("panda-1", Topic::Heartbeat), 1024)
             .await
             .expect("subscribe");
     let operator = spawn(&s[0], |s, stop| atmas_operator::run(s, operator, stop));
     let browser = Browser::start().await;
-    browser.goto(&format!("http://127.0.0.1:{port}/")).await;
+    browser
+        .goto(&format!("http://127.0.0.1:{port}/?token={}", token.as_str()))
+        .await;
     let b = &browser;
     eventually("the page watching", || async move {
         (b.text("control").await == "free").then_some(())

@@ -190,7 +190,9 @@ fn up_serves_the_console_and_stops_cleanly_on_ctrl_c() {
     let page = loop {
         let got = std::net::TcpStream::connect(("127.0.0.1", console)).and_then(|mut s| {
             use std::io::Write;
-            s.write_all(b"GET / HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")?;
+            let request =
+                format!("GET / HTTP/1.1\r\nHost: 127.0.0.1:{console}\r\nConnection: close\r\n\r\n");
+            s.write_all(request.as_bytes())?;
             let mut body = String::new();
             s.read_to_string(&mut body)?;
             Ok(body)
@@ -205,6 +207,16 @@ fn up_serves_the_console_and_stops_cleanly_on_ctrl_c() {
         }
     };
     assert!(page.starts_with("HTTP/1.1 200"), "{page}");
+    // A name the console does not have is refused, though it reached the console's address.
+    let mut refused = String::new();
+    std::net::TcpStream::connect(("127.0.0.1", console))
+        .and_then(|mut s| {
+            use std::io::Write;
+            s.write_all(b"GET / HTTP/1.1\r\nHost: evil.example\r\nConnection: close\r\n\r\n")?;
+            s.read_to_string(&mut refused)
+        })
+        .expect("an answer");
+    assert!(refused.starts_with("HTTP/1.1 403"), "{refused}");
     let status = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()
@@ -213,8 +225,13 @@ fn up_serves_the_console_and_stops_cleanly_on_ctrl_c() {
     let exit = exit_of(&mut child, "up ignored Ctrl-C", PATIENCE);
     assert!(exit.success(), "atmas up exited with {exit} on Ctrl-C");
     let out = stdout_of(&mut child);
-    assert!(
-        out.contains(&format!("http://127.0.0.1:{console}/")),
-        "the console's address is printed: {out}"
-    );
+    // Printed as Jupyter does, with the station's token.
+    let prefix = format!("console: http://127.0.0.1:{console}/?token=");
+    let token = out
+        .lines()
+        .find_map(|l| l.strip_prefix(&prefix))
+        .and_then(|rest| rest.split_whitespace().next())
+        .unwrap_or_else(|| panic!("the console's address is printed with its token: {out}"));
+    assert_eq!(token.len(), 64, "{token}");
+    assert!(token.chars().all(|c| c.is_ascii_hexdigit()), "{token}");
 }

@@ -140,6 +140,7 @@ pub(crate) async fn page_session(socket: WebSocket, hub: Arc<Hub>, slot: Slot, a
     let mut bucket = Bucket::new(hub.config.max_inputs_per_s);
     let (mut dropped, mut noticed) = (0u64, None::<Instant>);
     let mut page = Page::default();
+    let mut writer_done = false;
     let end = loop {
         tokio::select! {
             message = stream.next() => {
@@ -200,7 +201,10 @@ pub(crate) async fn page_session(socket: WebSocket, hub: Arc<Hub>, slot: Slot, a
                 // A page too slow to take its status gets the next one.
                 let _ = out.try_send(Message::Text(s.into()));
             }
-            _ = &mut writer => break End::Closed,
+            _ = &mut writer => {
+                writer_done = true;
+                break End::Closed;
+            }
         }
     };
     // Control goes first: a page gone quiet must not hold it while its farewell drains.
@@ -235,7 +239,7 @@ pub(crate) async fn page_session(socket: WebSocket, hub: Arc<Hub>, slot: Slot, a
         })));
     }
     drop(out);
-    if tokio::time::timeout(FAREWELL_WITHIN, &mut writer).await.is_err() {
+    if !writer_done && tokio::time::timeout(FAREWELL_WITHIN, &mut writer).await.is_err() {
         writer.abort();
     }
     tracing::info!(page = id, released, "console page closed");
