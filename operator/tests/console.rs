@@ -243,8 +243,14 @@ async fn requests_for_other_hosts_and_from_other_origins_are_refused_before_the_
     // origin, a configured one and a client that is no browser are let in.
     let own = format!("http://127.0.0.1:{port}");
     let token = format!("?token={TOKEN}");
-    assert_eq!(open(port, &token, Some("http://evil.example")).await.err(), Some(403));
-    assert_eq!(open(port, "", Some("http://evil.example")).await.err(), Some(403));
+    assert_eq!(
+        open(port, &token, Some("http://evil.example")).await.err(),
+        Some(403)
+    );
+    assert_eq!(
+        open(port, "", Some("http://evil.example")).await.err(),
+        Some(403)
+    );
     assert_eq!(open(port, &token, Some("null")).await.err(), Some(403));
     assert_eq!(
         open(port, &token, Some(&format!("http://localhost:{port}")))
@@ -360,7 +366,10 @@ async fn a_page_that_stops_answering_loses_control_and_its_socket() {
     .expect("the socket ends");
     // Its close frame may be lost: the console has dropped the connection by then, and a
     // pong the page sends on reading a queued ping can draw a reset that discards the rest.
-    assert!(ended.is_none_or(|code| code == 1001), "closed with {ended:?}");
+    assert!(
+        ended.is_none_or(|code| code == 1001),
+        "closed with {ended:?}"
+    );
     // The watcher, which answers pings as it reads, is still served.
     status(&mut watcher, "still watching", |_| true).await;
     node.stop().await;
@@ -403,7 +412,8 @@ async fn the_console_serves_https_and_wss_with_its_own_certificate() {
         .with_no_client_auth();
     let connector = tokio_rustls::TlsConnector::from(Arc::new(config));
     let name = rustls::pki_types::ServerName::try_from("127.0.0.1").expect("a name");
-    let tls = |connector: tokio_rustls::TlsConnector, name: rustls::pki_types::ServerName<'static>| async move {
+    let tls = |connector: tokio_rustls::TlsConnector,
+               name: rustls::pki_types::ServerName<'static>| async move {
         let tcp = tokio::net::TcpStream::connect(("127.0.0.1", port))
             .await
             .expect("connect");

@@ -372,7 +372,10 @@ async fn the_heartbeats_live_as_long_as_the_page_holding_control() {
     let operator = spawn(&s[0], |s, stop| atmas_operator::run(s, operator, stop));
     let browser = Browser::start().await;
     browser
-        .goto(&format!("http://127.0.0.1:{port}/?token={}", token.as_str()))
+        .goto(&format!(
+            "http://127.0.0.1:{port}/?token={}",
+            token.as_str()
+        ))
         .await;
     let b = &browser;
     eventually("the page watching", || async move {

@@ -149,7 +149,11 @@ pub(crate) struct Access {
 }
 
 impl Access {
-    pub(crate) fn new(config: &ConsoleConfig, bound: std::net::SocketAddr, token: ConsoleToken) -> Self {
+    pub(crate) fn new(
+        config: &ConsoleConfig,
+        bound: std::net::SocketAddr,
+        token: ConsoleToken,
+    ) -> Self {
         Self {
             port: bound.port(),
             listen: bound.ip(),
@@ -191,7 +195,9 @@ impl Access {
             .parse::<IpAddr>()
             .ok();
         name == "localhost"
-            || ip.is_some_and(|ip| ip.is_loopback() || ip == self.listen || self.listen.is_unspecified())
+            || ip.is_some_and(|ip| {
+                ip.is_loopback() || ip == self.listen || self.listen.is_unspecified()
+            })
     }
 
     /// Whether a page of `origin` may open the socket, asked with `Host: host` (already
@@ -240,7 +246,11 @@ mod tests {
 
     #[test]
     fn only_the_consoles_own_names_are_answered() {
-        let a = access("127.0.0.1:8080", &["station-1.local", "console.lab:9000"], &[]);
+        let a = access(
+            "127.0.0.1:8080",
+            &["station-1.local", "console.lab:9000"],
+            &[],
+        );
         for ok in [
             "127.0.0.1:8080",
             "localhost:8080",

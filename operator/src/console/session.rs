@@ -47,7 +47,9 @@ impl Slot {
     pub(crate) fn take(hub: &Arc<Hub>) -> Option<Self> {
         let max = hub.config.max_pages;
         hub.open
-            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| (n < max).then_some(n + 1))
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
+                (n < max).then_some(n + 1)
+            })
             .ok()
             .map(|_| Self(Arc::clone(hub)))
     }
@@ -112,7 +114,12 @@ enum End {
     Broken,
 }
 
-pub(crate) async fn page_session(socket: WebSocket, hub: Arc<Hub>, slot: Slot, authenticated: bool) {
+pub(crate) async fn page_session(
+    socket: WebSocket,
+    hub: Arc<Hub>,
+    slot: Slot,
+    authenticated: bool,
+) {
     let _slot = slot;
     let id = hub.next_page.fetch_add(1, Ordering::Relaxed);
     hub.counts.pages.fetch_add(1, Ordering::Relaxed);
@@ -121,7 +128,10 @@ pub(crate) async fn page_session(socket: WebSocket, hub: Arc<Hub>, slot: Slot, a
     let (out, outbox) = mpsc::channel(OUTBOX);
     let mut writer = tokio::spawn(write_page(sink, outbox, hub.frames.subscribe()));
     let tell = |reply: serde_json::Value| {
-        if out.try_send(Message::Text(reply.to_string().into())).is_err() {
+        if out
+            .try_send(Message::Text(reply.to_string().into()))
+            .is_err()
+        {
             hub.counts.replies_dropped.fetch_add(1, Ordering::Relaxed);
         }
     };
@@ -217,7 +227,10 @@ pub(crate) async fn page_session(socket: WebSocket, hub: Arc<Hub>, slot: Slot, a
         }
         End::Idle => {
             hub.counts.idle_closed.fetch_add(1, Ordering::Relaxed);
-            Some((CLOSE_GOING_AWAY, "nothing heard from the page: control released"))
+            Some((
+                CLOSE_GOING_AWAY,
+                "nothing heard from the page: control released",
+            ))
         }
         End::TooBig => {
             hub.counts.oversized.fetch_add(1, Ordering::Relaxed);
@@ -239,7 +252,11 @@ pub(crate) async fn page_session(socket: WebSocket, hub: Arc<Hub>, slot: Slot, a
         })));
     }
     drop(out);
-    if !writer_done && tokio::time::timeout(FAREWELL_WITHIN, &mut writer).await.is_err() {
+    if !writer_done
+        && tokio::time::timeout(FAREWELL_WITHIN, &mut writer)
+            .await
+            .is_err()
+    {
         writer.abort();
     }
     tracing::info!(page = id, released, "console page closed");

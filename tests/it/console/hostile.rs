@@ -77,9 +77,12 @@ async fn a_socket_without_the_token_watches_but_moves_and_stops_nothing() {
     assert_eq!(s["control"], "free", "{s}");
     let h = rig
         .health
-        .until(NodeKind::Operator, "operator-1", "watch-only refusals", |h| {
-            h.counter("console.refused.watch_only") >= 2 * attempts.len() as u64
-        })
+        .until(
+            NodeKind::Operator,
+            "operator-1",
+            "watch-only refusals",
+            |h| h.counter("console.refused.watch_only") >= 2 * attempts.len() as u64,
+        )
         .await;
     assert_eq!(h.counter("teleop.sent"), 0);
     assert_eq!(h.counter("autonomy.sent"), 0);
@@ -98,7 +101,10 @@ async fn clearing_an_estop_takes_the_controlling_page_and_its_confirmation() {
     other
         .send(json!({ "type": "autonomy", "action": "estop" }))
         .await;
-    until_state(&mut rig.states, "the e-stop", |s| s.mode == ControlMode::EStop).await;
+    until_state(&mut rig.states, "the e-stop", |s| {
+        s.mode == ControlMode::EStop
+    })
+    .await;
 
     // The other page may not clear it, asking or confirming.
     other
@@ -132,7 +138,11 @@ async fn clearing_an_estop_takes_the_controlling_page_and_its_confirmation() {
         .await;
     driver.error("no_clear_pending").await;
     let still = until_state(&mut rig.states, "a state", |_| true).await;
-    assert_eq!(still.mode, ControlMode::EStop, "cleared without confirmation");
+    assert_eq!(
+        still.mode,
+        ControlMode::EStop,
+        "cleared without confirmation"
+    );
 
     // Asked again and confirmed in time, it clears.
     driver
@@ -218,7 +228,8 @@ async fn bad_frames_and_a_flood_are_answered_or_closed_while_the_driver_drives()
         let mut odd = Client::open(port, Some(&token)).await;
         odd.send_raw(Message::Text("{not json".into())).await;
         odd.error("malformed").await;
-        odd.send(json!({ "type": "hand", "position": [0, 0] })).await;
+        odd.send(json!({ "type": "hand", "position": [0, 0] }))
+            .await;
         odd.error("malformed").await;
         odd.send(json!({ "type": "warp", "to": "mars" })).await;
         odd.error("malformed").await;
@@ -264,11 +275,16 @@ async fn bad_frames_and_a_flood_are_answered_or_closed_while_the_driver_drives()
     assert_eq!(s["control"], "you", "{s}");
     let h = rig
         .health
-        .until(NodeKind::Operator, "operator-1", "the attacks counted", |h| {
-            h.counter("console.ws.oversized") >= 1
-                && h.counter("console.ws.broken") >= 2
-                && h.counter("console.input.rate_limited") > 0
-        })
+        .until(
+            NodeKind::Operator,
+            "operator-1",
+            "the attacks counted",
+            |h| {
+                h.counter("console.ws.oversized") >= 1
+                    && h.counter("console.ws.broken") >= 2
+                    && h.counter("console.input.rate_limited") > 0
+            },
+        )
         .await;
     assert!(h.counter("console.refused.malformed") >= 3);
     assert!(h.counter("console.refused.binary") >= 1);
@@ -341,17 +357,26 @@ ws.onerror = () => {{ if (document.title === "waiting") document.title = "refuse
         (title != "waiting").then_some(title)
     })
     .await;
-    assert_eq!(outcome, "refused", "a foreign page opened the console's socket");
+    assert_eq!(
+        outcome, "refused",
+        "a foreign page opened the console's socket"
+    );
     health
-        .until(NodeKind::Operator, "operator-1", "the refusal counted", |h| {
-            h.counter("console.ws.foreign_origin") >= 1 && h.counter("console.pages") == 0
-        })
+        .until(
+            NodeKind::Operator,
+            "operator-1",
+            "the refusal counted",
+            |h| h.counter("console.ws.foreign_origin") >= 1 && h.counter("console.pages") == 0,
+        )
         .await;
 
     // The console's own page, opened at the printed address, keeps the token for the tab,
     // takes it out of the address bar, and may drive.
     browser
-        .goto(&format!("http://127.0.0.1:{port}/?token={}", token.as_str()))
+        .goto(&format!(
+            "http://127.0.0.1:{port}/?token={}",
+            token.as_str()
+        ))
         .await;
     eventually("the page connected with the token", || async move {
         (b.text("access").await == "drive").then_some(())
@@ -362,9 +387,9 @@ ws.onerror = () => {{ if (document.title === "waiting") document.title = "refuse
         .await;
     assert_eq!(kept[0], format!("http://127.0.0.1:{port}/"), "{kept}");
     assert_eq!(kept[1], token.as_str(), "{kept}");
-    // Reloaded without the token in the address, the tab still has it.
-    b.run("location.reload();").await;
-    eventually("the reloaded page connected with the token", || async move {
+    // Opened again in the tab without the token in the address, the page still has it.
+    browser.goto(&format!("http://127.0.0.1:{port}/")).await;
+    eventually("the page connected again with the token", || async move {
         (b.text("access").await == "drive").then_some(())
     })
     .await;
