@@ -206,7 +206,7 @@ impl Access {
     /// over HTTP, or over HTTPS itself or through a proxy.
     pub(crate) fn origin_allowed(&self, origin: &str, host: &str) -> bool {
         let origin = origin.trim().to_ascii_lowercase();
-        if self.origins.iter().any(|o| *o == origin) {
+        if self.origins.contains(&origin) {
             return true;
         }
         let Some((scheme, authority)) = origin.split_once("://") else {

@@ -16,8 +16,6 @@ use crate::harness::PATIENCE;
 enum Do {
     Send(Message),
     Beat(bool),
-    /// Neither read nor write for this long: a frozen or half-open page.
-    Stall(Duration),
 }
 
 pub(crate) struct Client {
@@ -72,7 +70,6 @@ impl Client {
                             }
                         }
                         Some(Do::Beat(on)) => beating = on,
-                        Some(Do::Stall(d)) => tokio::time::sleep(d).await,
                         None => return,
                     },
                     message = stream.next() => match message {
@@ -113,10 +110,6 @@ impl Client {
 
     pub(crate) async fn beat(&self, on: bool) {
         self.order(Do::Beat(on)).await;
-    }
-
-    pub(crate) async fn stall(&self, d: Duration) {
-        self.order(Do::Stall(d)).await;
     }
 
     /// The first message from now on that satisfies `ok`; a timeout names the last one seen.
