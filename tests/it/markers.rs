@@ -10,7 +10,7 @@ use atmas_proto::bus::Subscription;
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{CameraFrame, Encoding, Eye, Method, Plan};
 use atmas_proto::time::now_ns;
-use futures_util::StreamExt;
+use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message;
 
 use crate::harness::*;
@@ -91,6 +91,9 @@ async fn markers_appear_in_both_eyes_with_the_first_plan() {
                 Some(d) = raw_left.recv() => { raw.insert((Eye::Left, d.msg.seq), d.msg); }
                 Some(d) = raw_right.recv() => { raw.insert((Eye::Right, d.msg.seq), d.msg); }
                 Some(message) = page.next() => {
+                    // Decoding both frames takes a debug build a while, and the console closes
+                    // a page it hears nothing from for a second: this one says it is alive.
+                    let _ = page.send(Message::Text(r#"{"type":"heartbeat"}"#.into())).await;
                     let Ok(Message::Binary(bytes)) = message else { continue };
                     let eye = if bytes[0] == 0 { Eye::Left } else { Eye::Right };
                     let seq = u64::from_le_bytes(bytes[1..9].try_into().expect("a pair number"));
