@@ -117,9 +117,7 @@ impl Client {
         let mut last = Value::Null;
         let found = tokio::time::timeout(PATIENCE, async {
             loop {
-                let Some(v) = self.texts.recv().await else {
-                    return None;
-                };
+                let v = self.texts.recv().await?;
                 if ok(&v) {
                     return Some(v);
                 }
