@@ -594,7 +594,7 @@ impl Site {
                     t,
                     "\n# The arm holds within 200 ms of losing its operator or supervisor: this much\n\
                      # silence, then a tick, with room for the age of the last command.\n\
-                     [edge.control]\ndeadman_s = 0.15\nsupervisor_timeout_s = 0.15"
+                     [edge.control]\ndeadman_s = 0.175\nsupervisor_timeout_s = 0.175"
                 );
             }
             Role::Station { id, robot } => {

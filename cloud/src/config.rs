@@ -189,6 +189,17 @@ impl CloudConfig {
                 "needs at least 1 basis and 2 rollout steps".into(),
             ));
         }
+        // Every goal's rollout rides in the library message, whose size is bounded.
+        let rollouts = self.dmp.rollout_steps.saturating_mul(self.goals.len());
+        if rollouts > atmas_proto::msg::MAX_LIBRARY_ROLLOUT {
+            return Err(config_error(
+                "dmp",
+                format!(
+                    "rollout_steps × goals is {rollouts}, more than a library carries ({})",
+                    atmas_proto::msg::MAX_LIBRARY_ROLLOUT
+                ),
+            ));
+        }
         self.predictor.validate()
     }
 
@@ -246,6 +257,9 @@ mod tests {
             }),
             "demos_pending_per_operator"
         );
+        let mut long_rollouts = d();
+        long_rollouts.dmp.rollout_steps = atmas_proto::msg::MAX_LIBRARY_ROLLOUT;
+        assert_eq!(refused(long_rollouts), "dmp");
         // Stamp limits of 0 are off, not refused.
         let off = CloudConfig {
             max_stamp_ahead_ms: 0,

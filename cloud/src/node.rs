@@ -10,8 +10,9 @@ use atmas_proto::bus::{DeclaredKey, Publisher, Queryable, Request, Subscription}
 use atmas_proto::health::{HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    DemoSet, Demonstration, ExportRequest, IntentUpdate, LibraryRequest, MAX_EXPORT, MotionLibrary,
-    NodeKind, Plan, RegistryRequest, RobotState, VersionsRequest,
+    DemoSet, Demonstration, ExportRequest, IntentUpdate, LibraryRequest, MAX_EXPORT,
+    MAX_EXPORT_SAMPLES, MotionLibrary, NodeKind, Plan, RegistryRequest, RobotState,
+    VersionsRequest,
 };
 use atmas_proto::time::now_ns;
 use tokio::sync::mpsc::error::TrySendError;
@@ -263,9 +264,11 @@ pub async fn run(
                 let s = Arc::clone(&store);
                 let answer = blocking(move || {
                     let demos = s.demos()?;
-                    if demos.len() > MAX_EXPORT {
+                    let samples: usize = demos.iter().map(|d| d.samples.len()).sum();
+                    if demos.len() > MAX_EXPORT || samples > MAX_EXPORT_SAMPLES {
                         return Err(Error::Store(format!(
-                            "{} demonstrations are more than one export carries ({MAX_EXPORT})",
+                            "{} demonstrations of {samples} samples are more than one export \
+                             carries ({MAX_EXPORT} of {MAX_EXPORT_SAMPLES})",
                             demos.len()
                         )));
                     }
@@ -304,6 +307,8 @@ pub async fn run(
                 counters.extend(demo_q.stats().counters("demos.query"));
                 counters.extend(demo_sub.stats().counters("demos.put"));
                 counters.extend(library_q.stats().counters("library.query"));
+                counters.extend(versions_q.stats().counters("versions.query"));
+                counters.extend(export_q.stats().counters("export.query"));
                 health.publish(counters).await?;
             }
         }

@@ -105,15 +105,18 @@ impl CameraConfig {
     }
 
     fn validate(&self) -> Result<(), Error> {
-        for (field, side) in [("camera.width", self.width), ("camera.height", self.height)] {
-            // Also keeps within JPEG's 65535 px.
-            if side == 0 || side > MAX_FRAME_SIDE {
-                return Err(Error::Config {
-                    field,
-                    reason: format!("{side} px is outside 1..={MAX_FRAME_SIDE}"),
-                });
+        // The frame size every receiver accepts (it also keeps within JPEG's 65535 px).
+        atmas_proto::msg::check_frame_size("camera", self.width, self.height).map_err(|e| {
+            let side_ok = (1..=MAX_FRAME_SIDE).contains(&self.width);
+            Error::Config {
+                field: if side_ok {
+                    "camera.height"
+                } else {
+                    "camera.width"
+                },
+                reason: e.to_string(),
             }
-        }
+        })?;
         if !(self.rate_hz.is_finite() && (0.1..=120.0).contains(&self.rate_hz)) {
             return Err(Error::Config {
                 field: "camera.rate_hz",
@@ -399,6 +402,14 @@ mod tests {
             (
                 CameraConfig {
                     height: MAX_FRAME_SIDE + 1,
+                    ..CameraConfig::default()
+                },
+                "camera.height",
+            ),
+            (
+                CameraConfig {
+                    width: 4096,
+                    height: 4096,
                     ..CameraConfig::default()
                 },
                 "camera.height",

@@ -347,6 +347,8 @@ pub async fn run(
                             counters.extend(requests.stats().counters("autonomy"));
                             counters.extend(heartbeats.stats().counters("heartbeat"));
                             counters.extend(intents.stats().counters("intent"));
+                            counters.extend(scene_queries.stats().counters("scene.query"));
+                            counters.extend(resets.stats().counters("reset.query"));
                             if let Some(camera) = &camera {
                                 counters.extend(camera.counters());
                             }

@@ -190,6 +190,7 @@ pub async fn run(
                 counters.extend(intents.stats().counters("intent"));
                 counters.extend(plans.stats().counters("plan"));
                 counters.extend(paths.stats().counters("path"));
+                counters.extend(scenes.stats().counters("scene"));
                 if let Some((left, right)) = &eyes {
                     counters.extend(left.stats().counters("camera.left"));
                     counters.extend(right.stats().counters("camera.right"));

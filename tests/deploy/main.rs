@@ -12,6 +12,10 @@ mod site;
 mod trial;
 
 use std::sync::{Mutex, MutexGuard};
+use std::time::Duration;
+
+/// The longest any one deployment test may take.
+const LIMIT: Duration = Duration::from_secs(300);
 
 /// Runs `test` on its own runtime once no other deployment test runs.
 fn exclusive<F: Future<Output = ()>>(test: impl FnOnce() -> F) {
@@ -22,12 +26,17 @@ fn exclusive<F: Future<Output = ()>>(test: impl FnOnce() -> F) {
         "the deployment tests make network namespaces, which needs root (CI runs as root); \
          run the other tests with `cargo test --workspace --exclude-test deploy`, or as root"
     );
-    tokio::runtime::Builder::new_multi_thread()
+    let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
-        .expect("a runtime")
-        .block_on(test());
+        .expect("a runtime");
+    // A site whose router died must fail its test, not hang the run.
+    runtime.block_on(async {
+        tokio::time::timeout(LIMIT, test())
+            .await
+            .unwrap_or_else(|_| panic!("the test took over {LIMIT:?}"));
+    });
 }
 
 fn is_root() -> bool {

@@ -233,11 +233,19 @@ impl Site {
 
 impl Drop for Site {
     fn drop(&mut self) {
-        for child in self.procs.values_mut() {
+        let mut ended = Vec::new();
+        for (machine, child) in &mut self.procs {
+            // One that ended before the test was over says how (a signal leaves no log).
+            if let Ok(Some(status)) = child.try_wait() {
+                ended.push(format!("{machine} had ended: {status}"));
+            }
             let _ = child.kill();
             let _ = child.wait();
         }
         if std::thread::panicking() {
+            for line in &ended {
+                eprintln!("{line}");
+            }
             // What each machine said is how a failure across hosts gets explained.
             for machine in [CLOUD, EDGE_A, EDGE_B, OPERATOR] {
                 let log = self.log(machine);
