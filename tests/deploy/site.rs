@@ -233,19 +233,18 @@ impl Site {
 
 impl Drop for Site {
     fn drop(&mut self) {
-        let mut ended = Vec::new();
         for (machine, child) in &mut self.procs {
             // One that ended before the test was over says how (a signal leaves no log).
             if let Ok(Some(status)) = child.try_wait() {
-                ended.push(format!("{machine} had ended: {status}"));
+                eprintln!("{machine} had ended on its own: {status}");
+                if std::os::unix::process::ExitStatusExt::signal(&status) == Some(libc_sigsegv()) {
+                    CRASHED.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
             }
             let _ = child.kill();
             let _ = child.wait();
         }
         if std::thread::panicking() {
-            for line in &ended {
-                eprintln!("{line}");
-            }
             // What each machine said is how a failure across hosts gets explained.
             for machine in [CLOUD, EDGE_A, EDGE_B, OPERATOR] {
                 let log = self.log(machine);
@@ -259,6 +258,16 @@ impl Drop for Site {
             }
         }
     }
+}
+
+/// Set when a node of a site died of a segmentation fault: the crash RELIABILITY.md lists
+/// as known, which a test is run once more for.
+pub(crate) static CRASHED: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(false);
+
+/// SIGSEGV's number on Linux.
+const fn libc_sigsegv() -> i32 {
+    11
 }
 
 /// Every message on the site's keys, raw, as one session receives it.

@@ -139,11 +139,11 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     )
     .await;
 
-    // Both the cloud and the operator subscribe to every robot's state.
+    // The cloud subscribes to every robot's state, the operator to its own robot's.
     publish_raw(
         observer,
-        &keys.robot("ghost", Topic::State),
-        &bad_payloads(&state("ghost")),
+        &keys.robot("panda-1", Topic::State),
+        &bad_payloads(&state("panda-1")),
     )
     .await;
 

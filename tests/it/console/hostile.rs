@@ -223,7 +223,11 @@ async fn bad_frames_and_a_flood_are_answered_or_closed_while_the_driver_drives()
         let mut big = Client::open(port, Some(&token)).await;
         big.send_raw(Message::Text("x".repeat(20 * 1024).into()))
             .await;
-        assert_eq!(big.closed().await, Some(1009));
+        // The server closes it with 1009; the code itself may be lost when the close meets
+        // the rest of the unread message (the kernel then resets the connection), but the
+        // socket ends either way.
+        let code = big.closed().await;
+        assert!(matches!(code, Some(1009) | None), "closed with {code:?}");
         // Malformed: answered, and the socket stays open and usable.
         let mut odd = Client::open(port, Some(&token)).await;
         odd.send_raw(Message::Text("{not json".into())).await;
