@@ -15,13 +15,17 @@ use std::sync::atomic::Ordering;
 use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
+/// Runs of a test whose nodes crashed before it counts as failed.
+const ATTEMPTS: u32 = 3;
+
 /// The longest any one deployment test may take.
 const LIMIT: Duration = Duration::from_secs(300);
 
 /// Runs `test` on its own runtime once no other deployment test runs. A test that failed
-/// because a node died of a segmentation fault (the Zenoh crash RELIABILITY.md lists as
-/// known) runs once more, saying so; any other failure, or a second one, fails it.
-fn exclusive<F: Future<Output = ()>>(test: impl Fn() -> F) {
+/// because a node died of a segmentation fault (Zenoh's TLS link crash that RELIABILITY.md
+/// lists as known) runs again, up to [`ATTEMPTS`] in all, saying so; any other failure
+/// fails it at once.
+fn exclusive<F: Future<Output = ()> + Send + 'static>(test: impl Fn() -> F) {
     static TURN: Mutex<()> = Mutex::new(());
     let _turn: MutexGuard<'_, ()> = TURN.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     assert!(
@@ -29,7 +33,7 @@ fn exclusive<F: Future<Output = ()>>(test: impl Fn() -> F) {
         "the deployment tests make network namespaces, which needs root (CI runs as root); \
          run the other tests with `cargo test --workspace --exclude-test deploy`, or as root"
     );
-    for attempt in 1..=2 {
+    for attempt in 1..=ATTEMPTS {
         site::CRASHED.store(false, Ordering::Relaxed);
         let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -37,19 +41,24 @@ fn exclusive<F: Future<Output = ()>>(test: impl Fn() -> F) {
                 .enable_all()
                 .build()
                 .expect("a runtime");
-            // A site whose router died must fail its test, not hang the run.
-            runtime.block_on(async {
-                tokio::time::timeout(LIMIT, test())
-                    .await
-                    .unwrap_or_else(|_| panic!("the test took over {LIMIT:?}"));
-            });
+            // A site whose router died must fail its test, not hang the run: the test runs
+            // on a worker, so a poll that blocks cannot stop this thread's clock.
+            let running = runtime.spawn(test());
+            match runtime.block_on(async { tokio::time::timeout(LIMIT, running).await }) {
+                Ok(Ok(())) => {}
+                Ok(Err(failed)) => std::panic::resume_unwind(failed.into_panic()),
+                Err(_) => {
+                    runtime.shutdown_background();
+                    panic!("the test took over {LIMIT:?}");
+                }
+            }
         }));
         match outcome {
             Ok(()) => return,
-            Err(_) if attempt == 1 && site::CRASHED.load(Ordering::Relaxed) => {
+            Err(_) if attempt < ATTEMPTS && site::CRASHED.load(Ordering::Relaxed) => {
                 eprintln!(
                     "A NODE DIED OF A SEGMENTATION FAULT (the known Zenoh crash in \
-                     RELIABILITY.md); running the test once more"
+                     RELIABILITY.md); running the test again"
                 );
             }
             Err(panic) => std::panic::resume_unwind(panic),

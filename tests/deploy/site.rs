@@ -199,17 +199,13 @@ impl Site {
         self.procs[machine].id()
     }
 
-    /// A session from the test host that presents `machine`'s certificate.
+    /// A session from the test host that presents `machine`'s certificate. It gives up
+    /// after [`PATIENCE`] without a router (a machine's own config waits for ever, inside
+    /// Zenoh, where no timeout of the test's can reach).
     pub(crate) async fn session(&self, machine: &str) -> Session {
-        let settings = ZenohSettings {
-            config_file: Some(self.machine(machine).join("zenoh.json5")),
-            listen: Vec::new(),
-            connect: Vec::new(),
-        };
-        tokio::time::timeout(PATIENCE, bus::open(&settings))
+        zenoh::open(self.impatient_config(machine, PATIENCE))
             .await
-            .unwrap_or_else(|_| panic!("no session as {machine} within {PATIENCE:?}"))
-            .unwrap_or_else(|e| panic!("a session as {machine}: {e}"))
+            .unwrap_or_else(|e| panic!("no session as {machine} within {PATIENCE:?}: {e}"))
     }
 
     /// A Zenoh config presenting `machine`'s certificate that gives up on connecting
