@@ -104,9 +104,10 @@ fn a_robot_cut_off_for_two_seconds_holds_at_once_and_resumes_by_itself() {
             let cut_ns = now_ns();
             site.net().cut(&edge);
             tokio::time::sleep(Duration::from_secs(2)).await;
-            site.net().heal(&edge);
+            // The fault ends as the link comes up, which traffic may cross before `ip` returns.
             let healed = Instant::now();
             let healed_ns = now_ns();
+            site.net().heal(&edge);
             // A pick that ended on its own between the state seen and the cut leaves nothing
             // moving to stop: try again.
             if mode_at(&site, cut_ns).is_some_and(|m| moving(&m)) || attempts == 3 {

@@ -143,7 +143,9 @@ async fn a_forged_sequence_blocks_no_one_and_another_stations_stop_wins() {
     assert!(stopped.seq > driving.seq);
     // Nothing moves after the stop, whatever the driver's hand does.
     driver.hand([0.15, 0.05, 0.0], true);
-    let after = rig.watch(0.5).await;
+    // Long enough for the driver's stream to be the last refused at least once on a loaded
+    // machine, beside the other station's own refused heartbeats.
+    let after = rig.watch(1.5).await;
     assert!(!after.is_empty());
     for s in &after {
         assert_eq!(s.mode, ControlMode::EStop);
