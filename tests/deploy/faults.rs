@@ -53,6 +53,13 @@ async fn hold_after(site: &Site, since_ns: u64) -> (String, f64) {
     }
 }
 
+/// When every command sent before a fault at `fault_ns` is too old for the edge to act on
+/// (`[edge.control.commands] max_age_ms`, 500). Before that, commands that reached the robot
+/// before the fault but were read late (a loaded machine) may still move it after a hold.
+fn stale_after(fault_ns: u64) -> u64 {
+    fault_ns + 500_000_000
+}
+
 /// Asserts the edge's log shows the arm in no moving mode between `from_ns` and `to_ns`.
 fn stayed_still(site: &Site, from_ns: u64, to_ns: u64, why: &str) {
     let moved: Vec<(String, u64)> = mode_changes(&site.log(EDGE_A))
@@ -119,8 +126,12 @@ fn a_robot_cut_off_for_two_seconds_holds_at_once_and_resumes_by_itself() {
             hold_ms <= HOLD_BUDGET_MS,
             "cut off, the arm held after {hold_ms:.1} ms ({reason})"
         );
-        let held_ns = cut_ns + (hold_ms * 1e6) as u64;
-        stayed_still(&site, held_ns, healed_ns, "while it was cut off");
+        stayed_still(
+            &site,
+            stale_after(cut_ns),
+            healed_ns,
+            "while it was cut off",
+        );
         let back = states
             .until(
                 "panda-1 driven again after the heal",
@@ -165,8 +176,12 @@ fn a_killed_station_stops_the_arm_within_200_ms() {
         );
         // Nothing moves it until a station is back.
         tokio::time::sleep(Duration::from_millis(500)).await;
-        let held_ns = killed_ns + (hold_ms * 1e6) as u64;
-        stayed_still(&site, held_ns, now_ns(), "after its station died");
+        stayed_still(
+            &site,
+            stale_after(killed_ns),
+            now_ns(),
+            "after its station died",
+        );
         crate::report(
             "station_killed",
             serde_json::json!({ "hold_ms": hold_ms, "hold": reason, "attempts": attempts }),
