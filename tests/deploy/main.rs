@@ -31,7 +31,8 @@ fn exclusive<F: Future<Output = ()> + Send + 'static>(test: impl Fn() -> F) {
     assert!(
         is_root(),
         "the deployment tests make network namespaces, which needs root (CI runs as root); \
-         run the other tests with `cargo test --workspace --exclude-test deploy`, or as root"
+         without root run the rest: `cargo test --workspace --lib --bins --test it` and \
+         `cargo test -p atmas-proto -p atmas-edge -p atmas-cloud -p atmas-operator`"
     );
     for attempt in 1..=ATTEMPTS {
         site::CRASHED.store(false, Ordering::Relaxed);
