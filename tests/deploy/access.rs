@@ -7,8 +7,7 @@ use std::time::Duration;
 use atmas_proto::bus;
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    DemoReceipt, Demonstration, LibraryVersions, NodeKind, Scene, SceneRequest, TimedPoint,
-    VersionsRequest,
+    DemoReceipt, LibraryVersions, NodeKind, Scene, SceneRequest, VersionsRequest,
 };
 use atmas_proto::wire::Message as _;
 use zenoh::Session;
@@ -27,30 +26,6 @@ async fn put(session: &Session, key: &str, bytes: Vec<u8>) {
         .put(key.to_owned(), bytes)
         .await
         .expect("a put is sent (the router decides)");
-}
-
-/// A demonstration the cloud stores: a straight reach from the ready pose to a goal.
-fn demo(id: &str) -> Demonstration {
-    let goal = atmas_proto::layout::shelf_goals()
-        .into_iter()
-        .next()
-        .expect("the shelf has goals");
-    let start = atmas_proto::layout::READY;
-    let end = goal.pose.position;
-    Demonstration {
-        id: id.into(),
-        goal: goal.id,
-        operator: "deploy-test".into(),
-        samples: (0..20)
-            .map(|i| {
-                let s = f64::from(i) / 19.0;
-                TimedPoint {
-                    t: 2.0 * s,
-                    p: std::array::from_fn(|k| start[k] + (end[k] - start[k]) * s),
-                }
-            })
-            .collect(),
-    }
 }
 
 /// Every key a machine must not publish on, with the key it may (a control: the test only
@@ -244,21 +219,18 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
             "the station rolled back: {by_station:?}"
         );
         let stored: Result<DemoReceipt, _> =
-            bus::query(&station, &k.demos(TASK), &demo("by-station"), ask).await;
+            bus::query(&station, &k.demos(TASK), &demo(1000), ask).await;
         assert!(
             stored.is_err(),
             "the station sent a demonstration: {stored:?}"
         );
         let admin = site.session(ADMIN).await;
-        let receipt: DemoReceipt = bus::query(
-            &admin,
-            &k.demos(TASK),
-            &demo("by-admin"),
-            Duration::from_secs(10),
-        )
-        .await
-        .expect("the admin's demonstration is stored");
-        assert_eq!(receipt.id, "by-admin");
+        let by_admin = demo(1001);
+        let receipt: DemoReceipt =
+            bus::query(&admin, &k.demos(TASK), &by_admin, Duration::from_secs(10))
+                .await
+                .expect("the admin's demonstration is stored");
+        assert_eq!(receipt.id, by_admin.id);
         let versions: LibraryVersions = bus::query(
             &admin,
             &k.versions(TASK),

@@ -12,9 +12,8 @@ use std::time::{Duration, Instant};
 
 use atmas_proto::bus;
 use atmas_proto::msg::{
-    ControlMode, DemoReceipt, DemoSet, Demonstration, ExportRequest, LibraryRequest,
-    LibraryVersions, MotionLibrary, RegistryRequest, RegistrySnapshot, RobotState, TimedPoint,
-    VersionsRequest,
+    ControlMode, DemoReceipt, DemoSet, ExportRequest, LibraryRequest, LibraryVersions,
+    MotionLibrary, RegistryRequest, RegistrySnapshot, RobotState, VersionsRequest,
 };
 use atmas_proto::time::now_ns;
 
@@ -249,31 +248,6 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
             }),
         );
     });
-}
-
-/// A valid demonstration, different for every `n`.
-fn demo(n: usize) -> Demonstration {
-    let goals = atmas_proto::layout::shelf_goals();
-    let goal = &goals[n % goals.len()];
-    let start = atmas_proto::layout::READY;
-    let end = goal.pose.position;
-    let wobble = 0.002 * (n % 7) as f64;
-    Demonstration {
-        id: format!("deploy-{n}"),
-        goal: goal.id,
-        operator: "deploy-test".into(),
-        samples: (0..30)
-            .map(|i| {
-                let s = f64::from(i) / 29.0;
-                TimedPoint {
-                    t: 2.0 * s,
-                    p: std::array::from_fn(|k| {
-                        start[k] + (end[k] - start[k]) * s + wobble * (s * (1.0 - s))
-                    }),
-                }
-            })
-            .collect(),
-    }
 }
 
 #[test]

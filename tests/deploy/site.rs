@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use atmas_proto::bus::{self, ZenohSettings};
 use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{ControlMode, RobotState};
+use atmas_proto::msg::{ControlMode, Demonstration, RobotState, TimedPoint};
 use zenoh::Session;
 
 use crate::net::{Host, Net};
@@ -381,5 +381,30 @@ pub(crate) async fn eventually(what: &str, mut probe: impl FnMut() -> bool) {
     while !probe() {
         assert!(Instant::now() < deadline, "timed out waiting for {what}");
         tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// A valid demonstration, different for every `n`.
+pub(crate) fn demo(n: usize) -> Demonstration {
+    let goals = atmas_proto::layout::shelf_goals();
+    let goal = &goals[n % goals.len()];
+    let start = atmas_proto::layout::READY;
+    let end = goal.pose.position;
+    let wobble = 0.002 * (n % 7) as f64;
+    Demonstration {
+        id: format!("deploy-{n}"),
+        goal: goal.id,
+        operator: "deploy-test".into(),
+        samples: (0..30)
+            .map(|i| {
+                let s = f64::from(i) / 29.0;
+                TimedPoint {
+                    t: 2.0 * s,
+                    p: std::array::from_fn(|k| {
+                        start[k] + (end[k] - start[k]) * s + wobble * (s * (1.0 - s))
+                    }),
+                }
+            })
+            .collect(),
     }
 }
