@@ -831,6 +831,21 @@ mod tests {
     }
 
     #[test]
+    fn an_existing_directory_is_never_written_into() {
+        let dir = tempfile::tempdir().expect("a directory");
+        let err = example()
+            .write(dir.path(), 1)
+            .expect_err("it exists")
+            .to_string();
+        assert!(err.contains("refusing to overwrite"), "{err}");
+        assert_eq!(
+            std::fs::read_dir(dir.path()).expect("readable").count(),
+            0,
+            "nothing written"
+        );
+    }
+
+    #[test]
     fn a_station_for_an_unknown_robot_is_refused() {
         let args = CertsArgs {
             site: "s".into(),
