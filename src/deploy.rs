@@ -9,6 +9,11 @@
 //! The router's access control gives each certificate (by common name) exactly the keys its
 //! machine needs, each listed whole: Zenoh allows a message when *any* rule of the subject
 //! includes its key, so one broad line would undo every narrow one beside it.
+//!
+//! Links are QUIC, which carries the same mutual TLS: Zenoh 1.10's TLS-over-TCP link lets its
+//! reader and writer share one rustls connection unsynchronised, and under traffic both ways
+//! a node died of it about one site start in ten (RELIABILITY.md). QUIC keeps each direction
+//! in a stream of its own.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -229,12 +234,12 @@ impl Site {
             tls["listen_private_key"] = "key.pem".into();
             tls["listen_certificate"] = "cert.pem".into();
             config["mode"] = "router".into();
-            config["listen"] = json!({ "endpoints": [format!("tls/0.0.0.0:{ROUTER_PORT}")] });
+            config["listen"] = json!({ "endpoints": [format!("quic/0.0.0.0:{ROUTER_PORT}")] });
             config["access_control"] = self.access_control();
             config["low_pass_filter"] = self.low_pass_filter();
             format!(
                 "// The cloud server's Zenoh session, the router of site {site}: robots and \
-                 stations connect to it\n// over mutual TLS, and its access control gives \
+                 stations connect to it\n// over QUIC with mutual TLS, and its access control gives \
                  each machine's certificate exactly its own keys.\n// Made by `atmas deploy \
                  certs`; paths are relative to this file.\n",
                 site = self.keys.site()
@@ -245,12 +250,12 @@ impl Site {
             config["mode"] = "client".into();
             // A node started before the router waits for it instead of exiting.
             config["connect"] = json!({
-                "endpoints": [format!("tls/{}:{ROUTER_PORT}", self.cloud_addresses[0])],
+                "endpoints": [format!("quic/{}:{ROUTER_PORT}", self.cloud_addresses[0])],
                 "timeout_ms": -1,
             });
             format!(
-                "// {dir}'s Zenoh session: a client of the cloud's router over mutual TLS, \
-                 which it retries until the\n// router answers. Made by `atmas deploy certs`; \
+                "// {dir}'s Zenoh session: a client of the cloud's router over QUIC with \
+                 mutual TLS, which it retries until the\n// router answers. Made by `atmas deploy certs`; \
                  paths are relative to this file.\n",
                 dir = m.dir
             )

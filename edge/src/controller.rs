@@ -326,6 +326,9 @@ pub struct Controller {
     period: f64,
     /// When the operator was last heard from.
     last_input: Option<f64>,
+    /// When (Unix ns) a watchdog last held the arm: commands stamped before it are refused,
+    /// so one delayed across the cut that tripped it cannot move the arm after the stop.
+    held_at_ns: u64,
     intent: Option<(f64, IntentUpdate)>,
     /// The tool pose measured at the last tick.
     tool: Isometry3<f64>,
@@ -370,6 +373,7 @@ impl Controller {
             stalled: None,
             period: 0.002,
             last_input: None,
+            held_at_ns: 0,
             intent: None,
             tool: Isometry3::identity(),
             measured: None,
@@ -480,6 +484,9 @@ impl Controller {
             return Err(RefusalReason::WrongRobot);
         }
         self.config.commands.check_stamp(stamp_ns, now_ns)?;
+        if stamp_ns < self.held_at_ns {
+            return Err(RefusalReason::BeforeHold);
+        }
         let sequences = match kind {
             CommandKind::Teleop => &mut self.teleop_seqs,
             CommandKind::Autonomy(_) => &mut self.request_seqs,
@@ -792,7 +799,7 @@ impl Controller {
             dt
         };
         if !self.estopped {
-            self.watchdogs();
+            self.watchdogs(now_ns);
         }
         if step > 0.0 {
             self.command(step);
@@ -878,7 +885,7 @@ impl Controller {
         }
     }
 
-    fn watchdogs(&mut self) {
+    fn watchdogs(&mut self, now_ns: u64) {
         if self.servo.is_none() {
             return;
         }
@@ -887,6 +894,7 @@ impl Controller {
                 tracing::warn!(robot = %self.robot, station = %s.origin.station, "the supervising station went silent: holding");
                 self.counts.holds += 1;
                 self.hold = Some(HoldReason::SupervisorLost);
+                self.held_at_ns = now_ns;
                 self.stop_pick();
             }
             // The supervisor, not the hand, watches a pick.
@@ -899,6 +907,7 @@ impl Controller {
             tracing::warn!(robot = %self.robot, "no operator input: stopping (deadman)");
             self.counts.holds += 1;
             self.hold = Some(HoldReason::Deadman);
+            self.held_at_ns = now_ns;
             self.mapping.release();
         }
     }

@@ -213,6 +213,46 @@ fn silence_from_the_operator_stops_the_arm() {
 }
 
 #[test]
+fn a_command_sent_before_a_deadman_hold_is_refused_after_it() {
+    let mut c = controller();
+    let ms = 1_000_000u64;
+    let mut now = 10_000 * ms;
+    let at = |seq, stamp_ns, x| TeleopCommand {
+        stamp_ns,
+        hand: Pose::at([x, 0.0, 1.0]),
+        ..hand(seq, true)
+    };
+    c.teleop(&at(1, now, 0.0), now).expect("admitted");
+    let mut state = c.tick(DT, now);
+    while state.mode == ControlMode::Teleop {
+        now += 2 * ms;
+        state = c.tick(DT, now);
+    }
+    assert_eq!(state.mode, ControlMode::Hold(HoldReason::Deadman));
+    let held = state.joints.clone();
+    // Sent 50 ms before the hold, still young enough to pass the age check, delayed by the
+    // cut that tripped the deadman, and 5 cm further on.
+    assert_eq!(
+        c.teleop(&at(2, now - 50 * ms, 0.05), now + ms),
+        Err(RefusalReason::BeforeHold)
+    );
+    for _ in 0..50 {
+        state = c.tick(DT, now + ms);
+    }
+    assert_eq!(state.mode, ControlMode::Hold(HoldReason::Deadman));
+    assert_eq!(state.joints, held, "the arm moved after the hold");
+    assert_eq!(c.teleop_counts().refused_for(RefusalReason::BeforeHold), 1);
+    assert_eq!(
+        state.refusals.last.map(|r| r.reason),
+        Some(RefusalReason::BeforeHold)
+    );
+    // One sent after the hold is taken, and releases it.
+    c.teleop(&at(3, now + 2 * ms, 0.05), now + 3 * ms)
+        .expect("admitted");
+    assert_eq!(c.tick(DT, now + 3 * ms).mode, ControlMode::Teleop);
+}
+
+#[test]
 fn grants_without_a_fresh_confident_prediction_are_refused_with_the_reason() {
     let refusal = |c: &mut Controller, seq| {
         grant(c, seq, AutonomyAction::Grant);

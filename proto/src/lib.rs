@@ -36,9 +36,11 @@ pub mod layout;
 pub mod minjerk;
 pub mod msg;
 mod size;
+pub mod stats;
 pub mod table;
 pub mod time;
 pub mod validate;
+pub mod vec3;
 pub mod wire;
 
 pub use error::{Error, Rejection};

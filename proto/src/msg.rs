@@ -262,11 +262,14 @@ pub enum RefusalReason {
     OutsideWorkspace,
     /// The robot is emergency-stopped: only a clear is taken.
     EStopped,
+    /// It was stamped before the robot last held for a watchdog (deadman, lost supervisor):
+    /// a command delayed across a network cut must not move the arm after the stop.
+    BeforeHold,
 }
 
 impl RefusalReason {
     /// Every reason, for counters.
-    pub const ALL: [RefusalReason; 7] = [
+    pub const ALL: [RefusalReason; 8] = [
         RefusalReason::WrongRobot,
         RefusalReason::StaleSeq,
         RefusalReason::SeqJump,
@@ -274,6 +277,7 @@ impl RefusalReason {
         RefusalReason::FromFuture,
         RefusalReason::OutsideWorkspace,
         RefusalReason::EStopped,
+        RefusalReason::BeforeHold,
     ];
 
     /// Snake-case name, as in counters.
@@ -286,6 +290,7 @@ impl RefusalReason {
             RefusalReason::FromFuture => "from_future",
             RefusalReason::OutsideWorkspace => "outside_workspace",
             RefusalReason::EStopped => "estopped",
+            RefusalReason::BeforeHold => "before_hold",
         }
     }
 }

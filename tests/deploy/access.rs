@@ -271,11 +271,24 @@ fn clients_without_the_sites_certificate_are_refused() {
         let ca = site.machine(OPERATOR).join("ca.pem").display().to_string();
         // TLS that trusts the site but shows no certificate.
         let anonymous = client(
-            format!("tls/{cloud}:7447"),
+            format!("quic/{cloud}:7447"),
             serde_json::json!({ "root_ca_certificate": ca }),
         );
-        // Plain TCP to the TLS port.
+        // Plain TCP to the router's port: it listens on QUIC alone.
         let plain = client(format!("tcp/{cloud}:7447"), serde_json::json!({}));
+        // The site's own station credentials over TLS-over-TCP, the link the deployment
+        // leaves out (RELIABILITY.md): nothing listens for it either.
+        let own = site.machine(OPERATOR);
+        let own_file = |f: &str| own.join(f).display().to_string();
+        let tls_over_tcp = client(
+            format!("tls/{cloud}:7447"),
+            serde_json::json!({
+                "root_ca_certificate": ca,
+                "connect_certificate": own_file("cert.pem"),
+                "connect_private_key": own_file("key.pem"),
+                "enable_mtls": true,
+            }),
+        );
         // Another site's CA and certificate.
         let other = tempfile::tempdir().expect("a directory");
         let made = std::process::Command::new(env!("CARGO_BIN_EXE_atmas"))
@@ -289,7 +302,7 @@ fn clients_without_the_sites_certificate_are_refused() {
         let foreign = other.path().join("site").join(OPERATOR);
         let file = |f: &str| foreign.join(f).display().to_string();
         let stranger = client(
-            format!("tls/{cloud}:7447"),
+            format!("quic/{cloud}:7447"),
             serde_json::json!({
                 // It trusts our cloud, so the only thing wrong is its own certificate.
                 "root_ca_certificate": ca,
@@ -301,6 +314,7 @@ fn clients_without_the_sites_certificate_are_refused() {
         for (what, config) in [
             ("no certificate", anonymous),
             ("plain TCP", plain),
+            ("TLS over TCP", tls_over_tcp),
             ("another site's certificate", stranger),
         ] {
             let opened = tokio::time::timeout(patience * 3, zenoh::open(config)).await;

@@ -52,11 +52,17 @@ async fn hold_after(site: &Site, since_ns: u64) -> (String, f64) {
     }
 }
 
-/// When every command sent before a fault at `fault_ns` is too old for the edge to act on
-/// (`[edge.control.commands] max_age_ms`, 500). Before that, commands that reached the robot
-/// before the fault but were read late (a loaded machine) may still move it after a hold.
-fn stale_after(fault_ns: u64) -> u64 {
-    fault_ns + 500_000_000
+/// When, by the edge's log, a watchdog (deadman or lost supervisor) first held the arm after
+/// `since_ns`. From then on nothing sent before it is taken (`RefusalReason::BeforeHold`), so
+/// the arm stays still; an overrun's one-tick hold before it does not count.
+fn watchdog_hold(site: &Site, since_ns: u64) -> u64 {
+    mode_changes(&site.log(EDGE_A))
+        .into_iter()
+        .find(|(mode, stamp)| {
+            *stamp >= since_ns && (mode.contains("Deadman") || mode.contains("SupervisorLost"))
+        })
+        .map(|(_, stamp)| stamp)
+        .expect("a watchdog held the arm")
 }
 
 /// Asserts the edge's log shows the arm in no moving mode between `from_ns` and `to_ns`.
@@ -127,7 +133,7 @@ fn a_robot_cut_off_for_two_seconds_holds_at_once_and_resumes_by_itself() {
         );
         stayed_still(
             &site,
-            stale_after(cut_ns),
+            watchdog_hold(&site, cut_ns),
             healed_ns,
             "while it was cut off",
         );
@@ -177,7 +183,7 @@ fn a_killed_station_stops_the_arm_within_200_ms() {
         tokio::time::sleep(Duration::from_millis(500)).await;
         stayed_still(
             &site,
-            stale_after(killed_ns),
+            watchdog_hold(&site, killed_ns),
             now_ns(),
             "after its station died",
         );

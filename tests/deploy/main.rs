@@ -11,21 +11,14 @@ mod net;
 mod site;
 mod trial;
 
-use std::sync::atomic::Ordering;
 use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
-
-/// Runs of a test whose nodes crashed before it counts as failed.
-const ATTEMPTS: u32 = 3;
 
 /// The longest any one deployment test may take.
 const LIMIT: Duration = Duration::from_secs(300);
 
-/// Runs `test` on its own runtime once no other deployment test runs. A test that failed
-/// because a node died of a segmentation fault (Zenoh's TLS link crash that RELIABILITY.md
-/// lists as known) runs again, up to [`ATTEMPTS`] in all, saying so; any other failure
-/// fails it at once.
-fn exclusive<F: Future<Output = ()> + Send + 'static>(test: impl Fn() -> F) {
+/// Runs `test` on its own runtime once no other deployment test runs.
+fn exclusive<F: Future<Output = ()> + Send + 'static>(test: impl FnOnce() -> F) {
     static TURN: Mutex<()> = Mutex::new(());
     let _turn: MutexGuard<'_, ()> = TURN.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     assert!(
@@ -34,35 +27,20 @@ fn exclusive<F: Future<Output = ()> + Send + 'static>(test: impl Fn() -> F) {
          without root run the rest: `cargo test --workspace --lib --bins --test it` and \
          `cargo test -p atmas-proto -p atmas-edge -p atmas-cloud -p atmas-operator`"
     );
-    for attempt in 1..=ATTEMPTS {
-        site::CRASHED.store(false, Ordering::Relaxed);
-        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            let runtime = tokio::runtime::Builder::new_multi_thread()
-                .worker_threads(2)
-                .enable_all()
-                .build()
-                .expect("a runtime");
-            // A site whose router died must fail its test, not hang the run: the test runs
-            // on a worker, so a poll that blocks cannot stop this thread's clock.
-            let running = runtime.spawn(test());
-            match runtime.block_on(async { tokio::time::timeout(LIMIT, running).await }) {
-                Ok(Ok(())) => {}
-                Ok(Err(failed)) => std::panic::resume_unwind(failed.into_panic()),
-                Err(_) => {
-                    runtime.shutdown_background();
-                    panic!("the test took over {LIMIT:?}");
-                }
-            }
-        }));
-        match outcome {
-            Ok(()) => return,
-            Err(_) if attempt < ATTEMPTS && site::CRASHED.load(Ordering::Relaxed) => {
-                eprintln!(
-                    "A NODE DIED OF A SEGMENTATION FAULT (the known Zenoh crash in \
-                     RELIABILITY.md); running the test again"
-                );
-            }
-            Err(panic) => std::panic::resume_unwind(panic),
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("a runtime");
+    // A site whose router died must fail its test, not hang the run: the test runs on a
+    // worker, so a poll that blocks cannot stop this thread's clock.
+    let running = runtime.spawn(test());
+    match runtime.block_on(async { tokio::time::timeout(LIMIT, running).await }) {
+        Ok(Ok(())) => {}
+        Ok(Err(failed)) => std::panic::resume_unwind(failed.into_panic()),
+        Err(_) => {
+            runtime.shutdown_background();
+            panic!("the test took over {LIMIT:?}");
         }
     }
 }

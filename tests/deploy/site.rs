@@ -229,18 +229,17 @@ impl Site {
 
 impl Drop for Site {
     fn drop(&mut self) {
+        // A node the test did not kill has no business ending: it fails the test, and says
+        // how (a signal leaves no log).
+        let mut ended = Vec::new();
         for (machine, child) in &mut self.procs {
-            // One that ended before the test was over says how (a signal leaves no log).
             if let Ok(Some(status)) = child.try_wait() {
-                eprintln!("{machine} had ended on its own: {status}");
-                if std::os::unix::process::ExitStatusExt::signal(&status) == Some(libc_sigsegv()) {
-                    CRASHED.store(true, std::sync::atomic::Ordering::Relaxed);
-                }
+                ended.push(format!("{machine} ended on its own: {status}"));
             }
             let _ = child.kill();
             let _ = child.wait();
         }
-        if std::thread::panicking() {
+        if std::thread::panicking() || !ended.is_empty() {
             // What each machine said is how a failure across hosts gets explained.
             for machine in [CLOUD, EDGE_A, EDGE_B, OPERATOR] {
                 let log = self.log(machine);
@@ -253,17 +252,10 @@ impl Drop for Site {
                 );
             }
         }
+        if !ended.is_empty() && !std::thread::panicking() {
+            panic!("{}", ended.join("; "));
+        }
     }
-}
-
-/// Set when a node of a site died of a segmentation fault: the crash RELIABILITY.md lists
-/// as known, which a test is run once more for.
-pub(crate) static CRASHED: std::sync::atomic::AtomicBool =
-    std::sync::atomic::AtomicBool::new(false);
-
-/// SIGSEGV's number on Linux.
-const fn libc_sigsegv() -> i32 {
-    11
 }
 
 /// Every message on the site's keys, raw, as one session receives it.

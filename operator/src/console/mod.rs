@@ -686,6 +686,7 @@ fn refusal_text(reason: RefusalReason) -> &'static str {
         RefusalReason::FromFuture => "it is stamped ahead of the robot's clock",
         RefusalReason::OutsideWorkspace => "the hand is far outside the workspace",
         RefusalReason::EStopped => "robot is emergency-stopped",
+        RefusalReason::BeforeHold => "it was sent before the robot stopped for lost input",
         // A reason added to the protocol later still shows, by its name.
         _ => reason.as_str(),
     }
