@@ -40,10 +40,12 @@ pub(crate) struct Fk {
     #[command(flatten)]
     chain: ChainArgs,
     /// Joint positions (rad for revolute, m for prismatic), base first, comma-separated.
+    // The whole list is one value before it is split, so `-0.5,0.2` is no number and only
+    // hyphen values let a negative first joint through as `--joints -0.5,…`.
     #[arg(
         long,
         value_delimiter = ',',
-        allow_negative_numbers = true,
+        allow_hyphen_values = true,
         required = true
     )]
     joints: Vec<f64>,

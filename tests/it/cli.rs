@@ -246,3 +246,15 @@ async fn import_versions_rollback_export_against_a_running_cloud() {
     assert!(back.iter().any(|d| d.id == "cli-a"));
     cloud.stop().await;
 }
+
+#[test]
+fn fk_takes_a_negative_first_joint_after_a_space() {
+    let joints = "-0.5,0.2,0,-1,0,1,0";
+    let spaced = ok(&["fk", "--joints", joints]);
+    let joined = ok(&["fk", &format!("--joints={joints}")]);
+    assert!(spaced.starts_with("position (m) x y z:"), "{spaced}");
+    assert_eq!(spaced, joined);
+    // A flag where the list belongs is still refused, as a list that is no numbers.
+    let said = failing(&["fk", "--joints", "--tip"]);
+    assert!(said.contains("--tip"), "{said}");
+}
