@@ -348,10 +348,23 @@ async fn a_page_that_stops_answering_loses_control_and_its_socket() {
     // The driver's page freezes: it neither reads (so answers no ping) nor sends.
     status(&mut watcher, "control released", |s| s["control"] == "free").await;
     let mut reports = node.health().await;
-    report(&mut reports, "the idle page counted", |h| {
+    let counted = report(&mut reports, "the idle page counted", |h| {
         h.counter("console.ws.idle_closed") == 1
-    })
-    .await;
+    });
+    // The watcher keeps reading meanwhile, and so answers pings: left unread for a second it
+    // would be closed as idle too, and the count would pass 1 between two reports.
+    let watching = async {
+        loop {
+            match watcher.next().await {
+                Some(Ok(_)) => {}
+                other => panic!("the watcher's socket ended: {other:?}"),
+            }
+        }
+    };
+    tokio::select! {
+        _ = counted => {}
+        () = watching => {}
+    }
     // When it comes back, its socket has been closed (as gone away).
     let ended = tokio::time::timeout(PATIENCE, async {
         loop {
