@@ -1,7 +1,7 @@
 //! One-way repeated-measures ANOVA: every subject measured under every condition, as
 //! statsmodels' `AnovaRM` computes it for one within factor.
 
-use crate::{Error, check_finite};
+use crate::{Error, check_design};
 
 /// An F test's result.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -21,32 +21,7 @@ pub struct FTest {
 /// `aggregate_func='mean'` does). The subjects' own levels are taken out of the error.
 pub fn rm_anova(data: &[Vec<f64>]) -> Result<FTest, Error> {
     const TEST: &str = "repeated-measures ANOVA";
-    let n = data.len();
-    if n < 2 {
-        return Err(Error::TooFewObservations {
-            test: TEST,
-            needed: 2,
-            got: n,
-        });
-    }
-    let k = data[0].len();
-    if k < 2 {
-        return Err(Error::TooFewGroups {
-            test: TEST,
-            needed: 2,
-            got: k,
-        });
-    }
-    for (subject, row) in data.iter().enumerate() {
-        if row.len() != k {
-            return Err(Error::Unbalanced {
-                subject,
-                expected: k,
-                got: row.len(),
-            });
-        }
-        check_finite("a cell of the ANOVA", row)?;
-    }
+    let (n, k) = check_design(TEST, data, 2)?;
     let (nf, kf) = (n as f64, k as f64);
     let grand = data.iter().flatten().sum::<f64>() / (nf * kf);
     let condition_mean = |j: usize| data.iter().map(|row| row[j]).sum::<f64>() / nf;

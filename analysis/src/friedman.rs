@@ -2,7 +2,7 @@
 //! computes it (with its correction for ties): the ordinal companion of the repeated-measures
 //! ANOVA, for Likert answers.
 
-use crate::{Error, check_finite};
+use crate::{Error, check_design};
 
 /// A χ² test's result.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -19,33 +19,10 @@ pub struct ChiSquareTest {
 /// least three conditions.
 pub fn friedman(data: &[Vec<f64>]) -> Result<ChiSquareTest, Error> {
     const TEST: &str = "Friedman test";
-    let n = data.len();
-    if n < 2 {
-        return Err(Error::TooFewObservations {
-            test: TEST,
-            needed: 2,
-            got: n,
-        });
-    }
-    let k = data[0].len();
-    if k < 3 {
-        return Err(Error::TooFewGroups {
-            test: TEST,
-            needed: 3,
-            got: k,
-        });
-    }
+    let (n, k) = check_design(TEST, data, 3)?;
     let mut rank_sums = vec![0.0; k];
     let mut ties = 0.0;
-    for (subject, row) in data.iter().enumerate() {
-        if row.len() != k {
-            return Err(Error::Unbalanced {
-                subject,
-                expected: k,
-                got: row.len(),
-            });
-        }
-        check_finite("a cell of the Friedman test", row)?;
+    for row in data {
         let mut order: Vec<usize> = (0..k).collect();
         order.sort_by(|&a, &b| row[a].total_cmp(&row[b]));
         let mut i = 0;

@@ -29,6 +29,43 @@ pub use error::Error;
 pub use friedman::{ChiSquareTest, friedman};
 pub use tukey::{Comparison, tukey_hsd};
 
+/// Checks a within-subject design `data[subject][condition]` for `test`: at least two
+/// subjects, at least `min_conditions` conditions, every subject a finite value in each.
+/// Returns (subjects, conditions).
+fn check_design(
+    test: &'static str,
+    data: &[Vec<f64>],
+    min_conditions: usize,
+) -> Result<(usize, usize), Error> {
+    let n = data.len();
+    if n < 2 {
+        return Err(Error::TooFewObservations {
+            test,
+            needed: 2,
+            got: n,
+        });
+    }
+    let k = data[0].len();
+    if k < min_conditions {
+        return Err(Error::TooFewGroups {
+            test,
+            needed: min_conditions,
+            got: k,
+        });
+    }
+    for (subject, row) in data.iter().enumerate() {
+        if row.len() != k {
+            return Err(Error::Unbalanced {
+                subject,
+                expected: k,
+                got: row.len(),
+            });
+        }
+        check_finite("a cell of the design", row)?;
+    }
+    Ok((n, k))
+}
+
 /// Refuses a non-finite value among `values`, naming it `what`.
 fn check_finite(what: &'static str, values: &[f64]) -> Result<(), Error> {
     match values.iter().find(|v| !v.is_finite()) {
