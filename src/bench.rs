@@ -140,12 +140,8 @@ struct Percentiles {
 }
 
 fn percentiles(mut us: Vec<f64>) -> Percentiles {
-    us.sort_by(f64::total_cmp);
-    let at = |q: f64| us[((us.len() - 1) as f64 * q).round() as usize];
-    Percentiles {
-        p50: at(0.50),
-        p99: at(0.99),
-    }
+    let [p50, p99] = atmas_proto::stats::percentiles(&mut us, [0.50, 0.99]).unwrap_or([0.0; 2]);
+    Percentiles { p50, p99 }
 }
 
 async fn transport(samples: usize, warmup: usize) -> anyhow::Result<()> {

@@ -75,10 +75,7 @@ impl Figures {
 }
 
 fn percentile(sorted: &[u64], q: f64) -> u64 {
-    if sorted.is_empty() {
-        return 0;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+    atmas_proto::stats::percentile(sorted, q).unwrap_or(0)
 }
 
 /// Runs the edge on `edge_session` and a scripted operator on `operator_session` for

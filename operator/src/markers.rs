@@ -577,7 +577,7 @@ pub fn path_markers(
         .iter()
         .filter_map(|s| {
             let here = s.position(now_ns);
-            let remaining = distance(here, s.end);
+            let remaining = atmas_proto::vec3::distance(here, s.end);
             // Written so that a NaN remaining distance is done too.
             (remaining >= DONE_WITHIN_M).then_some((here, s.end, remaining))
         })
@@ -824,10 +824,6 @@ fn draw_rectangle(image: &mut Image, rect: [f64; 4], style: &MarkerStyle, colour
 /// around it cannot overflow however wild the projection (NaN gives 0).
 fn pixel_index(v: f64) -> i64 {
     v.clamp(-1e9, 1e9) as i64
-}
-
-fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
-    (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt()
 }
 
 #[cfg(test)]

@@ -24,23 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Error;
 
-type V3 = [f64; 3];
-
-fn add(a: V3, b: V3) -> V3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn sub(a: V3, b: V3) -> V3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn scale(a: V3, k: f64) -> V3 {
-    [a[0] * k, a[1] * k, a[2] * k]
-}
-
-fn norm(a: V3) -> f64 {
-    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
-}
+use atmas_proto::vec3::{V3, add, norm, scale, sub};
 
 /// How the simulated person moves. The defaults are in the range reported for aimed arm
 /// movements; they are a model, not measurements of the paper's participants.

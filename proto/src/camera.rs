@@ -81,18 +81,9 @@ pub fn disparity(camera: &StereoCamera, depth_m: f64) -> f64 {
 /// u the quaternion's vector part.
 pub fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
     let u = [q[0], q[1], q[2]];
-    let uv = cross(u, v);
-    let uuv = cross(u, uv);
+    let uv = crate::vec3::cross(u, v);
+    let uuv = crate::vec3::cross(u, uv);
     std::array::from_fn(|i| v[i] + 2.0 * (q[3] * uv[i] + uuv[i]))
-}
-
-/// The cross product a × b.
-pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 #[cfg(test)]

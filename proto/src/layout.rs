@@ -5,6 +5,7 @@
 //! here, so that both agree on where the goals are until a real scene says otherwise.
 
 use crate::msg::{Goal, Pose, StereoCamera};
+use crate::vec3;
 
 /// Where a reach starts by default: the arm's ready pose in front of the shelf.
 pub const READY: [f64; 3] = [0.30, 0.0, 0.45];
@@ -46,13 +47,10 @@ pub fn default_camera() -> StereoCamera {
 /// `camera` placed at `eye` with its optical axis through `target` and its image upright
 /// (optical x right, y down, z forward).
 pub fn look_at(eye: [f64; 3], target: [f64; 3], mut camera: StereoCamera) -> StereoCamera {
-    let unit = |v: [f64; 3]| {
-        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        [v[0] / n, v[1] / n, v[2] / n]
-    };
-    let forward = unit(std::array::from_fn(|i| target[i] - eye[i]));
-    let right = unit(crate::camera::cross(forward, [0.0, 0.0, 1.0]));
-    let down = crate::camera::cross(forward, right);
+    let unit = |v: vec3::V3| vec3::scale(v, 1.0 / vec3::norm(v));
+    let forward = unit(vec3::sub(target, eye));
+    let right = unit(vec3::cross(forward, [0.0, 0.0, 1.0]));
+    let down = vec3::cross(forward, right);
     camera.pose = Pose {
         position: eye,
         orientation: quaternion([right, down, forward]),

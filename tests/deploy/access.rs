@@ -278,17 +278,17 @@ fn clients_without_the_sites_certificate_are_refused() {
         let plain = client(format!("tcp/{cloud}:7447"), serde_json::json!({}));
         // The site's own station credentials over TLS-over-TCP, the link the deployment
         // leaves out (RELIABILITY.md): nothing listens for it either.
-        let own = site.machine(OPERATOR);
-        let own_file = |f: &str| own.join(f).display().to_string();
-        let tls_over_tcp = client(
-            format!("tls/{cloud}:7447"),
+        // Mutual TLS that trusts our cloud, showing the certificate in `dir`.
+        let mtls = |dir: &std::path::Path| {
+            let file = |f: &str| dir.join(f).display().to_string();
             serde_json::json!({
                 "root_ca_certificate": ca,
-                "connect_certificate": own_file("cert.pem"),
-                "connect_private_key": own_file("key.pem"),
+                "connect_certificate": file("cert.pem"),
+                "connect_private_key": file("key.pem"),
                 "enable_mtls": true,
-            }),
-        );
+            })
+        };
+        let tls_over_tcp = client(format!("tls/{cloud}:7447"), mtls(&site.machine(OPERATOR)));
         // Another site's CA and certificate.
         let other = tempfile::tempdir().expect("a directory");
         let made = std::process::Command::new(env!("CARGO_BIN_EXE_atmas"))
@@ -299,17 +299,10 @@ fn clients_without_the_sites_certificate_are_refused() {
             .output()
             .expect("atmas deploy certs");
         assert!(made.status.success());
-        let foreign = other.path().join("site").join(OPERATOR);
-        let file = |f: &str| foreign.join(f).display().to_string();
+        // It trusts our cloud, so the only thing wrong is its own certificate.
         let stranger = client(
             format!("quic/{cloud}:7447"),
-            serde_json::json!({
-                // It trusts our cloud, so the only thing wrong is its own certificate.
-                "root_ca_certificate": ca,
-                "connect_certificate": file("cert.pem"),
-                "connect_private_key": file("key.pem"),
-                "enable_mtls": true,
-            }),
+            mtls(&other.path().join("site").join(OPERATOR)),
         );
         for (what, config) in [
             ("no certificate", anonymous),

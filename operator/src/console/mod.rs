@@ -132,13 +132,8 @@ impl Latency {
 
     /// p50, p95, p99 in ms, if any frame was displayed.
     fn percentiles(&self) -> Option<[f64; 3]> {
-        if self.samples_ms.is_empty() {
-            return None;
-        }
         let mut v: Vec<f64> = self.samples_ms.iter().copied().collect();
-        v.sort_by(f64::total_cmp);
-        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
-        Some([at(0.5), at(0.95), at(0.99)])
+        atmas_proto::stats::percentiles(&mut v, [0.5, 0.95, 0.99])
     }
 
     /// Frames displayed in the last second, per eye.
