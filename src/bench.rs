@@ -5,10 +5,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use atmas_proto::bus::{self, Publisher, Subscription, ZenohSettings};
-use atmas_proto::msg::{Autonomy, ControlMode, Gripper, Pose, RobotState};
+use atmas_proto::bus::{self, Publisher, Subscription};
+use atmas_proto::msg::{ControlMode, RobotState};
 use atmas_proto::wire;
-use zenoh::Session;
 
 #[derive(Debug, clap::Subcommand)]
 pub(crate) enum Bench {
@@ -86,67 +85,38 @@ pub(crate) async fn run(what: Bench) -> anyhow::Result<()> {
             Ok(())
         }
         Bench::Console { seconds, chromium } => {
-            let (a, b) = session_pair().await?;
+            let (a, b) = atmas_testkit::session_pair().await?;
             crate::console_bench::run(a, b, seconds, &chromium).await
         }
         Bench::Edge { seconds, rate_hz } => {
-            let (a, b) = session_pair().await?;
+            let (a, b) = atmas_testkit::session_pair().await?;
             crate::edge_bench::run(a, b, seconds, rate_hz).await
         }
     }
 }
 
+/// The state the benchmarks send: a 7-joint arm under teleop, stamped now.
 fn robot_state(seq: u64) -> RobotState {
-    RobotState {
-        robot: "panda-1".into(),
-        seq,
-        stamp_ns: atmas_proto::time::now_ns(),
-        joints: vec![0.1, -0.4, 0.0, -2.1, 0.0, 1.7, 0.8],
-        ee: Pose::at([0.45, 0.02, 0.51]),
-        gripper: Gripper {
-            opening: 1.0,
-            holding: None,
-        },
-        mode: ControlMode::Teleop,
-        autonomy: Autonomy::Off,
-        teleop_seq: seq,
-        refusals: Default::default(),
-        world: None,
-    }
+    atmas_testkit::robot_state("panda-1")
+        .seq(seq)
+        .stamp_ns(atmas_proto::time::now_ns())
+        .joints([0.1, -0.4, 0.0, -2.1, 0.0, 1.7, 0.8])
+        .ee_at([0.45, 0.02, 0.51])
+        .mode(ControlMode::Teleop)
+        .teleop_seq(seq)
+        .build()
 }
 
-/// Two peers on loopback: `a` listens, `b` connects to it.
-pub(crate) async fn session_pair() -> anyhow::Result<(Session, Session)> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let a = bus::open(&ZenohSettings {
-        listen: vec![endpoint.clone()],
-        ..ZenohSettings::default()
-    })
-    .await?;
-    let b = bus::open(&ZenohSettings {
-        connect: vec![endpoint],
-        ..ZenohSettings::default()
-    })
-    .await?;
-    Ok((a, b))
-}
-
-struct Percentiles {
-    p50: f64,
-    p99: f64,
-}
-
-fn percentiles(mut us: Vec<f64>) -> Percentiles {
-    let [p50, p99] = atmas_proto::stats::percentiles(&mut us, [0.50, 0.99]).unwrap_or([0.0; 2]);
-    Percentiles { p50, p99 }
+/// The median and 99th percentile of `us`; NaN when there are none.
+fn p50_p99(mut us: Vec<f64>) -> [f64; 2] {
+    atmas_proto::stats::percentiles(&mut us, [0.50, 0.99]).unwrap_or([f64::NAN; 2])
 }
 
 async fn transport(samples: usize, warmup: usize) -> anyhow::Result<()> {
     anyhow::ensure!(samples > 0, "--samples must be at least 1");
-    let (a, b) = session_pair().await.context("opening two sessions")?;
+    let (a, b) = atmas_testkit::session_pair()
+        .await
+        .context("opening two sessions")?;
     let size = wire::encode(&robot_state(1))?.len();
 
     // Typed path: b decodes, re-encodes and answers; a decodes the answer.
@@ -306,13 +276,13 @@ async fn transport(samples: usize, warmup: usize) -> anyhow::Result<()> {
     bus_echo.abort();
     raw_echo.abort();
     cb_echo.abort();
-    let (typed, raw, cb) = (percentiles(bus_us), percentiles(raw_us), percentiles(cb_us));
+    let (typed, raw, cb) = (p50_p99(bus_us), p50_p99(raw_us), p50_p99(cb_us));
     println!(
         "transport round trip, {size}-byte robot state, {samples} samples per path, \
          TCP loopback, two peer sessions, paths interleaved in blocks of {block}"
     );
-    let row = |name: &str, p: &Percentiles| {
-        println!("  {name:<38} p50 {:8.1} µs   p99 {:8.1} µs", p.p50, p.p99);
+    let row = |name: &str, [p50, p99]: &[f64; 2]| {
+        println!("  {name:<38} p50 {p50:8.1} µs   p99 {p99:8.1} µs");
     };
     row("raw zenoh, default FIFO handler", &raw);
     row("raw zenoh, callback -> tokio channel", &cb);
@@ -320,9 +290,9 @@ async fn transport(samples: usize, warmup: usize) -> anyhow::Result<()> {
     for (name, base) in [("default handler", &raw), ("callback", &cb)] {
         println!(
             "  bus / raw {name:<28} p50 {:6.3}   p99 {:6.3}   (bus adds {:+.1} % at p50)",
-            typed.p50 / base.p50,
-            typed.p99 / base.p99,
-            (typed.p50 / base.p50 - 1.0) * 100.0
+            typed[0] / base[0],
+            typed[1] / base[1],
+            (typed[0] / base[0] - 1.0) * 100.0
         );
     }
     bus::close(&a, crate::CLOSE_TIMEOUT).await;
@@ -466,8 +436,8 @@ impl Served {
         let (p50, p99) = if self.latencies_us.is_empty() {
             (f64::NAN, f64::NAN)
         } else {
-            let p = percentiles(self.latencies_us);
-            (p.p50 / 1e3, p.p99 / 1e3)
+            let [p50, p99] = p50_p99(self.latencies_us);
+            (p50 / 1e3, p99 / 1e3)
         };
         let cpu = self
             .cpu_cores
@@ -505,7 +475,9 @@ async fn cloud(robots: usize, seconds: f64, undeclared_floor: bool) -> anyhow::R
 async fn raw_floor(robots: usize, seconds: f64, window: u64, declared: bool) -> anyhow::Result<()> {
     use atmas_proto::keys::{Keys, Topic};
 
-    let (a, b) = session_pair().await.context("opening two sessions")?;
+    let (a, b) = atmas_testkit::session_pair()
+        .await
+        .context("opening two sessions")?;
     let keys = Keys::new(&format!("floor{}", std::process::id()))?;
     let size = wire::encode(&robot_state(1))?.len();
 
@@ -636,7 +608,9 @@ async fn cloud_node(robots: usize, seconds: f64) -> anyhow::Result<()> {
     use atmas_proto::keys::{Keys, Topic};
     use atmas_proto::msg::IntentUpdate;
 
-    let (a, b) = session_pair().await.context("opening two sessions")?;
+    let (a, b) = atmas_testkit::session_pair()
+        .await
+        .context("opening two sessions")?;
     let store = tempfile_dir()?;
     let site = format!("bench{}", std::process::id());
     let keys = Keys::new(&site)?;

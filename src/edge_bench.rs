@@ -74,6 +74,7 @@ impl Figures {
     }
 }
 
+/// The `q`-quantile of `sorted`, 0 when nothing was measured.
 fn percentile(sorted: &[u64], q: f64) -> u64 {
     atmas_proto::stats::percentile(sorted, q).unwrap_or(0)
 }

@@ -1084,6 +1084,9 @@ pub(crate) async fn run(args: RecordArgs) -> anyhow::Result<()> {
 
 #[cfg(test)]
 mod tests {
+    use atmas_proto::minjerk::MinJerk;
+    use foxglove::Decode;
+
     use super::*;
 
     fn raw(len: usize) -> Raw {
@@ -1092,6 +1095,350 @@ mod tests {
             bytes: vec![7; len],
             log_ns: 0,
         }
+    }
+
+    /// What translating `msg`, logged at `log_ns`, gives, and the counts it leaves.
+    fn translate<M: Message>(
+        t: &mut Translate,
+        msg: &M,
+        log_ns: u64,
+    ) -> (Converted, serde_json::Value) {
+        let stats = RecordStats::default();
+        let raw = Raw {
+            key: "atmas/s/robot/panda-1/x".into(),
+            bytes: wire::encode(msg).expect("a valid message encodes"),
+            log_ns,
+        };
+        let converted = t.convert(&raw, &stats);
+        (converted, stats.to_json())
+    }
+
+    fn topics(c: &Converted) -> Vec<&str> {
+        c.out.iter().map(|o| o.topic.as_str()).collect()
+    }
+
+    fn json_of(out: &Out) -> serde_json::Value {
+        assert_eq!(
+            (out.encoding.as_str(), out.schema.encoding.as_str()),
+            ("json", "jsonschema")
+        );
+        serde_json::from_slice(&out.data).expect("JSON")
+    }
+
+    const AT_5S: u64 = 5_000_000_000;
+
+    #[test]
+    fn a_state_is_the_tool_transform_and_its_markers_at_most_thirty_times_a_second() {
+        let mut t = Translate::default();
+        let state = |seq, stamp_ns| {
+            atmas_testkit::robot_state("panda-1")
+                .seq(seq)
+                .stamp_ns(stamp_ns)
+                .ee_at([0.4, -0.1, 0.5])
+                .build()
+        };
+        let (c, stats) = translate(&mut t, &state(1, AT_5S + 250), 7);
+        assert_eq!(stats["state"], 1);
+        assert_eq!(c.stamp_ns, Some(AT_5S + 250));
+        assert_eq!(topics(&c), ["/tf", "/panda-1/markers"]);
+        let out = &c.out[0];
+        assert_eq!(out.schema.name, "foxglove.FrameTransform");
+        assert_eq!(out.encoding, "protobuf");
+        assert_eq!(
+            out.publish_ns,
+            AT_5S + 250,
+            "published at the state's own time"
+        );
+        let tf = fg::FrameTransform::decode(&out.data[..]).expect("a transform");
+        assert_eq!(tf.timestamp, Some(fg::Timestamp::new(5, 250)));
+        assert_eq!(tf.parent_frame_id, "panda-1/base");
+        assert_eq!(tf.child_frame_id, "panda-1/tool");
+        assert_eq!(tf.translation, Some(vector([0.4, -0.1, 0.5])));
+        assert_eq!(tf.rotation, Some(quaternion([0.0, 0.0, 0.0, 1.0])));
+        let update = fg::SceneUpdate::decode(&c.out[1].data[..]).expect("a scene update");
+        assert_eq!(c.out[1].schema.name, "foxglove.SceneUpdate");
+        let [tool] = &update.entities[..] else {
+            panic!("the tool alone while there is no plan: {update:?}");
+        };
+        assert_eq!(
+            (tool.id.as_str(), tool.frame_id.as_str()),
+            ("tool", "panda-1/base")
+        );
+        assert_eq!(tool.spheres.len(), 1);
+        assert_eq!(tool.spheres[0].pose, Some(pose_at([0.4, -0.1, 0.5])));
+
+        // Sooner than a 30 Hz frame later only the transform moves.
+        let soon = state(2, AT_5S + 250 + MARKER_PERIOD_NS - 1);
+        assert_eq!(topics(&translate(&mut t, &soon, 8).0), ["/tf"]);
+        let later = state(3, AT_5S + 250 + MARKER_PERIOD_NS);
+        assert_eq!(
+            topics(&translate(&mut t, &later, 9).0),
+            ["/tf", "/panda-1/markers"]
+        );
+    }
+
+    #[test]
+    fn a_plan_is_a_line_on_the_markers_and_stays_with_the_robot_s_later_markers() {
+        let mut t = Translate::default();
+        let plan = Plan {
+            robot: "panda-1".into(),
+            seq: 1,
+            goal: 2,
+            library_version: 3,
+            segment: MinJerk {
+                start: [0.25, 0.0, 0.5],
+                end: [0.5, 0.125, 0.25],
+                duration_s: 2.0,
+                start_ns: AT_5S,
+            },
+        };
+        let (c, stats) = translate(&mut t, &plan, AT_5S + 9);
+        assert_eq!(stats["plan"], 1);
+        assert_eq!(c.stamp_ns, None, "a plan has no stamp of its own");
+        assert_eq!(topics(&c), ["/panda-1/markers"]);
+        assert_eq!(c.out[0].publish_ns, AT_5S + 9);
+        let update = fg::SceneUpdate::decode(&c.out[0].data[..]).expect("a scene update");
+        let [line_entity] = &update.entities[..] else {
+            panic!("one entity: {update:?}");
+        };
+        assert_eq!(line_entity.id, "plan");
+        assert_eq!(line_entity.timestamp, Some(fg::Timestamp::new(5, 9)));
+        let [line] = &line_entity.lines[..] else {
+            panic!("one line: {line_entity:?}");
+        };
+        assert_eq!(line.r#type, fg::line_primitive::Type::LineStrip as i32);
+        assert_eq!(line.points.len(), 17);
+        assert_eq!(line.points[0], point([0.25, 0.0, 0.5]));
+        assert_eq!(line.points[16], point([0.5, 0.125, 0.25]));
+
+        let state = atmas_testkit::robot_state("panda-1")
+            .stamp_ns(AT_5S)
+            .build();
+        let (c, _) = translate(&mut t, &state, AT_5S);
+        let update = fg::SceneUpdate::decode(&c.out[1].data[..]).expect("a scene update");
+        let ids: Vec<&str> = update.entities.iter().map(|e| e.id.as_str()).collect();
+        assert_eq!(ids, ["tool", "plan"]);
+    }
+
+    #[test]
+    fn a_jpeg_frame_is_a_compressed_image_and_a_raw_one_stays_raw() {
+        let mut t = Translate::default();
+        let frame = CameraFrame {
+            robot: "panda-1".into(),
+            eye: Eye::Right,
+            seq: 4,
+            stamp_ns: AT_5S + 1,
+            encoding: Encoding::Jpeg,
+            width: 2,
+            height: 1,
+            data: vec![0xff, 0xd8, 0xff, 0xd9],
+        };
+        let (c, stats) = translate(&mut t, &frame, 3);
+        assert_eq!(stats["camera"], 1);
+        assert_eq!(c.stamp_ns, Some(AT_5S + 1));
+        assert_eq!(topics(&c), ["/panda-1/camera/right"]);
+        assert_eq!(c.out[0].schema.name, "foxglove.CompressedImage");
+        let image = fg::CompressedImage::decode(&c.out[0].data[..]).expect("an image");
+        assert_eq!(image.timestamp, Some(fg::Timestamp::new(5, 1)));
+        assert_eq!(image.frame_id, "panda-1/camera_right");
+        assert_eq!(image.format, "jpeg");
+        assert_eq!(&image.data[..], &frame.data[..]);
+
+        let rgb = CameraFrame {
+            encoding: Encoding::Rgb8,
+            data: vec![0; 6],
+            ..frame
+        };
+        let (c, stats) = translate(&mut t, &rgb, 3);
+        assert_eq!(stats["camera"], 1);
+        assert!(c.out.is_empty(), "Foxglove shows compressed images only");
+        assert_eq!(c.stamp_ns, Some(AT_5S + 1));
+    }
+
+    #[test]
+    fn an_intent_is_json_keyed_by_goal_without_nulls() {
+        let mut t = Translate::default();
+        let intent = IntentUpdate {
+            robot: "panda-1".into(),
+            seq: 8,
+            state_seq: 7,
+            state_stamp_ns: 6,
+            library_version: 2,
+            beliefs: vec![
+                atmas_proto::msg::GoalBelief {
+                    goal: 1,
+                    probability: 0.75,
+                    cost: 0.5,
+                },
+                atmas_proto::msg::GoalBelief {
+                    goal: 3,
+                    probability: 0.25,
+                    cost: 1.5,
+                },
+            ],
+            predicted: None,
+            confidence: 0.5,
+        };
+        let (c, stats) = translate(&mut t, &intent, AT_5S);
+        assert_eq!(stats["intent"], 1);
+        assert_eq!(topics(&c), ["/panda-1/intent"]);
+        assert_eq!(c.out[0].schema.name, "atmas.IntentUpdate");
+        assert_eq!(c.out[0].publish_ns, AT_5S);
+        let schema: serde_json::Value =
+            serde_json::from_slice(&c.out[0].schema.data).expect("the schema is JSON");
+        assert_eq!(schema["title"], "atmas.IntentUpdate");
+        assert_eq!(
+            json_of(&c.out[0]),
+            serde_json::json!({
+                "robot": "panda-1",
+                "seq": 8,
+                "state_seq": 7,
+                "state_stamp_ns": 6,
+                "library_version": 2,
+                "confidence": 0.5,
+                "probability": {"goal_1": 0.75, "goal_3": 0.25},
+                "beliefs": [
+                    {"goal": 1, "probability": 0.75, "cost": 0.5},
+                    {"goal": 3, "probability": 0.25, "cost": 1.5},
+                ],
+            }),
+            "no `predicted` while none is"
+        );
+        let predicted = IntentUpdate {
+            predicted: Some(1),
+            ..intent
+        };
+        assert_eq!(
+            json_of(&translate(&mut t, &predicted, 0).0.out[0])["predicted"],
+            1
+        );
+    }
+
+    #[test]
+    fn a_trial_is_json_on_one_topic_for_every_robot() {
+        let mut t = Translate::default();
+        let trial = TrialResult {
+            operator: "operator-1".into(),
+            robot: "panda-1".into(),
+            trial: 2,
+            method: atmas_proto::msg::Method::Va,
+            target: 3,
+            target_name: "bottle".into(),
+            duration_s: 4.5,
+            collisions: 1,
+            success: true,
+            predicted_at_half: None,
+            changed_mind: false,
+            autonomous: true,
+        };
+        let (c, stats) = translate(&mut t, &trial, AT_5S);
+        assert_eq!(stats["trial"], 1);
+        assert_eq!(topics(&c), ["/trials"]);
+        assert_eq!(c.out[0].schema.name, "atmas.TrialResult");
+        assert_eq!(
+            json_of(&c.out[0]),
+            serde_json::json!({
+                "operator": "operator-1",
+                "robot": "panda-1",
+                "trial": 2,
+                "method": "va",
+                "target": 3,
+                "target_name": "bottle",
+                "duration_s": 4.5,
+                "collisions": 1,
+                "success": true,
+                "changed_mind": false,
+                "autonomous": true,
+            })
+        );
+    }
+
+    #[test]
+    fn a_scene_is_the_shelf_the_items_the_bin_and_the_camera_frames() {
+        let mut t = Translate::default();
+        let goals = atmas_proto::layout::shelf_goals();
+        let camera = atmas_proto::layout::default_camera();
+        let cuboid = |center: [f64; 3]| atmas_proto::msg::Cuboid {
+            center,
+            half_extents: [0.1, 0.2, 0.3],
+        };
+        let scene = Scene {
+            robot: "panda-1".into(),
+            goals: goals.clone(),
+            shelf: vec![cuboid([0.5, 0.0, 0.1])],
+            bin: cuboid([0.0, 0.4, 0.0]),
+            camera,
+        };
+        let (c, stats) = translate(&mut t, &scene, AT_5S);
+        assert_eq!(stats["scene"], 1);
+        assert_eq!(topics(&c), ["/panda-1/scene", "/tf", "/tf"]);
+        let update = fg::SceneUpdate::decode(&c.out[0].data[..]).expect("a scene update");
+        let ids: Vec<&str> = update.entities.iter().map(|e| e.id.as_str()).collect();
+        assert_eq!(ids, ["shelf", "items", "bin"]);
+        let shelf = &update.entities[0].cubes[0];
+        assert_eq!(shelf.pose, Some(pose_at([0.5, 0.0, 0.1])));
+        assert_eq!(shelf.size, Some(vector([0.2, 0.4, 0.6])), "full extents");
+        let items = &update.entities[1];
+        assert_eq!(
+            (items.cubes.len(), items.texts.len()),
+            (goals.len(), goals.len())
+        );
+        let g = &goals[0];
+        assert_eq!(
+            items.cubes[0].pose,
+            Some(pose(g.pose.position, g.pose.orientation))
+        );
+        assert_eq!(items.cubes[0].size, Some(vector(g.size)));
+        assert_eq!(items.texts[0].text, format!("{} {}", g.id, g.name));
+        assert_eq!(
+            update.entities[2].cubes[0].pose,
+            Some(pose_at([0.0, 0.4, 0.0]))
+        );
+        let left = fg::FrameTransform::decode(&c.out[1].data[..]).expect("a transform");
+        assert_eq!(
+            (left.parent_frame_id.as_str(), left.child_frame_id.as_str()),
+            ("panda-1/base", "panda-1/camera_left")
+        );
+        assert_eq!(left.translation, Some(vector(camera.pose.position)));
+        assert_eq!(left.rotation, Some(quaternion(camera.pose.orientation)));
+        let right = fg::FrameTransform::decode(&c.out[2].data[..]).expect("a transform");
+        assert_eq!(
+            (
+                right.parent_frame_id.as_str(),
+                right.child_frame_id.as_str()
+            ),
+            ("panda-1/camera_left", "panda-1/camera_right")
+        );
+        assert_eq!(
+            right.translation,
+            Some(vector([camera.baseline_m, 0.0, 0.0]))
+        );
+    }
+
+    #[test]
+    fn a_sample_of_another_version_or_broken_is_counted_and_left_out() {
+        let mut t = Translate::default();
+        let stats = RecordStats::default();
+        let state = atmas_testkit::robot_state("panda-1").build();
+        let mut bytes = wire::encode(&state).expect("encodes");
+        bytes[0] = WIRE_VERSION.wrapping_add(1);
+        let sample = |bytes: Vec<u8>| Raw {
+            key: "atmas/s/robot/panda-1/state".into(),
+            bytes,
+            log_ns: 0,
+        };
+        assert!(t.convert(&sample(bytes), &stats).out.is_empty());
+        assert!(
+            t.convert(&sample(vec![WIRE_VERSION, RobotState::KIND, 0xff]), &stats)
+                .out
+                .is_empty()
+        );
+        assert!(t.convert(&sample(vec![]), &stats).out.is_empty());
+        let counts = stats.to_json();
+        assert_eq!(
+            (counts["malformed"].as_u64(), counts["state"].as_u64()),
+            (Some(3), Some(0))
+        );
     }
 
     #[tokio::test]

@@ -59,11 +59,11 @@ async fn publish_raw(session: &Session, key: &str, payloads: &[Vec<u8>]) {
 }
 
 fn state(robot: &str) -> RobotState {
-    RobotState {
-        joints: vec![f64::NAN],
-        ee: Pose::at([0.0; 3]),
-        ..idle_state(robot, 1)
-    }
+    robot_state(robot)
+        .seq(1)
+        .joints([f64::NAN])
+        .ee_at([0.0; 3])
+        .build()
 }
 
 fn rejected_once_each(h: &NodeHealth, prefix: &str) -> bool {
@@ -633,7 +633,7 @@ async fn hostile_payloads_on_every_key_are_counted_and_the_nodes_keep_running() 
     );
     put!(
         RobotState,
-        idle_state("panda-1", 1),
+        robot_state("panda-1").seq(1).build(),
         Topic::State,
         5,
         operator_wants = "state",

@@ -2,7 +2,7 @@
 //! observable conditions instead of sleeps.
 
 use std::future::Future;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
@@ -11,10 +11,8 @@ use atmas_edge::{CameraConfig, EdgeConfig};
 use atmas_operator::OperatorConfig;
 use atmas_proto::bus::{self, Subscription, ZenohSettings};
 use atmas_proto::keys::Keys;
-use atmas_proto::msg::{
-    Autonomy, ControlMode, Gripper, NodeHealth, NodeKind, Pose, RegistryRequest, RegistrySnapshot,
-    RobotState,
-};
+use atmas_proto::msg::{NodeHealth, NodeKind, RegistryRequest, RegistrySnapshot};
+pub(crate) use atmas_testkit::{Process, Signal, robot_state};
 use tokio::task::JoinHandle;
 use tokio_util::sync::{CancellationToken, WaitForCancellationFutureOwned};
 use zenoh::Session;
@@ -213,22 +211,7 @@ pub(crate) fn failing(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout)
 }
 
-/// A robot state of an idle arm with no joints: the fixture tests vary field by field.
-pub(crate) fn idle_state(robot: &str, seq: u64) -> RobotState {
-    RobotState {
-        robot: robot.into(),
-        seq,
-        stamp_ns: 0,
-        joints: Vec::new(),
-        ee: Pose::at([0.3, 0.0, 0.45]),
-        gripper: Gripper {
-            opening: 1.0,
-            holding: None,
-        },
-        mode: ControlMode::Idle,
-        autonomy: Autonomy::Off,
-        teleop_seq: 0,
-        refusals: Default::default(),
-        world: None,
-    }
+/// Starts `atmas` with `args` as a child, its log (`RUST_LOG=log_filter`) in `log`.
+pub(crate) fn start(args: &[&str], log_filter: &str, log: PathBuf) -> Process {
+    Process::start(env!("CARGO_BIN_EXE_atmas"), args, log_filter, log)
 }

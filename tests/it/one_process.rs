@@ -36,7 +36,7 @@ async fn messages_flow_both_ways() {
     .await;
     assert!(entry.last_seq > 0);
     // State → operator.
-    let op = health
+    health
         .until(
             NodeKind::Operator,
             "operator-1",
@@ -48,22 +48,20 @@ async fn messages_flow_both_ways() {
             },
         )
         .await;
-    assert_eq!(op.counter("robots.known"), 1);
     // Teleop → edge: the edge reports the operator's sequence numbers back in its state.
-    let teleop_seqs = tokio::time::timeout(PATIENCE, async {
+    tokio::time::timeout(PATIENCE, async {
         let mut first = None;
         loop {
             let seq = states.recv().await.expect("state stream").msg.teleop_seq;
             match first {
                 None if seq > 0 => first = Some(seq),
-                Some(f) if seq > f => return (f, seq),
+                Some(f) if seq > f => return,
                 _ => {}
             }
         }
     })
     .await
     .expect("the edge keeps accepting the operator's teleop");
-    assert!(teleop_seqs.1 > teleop_seqs.0);
     health
         .until(NodeKind::Edge, "panda-1", "teleop accepted", |h| {
             h.counter("teleop.accepted") > 0 && h.counter_sum("teleop.rejected.") == 0

@@ -28,11 +28,11 @@ const COMMANDS: [Topic; 4] = [
 ];
 
 fn state(seq: u64) -> RobotState {
-    RobotState {
-        stamp_ns: seq * 1_000_000,
-        joints: vec![0.1 * seq as f64],
-        ..idle_state(ROBOT, seq)
-    }
+    robot_state(ROBOT)
+        .seq(seq)
+        .stamp_ns(seq * 1_000_000)
+        .joints([0.1 * seq as f64])
+        .build()
 }
 
 /// One recorded message: its key, channel encoding and bytes.

@@ -1,8 +1,7 @@
 //! The `atmas edge`, `atmas cloud` and `atmas operator` binaries as separate processes.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::path::Path;
+use std::time::Duration;
 
 use atmas_proto::bus::{self, ZenohSettings};
 use atmas_proto::keys::Keys;
@@ -10,71 +9,13 @@ use atmas_proto::msg::NodeKind;
 
 use crate::harness::*;
 
-/// A child process killed if the test ends before it does.
-struct Node {
-    name: &'static str,
-    child: Child,
-    log: PathBuf,
-}
-
-impl Node {
-    fn start(name: &'static str, dir: &Path, config: &str) -> Node {
-        let config_path = dir.join(format!("{name}.toml"));
-        std::fs::write(&config_path, config).expect("write config");
-        let log = dir.join(format!("{name}.log"));
-        let child = Command::new(env!("CARGO_BIN_EXE_atmas"))
-            .arg(name)
-            .arg("--config")
-            .arg(&config_path)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log).expect("create log"))
-            .spawn()
-            .expect("start atmas");
-        Node { name, child, log }
-    }
-
-    /// Sends SIGINT and returns how long the process took to exit cleanly.
-    fn interrupt(&mut self) -> Duration {
-        let sent = Instant::now();
-        let status = Command::new("kill")
-            .args(["-INT", &self.child.id().to_string()])
-            .status()
-            .expect("run kill");
-        assert!(status.success(), "kill -INT {}", self.name);
-        loop {
-            match self.child.try_wait().expect("wait") {
-                Some(exit) => {
-                    assert!(
-                        exit.success(),
-                        "{} exited with {exit}: {}",
-                        self.name,
-                        self.log()
-                    );
-                    return sent.elapsed();
-                }
-                None if sent.elapsed() > Duration::from_secs(10) => {
-                    panic!("{} ignored SIGINT: {}", self.name, self.log())
-                }
-                None => std::thread::sleep(Duration::from_millis(10)),
-            }
-        }
-    }
-
-    fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-}
-
-impl Drop for Node {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-            eprintln!("--- {} log ---\n{}", self.name, self.log());
-        }
-    }
+/// Starts node `name` with `config` written into `dir`, its log beside it.
+fn node(name: &str, dir: &Path, config: &str) -> Process {
+    let config_path = dir.join(format!("{name}.toml"));
+    std::fs::write(&config_path, config).expect("write config");
+    let config_path = config_path.display().to_string();
+    let log = dir.join(format!("{name}.log"));
+    start(&[name, "--config", &config_path], "info,zenoh=warn", log)
 }
 
 fn config(site: &str, listen: u16, connect: &[u16], node_table: &str) -> String {
@@ -104,11 +45,11 @@ async fn separate_processes_find_each_other_and_stop_on_sigint() {
 
     // Started in the order that makes finding each other hardest: nobody is listening yet
     // when the operator and the edge first try to connect.
-    let mut operator = Node::start("operator", dir, &config(&site, po, &[pc, pe], "operator"));
-    let mut edge = Node::start("edge", dir, &config(&site, pe, &[pc, po], "edge"));
+    let mut operator = node("operator", dir, &config(&site, po, &[pc, pe], "operator"));
+    let mut edge = node("edge", dir, &config(&site, pe, &[pc, po], "edge"));
     let cloud_config =
         config(&site, pc, &[pe, po], "cloud") + &format!("store = {:?}\n", dir.join("cloud.redb"));
-    let mut cloud = Node::start("cloud", dir, &cloud_config);
+    let mut cloud = node("cloud", dir, &cloud_config);
 
     let observer = bus::open(&ZenohSettings {
         config_file: None,
@@ -149,11 +90,11 @@ async fn separate_processes_find_each_other_and_stop_on_sigint() {
     bus::close(&observer, Duration::from_secs(1)).await;
 
     for node in [&mut operator, &mut edge, &mut cloud] {
-        let took = node.interrupt();
+        let took = node.interrupt(Duration::from_secs(10));
         assert!(
             took < Duration::from_secs(2),
             "{} took {took:?} to stop on SIGINT",
-            node.name
+            node.name()
         );
     }
 }
@@ -175,7 +116,7 @@ async fn a_killed_cloud_keeps_every_acknowledged_demonstration() {
             "store = {:?}\nseed_demos_per_goal = 2\nlearn_delay_ms = 0\n",
             dir.join("cloud.redb")
         );
-    let mut cloud = Node::start("cloud", dir, &cloud_config);
+    let mut cloud = node("cloud", dir, &cloud_config);
     let observer = bus::open(&ZenohSettings {
         config_file: None,
         listen: vec![],
@@ -225,9 +166,8 @@ async fn a_killed_cloud_keeps_every_acknowledged_demonstration() {
     .await;
 
     // No shutdown: the process dies where it stands.
-    cloud.child.kill().expect("SIGKILL");
-    cloud.child.wait().expect("reaped");
-    let _cloud = Node::start("cloud", dir, &cloud_config);
+    cloud.kill();
+    let _cloud = node("cloud", dir, &cloud_config);
     let after = eventually("the restarted cloud process's library", ask_library).await;
     assert_eq!(after.version, learned.version);
     let set: DemoSet = bus::query(&observer, &keys.export("pick"), &ExportRequest {}, PATIENCE)
@@ -252,7 +192,7 @@ async fn a_stalled_edge_process_holds_instead_of_jumping() {
     let keys = Keys::new(&site).expect("valid site");
     let tmp = tempfile::tempdir().expect("temp dir");
     let port = free_port();
-    let _edge = Node::start("edge", tmp.path(), &config(&site, port, &[], "edge"));
+    let edge = node("edge", tmp.path(), &config(&site, port, &[], "edge"));
     let observer = bus::open(&ZenohSettings {
         config_file: None,
         listen: vec![],
@@ -269,17 +209,9 @@ async fn a_stalled_edge_process_holds_instead_of_jumping() {
     let drive = station.hold([0.15, 0.0, 0.0], 1.5);
     let stall = async {
         tokio::time::sleep(Duration::from_millis(700)).await;
-        let pid = _edge.child.id().to_string();
-        let signal = |s: &str| {
-            let status = Command::new("kill")
-                .args([s, &pid])
-                .status()
-                .expect("run kill");
-            assert!(status.success(), "kill {s}");
-        };
-        signal("-STOP");
+        edge.signal(Signal::Stop);
         std::thread::sleep(Duration::from_millis(150));
-        signal("-CONT");
+        edge.signal(Signal::Continue);
     };
     let watch = async {
         let mut seen: Vec<RobotState> = Vec::new();

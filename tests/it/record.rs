@@ -4,11 +4,9 @@
 //! Foxglove app itself reads them with (`npm ci --prefix tests/foxglove` installs them).
 
 use std::collections::{BTreeMap, HashMap};
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
 
 use atmas_proto::bus::{self, ZenohSettings};
 use atmas_proto::keys::{Keys, Topic};
@@ -24,98 +22,6 @@ use crate::harness::*;
 /// How long a recording may take to see everything a test looks for: camera frames come at a
 /// debug build's pace.
 const RECORD_PATIENCE: Duration = Duration::from_secs(90);
-
-/// An `atmas` process whose standard output is read line by line; killed if the test fails.
-struct Atmas {
-    child: Child,
-    lines: mpsc::Receiver<String>,
-    log: PathBuf,
-}
-
-impl Atmas {
-    fn start(args: &[&str], log: PathBuf) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_atmas"))
-            .args(args)
-            .env("RUST_LOG", "info,zenoh=warn")
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(std::fs::File::create(&log).expect("create log"))
-            .spawn()
-            .expect("start atmas");
-        let stdout = child.stdout.take().expect("piped stdout");
-        let (tx, lines) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if tx.send(line).is_err() {
-                    return;
-                }
-            }
-        });
-        Self { child, lines, log }
-    }
-
-    /// Reads lines until `pick` takes one, or panics after `patience` naming `what`.
-    async fn until<T>(
-        &mut self,
-        what: &str,
-        patience: Duration,
-        mut pick: impl FnMut(&str) -> Option<T>,
-    ) -> T {
-        let deadline = Instant::now() + patience;
-        loop {
-            while let Ok(line) = self.lines.try_recv() {
-                if let Some(v) = pick(&line) {
-                    return v;
-                }
-            }
-            if let Ok(Some(exit)) = self.child.try_wait() {
-                panic!("atmas exited ({exit}) before {what}: {}", self.log());
-            }
-            assert!(
-                Instant::now() < deadline,
-                "timed out waiting for {what}: {}",
-                self.log()
-            );
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    }
-
-    /// Sends SIGINT and waits for a clean exit.
-    async fn interrupt(&mut self) {
-        let status = Command::new("kill")
-            .args(["-INT", &self.child.id().to_string()])
-            .status()
-            .expect("run kill");
-        assert!(status.success(), "kill -INT");
-        let deadline = Instant::now() + PATIENCE;
-        loop {
-            if let Some(exit) = self.child.try_wait().expect("wait") {
-                assert!(exit.success(), "atmas exited with {exit}: {}", self.log());
-                return;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "atmas ignored SIGINT: {}",
-                self.log()
-            );
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    }
-
-    fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-}
-
-impl Drop for Atmas {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-            eprintln!("--- atmas log ---\n{}", self.log());
-        }
-    }
-}
 
 /// One message read back from an MCAP file.
 struct Recorded {
@@ -262,8 +168,9 @@ async fn atmas_record_writes_raw_and_foxglove_channels() {
     let out = dir.join("run.mcap");
     let out_arg = out.to_string_lossy().into_owned();
     let config_arg = config.to_string_lossy().into_owned();
-    let mut recorder = Atmas::start(
+    let mut recorder = start(
         &["record", "--out", &out_arg, "--config", &config_arg],
+        "info,zenoh=warn",
         dir.join("record.log"),
     );
     recorder
@@ -278,7 +185,7 @@ async fn atmas_record_writes_raw_and_foxglove_channels() {
             },
         )
         .await;
-    recorder.interrupt().await;
+    recorder.interrupt(PATIENCE);
     operator.stop().await;
     edge.stop().await;
     cloud.stop().await;
@@ -420,7 +327,7 @@ async fn up_serves_foxglove_live_and_finishes_its_recording_on_sigint() {
         out.to_string_lossy().into_owned(),
         config.to_string_lossy().into_owned(),
     );
-    let mut up = Atmas::start(
+    let mut up = start(
         &[
             "up",
             "--config",
@@ -430,6 +337,7 @@ async fn up_serves_foxglove_live_and_finishes_its_recording_on_sigint() {
             "--foxglove",
             "0",
         ],
+        "info,zenoh=warn",
         dir.join("up.log"),
     );
     let url = up
@@ -514,7 +422,7 @@ async fn up_serves_foxglove_live_and_finishes_its_recording_on_sigint() {
     assert_eq!(live["subprotocol"], "foxglove.sdk.v1", "{live:#}");
     assert_foxglove_view(&live);
 
-    up.interrupt().await;
+    up.interrupt(PATIENCE);
     let summary = foxglove_check(vec!["file".into(), out_arg.clone()]).await;
     assert_foxglove_view(&summary);
     let messages = read_mcap(&out);

@@ -1,7 +1,6 @@
 //! `atmas up --headless` and `atmas snapshot` as a user runs them.
 
 use std::io::Read;
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use atmas_operator::InputConfig;
@@ -23,49 +22,15 @@ fn config_file(dir: &std::path::Path, site: &str, zenoh: &str) -> std::path::Pat
     path
 }
 
-/// Starts `atmas up` with `args` and `config`, its standard output captured.
-fn start_up(args: &[&str], config: &std::path::Path) -> std::process::Child {
-    Command::new(env!("CARGO_BIN_EXE_atmas"))
-        .arg("up")
-        .args(args)
-        .arg("--config")
-        .arg(config)
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("run atmas up")
-}
-
-/// Waits up to `patience` for `child` to exit, killing it and failing the test after that.
-fn exit_of(
-    child: &mut std::process::Child,
-    what: &str,
-    patience: Duration,
-) -> std::process::ExitStatus {
-    let deadline = Instant::now() + patience;
-    loop {
-        if let Some(status) = child.try_wait().expect("wait") {
-            return status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("atmas {what}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-/// Everything `child` printed on its standard output.
-fn stdout_of(child: &mut std::process::Child) -> String {
-    let mut out = String::new();
-    child
-        .stdout
-        .take()
-        .expect("stdout")
-        .read_to_string(&mut out)
-        .expect("read stdout");
-    out
+/// Starts `atmas up` with `args` and `config`, its log beside the config.
+fn start_up(args: &[&str], config: &std::path::Path) -> Process {
+    let config_arg = config.display().to_string();
+    let args: Vec<&str> = ["up"]
+        .into_iter()
+        .chain(args.iter().copied())
+        .chain(["--config", &config_arg])
+        .collect();
+    start(&args, "warn", config.with_file_name("up.log"))
 }
 
 #[test]
@@ -86,12 +51,8 @@ fn up_headless_prints_one_json_line_per_trial_and_exits() {
         ],
         &config,
     );
-    let status = exit_of(
-        &mut child,
-        "up --headless did not finish its trials",
-        Duration::from_secs(240),
-    );
-    let out = stdout_of(&mut child);
+    let status = child.wait(Duration::from_secs(240), "finish its trials");
+    let out = child.stdout();
     assert!(status.success(), "exit {status}: {out}");
     let lines: Vec<serde_json::Value> = out
         .lines()
@@ -199,10 +160,7 @@ fn up_serves_the_console_and_stops_cleanly_on_ctrl_c() {
         });
         match got {
             Ok(body) if body.contains("ATMAS operator console") => break body,
-            _ if Instant::now() > deadline => {
-                let _ = child.kill();
-                panic!("the console never answered");
-            }
+            _ if Instant::now() > deadline => panic!("the console never answered"),
             _ => std::thread::sleep(Duration::from_millis(100)),
         }
     };
@@ -217,14 +175,8 @@ fn up_serves_the_console_and_stops_cleanly_on_ctrl_c() {
         })
         .expect("an answer");
     assert!(refused.starts_with("HTTP/1.1 403"), "{refused}");
-    let status = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .expect("kill");
-    assert!(status.success());
-    let exit = exit_of(&mut child, "up ignored Ctrl-C", PATIENCE);
-    assert!(exit.success(), "atmas up exited with {exit} on Ctrl-C");
-    let out = stdout_of(&mut child);
+    child.interrupt(PATIENCE);
+    let out = child.stdout();
     // Printed as Jupyter does, with the station's token.
     let prefix = format!("console: http://127.0.0.1:{console}/?token=");
     let token = out

@@ -1,0 +1,21 @@
+//! What the integration tests and the benchmarks share: peers on loopback, message fixtures,
+//! temporary directories and `atmas` child processes stopped the way a user stops them.
+
+mod error;
+mod process;
+mod session;
+mod state;
+
+pub use error::Error;
+pub use process::{Process, Signal};
+
+pub use session::session_pair;
+pub use state::{StateBuilder, robot_state};
+
+/// A fresh temporary directory, removed when the guard drops.
+pub fn temp_dir() -> Result<tempfile::TempDir, Error> {
+    tempfile::Builder::new()
+        .prefix("atmas-")
+        .tempdir()
+        .map_err(Error::TempDir)
+}
