@@ -25,9 +25,7 @@ pub(crate) async fn run(
     chromium: &str,
 ) -> anyhow::Result<()> {
     let site = "bench-console";
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
+    let port = atmas_testkit::free_port()?;
     let store = tempfile_path()?;
     let edge = EdgeConfig {
         site: site.into(),

@@ -34,10 +34,7 @@ fn unique_site(prefix: &str) -> String {
 }
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("the loopback interface has free ports")
+    atmas_testkit::free_port().expect("the loopback interface has free ports")
 }
 
 /// The operator node (a person at the console) on a loopback peer, with an observer peer.

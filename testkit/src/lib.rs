@@ -2,11 +2,13 @@
 //! temporary directories and `atmas` child processes stopped the way a user stops them.
 
 mod error;
+mod port;
 mod process;
 mod session;
 mod state;
 
 pub use error::Error;
+pub use port::free_port;
 pub use process::{Process, Signal};
 
 pub use session::session_pair;

@@ -7,10 +7,7 @@ use crate::Error;
 
 /// Two peers on loopback: `a` listens, `b` connects to it.
 pub async fn session_pair() -> Result<(Session, Session), Error> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map_err(Error::Port)?
-        .port();
+    let port = crate::free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let a = bus::open(&ZenohSettings {
         listen: vec![endpoint.clone()],

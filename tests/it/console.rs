@@ -9,7 +9,7 @@ mod hostile;
 
 use std::time::Duration;
 
-use atmas_operator::{ConsoleToken, InputConfig};
+use atmas_operator::{ConsoleToken, InputConfig, OperatorConfig};
 use atmas_proto::bus::Subscription;
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
@@ -125,6 +125,11 @@ static TURN: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 impl Rig {
     /// Starts the nodes and waits for the robot's first state.
     pub(crate) async fn start(prefix: &str) -> Self {
+        Self::start_with(prefix, |_| {}).await
+    }
+
+    /// As [`Rig::start`], with the operator's settings changed by `tweak` first.
+    pub(crate) async fn start_with(prefix: &str, tweak: impl FnOnce(&mut OperatorConfig)) -> Self {
         let turn = TURN.lock().await;
         let site = unique_site(prefix);
         let keys = Keys::new(&site).expect("valid site");
@@ -138,6 +143,7 @@ impl Rig {
         operator.console.listen = format!("127.0.0.1:{port}");
         let token = ConsoleToken::generate().expect("a token");
         operator.console.token = Some(token.clone());
+        tweak(&mut operator);
         let observer = &s[3];
         let health = HealthWatch::new(observer, &keys).await;
         let mut states = Subscription::<RobotState>::declare(

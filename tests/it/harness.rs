@@ -30,12 +30,9 @@ pub(crate) fn unique_site(prefix: &str) -> String {
     )
 }
 
-/// A loopback port that was free a moment ago.
+/// A loopback port no other test here was given, free a moment ago ([`atmas_testkit::free_port`]).
 pub(crate) fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("the loopback interface has free ports")
+    atmas_testkit::free_port().expect("the loopback interface has free ports")
 }
 
 pub(crate) fn endpoint(port: u16) -> String {

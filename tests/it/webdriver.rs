@@ -54,6 +54,10 @@ impl Browser {
             "--headless=new".to_owned(),
             "--no-sandbox".into(),
             "--disable-gpu".into(),
+            // Chromium 137 and later give WebGL (the console's WebXR layer) no software
+            // fallback unless asked: a GPU-less machine needs SwiftShader through ANGLE.
+            "--use-angle=swiftshader".into(),
+            "--enable-unsafe-swiftshader".into(),
             "--disable-quic".into(),
             "--no-first-run".into(),
             "--disable-background-networking".into(),

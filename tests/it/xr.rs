@@ -128,12 +128,14 @@ async fn follows(rig: &mut Rig, b: &Browser, at: &mut [f64; 3], by: [f64; 3], ro
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-// Debian's Chromium is 148 on 2026-12-16 (156 when this passed): it gives the page no WebGL
-// without `--enable-unsafe-swiftshader`, and with it the page's key press for control is not
-// seen (README, "The console"). Run with `-- --ignored` to see it.
-#[ignore = "fails on Debian's Chromium 148: no WebGL without SwiftShader, and with it no control"]
 async fn the_console_drives_the_robot_from_an_emulated_headset() {
-    let mut rig = Rig::start("xr").await;
+    // WebGL without a GPU is SwiftShader's, on the CPU: on a busy 2-core machine it stalls the
+    // page's main thread past the default 1 s idle timeout, and the console rightly drops a
+    // page that goes quiet that long (its own test is in `console`). A headset has a GPU.
+    let mut rig = Rig::start_with("xr", |operator| {
+        operator.console.idle_timeout_ms = 10_000;
+    })
+    .await;
     let browser = Browser::start().await;
     browser.on_new_document(DEVICE).await;
     browser.goto(&rig.url).await;
