@@ -14,7 +14,7 @@ use tokio::task::JoinSet;
 use tokio_util::sync::CancellationToken;
 
 use crate::config::ConfigFile;
-use crate::record::{RecordOptions, Recorder};
+use atmas_record::{RecordOptions, Recorder};
 
 /// Who operates the robot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -178,7 +178,7 @@ pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
     if let Some(recorder) = recorder
         && let Err(e) = recorder.finish().await
     {
-        failure.get_or_insert(e);
+        failure.get_or_insert(e.into());
     }
     bus::close(&session, crate::CLOSE_TIMEOUT).await;
     failure.map_or(Ok(()), Err)

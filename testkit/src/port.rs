@@ -56,7 +56,11 @@ mod tests {
         unique.dedup();
         assert_eq!(unique.len(), ports.len(), "a port given twice: {ports:?}");
         if let Some(start) = ephemeral_start() {
-            assert!(ports.iter().all(|&p| u32::from(p) < start.max(FIRST + 1_000)));
+            assert!(
+                ports
+                    .iter()
+                    .all(|&p| u32::from(p) < start.max(FIRST + 1_000))
+            );
         }
         assert!(ports.iter().all(|&p| u32::from(p) >= FIRST));
     }

@@ -105,9 +105,8 @@ fn set_up(root: &Path) -> anyhow::Result<()> {
 
 /// Whether `program` is found on `PATH`.
 fn on_path(program: &str) -> bool {
-    std::env::var_os("PATH").is_some_and(|path| {
-        std::env::split_paths(&path).any(|dir| dir.join(program).is_file())
-    })
+    std::env::var_os("PATH")
+        .is_some_and(|path| std::env::split_paths(&path).any(|dir| dir.join(program).is_file()))
 }
 
 fn apt_install(packages: &[&str]) -> anyhow::Result<()> {
@@ -131,9 +130,7 @@ fn apt_install(packages: &[&str]) -> anyhow::Result<()> {
         c
     };
     run(apt().args(["update", "-qq"]))?;
-    run(apt()
-        .args(["install", "-y", "-qq"])
-        .args(packages))
+    run(apt().args(["install", "-y", "-qq"]).args(packages))
 }
 
 /// Prints `program --version`, so a failing run's log says what it ran with.
