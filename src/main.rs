@@ -1,10 +1,7 @@
 //! `atmas`: runs the ATMAS nodes, alone or all together, and its benchmarks.
 
-mod bench;
 mod config;
-mod console_bench;
 mod deploy;
-mod edge_bench;
 mod kinematics;
 mod motion;
 mod play;
@@ -78,7 +75,7 @@ enum Command {
     /// Measure the system.
     Bench {
         #[command(subcommand)]
-        what: bench::Bench,
+        what: atmas_bench::Bench,
     },
 }
 
@@ -106,7 +103,7 @@ async fn main() -> anyhow::Result<()> {
         Command::Up(args) => up::run(args).await,
         Command::Motion { what } => motion::run(what).await,
         Command::Intent { what } => replay::run(what),
-        Command::Bench { what } => bench::run(what).await,
+        Command::Bench { what } => Ok(atmas_bench::run(what).await?),
         Command::Deploy { what } => deploy::run(what),
         Command::Snapshot(args) => snapshot::run(args).await,
         Command::Record(args) => record::run(args).await,

@@ -6,7 +6,6 @@
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use anyhow::Context;
 use atmas_cloud::CloudConfig;
 use atmas_edge::EdgeConfig;
 use atmas_operator::{ConsoleConfig, ConsoleToken, OperatorConfig};
@@ -16,6 +15,8 @@ use atmas_proto::msg::{NodeHealth, NodeKind};
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 
+use crate::Error;
+
 /// Runs cloud, edge and operator (with the simulated participant) on `nodes`, opens the console
 /// in `chromium`, and prints what the operator reported over `seconds` after a warm-up.
 pub(crate) async fn run(
@@ -23,7 +24,7 @@ pub(crate) async fn run(
     observer: Session,
     seconds: f64,
     chromium: &str,
-) -> anyhow::Result<()> {
+) -> Result<(), Error> {
     let site = "bench-console";
     let port = atmas_testkit::free_port()?;
     let store = tempfile_path()?;
@@ -61,19 +62,19 @@ pub(crate) async fn run(
     tasks.spawn(async move {
         atmas_cloud::run(s, cloud, t.cancelled_owned())
             .await
-            .map_err(anyhow::Error::from)
+            .map_err(Error::from)
     });
     let (s, t) = (nodes.clone(), stop.clone());
     tasks.spawn(async move {
         atmas_edge::run(s, edge, t.cancelled_owned())
             .await
-            .map_err(anyhow::Error::from)
+            .map_err(Error::from)
     });
     let (s, t) = (nodes.clone(), stop.clone());
     tasks.spawn(async move {
         atmas_operator::run(s, operator, t.cancelled_owned())
             .await
-            .map_err(anyhow::Error::from)
+            .map_err(Error::from)
     });
     tokio::time::sleep(Duration::from_secs(1)).await;
     let profile = std::env::temp_dir().join(format!("atmas-bench-console-{}", std::process::id()));
@@ -94,7 +95,10 @@ pub(crate) async fn run(
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
-        .with_context(|| format!("starting {chromium}"))?;
+        .map_err(|source| Error::Io {
+            what: format!("starting {chromium}"),
+            source,
+        })?;
 
     // The latency window holds the last 600 displayed frames, 10 s at 30 frames/s per eye.
     let warmup = Duration::from_secs(12);
@@ -115,11 +119,13 @@ pub(crate) async fn run(
     let _ = browser.wait();
     stop.cancel();
     while let Some(r) = tasks.join_next().await {
-        r.context("node task")??;
+        r.map_err(|e| Error::Task("node", e))??;
     }
     let _ = std::fs::remove_dir_all(&profile);
     let _ = std::fs::remove_file(&store);
-    anyhow::ensure!(!reports.is_empty(), "the operator sent no health report");
+    let Some(last) = reports.last() else {
+        return Err(Error::NoReport("operator"));
+    };
     let ms = |h: &NodeHealth, name: &str| h.counter(name) as f64 / 1e3;
     let fps: Vec<(u64, u64)> = reports
         .iter()
@@ -130,7 +136,6 @@ pub(crate) async fn run(
             )
         })
         .collect();
-    let last = reports.last().context("a report")?;
     println!(
         "console over {seconds:.0} s ({} reports): frames displayed per second per eye min {} / {} (left / right), last {} / {}",
         reports.len(),
@@ -154,6 +159,6 @@ pub(crate) async fn run(
     Ok(())
 }
 
-fn tempfile_path() -> anyhow::Result<std::path::PathBuf> {
+fn tempfile_path() -> Result<std::path::PathBuf, Error> {
     Ok(std::env::temp_dir().join(format!("atmas-bench-console-{}.redb", std::process::id())))
 }

@@ -5,7 +5,6 @@
 
 use std::time::Duration;
 
-use anyhow::Context;
 use atmas_edge::{Controller, EdgeConfig};
 use atmas_proto::bus::{Publisher, Subscription};
 use atmas_proto::keys::{Keys, Topic};
@@ -15,6 +14,8 @@ use tokio::time::MissedTickBehavior;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 
+use crate::Error;
+
 /// Streams the hand at 100 Hz for `total`: it circles 10 cm wide, forward of where the clutch
 /// engaged (the start pose has the elbow folded to its limit, so the arm can reach forwards
 /// only), and the servo works on every tick.
@@ -22,7 +23,7 @@ async fn hand(
     teleop: Publisher<TeleopCommand>,
     robot: String,
     total: Duration,
-) -> anyhow::Result<()> {
+) -> Result<(), Error> {
     let origin = Origin::new("bench");
     let started = tokio::time::Instant::now();
     let mut tick = tokio::time::interval(Duration::from_millis(10));
@@ -86,7 +87,7 @@ pub(crate) async fn run(
     operator_session: Session,
     seconds: f64,
     rate_hz: f64,
-) -> anyhow::Result<()> {
+) -> Result<(), Error> {
     let config = EdgeConfig {
         site: "bench-edge".into(),
         rate_hz,
@@ -123,11 +124,11 @@ pub(crate) async fn run(
             reports.push(report.msg);
         }
     }
-    driving.await.context("hand task")??;
+    driving.await.map_err(|e| Error::Task("hand", e))??;
     stop.cancel();
-    edge.await.context("edge task")??;
+    edge.await.map_err(|e| Error::Task("edge", e))??;
     let (Some(first), Some(last)) = (reports.first(), reports.last()) else {
-        anyhow::bail!("the edge sent no health report in {seconds} s");
+        return Err(Error::NoReport("edge"));
     };
     let delta = |name: &str| last.counter(name) - first.counter(name);
     let mut p99s: Vec<u64> = reports
@@ -194,7 +195,7 @@ async fn tokio_timer_loop(
     operator_session: &Session,
     config: &EdgeConfig,
     seconds: f64,
-) -> anyhow::Result<Figures> {
+) -> Result<Figures, Error> {
     let keys = Keys::new(&config.site)?;
     let robot = config.robot.clone();
     let mut controller = Controller::new(robot.clone(), config.build_driver()?, config.control);
@@ -236,7 +237,7 @@ async fn tokio_timer_loop(
             late_us.push(late.as_micros() as u64);
         }
     }
-    driving.await.context("hand task")??;
+    driving.await.map_err(|e| Error::Task("hand", e))??;
     late_us.sort_unstable();
     Ok(Figures {
         ticks,
