@@ -65,6 +65,23 @@ mod tests {
         );
     }
 
+    /// `config/deploy/` is what `atmas deploy certs` writes (its own test says so): every
+    /// machine's node config there is one this binary reads.
+    #[test]
+    fn every_deployed_machines_config_parses() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/deploy");
+        let mut read = 0;
+        for dir in std::fs::read_dir(&root).expect("config/deploy") {
+            let path = dir.expect("an entry").path().join("atmas.toml");
+            if let Ok(text) = std::fs::read_to_string(&path) {
+                toml::from_str::<ConfigFile>(&text)
+                    .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                read += 1;
+            }
+        }
+        assert!(read >= 5, "cloud, robots, station, admin, recorder: {read}");
+    }
+
     #[test]
     fn the_example_config_is_the_defaults_spelled_out() {
         let file: ConfigFile =

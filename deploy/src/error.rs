@@ -1,0 +1,62 @@
+//! Why a site's deployment was not made.
+
+use std::path::PathBuf;
+
+/// A site spec that cannot be deployed, or a deployment that could not be written.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// A site, robot or station name that cannot be part of a key.
+    #[error("{flag}: {source}")]
+    Name {
+        /// The option that named it.
+        flag: &'static str,
+        /// Why the name is refused.
+        #[source]
+        source: atmas_proto::Error,
+    },
+    /// A station that drives a robot the site does not have.
+    #[error("--stations: {station} drives {robot}, which is not in --robots")]
+    UnknownRobot {
+        /// The station.
+        station: String,
+        /// The robot it names.
+        robot: String,
+    },
+    /// Two machines whose directories (and certificates) would have one name.
+    #[error("two machines would be named {0}")]
+    DuplicateMachine(String),
+    /// No address to reach the cloud at.
+    #[error("--cloud-address: at least one")]
+    NoCloudAddress,
+    /// A cloud address that is neither an IP address nor a DNS name.
+    #[error("--cloud-address {address}: {source}")]
+    CloudAddress {
+        /// The address.
+        address: String,
+        /// Why it is refused.
+        #[source]
+        source: rcgen::Error,
+    },
+    /// The output directory exists: keys are never overwritten.
+    #[error("{} exists; refusing to overwrite keys", .0.display())]
+    Exists(PathBuf),
+    /// Making a key or a certificate failed.
+    #[error("{what}: {source}")]
+    Certificate {
+        /// What was being made.
+        what: String,
+        /// The cause.
+        #[source]
+        source: rcgen::Error,
+    },
+    /// A directory or file could not be written.
+    #[error("writing {path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+}

@@ -1,0 +1,901 @@
+//! A site's deployment: its CA, one certificate per machine, and each machine's configs.
+//!
+//! Every machine gets a directory of its own (`cloud/`, `robot-<r>/`, `station-<s>/`, `admin/`,
+//! `recorder/`) holding `atmas.toml`, `zenoh.json5`, the site's CA certificate and the machine's
+//! key and certificate; the CA's key stays in `ca/`, off every machine. Copy a machine's
+//! directory to it and run its node with `--config <dir>/atmas.toml`: paths inside are relative
+//! to the files that name them.
+//!
+//! The router's access control gives each certificate (by common name) exactly the keys its
+//! machine needs, each listed whole: Zenoh allows a message when *any* rule of the subject
+//! includes its key, so one broad line would undo every narrow one beside it.
+//!
+//! Links are QUIC, which carries the same mutual TLS: Zenoh 1.10's TLS-over-TCP link lets its
+//! reader and writer share one rustls connection unsynchronised, and under traffic both ways
+//! a node died of it about one site start in ten (RELIABILITY.md). QUIC keeps each direction
+//! in a stream of its own.
+//!
+//! ```no_run
+//! # fn example() -> Result<(), atmas_deploy::Error> {
+//! use atmas_deploy::{Site, Spec};
+//!
+//! let spec = Spec {
+//!     site: "store-17".into(),
+//!     robots: vec!["panda-1".into()],
+//!     stations: vec!["s1=panda-1".into()],
+//!     cloud_addresses: vec!["cloud.store-17.example".into()],
+//!     state_dir: "/var/lib/atmas".into(),
+//! };
+//! let out = std::path::Path::new("store-17");
+//! Site::new(&spec)?.write(out, 365)?;
+//! # Ok(())
+//! # }
+//! ```
+
+mod error;
+
+pub use error::Error;
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use atmas_proto::bus;
+use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::msg::{
+    AutonomyRequest, CameraFrame, Demonstration, EdgePath, ExportRequest, Heartbeat, IntentUpdate,
+    LibraryRequest, NodeHealth, NodeKind, Plan, Refusal, RegistryRequest, ResetDone, ResetRequest,
+    RobotState, Scene, SceneRequest, TeleopCommand, TrialResult, VersionsRequest,
+};
+use atmas_proto::wire::Message;
+use rcgen::{
+    BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
+    KeyUsagePurpose, SanType,
+};
+use serde_json::{Value, json};
+
+/// The port the cloud's router listens on.
+pub const ROUTER_PORT: u16 = 7447;
+
+/// What a site is made of, as `atmas deploy certs` is told it.
+#[derive(Debug, Clone)]
+pub struct Spec {
+    /// The site's name (the first part of every key).
+    pub site: String,
+    /// The robots.
+    pub robots: Vec<String>,
+    /// The operator stations, each `name=robot` (a bare name drives the first robot).
+    pub stations: Vec<String>,
+    /// The names or IP addresses robots and stations reach the cloud at; the first is the one
+    /// they connect to, all go into the cloud's certificate.
+    pub cloud_addresses: Vec<String>,
+    /// Where robots keep their e-stop latch and the cloud its store, on those machines.
+    pub state_dir: PathBuf,
+}
+
+/// What a machine is, for its access control and its node.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Role {
+    Cloud,
+    Robot(String),
+    Station { id: String, robot: String },
+    Admin,
+    Recorder,
+}
+
+#[derive(Debug, Clone)]
+struct Machine {
+    /// Its directory's name, and its certificate's common name before `.<site>`.
+    dir: String,
+    role: Role,
+}
+
+impl Machine {
+    fn common_name(&self, site: &str) -> String {
+        format!("{}.{site}", self.dir)
+    }
+
+    fn command(&self, config: &Path) -> String {
+        let node = match self.role {
+            Role::Cloud => "atmas cloud",
+            Role::Robot(_) => "atmas edge",
+            Role::Station { .. } => "atmas operator",
+            Role::Admin => "atmas motion versions",
+            Role::Recorder => "atmas record --out site.mcap",
+        };
+        format!("{node} --config {}", config.display())
+    }
+}
+
+/// A whole site's plan: its machines and where the cloud is.
+#[derive(Debug, Clone)]
+pub struct Site {
+    keys: Keys,
+    machines: Vec<Machine>,
+    cloud_addresses: Vec<String>,
+    state_dir: PathBuf,
+}
+
+impl Site {
+    /// The plan for `spec`, checked whole.
+    pub fn new(spec: &Spec) -> Result<Self, Error> {
+        let args = spec;
+        let keys = Keys::new(&args.site).map_err(|source| Error::Name {
+            flag: "--site",
+            source,
+        })?;
+        let mut machines = vec![Machine {
+            dir: "cloud".into(),
+            role: Role::Cloud,
+        }];
+        for robot in &args.robots {
+            atmas_proto::validate::id("robot", robot).map_err(|source| Error::Name {
+                flag: "--robots",
+                source,
+            })?;
+            machines.push(Machine {
+                dir: format!("robot-{robot}"),
+                role: Role::Robot(robot.clone()),
+            });
+        }
+        for station in &args.stations {
+            let (id, robot) = match station.split_once('=') {
+                Some((id, robot)) => (id, robot),
+                None => (
+                    station.as_str(),
+                    args.robots.first().map_or("", String::as_str),
+                ),
+            };
+            atmas_proto::validate::id("station", id).map_err(|source| Error::Name {
+                flag: "--stations",
+                source,
+            })?;
+            if !args.robots.iter().any(|r| r == robot) {
+                return Err(Error::UnknownRobot {
+                    station: id.into(),
+                    robot: robot.into(),
+                });
+            }
+            machines.push(Machine {
+                dir: format!("station-{id}"),
+                role: Role::Station {
+                    id: id.into(),
+                    robot: robot.into(),
+                },
+            });
+        }
+        machines.push(Machine {
+            dir: "admin".into(),
+            role: Role::Admin,
+        });
+        machines.push(Machine {
+            dir: "recorder".into(),
+            role: Role::Recorder,
+        });
+        let mut seen = std::collections::HashSet::new();
+        if let Some(m) = machines.iter().find(|m| !seen.insert(m.dir.as_str())) {
+            return Err(Error::DuplicateMachine(m.dir.clone()));
+        }
+        if args.cloud_addresses.is_empty() {
+            return Err(Error::NoCloudAddress);
+        }
+        Ok(Self {
+            keys,
+            machines,
+            cloud_addresses: args.cloud_addresses.clone(),
+            state_dir: args.state_dir.clone(),
+        })
+    }
+
+    /// Each machine's directory name and the command that runs its node once the site is
+    /// written to `out`.
+    pub fn commands(&self, out: &Path) -> Vec<(String, String)> {
+        self.machines
+            .iter()
+            .map(|m| {
+                (
+                    m.dir.clone(),
+                    m.command(&out.join(&m.dir).join("atmas.toml")),
+                )
+            })
+            .collect()
+    }
+
+    /// Writes the CA and every machine's directory under `out`, which must not exist.
+    pub fn write(&self, out: &Path, days: u32) -> Result<(), Error> {
+        if out.exists() {
+            return Err(Error::Exists(out.to_owned()));
+        }
+        let ca = Authority::new(self.keys.site(), days)?;
+        let ca_dir = out.join("ca");
+        create_dir(&ca_dir)?;
+        write_file(&ca_dir.join("ca.pem"), &ca.cert_pem, false)?;
+        write_file(
+            &ca_dir.join("ca.key"),
+            &ca.issuer.key().serialize_pem(),
+            true,
+        )?;
+        for m in &self.machines {
+            let dir = out.join(&m.dir);
+            create_dir(&dir)?;
+            let sans = match m.role {
+                Role::Cloud => self.cloud_addresses.clone(),
+                _ => Vec::new(),
+            };
+            let (cert, key) = ca.sign(&m.common_name(self.keys.site()), &sans, days, &m.role)?;
+            write_file(&dir.join("ca.pem"), &ca.cert_pem, false)?;
+            write_file(&dir.join("cert.pem"), &cert, false)?;
+            write_file(&dir.join("key.pem"), &key, true)?;
+            write_file(&dir.join("zenoh.json5"), &self.zenoh(m), false)?;
+            write_file(&dir.join("atmas.toml"), &self.node_config(m), false)?;
+        }
+        Ok(())
+    }
+
+    /// The machine's Zenoh file: the router for the cloud, a client of it for the rest.
+    fn zenoh(&self, m: &Machine) -> String {
+        let mut config = json!({
+            "scouting": { "multicast": { "enabled": false } },
+            "transport": {
+                "link": {
+                    "rx": { "max_message_size": bus::MAX_MESSAGE_SIZE },
+                    "tls": {
+                        "root_ca_certificate": "ca.pem",
+                        "enable_mtls": true,
+                    },
+                },
+            },
+        });
+        let tls = &mut config["transport"]["link"]["tls"];
+        let header = if m.role == Role::Cloud {
+            tls["listen_private_key"] = "key.pem".into();
+            tls["listen_certificate"] = "cert.pem".into();
+            config["mode"] = "router".into();
+            config["listen"] = json!({ "endpoints": [format!("quic/0.0.0.0:{ROUTER_PORT}")] });
+            config["access_control"] = self.access_control();
+            config["low_pass_filter"] = self.low_pass_filter();
+            format!(
+                "// The cloud server's Zenoh session, the router of site {site}: robots and \
+                 stations connect to it\n// over QUIC with mutual TLS, and its access control gives \
+                 each machine's certificate exactly its own keys.\n// Made by `atmas deploy \
+                 certs`; paths are relative to this file.\n",
+                site = self.keys.site()
+            )
+        } else {
+            tls["connect_private_key"] = "key.pem".into();
+            tls["connect_certificate"] = "cert.pem".into();
+            config["mode"] = "client".into();
+            // A node started before the router waits for it instead of exiting.
+            config["connect"] = json!({
+                "endpoints": [format!("quic/{}:{ROUTER_PORT}", self.cloud_addresses[0])],
+                "timeout_ms": -1,
+            });
+            format!(
+                "// {dir}'s Zenoh session: a client of the cloud's router over QUIC with \
+                 mutual TLS, which it retries until the\n// router answers. Made by `atmas deploy certs`; \
+                 paths are relative to this file.\n",
+                dir = m.dir
+            )
+        };
+        let body = serde_json::to_string_pretty(&config).unwrap_or_default();
+        format!("{header}{body}\n")
+    }
+
+    /// The router's access control: a subject, a rule set and a policy per machine.
+    fn access_control(&self) -> Value {
+        let mut rules = Vec::new();
+        let mut subjects = Vec::new();
+        let mut policies = Vec::new();
+        for m in &self.machines {
+            if m.role == Role::Cloud {
+                // The cloud's node is in the router's own session, which the rules do not
+                // filter.
+                continue;
+            }
+            let mut ids = Vec::new();
+            for grant in self.grants(&m.role) {
+                let id = format!("{}: {}", m.dir, grant.what);
+                rules.push(json!({
+                    "id": id,
+                    "permission": "allow",
+                    "flows": [grant.flow],
+                    "messages": grant.messages,
+                    "key_exprs": grant.keys,
+                }));
+                ids.push(id);
+            }
+            subjects.push(json!({
+                "id": m.dir,
+                "cert_common_names": [m.common_name(self.keys.site())],
+            }));
+            policies.push(json!({ "rules": ids, "subjects": [m.dir] }));
+        }
+        json!({
+            "enabled": true,
+            "default_permission": "deny",
+            "rules": rules,
+            "subjects": subjects,
+            "policies": policies,
+        })
+    }
+
+    /// The router's size limits on what clients send, per key: each kind's own bound
+    /// ([`Message::MAX_BYTES`]), so an oversized payload dies at the router instead of
+    /// crossing the site to be refused by every receiver. Zenoh applies the smallest limit
+    /// whose keys match; anything else keeps the link's reassembly limit.
+    fn low_pass_filter(&self) -> Value {
+        let k = &self.keys;
+        let robot = |t| k.robot("*", t);
+        // A query's answer is the reply or a refusal, whichever is longer.
+        fn answer<M: Message>() -> usize {
+            M::MAX_BYTES.max(Refusal::MAX_BYTES)
+        }
+        let limits: Vec<(&str, &[&str], Vec<String>, usize)> = vec![
+            (
+                "state",
+                &["put"],
+                vec![robot(Topic::State)],
+                RobotState::MAX_BYTES,
+            ),
+            (
+                "teleop",
+                &["put"],
+                vec![robot(Topic::Teleop)],
+                TeleopCommand::MAX_BYTES,
+            ),
+            (
+                "autonomy",
+                &["put"],
+                vec![robot(Topic::Autonomy)],
+                AutonomyRequest::MAX_BYTES,
+            ),
+            (
+                "heartbeat",
+                &["put"],
+                vec![robot(Topic::Heartbeat)],
+                Heartbeat::MAX_BYTES,
+            ),
+            (
+                "path",
+                &["put"],
+                vec![robot(Topic::Path)],
+                EdgePath::MAX_BYTES,
+            ),
+            (
+                "intent",
+                &["put"],
+                vec![robot(Topic::Intent)],
+                IntentUpdate::MAX_BYTES,
+            ),
+            ("plan", &["put"], vec![robot(Topic::Plan)], Plan::MAX_BYTES),
+            (
+                "camera",
+                &["put"],
+                vec![robot(Topic::CameraLeft), robot(Topic::CameraRight)],
+                CameraFrame::MAX_BYTES,
+            ),
+            (
+                "scene",
+                &["put", "reply"],
+                vec![robot(Topic::Scene)],
+                answer::<Scene>(),
+            ),
+            (
+                "scene query",
+                &["query"],
+                vec![robot(Topic::Scene)],
+                SceneRequest::MAX_BYTES,
+            ),
+            (
+                "reset query",
+                &["query"],
+                vec![robot(Topic::Reset)],
+                ResetRequest::MAX_BYTES,
+            ),
+            (
+                "reset reply",
+                &["reply"],
+                vec![robot(Topic::Reset)],
+                answer::<ResetDone>(),
+            ),
+            (
+                "health",
+                &["put"],
+                vec![k.every_health()],
+                NodeHealth::MAX_BYTES,
+            ),
+            (
+                "trial",
+                &["put"],
+                vec![k.every_trial()],
+                TrialResult::MAX_BYTES,
+            ),
+            (
+                "registry query",
+                &["query"],
+                vec![k.registry()],
+                RegistryRequest::MAX_BYTES,
+            ),
+            (
+                "demonstrations",
+                &["put", "query"],
+                vec![k.demos("*")],
+                Demonstration::MAX_BYTES,
+            ),
+            (
+                "library query",
+                &["query"],
+                vec![k.library("*")],
+                LibraryRequest::MAX_BYTES,
+            ),
+            (
+                "versions query",
+                &["query"],
+                vec![k.versions("*")],
+                VersionsRequest::MAX_BYTES,
+            ),
+            (
+                "export query",
+                &["query"],
+                vec![k.export("*")],
+                ExportRequest::MAX_BYTES,
+            ),
+        ];
+        Value::Array(
+            limits
+                .into_iter()
+                .map(|(id, messages, keys, size)| {
+                    json!({
+                        "id": id,
+                        "flows": ["ingress"],
+                        "messages": messages,
+                        "key_exprs": keys,
+                        "size_limit": size,
+                    })
+                })
+                .collect(),
+        )
+    }
+
+    /// What a machine of `role` may send (ingress) and be sent (egress).
+    fn grants(&self, role: &Role) -> Vec<Grant> {
+        let k = &self.keys;
+        let site = format!("atmas/{}/**", k.site());
+        let robot = |r: &str, topics: &[Topic]| -> Vec<String> {
+            topics.iter().map(|&t| k.robot(r, t)).collect()
+        };
+        // Declarations pass everywhere: a client learns from them which subscribers and
+        // queryables exist (and sends nothing to keys nobody listens on). They carry key
+        // names, never data.
+        let declarations = Grant::egress(
+            "learns who listens",
+            &[
+                "declare_subscriber",
+                "declare_queryable",
+                "declare_liveliness_subscriber",
+            ],
+            vec![site.clone()],
+        );
+        const WATCHED: [Topic; 7] = [
+            Topic::State,
+            Topic::Intent,
+            Topic::Plan,
+            Topic::Path,
+            Topic::Scene,
+            Topic::CameraLeft,
+            Topic::CameraRight,
+        ];
+        match role {
+            Role::Cloud => Vec::new(),
+            Role::Robot(r) => {
+                let commands = robot(r, &[Topic::Teleop, Topic::Autonomy, Topic::Heartbeat]);
+                let mut heard = commands.clone();
+                heard.push(k.robot(r, Topic::Intent));
+                let queried = robot(r, &[Topic::Scene, Topic::Reset]);
+                let mut published = robot(
+                    r,
+                    &[
+                        Topic::State,
+                        Topic::Path,
+                        Topic::Scene,
+                        Topic::CameraLeft,
+                        Topic::CameraRight,
+                    ],
+                );
+                published.push(k.health(NodeKind::Edge, r));
+                vec![
+                    Grant::ingress("publishes its own", &["put"], published),
+                    Grant::ingress(
+                        "listens to its commands",
+                        &["declare_subscriber"],
+                        heard.clone(),
+                    ),
+                    Grant::ingress(
+                        "answers its queries",
+                        &["declare_queryable", "reply"],
+                        queried.clone(),
+                    ),
+                    Grant::ingress(
+                        "says it is alive",
+                        &["liveliness_token"],
+                        vec![k.robot(r, Topic::Alive)],
+                    ),
+                    Grant::egress("hears its commands", &["put"], heard),
+                    Grant::egress("is asked", &["query"], queried),
+                    declarations,
+                ]
+            }
+            Role::Station { id, robot: r } => {
+                let mut sent = robot(r, &[Topic::Teleop, Topic::Autonomy, Topic::Heartbeat]);
+                sent.push(k.trials(id));
+                sent.push(k.health(NodeKind::Operator, id));
+                let mut queried = robot(r, &[Topic::Scene, Topic::Reset]);
+                queried.push(k.registry());
+                let alive = vec![k.robot(r, Topic::Alive)];
+                vec![
+                    Grant::ingress("commands its robot", &["put"], sent),
+                    Grant::ingress(
+                        "watches its robot",
+                        &["declare_subscriber"],
+                        robot(r, &WATCHED),
+                    ),
+                    Grant::ingress("asks", &["query"], queried.clone()),
+                    Grant::ingress(
+                        "watches its robot's liveliness",
+                        &["declare_liveliness_subscriber", "liveliness_query"],
+                        alive.clone(),
+                    ),
+                    Grant::egress("sees its robot", &["put"], robot(r, &WATCHED)),
+                    Grant::egress("is answered", &["reply"], queried),
+                    Grant::egress("sees its robot alive", &["liveliness_token"], alive),
+                    declarations,
+                ]
+            }
+            Role::Admin => {
+                let library = format!("atmas/{}/library/**", k.site());
+                let demos = k.demos("*");
+                let mut queried = vec![library.clone(), k.registry()];
+                queried.sort();
+                vec![
+                    Grant::ingress("sends demonstrations", &["put"], vec![demos]),
+                    Grant::ingress("asks", &["query"], queried.clone()),
+                    Grant::ingress(
+                        "watches the library",
+                        &["declare_subscriber"],
+                        vec![library.clone()],
+                    ),
+                    Grant::egress("sees the library", &["put"], vec![library]),
+                    Grant::egress("is answered", &["reply"], queried),
+                    declarations,
+                ]
+            }
+            Role::Recorder => {
+                let scenes = vec![k.every_robot(Topic::Scene)];
+                vec![
+                    Grant::ingress(
+                        "listens to everything",
+                        &[
+                            "declare_subscriber",
+                            "declare_liveliness_subscriber",
+                            "liveliness_query",
+                        ],
+                        vec![site.clone()],
+                    ),
+                    Grant::ingress("asks for scenes", &["query"], scenes.clone()),
+                    Grant::egress("hears everything", &["put", "liveliness_token"], vec![site]),
+                    Grant::egress("is answered scenes", &["reply"], scenes),
+                    declarations,
+                ]
+            }
+        }
+    }
+
+    /// The machine's `atmas.toml`.
+    fn node_config(&self, m: &Machine) -> String {
+        let site = self.keys.site();
+        let state = |file: String| self.state_dir.join(file).display().to_string();
+        let mut t = String::new();
+        let _ = writeln!(t, "# {}: made by `atmas deploy certs`.", m.dir);
+        let _ = writeln!(t, "#   {}", m.command(Path::new("atmas.toml")));
+        let _ = writeln!(t, "\n[zenoh]\nconfig_file = \"zenoh.json5\"\n");
+        match &m.role {
+            Role::Cloud => {
+                let _ = writeln!(t, "[cloud]\nsite = \"{site}\"\nid = \"cloud\"");
+                let _ = writeln!(t, "store = {:?}", state(format!("{site}-pick.redb")));
+            }
+            Role::Robot(r) => {
+                let _ = writeln!(t, "[edge]\nsite = \"{site}\"\nrobot = \"{r}\"");
+                let _ = writeln!(t, "rate_hz = 500.0");
+                let _ = writeln!(
+                    t,
+                    "# A restarted edge stays stopped if it was stopped: the latch outlives the process."
+                );
+                let _ = writeln!(t, "estop_latch = {:?}", state(format!("estop-{r}")));
+                let _ = writeln!(t, "\n[edge.driver]\nkind = \"sim\"");
+                let _ = writeln!(
+                    t,
+                    "\n# The arm holds within 200 ms of losing its operator or supervisor: this much\n\
+                     # silence, then a tick, with room for the age of the last command.\n\
+                     [edge.control]\ndeadman_s = 0.175\nsupervisor_timeout_s = 0.175"
+                );
+            }
+            Role::Station { id, robot } => {
+                let _ = writeln!(
+                    t,
+                    "[operator]\nsite = \"{site}\"\nid = \"{id}\"\nrobot = \"{robot}\"\nmethod = \"va\""
+                );
+                let _ = writeln!(t, "\n[operator.input]\nkind = \"console\"");
+                let _ = writeln!(
+                    t,
+                    "\n# The console for the person at this station, in its own browser: open the\n\
+                     # address with the token the node prints. For a headset on the LAN, listen on\n\
+                     # 0.0.0.0, name the station's host in allowed_hosts and serve HTTPS.\n\
+                     [operator.console]\nlisten = \"127.0.0.1:8080\"\n\
+                     # allowed_hosts = [\"{id}.example\"]\n\
+                     # tls_cert = \"/etc/atmas/{dir}/console.crt\"\n\
+                     # tls_key = \"/etc/atmas/{dir}/console.key\"",
+                    dir = m.dir
+                );
+            }
+            // `atmas motion` and `atmas record` read the site from the operator table.
+            Role::Admin | Role::Recorder => {
+                let _ = writeln!(t, "[operator]\nsite = \"{site}\"");
+            }
+        }
+        t
+    }
+}
+
+/// One allow rule: messages in one direction on exact keys.
+#[derive(Debug)]
+struct Grant {
+    /// What it is for, in the rule's id.
+    what: &'static str,
+    flow: &'static str,
+    messages: Vec<&'static str>,
+    keys: Vec<String>,
+}
+
+impl Grant {
+    fn ingress(what: &'static str, messages: &[&'static str], keys: Vec<String>) -> Self {
+        Self {
+            what,
+            flow: "ingress",
+            messages: messages.to_vec(),
+            keys,
+        }
+    }
+
+    fn egress(what: &'static str, messages: &[&'static str], keys: Vec<String>) -> Self {
+        Self {
+            what,
+            flow: "egress",
+            messages: messages.to_vec(),
+            keys,
+        }
+    }
+}
+
+/// The site's certificate authority.
+struct Authority {
+    cert_pem: String,
+    issuer: Issuer<'static, KeyPair>,
+}
+
+impl std::fmt::Debug for Authority {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Authority").finish_non_exhaustive()
+    }
+}
+
+impl Authority {
+    fn new(site: &str, days: u32) -> Result<Self, Error> {
+        let mut params = CertificateParams::default();
+        params.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
+        params
+            .distinguished_name
+            .push(DnType::CommonName, format!("ATMAS site {site} CA"));
+        params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
+        validity(&mut params, days);
+        let key = KeyPair::generate().map_err(|source| Error::Certificate {
+            what: "generating the CA's key".into(),
+            source,
+        })?;
+        let cert = params
+            .self_signed(&key)
+            .map_err(|source| Error::Certificate {
+                what: "signing the CA".into(),
+                source,
+            })?;
+        Ok(Self {
+            cert_pem: cert.pem(),
+            issuer: Issuer::new(params, key),
+        })
+    }
+
+    /// A certificate and key for `common_name`, a server's for the cloud and a client's for
+    /// the rest.
+    fn sign(
+        &self,
+        common_name: &str,
+        addresses: &[String],
+        days: u32,
+        role: &Role,
+    ) -> Result<(String, String), Error> {
+        let mut params = CertificateParams::default();
+        params
+            .distinguished_name
+            .push(DnType::CommonName, common_name);
+        for a in addresses {
+            params.subject_alt_names.push(match a.parse() {
+                Ok(ip) => SanType::IpAddress(ip),
+                Err(_) => SanType::DnsName(a.clone().try_into().map_err(|source| {
+                    Error::CloudAddress {
+                        address: a.clone(),
+                        source,
+                    }
+                })?),
+            });
+        }
+        params.key_usages = vec![
+            KeyUsagePurpose::DigitalSignature,
+            KeyUsagePurpose::KeyEncipherment,
+        ];
+        params.extended_key_usages = match role {
+            Role::Cloud => vec![ExtendedKeyUsagePurpose::ServerAuth],
+            _ => vec![ExtendedKeyUsagePurpose::ClientAuth],
+        };
+        params.use_authority_key_identifier_extension = true;
+        validity(&mut params, days);
+        let key = KeyPair::generate().map_err(|source| Error::Certificate {
+            what: "generating a key".into(),
+            source,
+        })?;
+        let cert = params
+            .signed_by(&key, &self.issuer)
+            .map_err(|source| Error::Certificate {
+                what: format!("signing {common_name}"),
+                source,
+            })?;
+        Ok((cert.pem(), key.serialize_pem()))
+    }
+}
+
+/// Valid from an hour ago (clocks differ a little) for `days`.
+fn validity(params: &mut CertificateParams, days: u32) {
+    let now = time::OffsetDateTime::now_utc();
+    params.not_before = now - time::Duration::hours(1);
+    params.not_after = now + time::Duration::days(i64::from(days.max(1)));
+}
+
+fn create_dir(dir: &Path) -> Result<(), Error> {
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.to_owned(),
+        source,
+    })
+}
+
+/// Writes `text` to `path`; keys readable by their owner only.
+fn write_file(path: &Path, text: &str, secret: bool) -> Result<(), Error> {
+    use std::io::Write as _;
+    use std::os::unix::fs::OpenOptionsExt as _;
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(if secret { 0o600 } else { 0o644 })
+        .open(path)
+        .and_then(|mut file| file.write_all(text.as_bytes()))
+        .map_err(|source| Error::Io {
+            path: path.to_owned(),
+            source,
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn example() -> Site {
+        let spec = Spec {
+            site: "store-17".into(),
+            robots: vec!["panda-1".into(), "panda-2".into()],
+            stations: vec!["s1=panda-1".into()],
+            cloud_addresses: vec!["cloud.store-17.example".into()],
+            state_dir: "/var/lib/atmas".into(),
+        };
+        Site::new(&spec).expect("a valid site")
+    }
+
+    /// `config/deploy/` is the generator's output for its example site, so the two cannot
+    /// drift apart.
+    #[test]
+    fn the_checked_in_deployment_is_the_generators_output() {
+        let site = example();
+        for m in &site.machines {
+            for (file, text) in [
+                ("zenoh.json5", site.zenoh(m)),
+                ("atmas.toml", site.node_config(m)),
+            ] {
+                let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+                    .join("../config/deploy")
+                    .join(&m.dir)
+                    .join(file);
+                let on_disk = std::fs::read_to_string(&path)
+                    .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                assert_eq!(
+                    on_disk,
+                    text,
+                    "{} differs from the generator's; regenerate it",
+                    path.display()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn every_machines_zenoh_config_is_accepted_by_zenoh() {
+        // The node configs are parsed by the binary's own test of `config/deploy/`.
+        let site = example();
+        for m in &site.machines {
+            let config = zenoh::Config::from_json5(&site.zenoh(m))
+                .unwrap_or_else(|e| panic!("{}: {e}", m.dir));
+            drop(config);
+        }
+    }
+
+    #[test]
+    fn no_grant_reaches_past_its_machines_own_keys() {
+        let site = example();
+        for m in &site.machines {
+            for grant in site.grants(&m.role) {
+                for key in &grant.keys {
+                    let broad = key == "atmas/store-17/**";
+                    let reads_only = grant.flow == "egress"
+                        || grant
+                            .messages
+                            .iter()
+                            .all(|m| m.starts_with("declare_") || *m == "liveliness_query");
+                    assert!(
+                        !broad || reads_only || m.role == Role::Recorder,
+                        "{}: {key} for {:?}",
+                        m.dir,
+                        grant.messages
+                    );
+                    if let Role::Robot(r) | Role::Station { robot: r, .. } = &m.role
+                        && key.contains("/robot/")
+                        && !broad
+                    {
+                        assert!(key.contains(&format!("/robot/{r}/")), "{}: {key}", m.dir);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn an_existing_directory_is_never_written_into() {
+        let dir = tempfile::tempdir().expect("a directory");
+        let err = example().write(dir.path(), 1).expect_err("it exists");
+        assert!(matches!(err, Error::Exists(_)), "{err}");
+        assert_eq!(
+            std::fs::read_dir(dir.path()).expect("readable").count(),
+            0,
+            "nothing written"
+        );
+    }
+
+    #[test]
+    fn a_station_for_an_unknown_robot_is_refused() {
+        let spec = Spec {
+            site: "s".into(),
+            robots: vec!["a".into()],
+            stations: vec!["one=b".into()],
+            cloud_addresses: vec!["c".into()],
+            state_dir: "/tmp".into(),
+        };
+        let err = Site::new(&spec).expect_err("b is no robot");
+        assert!(
+            matches!(&err, Error::UnknownRobot { station, robot } if station == "one" && robot == "b"),
+            "{err}"
+        );
+    }
+}
