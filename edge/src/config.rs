@@ -6,14 +6,14 @@ use atmas_proto::msg::{MAX_FRAME_SIDE, StereoCamera};
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
-use crate::chain::{Chain, PANDA_BASE, SHIPPED_PANDA};
-use crate::controller::ControlConfig;
+use crate::control::controller::ControlConfig;
+use crate::control::executor::grasp_orientation;
 use crate::driver::Driver;
-use crate::executor::grasp_orientation;
-use crate::ik::{Goal, Solver, SolverOptions};
-use crate::replay::{Replay, SHIPPED_REACH};
-use crate::sim::Simulator;
-use crate::world::{World, default_camera};
+use crate::kinematics::chain::{Chain, PANDA_BASE, SHIPPED_PANDA};
+use crate::kinematics::ik::{Goal, Solver, SolverOptions};
+use crate::sim::replay::{Replay, SHIPPED_REACH};
+use crate::sim::simulator::Simulator;
+use crate::sim::world::{World, default_camera};
 
 /// How the edge node runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

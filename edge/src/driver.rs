@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use atmas_proto::msg::{ControlMode, Gripper, Pose, WorldReport};
 
-use crate::chain::Chain;
-use crate::world::World;
+use crate::kinematics::chain::Chain;
+use crate::sim::world::World;
 
 /// One measurement of the arm.
 #[derive(Debug, Clone, PartialEq)]

@@ -9,6 +9,10 @@
 //! inverse kinematics without allocating ([`Solver`]); a [`SimCamera`] renders the stereo
 //! view.
 //!
+//! The source follows that split: `control` decides and tracks, `kinematics` models the arm's
+//! body and solves for it, `sim` stands in for the robot, its world and its camera; the node
+//! wires them to the bus.
+//!
 //! ```
 //! use atmas_edge::{ControlConfig, Controller, EdgeConfig};
 //! use atmas_proto::msg::{ControlMode, Origin, Pose, TeleopCommand};
@@ -52,43 +56,33 @@
 //! # Ok::<(), atmas_edge::Error>(())
 //! ```
 
-mod admission;
-mod camera;
-mod chain;
 mod config;
-mod control_loop;
-mod controller;
+mod control;
 mod driver;
 mod error;
-mod executor;
-mod geometry;
-mod ik;
-mod latch;
+mod kinematics;
 mod node;
-mod render;
-mod replay;
-mod rt;
-mod servo;
 mod sim;
-mod teleop;
-mod world;
 
-pub use admission::{CommandLimits, Sequences};
-pub use camera::{Camera, SimCamera, View};
-pub use chain::{Chain, ChainJoint, ChainLink, JointKind, PANDA_BASE, PANDA_HAND, SHIPPED_PANDA};
 pub use config::{CameraConfig, DriverConfig, EdgeConfig};
-pub use controller::{
+pub use control::admission::{CommandLimits, Sequences};
+pub use control::controller::{
     CheckedPick, ControlConfig, ControlCounts, Controller, GateCounts, PickCheck, PlannedPath,
 };
+pub use control::executor::{Pick, PickConfig, Waypoint, grasp_orientation};
+pub use control::latch::Latch;
+pub use control::refusal::GrantRefusal;
+pub use control::servo::{Servo, ServoOptions, Tracking};
+pub use control::teleop::{Teleop, TeleopConfig};
 pub use driver::{Arm, Driver, HoldSwitch, Measurement};
 pub use error::Error;
-pub use executor::{Pick, PickConfig, Waypoint, grasp_orientation};
-pub use geometry::{Aabb, Shape, Solid};
-pub use ik::{Goal, Outcome, Residual, Solver, SolverOptions, Tolerance};
-pub use latch::Latch;
+pub use kinematics::chain::{
+    Chain, ChainJoint, ChainLink, JointKind, PANDA_BASE, PANDA_HAND, SHIPPED_PANDA,
+};
+pub use kinematics::geometry::{Aabb, Shape, Solid};
+pub use kinematics::ik::{Goal, Outcome, Residual, Solver, SolverOptions, Tolerance};
 pub use node::run;
-pub use replay::{Replay, SHIPPED_REACH};
-pub use servo::{Servo, ServoOptions, Tracking};
-pub use sim::Simulator;
-pub use teleop::{Teleop, TeleopConfig};
-pub use world::{Contact, Item, ItemState, Obstacle, World, default_camera};
+pub use sim::camera::{Camera, SimCamera, View};
+pub use sim::replay::{Replay, SHIPPED_REACH};
+pub use sim::simulator::Simulator;
+pub use sim::world::{Contact, Item, ItemState, Obstacle, World, default_camera};

@@ -22,13 +22,13 @@ use atmas_proto::time::now_ns;
 use zenoh::Session;
 
 use crate::Error;
-use crate::camera::{Camera, SimCamera, View};
 use crate::config::EdgeConfig;
-use crate::control_loop::{self, Control, Inbox, LoopSettings, Outbox, Output, Snapshot};
-use crate::controller::Controller;
+use crate::control::control_loop::{self, Control, Inbox, LoopSettings, Outbox, Output, Snapshot};
+use crate::control::controller::Controller;
+use crate::control::latch::Latch;
 use crate::driver::Driver;
-use crate::latch::Latch;
-use crate::world::World;
+use crate::sim::camera::{Camera, SimCamera, View};
+use crate::sim::world::World;
 
 /// Renders and publishes camera frames off the control loop: rendering a stereo pair takes
 /// milliseconds, several control ticks.

@@ -1,6 +1,6 @@
 //! The autonomous pick and the watchdogs, on the simulator, without a bus.
 
-use atmas_edge::{ControlConfig, Controller, EdgeConfig};
+use atmas_edge::{ControlConfig, Controller, EdgeConfig, GrantRefusal};
 use atmas_proto::msg::{
     Autonomy, AutonomyAction, AutonomyRequest, ControlMode, GoalId, Heartbeat, HoldReason,
     IntentUpdate, Origin, Pose, RefusalReason, RobotState, TeleopCommand,
@@ -254,22 +254,32 @@ fn a_command_sent_before_a_deadman_hold_is_refused_after_it() {
 
 #[test]
 fn grants_without_a_fresh_confident_prediction_are_refused_with_the_reason() {
-    let refusal = |c: &mut Controller, seq| {
+    // The state carries the refusal's text; the controller keeps which it was.
+    fn refusal(c: &mut Controller, seq: u64) -> &GrantRefusal {
         grant(c, seq, AutonomyAction::Grant);
-        match c.tick(DT, 0).autonomy {
+        let reason = match c.tick(DT, 0).autonomy {
             Autonomy::Refused { reason } => reason,
             other => panic!("expected a refusal, got {other:?}"),
-        }
-    };
+        };
+        let refusal = c.grant_refusal().expect("a refusal kept");
+        assert_eq!(reason, refusal.to_string());
+        refusal
+    }
     let mut c = controller();
-    assert!(refusal(&mut c, 1).contains("no prediction"));
+    assert!(matches!(refusal(&mut c, 1), GrantRefusal::NoPrediction));
     predict(&mut c, 1, 0.3, 1);
-    assert!(refusal(&mut c, 2).contains("not confident"));
+    assert!(matches!(
+        refusal(&mut c, 2),
+        GrantRefusal::NotConfident { confidence, .. } if *confidence == 0.3
+    ));
     predict(&mut c, 1, 0.9, 2);
     for _ in 0..300 {
         c.tick(DT, 0);
     }
-    assert!(refusal(&mut c, 3).contains("stale"));
+    assert!(matches!(
+        refusal(&mut c, 3),
+        GrantRefusal::StalePrediction { age_s } if *age_s > 0.5
+    ));
     assert_eq!(c.counts().grants_refused, 3);
     assert_eq!(c.counts().picks_started, 0);
 }
@@ -344,7 +354,10 @@ fn a_path_through_the_shelf_is_refused() {
     predict(&mut c, 2, 0.9, seq);
     grant(&mut c, seq, AutonomyAction::Grant);
     match c.tick(DT, 0).autonomy {
-        Autonomy::Refused { reason } => assert!(reason.contains("collides"), "{reason}"),
+        Autonomy::Refused { reason } => assert!(
+            matches!(c.grant_refusal(), Some(GrantRefusal::Collides { .. })),
+            "{reason}"
+        ),
         other => panic!("expected a refusal, got {other:?}"),
     }
 }

@@ -14,7 +14,7 @@ use std::ops::Range;
 use atmas_proto::msg::{Cuboid, Eye, GoalId, Pose, Scene, StereoCamera};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
-use crate::geometry::{Shape, Solid};
+use crate::kinematics::geometry::{Shape, Solid};
 
 /// The arm's bodies.
 pub(crate) const ARM: [u8; 3] = [208, 208, 212];
@@ -544,7 +544,7 @@ fn isometry(pose: &Pose) -> Isometry3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::world::{World, default_camera};
+    use crate::sim::world::{World, default_camera};
     use atmas_proto::camera;
 
     #[test]

@@ -12,7 +12,7 @@ use atmas_proto::layout::shelf_goals;
 use atmas_proto::msg::{Cuboid, Goal, GoalId, Pose, Scene, StereoCamera};
 use nalgebra::{Isometry3, Vector3};
 
-use crate::geometry::{Aabb, Solid};
+use crate::kinematics::geometry::{Aabb, Solid};
 
 /// How far beyond the tool point the closing fingertips take hold, m.
 const FINGERTIP_REACH: f64 = 0.01;
@@ -295,7 +295,7 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Shape;
+    use crate::kinematics::geometry::Shape;
     use nalgebra::{Translation3, UnitQuaternion};
 
     fn ball(at: [f64; 3]) -> (usize, Solid) {

@@ -14,7 +14,7 @@ pub struct Replay {
 }
 
 /// The recorded reach shipped with ATMAS, used when no trajectory file is configured.
-pub const SHIPPED_REACH: &str = include_str!("../../assets/replay/reach.csv");
+pub const SHIPPED_REACH: &str = include_str!("../../../assets/replay/reach.csv");
 
 impl Replay {
     /// Replays `samples` (at least two, times strictly increasing, as

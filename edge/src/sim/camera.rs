@@ -23,8 +23,8 @@ use atmas_proto::msg::{
 };
 
 use crate::Error;
-use crate::geometry::Solid;
-use crate::render::{self, Renderer};
+use crate::kinematics::geometry::Solid;
+use crate::sim::render::{self, Renderer};
 
 /// What a camera is shown at one instant. A real camera ignores it; the simulated one renders
 /// it.

@@ -20,11 +20,11 @@ use atmas_proto::msg::{
 use atmas_proto::time::now_ns;
 use crossbeam_queue::ArrayQueue;
 
-use crate::controller::{CheckedPick, ControlCounts, Controller, GateCounts, PickCheck};
+use crate::control::controller::{CheckedPick, ControlCounts, Controller, GateCounts, PickCheck};
+use crate::control::rt;
 use crate::driver::{Driver, HoldSwitch};
-use crate::geometry::Solid;
-use crate::rt;
-use crate::world::World;
+use crate::kinematics::geometry::Solid;
+use crate::sim::world::World;
 
 /// Loop deadlines missed in a row before the watchdog holds the arm.
 const WATCHDOG_MISSES: u64 = 5;

@@ -20,13 +20,14 @@ use serde::{Deserialize, Serialize};
 
 use atmas_proto::validate::MAX_TEXT_LEN;
 
-use crate::admission::{CommandLimits, Sequences};
+use crate::control::admission::{CommandLimits, Sequences};
+use crate::control::executor::{Pick, PickConfig};
+use crate::control::refusal::GrantRefusal;
+use crate::control::servo::{Servo, ServoOptions};
+use crate::control::teleop::{Rejected, Teleop, TeleopConfig, isometry};
 use crate::driver::{Driver, Measurement};
-use crate::executor::{Pick, PickConfig};
-use crate::ik::Goal;
-use crate::servo::{Servo, ServoOptions};
-use crate::teleop::{Rejected, Teleop, TeleopConfig, isometry};
-use crate::world::World;
+use crate::kinematics::ik::Goal;
+use crate::sim::world::World;
 
 /// Counts of accepted and refused commands of one kind.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -225,7 +226,7 @@ impl PickCheck {
 /// The outcome of a [`PickCheck`].
 #[derive(Debug)]
 pub struct CheckedPick {
-    result: Result<Pick, String>,
+    result: Result<Pick, GrantRefusal>,
     /// The joints the pick starts from.
     joints: Vec<f64>,
     /// The trial it was planned in.
@@ -283,22 +284,76 @@ struct Supervisor {
     heard: f64,
 }
 
+/// The state of one trial: everything a reset puts back as at start, on the driver of the
+/// trial. The sequence numbers, the clock and the counts live on the controller, so that states
+/// and health stay monotonic across trials.
+#[derive(Debug)]
+struct TrialState {
+    servo: Option<Servo>,
+    joints_out: Vec<f64>,
+    autonomy: Autonomy,
+    hold: Option<HoldReason>,
+    mapping: Teleop,
+    grip: bool,
+    clutch: bool,
+    pick: Option<Pick>,
+    /// A grant's pick is being checked off the loop, for this station.
+    checking: Option<Origin>,
+    supervisor: Option<Supervisor>,
+    /// Since when the servo has stalled short of its target, tick after tick.
+    stalled: Option<f64>,
+    /// When the operator was last heard from.
+    last_input: Option<f64>,
+    intent: Option<(f64, IntentUpdate)>,
+    /// The tool pose measured at the last tick.
+    tool: Isometry3<f64>,
+    /// The last finite measurement, reported while the driver gives none.
+    measured: Option<Measurement>,
+}
+
+impl TrialState {
+    fn start(driver: &mut dyn Driver, teleop: TeleopConfig) -> Self {
+        let (joints_out, tool) = match driver.arm() {
+            Some(arm) => (
+                arm.joints().to_vec(),
+                arm.chain().forward(arm.joints()).unwrap_or_default(),
+            ),
+            None => (Vec::new(), Isometry3::identity()),
+        };
+        Self {
+            servo: driver
+                .arm()
+                .map(|arm| Servo::new(arm.chain().clone(), ServoOptions::default())),
+            joints_out,
+            tool,
+            autonomy: Autonomy::Off,
+            hold: None,
+            stalled: None,
+            mapping: Teleop::new(teleop),
+            grip: false,
+            clutch: false,
+            pick: None,
+            checking: None,
+            supervisor: None,
+            last_input: None,
+            intent: None,
+            measured: None,
+        }
+    }
+}
+
 /// One robot's control state.
 #[derive(Debug)]
 pub struct Controller {
     robot: String,
     driver: Box<dyn Driver>,
     config: ControlConfig,
-    servo: Option<Servo>,
-    joints_out: Vec<f64>,
     seq: u64,
     /// Seconds since start, advanced by each tick.
     clock: f64,
     estopped: bool,
     /// After a clear, the clutch must be released and pressed again before the arm follows.
     await_press: bool,
-    autonomy: Autonomy,
-    hold: Option<HoldReason>,
     /// A hold for this tick only (an overrun, the loop's watchdog).
     tick_hold: Option<HoldReason>,
     /// Sequences per origin, one table per kind of command: each kind travels on its own key
@@ -311,50 +366,34 @@ pub struct Controller {
     heartbeat_counts: GateCounts,
     refusals: Refusals,
     last_teleop_seq: u64,
-    mapping: Teleop,
-    grip: bool,
-    clutch: bool,
-    pick: Option<Pick>,
-    /// A grant's pick is being checked off the loop, for this station.
-    checking: Option<Origin>,
-    supervisor: Option<Supervisor>,
     /// When an IK hold was last logged.
     ik_warned: Option<f64>,
-    /// Since when the servo has stalled short of its target, tick after tick.
-    stalled: Option<f64>,
     /// The control period, s: picks are checked at it and a tick later than two is held.
     period: f64,
-    /// When the operator was last heard from.
-    last_input: Option<f64>,
     /// When (Unix ns) a watchdog last held the arm: commands stamped before it are refused,
     /// so one delayed across the cut that tripped it cannot move the arm after the stop.
     held_at_ns: u64,
-    intent: Option<(f64, IntentUpdate)>,
-    /// The tool pose measured at the last tick.
-    tool: Isometry3<f64>,
-    /// The last finite measurement, reported while the driver gives none.
-    measured: Option<Measurement>,
     /// Resets so far: a pick checked in an earlier trial's world is void.
     trial: u64,
     counts: ControlCounts,
+    /// What a reset puts back as at the start of a trial.
+    per_trial: TrialState,
+    /// Why the last grant was refused, as reported in the state's text.
+    grant_refusal: Option<GrantRefusal>,
 }
 
 impl Controller {
     /// A controller for `robot` driving `driver`.
-    pub fn new(robot: String, driver: Box<dyn Driver>, config: ControlConfig) -> Self {
-        let mut c = Self {
+    pub fn new(robot: String, mut driver: Box<dyn Driver>, config: ControlConfig) -> Self {
+        Self {
             robot,
+            per_trial: TrialState::start(driver.as_mut(), config.teleop),
             driver,
-            mapping: Teleop::new(config.teleop),
             config,
-            servo: None,
-            joints_out: Vec::new(),
             seq: 0,
             clock: 0.0,
             estopped: false,
             await_press: false,
-            autonomy: Autonomy::Off,
-            hold: None,
             tick_hold: None,
             teleop_seqs: Sequences::default(),
             request_seqs: Sequences::default(),
@@ -364,51 +403,13 @@ impl Controller {
             heartbeat_counts: GateCounts::default(),
             refusals: Refusals::default(),
             last_teleop_seq: 0,
-            grip: false,
-            clutch: false,
-            pick: None,
-            checking: None,
-            supervisor: None,
             ik_warned: None,
-            stalled: None,
             period: 0.002,
-            last_input: None,
             held_at_ns: 0,
-            intent: None,
-            tool: Isometry3::identity(),
-            measured: None,
             trial: 0,
             counts: ControlCounts::default(),
-        };
-        c.start_trial();
-        c
-    }
-
-    /// Puts the per-trial state as at the start of a trial on the current driver.
-    fn start_trial(&mut self) {
-        self.servo = self
-            .driver
-            .arm()
-            .map(|arm| Servo::new(arm.chain().clone(), ServoOptions::default()));
-        (self.joints_out, self.tool) = match self.driver.arm() {
-            Some(arm) => (
-                arm.joints().to_vec(),
-                arm.chain().forward(arm.joints()).unwrap_or_default(),
-            ),
-            None => (Vec::new(), Isometry3::identity()),
-        };
-        self.autonomy = Autonomy::Off;
-        self.hold = None;
-        self.stalled = None;
-        self.mapping = Teleop::new(self.config.teleop);
-        self.grip = false;
-        self.clutch = false;
-        self.pick = None;
-        self.checking = None;
-        self.supervisor = None;
-        self.last_input = None;
-        self.intent = None;
-        self.measured = None;
+            grant_refusal: None,
+        }
     }
 
     /// Starts emergency-stopped, as when the stop was latched before a restart.
@@ -427,9 +428,14 @@ impl Controller {
         }
         self.driver = driver;
         self.trial += 1;
-        self.start_trial();
+        self.per_trial = TrialState::start(self.driver.as_mut(), self.config.teleop);
         tracing::info!(robot = %self.robot, trial = self.trial, "new trial");
         Ok(())
+    }
+
+    /// Why the last grant of autonomy was refused, if one was.
+    pub fn grant_refusal(&self) -> Option<&GrantRefusal> {
+        self.grant_refusal.as_ref()
     }
 
     /// The robot controlled.
@@ -503,8 +509,8 @@ impl Controller {
             .and_then(|()| {
                 if self.estopped {
                     // The hand's moves while stopped must not become a target after the clear.
-                    self.mapping.release();
-                    self.clutch = cmd.clutch;
+                    self.per_trial.mapping.release();
+                    self.per_trial.clutch = cmd.clutch;
                     return Err(RefusalReason::EStopped);
                 }
                 Ok(())
@@ -512,7 +518,7 @@ impl Controller {
         if let Err(why) = admitted {
             return Err(self.refuse(kind, &cmd.origin, cmd.seq, why));
         }
-        self.last_input = Some(self.clock);
+        self.per_trial.last_input = Some(self.clock);
         self.last_teleop_seq = cmd.seq;
         match self.follow(cmd) {
             Ok(()) => {
@@ -525,21 +531,21 @@ impl Controller {
 
     /// Acts on an admitted teleop command.
     fn follow(&mut self, cmd: &TeleopCommand) -> Result<(), RefusalReason> {
-        if self.hold == Some(HoldReason::Deadman) {
+        if self.per_trial.hold == Some(HoldReason::Deadman) {
             tracing::info!(robot = %self.robot, "operator input is back");
-            self.hold = None;
+            self.per_trial.hold = None;
         }
-        let pressed = cmd.clutch && !self.clutch;
-        self.clutch = cmd.clutch;
+        let pressed = cmd.clutch && !self.per_trial.clutch;
+        self.per_trial.clutch = cmd.clutch;
         if self.await_press {
             if !cmd.clutch {
                 self.await_press = false;
             }
             // A clutch held through the stop and the clear moves nothing until pressed anew.
-            self.grip = cmd.grip;
+            self.per_trial.grip = cmd.grip;
             return Ok(());
         }
-        if let Some(pick) = &self.pick {
+        if let Some(pick) = &self.per_trial.pick {
             // Pressing the clutch takes the arm back; a clutch held through the grant does
             // not, or the operator could never let go of the arm.
             if !pressed {
@@ -551,17 +557,18 @@ impl Controller {
         }
         if pressed
             && matches!(
-                self.hold,
+                self.per_trial.hold,
                 Some(HoldReason::SupervisorLost | HoldReason::DriverFault)
             )
-            && self.measured.is_some()
+            && self.per_trial.measured.is_some()
         {
-            self.hold = None;
+            self.per_trial.hold = None;
         }
-        self.grip = cmd.grip;
-        self.mapping.view_age(cmd.view_age_ms);
-        self.mapping
-            .hand(&cmd.hand, cmd.clutch, &self.tool)
+        self.per_trial.grip = cmd.grip;
+        self.per_trial.mapping.view_age(cmd.view_age_ms);
+        self.per_trial
+            .mapping
+            .hand(&cmd.hand, cmd.clutch, &self.per_trial.tool)
             .map_err(|Rejected::OutsideWorkspace| RefusalReason::OutsideWorkspace)
     }
 
@@ -578,7 +585,12 @@ impl Controller {
             return Err(self.refuse(CommandKind::Heartbeat, &beat.origin, beat.seq, why));
         }
         self.heartbeat_counts.accepted += 1;
-        if let Some(s) = self.supervisor.as_mut().filter(|s| s.origin == beat.origin) {
+        if let Some(s) = self
+            .per_trial
+            .supervisor
+            .as_mut()
+            .filter(|s| s.origin == beat.origin)
+        {
             s.heard = self.clock;
         }
         Ok(())
@@ -595,7 +607,7 @@ impl Controller {
     /// Takes the latest prediction for this robot.
     pub fn intent(&mut self, update: IntentUpdate) {
         if update.robot == self.robot {
-            self.intent = Some((self.clock, update));
+            self.per_trial.intent = Some((self.clock, update));
         }
     }
 
@@ -607,8 +619,8 @@ impl Controller {
         }
         self.estopped = true;
         self.stop_pick();
-        self.mapping.release();
-        self.checking = None;
+        self.per_trial.mapping.release();
+        self.per_trial.checking = None;
     }
 
     /// Takes an autonomy request received at `now_ns`, or says why not.
@@ -647,23 +659,23 @@ impl Controller {
                     tracing::info!(robot = %self.robot, station = %req.origin.station, "emergency stop cleared");
                     self.estopped = false;
                     self.await_press = true;
-                    self.mapping.release();
+                    self.per_trial.mapping.release();
                 }
             }
             AutonomyAction::Revoke => {
-                if let Some(pick) = &self.pick {
+                if let Some(pick) = &self.per_trial.pick {
                     tracing::info!(robot = %self.robot, goal = pick.goal(), "autonomy revoked");
                     self.counts.takeovers += 1;
                 }
                 self.stop_pick();
             }
             AutonomyAction::Grant => {
-                if self.pick.is_some() || self.checking.is_some() {
+                if self.per_trial.pick.is_some() || self.per_trial.checking.is_some() {
                     return Ok(None);
                 }
                 match self.plan_pick() {
                     Ok(check) => {
-                        self.checking = Some(req.origin.clone());
+                        self.per_trial.checking = Some(req.origin.clone());
                         return Ok(Some(check));
                     }
                     Err(reason) => self.refuse_grant(reason),
@@ -679,19 +691,19 @@ impl Controller {
             // Its world is gone; the reset already cleared the request.
             return;
         }
-        let Some(origin) = self.checking.take() else {
+        let Some(origin) = self.per_trial.checking.take() else {
             // A stop or a takeover came first.
             return;
         };
         let result = outcome.result.and_then(|pick| {
             if self.estopped {
-                return Err("the robot was emergency-stopped while its path was checked".into());
+                return Err(GrantRefusal::EStoppedWhileChecked);
             }
             let moved = self.driver.arm().map_or(f64::INFINITY, |arm| {
                 max_difference(arm.joints(), &outcome.joints)
             });
             if moved > 1e-3 {
-                return Err("the arm moved while its path was checked".into());
+                return Err(GrantRefusal::MovedWhileChecked);
             }
             Ok(pick)
         });
@@ -702,15 +714,15 @@ impl Controller {
                     seconds = pick.duration(), "autonomous pick started"
                 );
                 self.counts.picks_started += 1;
-                self.autonomy = Autonomy::Executing {
+                self.per_trial.autonomy = Autonomy::Executing {
                     goal: pick.goal(),
                     phase: pick.phase(),
                 };
-                self.hold = None;
-                self.mapping.release();
-                self.pick = Some(pick);
+                self.per_trial.hold = None;
+                self.per_trial.mapping.release();
+                self.per_trial.pick = Some(pick);
                 // The granting station supervises; the pick gets one timeout from its start.
-                self.supervisor = Some(Supervisor {
+                self.per_trial.supervisor = Some(Supervisor {
                     origin,
                     heard: self.clock,
                 });
@@ -719,46 +731,46 @@ impl Controller {
         }
     }
 
-    fn refuse_grant(&mut self, reason: String) {
-        tracing::info!(robot = %self.robot, "autonomy refused: {reason}");
-        let reason = bounded(reason);
+    fn refuse_grant(&mut self, refusal: GrantRefusal) {
+        tracing::info!(robot = %self.robot, "autonomy refused: {refusal}");
+        let reason = bounded(refusal.to_string());
+        self.grant_refusal = Some(refusal);
         self.counts.grants_refused += 1;
-        self.autonomy = Autonomy::Refused { reason };
+        self.per_trial.autonomy = Autonomy::Refused { reason };
     }
 
     fn stop_pick(&mut self) {
-        self.pick = None;
-        self.supervisor = None;
-        self.autonomy = Autonomy::Off;
+        self.per_trial.pick = None;
+        self.per_trial.supervisor = None;
+        self.per_trial.autonomy = Autonomy::Off;
     }
 
     /// The pick a grant would start now, still to be checked, or the reason there is none.
-    fn plan_pick(&mut self) -> Result<PickCheck, String> {
-        let (Some(arm), Some(servo)) = (self.driver.arm(), self.servo.as_mut()) else {
-            return Err("this robot driver replays a recording and cannot execute a pick".into());
+    fn plan_pick(&mut self) -> Result<PickCheck, GrantRefusal> {
+        let (Some(arm), Some(servo)) = (self.driver.arm(), self.per_trial.servo.as_mut()) else {
+            return Err(GrantRefusal::Replay);
         };
         let max_age = self.config.pick.max_prediction_age_s;
-        let Some((heard, intent)) = &self.intent else {
-            return Err("no prediction has arrived from the cloud".into());
+        let Some((heard, intent)) = &self.per_trial.intent else {
+            return Err(GrantRefusal::NoPrediction);
         };
         let age = self.clock - heard;
         if age > max_age {
-            return Err(format!("the prediction is stale ({age:.2} s old)"));
+            return Err(GrantRefusal::StalePrediction { age_s: age });
         }
         let Some(goal) = intent.predicted else {
-            return Err("the cloud predicts no goal yet".into());
+            return Err(GrantRefusal::NoGoal);
         };
         if intent.confidence < self.config.pick.min_confidence {
-            return Err(format!(
-                "the prediction is not confident enough ({:.0} % < {:.0} %)",
-                intent.confidence * 100.0,
-                self.config.pick.min_confidence * 100.0
-            ));
+            return Err(GrantRefusal::NotConfident {
+                confidence: intent.confidence,
+                min_confidence: self.config.pick.min_confidence,
+            });
         }
         let tool = arm
             .chain()
             .forward(arm.joints())
-            .map_err(|e| e.to_string())?;
+            .map_err(GrantRefusal::Kinematics)?;
         let pick = Pick::plan(arm.world(), goal, &tool, &self.config.pick)?;
         Ok(PickCheck {
             pick,
@@ -808,10 +820,12 @@ impl Controller {
         }
         let m = self.driver.step(step);
         let m = if finite(&m) {
-            if self.hold == Some(HoldReason::DriverFault) && self.measured.is_none() {
+            if self.per_trial.hold == Some(HoldReason::DriverFault)
+                && self.per_trial.measured.is_none()
+            {
                 tracing::info!(robot = %self.robot, "the driver measures again");
             }
-            match &mut self.measured {
+            match &mut self.per_trial.measured {
                 // The buffers are reused: no allocation on the loop for the copy.
                 Some(last) => {
                     last.joints.clone_from(&m.joints);
@@ -819,12 +833,12 @@ impl Controller {
                     last.gripper = m.gripper;
                     last.world.clone_from(&m.world);
                 }
-                None => self.measured = Some(m.clone()),
+                None => self.per_trial.measured = Some(m.clone()),
             }
             m
         } else {
             self.driver_fault();
-            match &self.measured {
+            match &self.per_trial.measured {
                 Some(last) => last.clone(),
                 None => Measurement {
                     joints: Vec::new(),
@@ -837,7 +851,7 @@ impl Controller {
                 },
             }
         };
-        self.tool = isometry(&m.ee);
+        self.per_trial.tool = isometry(&m.ee);
         self.seq += 1;
         let state = RobotState {
             robot: self.robot.clone(),
@@ -847,7 +861,7 @@ impl Controller {
             ee: m.ee,
             gripper: m.gripper,
             mode: self.mode(),
-            autonomy: self.autonomy.clone(),
+            autonomy: self.per_trial.autonomy.clone(),
             teleop_seq: self.last_teleop_seq,
             refusals: self.refusals.clone(),
             world: m.world,
@@ -858,13 +872,14 @@ impl Controller {
 
     fn driver_fault(&mut self) {
         self.counts.driver_faults += 1;
-        if self.hold != Some(HoldReason::DriverFault) || self.measured.is_some() {
+        if self.per_trial.hold != Some(HoldReason::DriverFault) || self.per_trial.measured.is_some()
+        {
             tracing::error!(robot = %self.robot, "the driver measured a non-finite value: holding");
         }
-        self.measured = None;
-        self.hold = Some(HoldReason::DriverFault);
+        self.per_trial.measured = None;
+        self.per_trial.hold = Some(HoldReason::DriverFault);
         self.stop_pick();
-        self.mapping.release();
+        self.per_trial.mapping.release();
     }
 
     fn mode(&self) -> ControlMode {
@@ -872,13 +887,13 @@ impl Controller {
             ControlMode::EStop
         } else if let Some(reason) = self.tick_hold {
             ControlMode::Hold(reason)
-        } else if self.servo.is_none() {
+        } else if self.per_trial.servo.is_none() {
             self.driver.mode()
-        } else if self.pick.is_some() {
+        } else if self.per_trial.pick.is_some() {
             ControlMode::Autonomous
-        } else if let Some(reason) = self.hold {
+        } else if let Some(reason) = self.per_trial.hold {
             ControlMode::Hold(reason)
-        } else if self.mapping.engaged() && !self.await_press {
+        } else if self.per_trial.mapping.engaged() && !self.await_press {
             ControlMode::Teleop
         } else {
             ControlMode::Idle
@@ -886,14 +901,14 @@ impl Controller {
     }
 
     fn watchdogs(&mut self, now_ns: u64) {
-        if self.servo.is_none() {
+        if self.per_trial.servo.is_none() {
             return;
         }
-        if let Some(s) = &self.supervisor {
+        if let Some(s) = &self.per_trial.supervisor {
             if self.clock - s.heard > self.config.supervisor_timeout_s {
                 tracing::warn!(robot = %self.robot, station = %s.origin.station, "the supervising station went silent: holding");
                 self.counts.holds += 1;
-                self.hold = Some(HoldReason::SupervisorLost);
+                self.per_trial.hold = Some(HoldReason::SupervisorLost);
                 self.held_at_ns = now_ns;
                 self.stop_pick();
             }
@@ -901,45 +916,46 @@ impl Controller {
             return;
         }
         let silent = self
+            .per_trial
             .last_input
             .is_some_and(|t| self.clock - t > self.config.deadman_s);
-        if silent && self.hold != Some(HoldReason::Deadman) {
+        if silent && self.per_trial.hold != Some(HoldReason::Deadman) {
             tracing::warn!(robot = %self.robot, "no operator input: stopping (deadman)");
             self.counts.holds += 1;
-            self.hold = Some(HoldReason::Deadman);
+            self.per_trial.hold = Some(HoldReason::Deadman);
             self.held_at_ns = now_ns;
-            self.mapping.release();
+            self.per_trial.mapping.release();
         }
     }
 
     /// Commands the joints where they are, as when the loop stops for good.
     pub(crate) fn halt(&mut self) {
         self.stop_pick();
-        self.mapping.release();
+        self.per_trial.mapping.release();
         self.hold_still();
     }
 
     /// Commands the joints where they are.
     fn hold_still(&mut self) {
-        let close = match &self.pick {
+        let close = match &self.per_trial.pick {
             Some(pick) => pick.closed(),
-            None => self.grip,
+            None => self.per_trial.grip,
         };
         if let Some(arm) = self.driver.arm() {
-            self.joints_out.copy_from_slice(arm.joints());
-            arm.command(&self.joints_out, close);
+            self.per_trial.joints_out.copy_from_slice(arm.joints());
+            arm.command(&self.per_trial.joints_out, close);
         }
     }
 
     /// Sends the driver this tick's joint targets.
     fn command(&mut self, dt: f64) {
-        let (Some(arm), Some(servo)) = (self.driver.arm(), self.servo.as_mut()) else {
+        let (Some(arm), Some(servo)) = (self.driver.arm(), self.per_trial.servo.as_mut()) else {
             return;
         };
-        let (target, close) = if let Some(pick) = self.pick.as_mut() {
+        let (target, close) = if let Some(pick) = self.per_trial.pick.as_mut() {
             match pick.advance(dt) {
                 Some(w) => {
-                    self.autonomy = Autonomy::Executing {
+                    self.per_trial.autonomy = Autonomy::Executing {
                         goal: pick.goal(),
                         phase: w.phase,
                     };
@@ -948,50 +964,55 @@ impl Controller {
                 None => {
                     tracing::info!(robot = %self.robot, goal = pick.goal(), "pick done: control back to the operator");
                     self.counts.picks_done += 1;
-                    self.pick = None;
-                    self.supervisor = None;
-                    self.autonomy = Autonomy::Off;
+                    self.per_trial.pick = None;
+                    self.per_trial.supervisor = None;
+                    self.per_trial.autonomy = Autonomy::Off;
                     // The operator's silence during the pick is no reason to stop now.
-                    self.last_input = Some(self.clock);
+                    self.per_trial.last_input = Some(self.clock);
                     (None, false)
                 }
             }
         } else if matches!(
-            self.hold,
+            self.per_trial.hold,
             Some(HoldReason::Deadman | HoldReason::SupervisorLost | HoldReason::DriverFault)
         ) || self.await_press
         {
-            (None, self.grip)
+            (None, self.per_trial.grip)
         } else {
-            (self.mapping.advance(dt), self.grip)
+            (self.per_trial.mapping.advance(dt), self.per_trial.grip)
         };
         let q = arm.joints();
-        self.joints_out.copy_from_slice(q);
+        self.per_trial.joints_out.copy_from_slice(q);
         let Some(target) = target else {
-            self.stalled = None;
-            arm.command(&self.joints_out, close);
+            self.per_trial.stalled = None;
+            arm.command(&self.per_trial.joints_out, close);
             return;
         };
-        let outcome = servo.step(q, &target, Goal::Pose, dt, &mut self.joints_out);
+        let outcome = servo.step(q, &target, Goal::Pose, dt, &mut self.per_trial.joints_out);
         match &outcome {
             Ok(t) if t.stuck => {
-                self.stalled.get_or_insert(self.clock);
+                self.per_trial.stalled.get_or_insert(self.clock);
             }
-            _ => self.stalled = None,
+            _ => self.per_trial.stalled = None,
         }
-        let stalled_for = self.stalled.map_or(0.0, |since| self.clock - since);
+        let stalled_for = self
+            .per_trial
+            .stalled
+            .map_or(0.0, |since| self.clock - since);
         match outcome {
             // A step within the joints' limits and speeds is safe to take while the target may
             // still come back in reach.
             Ok(_) if stalled_for < STALL_HOLD_S => {
-                if self.stalled.is_none() && self.hold == Some(HoldReason::IkFailed) {
-                    self.hold = None;
+                if self.per_trial.stalled.is_none()
+                    && self.per_trial.hold == Some(HoldReason::IkFailed)
+                {
+                    self.per_trial.hold = None;
                 }
             }
             outcome => {
                 // Hold the last safe configuration rather than chase an unreachable target.
-                self.joints_out.copy_from_slice(arm.joints());
-                if self.hold != Some(HoldReason::IkFailed) {
+                self.per_trial.joints_out.copy_from_slice(arm.joints());
+                if self.per_trial.hold != Some(HoldReason::IkFailed) {
                     // A hand at the edge of the reach flickers in and out; once a second in the
                     // log is enough, the counter has every one.
                     if self.ik_warned.is_none_or(|t| self.clock - t >= 1.0) {
@@ -999,30 +1020,30 @@ impl Controller {
                         self.ik_warned = Some(self.clock);
                     }
                     self.counts.ik_failures += 1;
-                    self.hold = Some(HoldReason::IkFailed);
+                    self.per_trial.hold = Some(HoldReason::IkFailed);
                 }
             }
         }
-        arm.command(&self.joints_out, close);
+        arm.command(&self.per_trial.joints_out, close);
     }
 
     /// The path the arm will follow from `now_ns`: the pick's remaining legs while it runs,
     /// the way to the servo's target while the operator drives, nothing otherwise.
     pub fn path(&self, now_ns: u64) -> PlannedPath {
-        if let Some(pick) = &self.pick {
+        if let Some(pick) = &self.per_trial.pick {
             return PlannedPath {
                 source: PathSource::Pick { goal: pick.goal() },
                 segments: pick.remaining(now_ns),
             };
         }
         let driving = !self.estopped
-            && self.hold.is_none()
+            && self.per_trial.hold.is_none()
             && !self.await_press
-            && self.servo.is_some()
-            && self.mapping.engaged();
-        match self.mapping.wanted().filter(|_| driving) {
+            && self.per_trial.servo.is_some()
+            && self.per_trial.mapping.engaged();
+        match self.per_trial.mapping.wanted().filter(|_| driving) {
             Some(wanted) => {
-                let start: [f64; 3] = self.tool.translation.vector.into();
+                let start: [f64; 3] = self.per_trial.tool.translation.vector.into();
                 let end: [f64; 3] = wanted.translation.vector.into();
                 let distance = (0..3)
                     .map(|i| (end[i] - start[i]).powi(2))
@@ -1076,7 +1097,7 @@ impl Controller {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::replay::{Replay, SHIPPED_REACH};
+    use crate::sim::replay::{Replay, SHIPPED_REACH};
     use atmas_proto::msg::{Origin, Pose};
 
     fn controller() -> Controller {
@@ -1206,7 +1227,10 @@ mod tests {
         c.autonomy(&request(1, AutonomyAction::Grant), 0)
             .expect("admitted");
         match c.tick(0.002, 1).autonomy {
-            Autonomy::Refused { reason } => assert!(reason.contains("replays")),
+            Autonomy::Refused { reason } => {
+                assert!(matches!(c.grant_refusal(), Some(GrantRefusal::Replay)));
+                assert_eq!(reason, GrantRefusal::Replay.to_string());
+            }
             other => panic!("expected a refusal, got {other:?}"),
         }
         c.autonomy(&request(2, AutonomyAction::Revoke), 0)
@@ -1223,7 +1247,9 @@ mod tests {
             "{long}"
         );
         let mut c = controller();
-        c.refuse_grant("x".repeat(1000));
+        c.refuse_grant(GrantRefusal::NotOnShelf {
+            item: "x".repeat(1000),
+        });
         atmas_proto::wire::encode(&c.tick(0.002, 1)).expect("the state still encodes");
     }
 

@@ -5,11 +5,11 @@
 use atmas_proto::msg::{ControlMode, Gripper, Pose, WorldReport};
 use nalgebra::Isometry3;
 
-use crate::chain::Chain;
 use crate::driver::{Arm, Driver, HoldSwitch, Measurement};
 use crate::error::Error;
-use crate::geometry::Solid;
-use crate::world::World;
+use crate::kinematics::chain::Chain;
+use crate::kinematics::geometry::Solid;
+use crate::sim::world::World;
 
 /// Seconds for the gripper to go from fully open to closed.
 const GRIPPER_STROKE_S: f64 = 0.4;

@@ -7,8 +7,8 @@ use nalgebra::{Cholesky, Isometry3, Matrix6, Matrix6xX, Vector3, Vector6};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::chain::{Chain, JointKind};
 use crate::error::Error;
+use crate::kinematics::chain::{Chain, JointKind};
 
 /// What the solver is asked to match.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -6,12 +6,12 @@ use std::path::Path;
 use nalgebra::{Isometry3, Matrix6xX, Translation3, Unit, UnitQuaternion, Vector3};
 
 use crate::error::Error;
-use crate::geometry::{Shape, Solid};
+use crate::kinematics::geometry::{Shape, Solid};
 
 /// The project's own Franka Emika Panda description, written from Franka's published
 /// Denavit–Hartenberg parameters and datasheet limits (links `panda_link0` … `panda_link8`,
 /// `panda_hand`, `panda_tcp`).
-pub const SHIPPED_PANDA: &str = include_str!("../../assets/robots/panda.urdf");
+pub const SHIPPED_PANDA: &str = include_str!("../../../assets/robots/panda.urdf");
 
 /// The base link of the shipped Panda.
 pub const PANDA_BASE: &str = "panda_link0";

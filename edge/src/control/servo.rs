@@ -9,9 +9,9 @@
 
 use nalgebra::{Cholesky, Isometry3, Matrix3, Matrix6, Matrix6xX, Vector6};
 
-use crate::chain::Chain;
 use crate::error::Error;
-use crate::ik::{Goal, pose_error};
+use crate::kinematics::chain::Chain;
+use crate::kinematics::ik::{Goal, pose_error};
 
 /// How the servo tracks.
 #[derive(Debug, Clone, Copy, PartialEq)]

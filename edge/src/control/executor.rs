@@ -12,10 +12,11 @@ use atmas_proto::msg::{GoalId, PickPhase};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::Solid;
-use crate::ik::Goal;
-use crate::servo::Servo;
-use crate::world::{ItemState, Obstacle, World};
+use crate::control::refusal::GrantRefusal;
+use crate::control::servo::Servo;
+use crate::kinematics::geometry::Solid;
+use crate::kinematics::ik::Goal;
+use crate::sim::world::{ItemState, Obstacle, World};
 
 /// How picks are made and when they may start.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -110,12 +111,12 @@ impl Pick {
         goal: GoalId,
         from: &Isometry3<f64>,
         config: &PickConfig,
-    ) -> Result<Self, String> {
-        let item = world
-            .item(goal)
-            .ok_or_else(|| format!("goal {goal} is not an item of this scene"))?;
+    ) -> Result<Self, GrantRefusal> {
+        let item = world.item(goal).ok_or(GrantRefusal::NotAnItem { goal })?;
         if item.state() != ItemState::OnShelf {
-            return Err(format!("the {} is not on the shelf", item.goal().name));
+            return Err(GrantRefusal::NotOnShelf {
+                item: item.goal().name.clone(),
+            });
         }
         let c = item.center();
         let front = c.x - 0.5 * item.goal().size[0];
@@ -245,7 +246,7 @@ impl Pick {
         q: &[f64],
         world: &World,
         dt: f64,
-    ) -> Result<(), String> {
+    ) -> Result<(), GrantRefusal> {
         let mut dry = self.clone();
         let mut q = q.to_vec();
         let mut next = q.clone();
@@ -262,14 +263,13 @@ impl Pick {
         while let Some(w) = dry.advance(dt) {
             let tracking = servo
                 .step(&q, &w.target, Goal::Pose, dt, &mut next)
-                .map_err(|e| format!("the path cannot be followed: {e}"))?;
+                .map_err(GrantRefusal::Unfollowable)?;
 
             if tracking.stuck || tracking.position_error > 0.01 {
-                return Err(format!(
-                    "the arm cannot follow the path during {:?} ({:.0} mm off)",
-                    w.phase,
-                    tracking.position_error * 1e3
-                ));
+                return Err(GrantRefusal::FallsBehind {
+                    phase: w.phase,
+                    off_m: tracking.position_error,
+                });
             }
             std::mem::swap(&mut q, &mut next);
             // Every 4 ms the tool moves at most 1.2 mm: finer checks find nothing new.
@@ -280,7 +280,7 @@ impl Pick {
             servo
                 .chain()
                 .bodies(&q, &mut bodies)
-                .map_err(|e| format!("the path cannot be checked: {e}"))?;
+                .map_err(GrantRefusal::Uncheckable)?;
             // The item is an obstacle until the closed fingers hold it.
             let held = matches!(
                 w.phase,
@@ -291,12 +291,11 @@ impl Pick {
                     continue;
                 }
                 if let Some((link, _)) = bodies.iter().find(|(_, s)| s.touches(aabb)) {
-                    return Err(format!(
-                        "the path collides: {} would touch {} during {:?}",
-                        servo.chain().links()[*link].name(),
-                        name(obstacle),
-                        w.phase
-                    ));
+                    return Err(GrantRefusal::Collides {
+                        link: servo.chain().links()[*link].name().to_owned(),
+                        obstacle: name(obstacle),
+                        phase: w.phase,
+                    });
                 }
             }
         }
