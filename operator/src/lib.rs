@@ -36,7 +36,7 @@ mod seen;
 mod study;
 
 pub use config::{ConsoleConfig, InputConfig, OperatorConfig};
-pub use console::access::ConsoleToken;
+pub use console::access::{BadToken, ConsoleToken};
 pub use error::Error;
 pub use markers::{Image, Marker, MarkerStyle, Overlay};
 pub use node::run;

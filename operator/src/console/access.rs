@@ -18,6 +18,21 @@ const TOKEN_MIN_CHARS: usize = 32;
 /// Longest token accepted, from a file or a page: anything longer is not one of ours.
 const TOKEN_MAX_CHARS: usize = 256;
 
+/// Why a text is not a [`ConsoleToken`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum BadToken {
+    /// Too short to be hard to guess, or too long to be one of ours.
+    #[error("a token is {TOKEN_MIN_CHARS} to {TOKEN_MAX_CHARS} characters, this one {chars}")]
+    Length {
+        /// How many characters the text has.
+        chars: usize,
+    },
+    /// A character an address does not carry as it is: the token rides in the console's URL.
+    #[error("{0:?} is not one of A–Z, a–z, 0–9, '-', '_', '.', '~'")]
+    Character(char),
+}
+
 /// The station's console secret: a page that presents it may drive, one that does not may
 /// only watch. Its `Debug` does not show it, so logging a config does not leak it.
 #[derive(Clone)]
@@ -56,22 +71,18 @@ impl ConsoleToken {
             reason,
         };
         let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
-        Self::new(text.trim()).map_err(bad)
+        Self::new(text.trim()).map_err(|e| bad(e.to_string()))
     }
 
     /// `text` as a token, if it is long enough and of characters an address carries as they
     /// are.
-    pub fn new(text: &str) -> Result<Self, String> {
-        let n = text.chars().count();
-        if !(TOKEN_MIN_CHARS..=TOKEN_MAX_CHARS).contains(&n) {
-            return Err(format!(
-                "a token is {TOKEN_MIN_CHARS} to {TOKEN_MAX_CHARS} characters, this one {n}"
-            ));
+    pub fn new(text: &str) -> Result<Self, BadToken> {
+        let chars = text.chars().count();
+        if !(TOKEN_MIN_CHARS..=TOKEN_MAX_CHARS).contains(&chars) {
+            return Err(BadToken::Length { chars });
         }
         if let Some(c) = text.chars().find(|c| !url_safe(*c)) {
-            return Err(format!(
-                "{c:?} is not one of A–Z, a–z, 0–9, '-', '_', '.', '~'"
-            ));
+            return Err(BadToken::Character(c));
         }
         Ok(Self(text.to_owned()))
     }
@@ -124,16 +135,27 @@ pub(crate) fn split_host(host: &str) -> Option<(String, Option<u16>)> {
     name_ok.then_some((name, port))
 }
 
+/// Why an `allowed_origins` entry is not an origin.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub(crate) enum BadOrigin {
+    #[error("an origin is scheme://host[:port]")]
+    NoScheme,
+    #[error("{0:?} is not http or https")]
+    Scheme(String),
+    #[error("an origin has no path, and its host is a name or address")]
+    Host,
+}
+
 /// Why an `allowed_origins` entry is not an origin, if it is not.
-pub(crate) fn check_origin_entry(origin: &str) -> Result<(), String> {
+pub(crate) fn check_origin_entry(origin: &str) -> Result<(), BadOrigin> {
     let Some((scheme, authority)) = origin.split_once("://") else {
-        return Err("an origin is scheme://host[:port]".into());
+        return Err(BadOrigin::NoScheme);
     };
     if !matches!(scheme, "http" | "https") {
-        return Err(format!("{scheme:?} is not http or https"));
+        return Err(BadOrigin::Scheme(scheme.to_owned()));
     }
     if split_host(authority).is_none() {
-        return Err("an origin has no path, and its host is a name or address".into());
+        return Err(BadOrigin::Host);
     }
     Ok(())
 }
@@ -301,6 +323,21 @@ mod tests {
     }
 
     #[test]
+    fn an_origin_entry_is_a_scheme_and_a_host() {
+        assert_eq!(check_origin_entry("https://headset.lab:8443"), Ok(()));
+        assert_eq!(check_origin_entry("http://[::1]:8080"), Ok(()));
+        assert_eq!(check_origin_entry("headset.lab"), Err(BadOrigin::NoScheme));
+        assert_eq!(
+            check_origin_entry("ftp://headset.lab"),
+            Err(BadOrigin::Scheme("ftp".into()))
+        );
+        assert_eq!(
+            check_origin_entry("https://headset.lab/page"),
+            Err(BadOrigin::Host)
+        );
+    }
+
+    #[test]
     fn tokens_are_long_random_and_compared_whole() {
         let t = ConsoleToken::generate().expect("a token");
         let u = ConsoleToken::generate().expect("a token");
@@ -310,9 +347,24 @@ mod tests {
         assert!(!t.matches(&t.as_str()[..63]));
         assert!(!t.matches(""));
         assert!(!format!("{t:?}").contains(t.as_str()));
-        assert!(ConsoleToken::new("short").is_err());
-        assert!(ConsoleToken::new(&"é".repeat(40)).is_err());
-        assert!(ConsoleToken::new(&"a/".repeat(20)).is_err());
+        assert_eq!(
+            ConsoleToken::new("short"),
+            Err(BadToken::Length { chars: 5 })
+        );
+        assert_eq!(
+            ConsoleToken::new(&"a".repeat(TOKEN_MAX_CHARS + 1)),
+            Err(BadToken::Length {
+                chars: TOKEN_MAX_CHARS + 1
+            })
+        );
+        assert_eq!(
+            ConsoleToken::new(&"é".repeat(40)),
+            Err(BadToken::Character('é'))
+        );
+        assert_eq!(
+            ConsoleToken::new(&"a/".repeat(20)),
+            Err(BadToken::Character('/'))
+        );
         assert_eq!(token_param(Some("x=1&token=abc")), Some("abc"));
         assert_eq!(token_param(Some("tokens=abc")), None);
         assert_eq!(token_param(None), None);
@@ -330,8 +382,17 @@ mod tests {
         );
         let bad = dir.join("bad");
         std::fs::write(&bad, "hunter2").expect("write");
-        let e = ConsoleToken::read(&bad).expect_err("too short").to_string();
-        assert!(e.contains("bad") && e.contains("characters"), "{e}");
+        // The file's error names the file and carries the token's refusal as its reason.
+        match ConsoleToken::read(&bad) {
+            Err(Error::Token {
+                path: Some(path),
+                reason,
+            }) => {
+                assert_eq!(path, bad);
+                assert_eq!(reason, BadToken::Length { chars: 7 }.to_string());
+            }
+            other => panic!("expected a token error, got {other:?}"),
+        }
         assert!(ConsoleToken::read(&dir.join("missing")).is_err());
         let _ = std::fs::remove_dir_all(&dir);
     }
