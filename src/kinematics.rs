@@ -1,14 +1,9 @@
 //! `atmas fk` and `atmas ik`: the robot kinematics of the edge crate, from the command line.
 
 use std::path::PathBuf;
-use std::time::Instant;
 
 use anyhow::Context;
-use atmas_edge::{
-    Chain, Goal, JointKind, PANDA_BASE, PANDA_HAND, Solver, SolverOptions, Tolerance,
-};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use atmas_edge::{Chain, PANDA_BASE, PANDA_HAND, SolverOptions};
 
 /// Which chain of which robot.
 #[derive(Debug, clap::Args)]
@@ -104,93 +99,16 @@ pub(crate) fn ik(what: Ik) -> anyhow::Result<()> {
             tolerance,
             attempt_iterations,
             patience,
-        } => bench(
-            &chain,
-            samples,
-            seed,
-            budget_ms,
-            tolerance,
-            (attempt_iterations, patience),
-        ),
-    }
-}
-
-fn bench(
-    args: &ChainArgs,
-    samples: usize,
-    seed: u64,
-    budget_ms: f64,
-    tolerance: f64,
-    (attempt_iterations, patience): (u32, u32),
-) -> anyhow::Result<()> {
-    anyhow::ensure!(samples > 0, "--samples must be at least 1");
-    anyhow::ensure!(
-        budget_ms.is_finite() && budget_ms > 0.0,
-        "--budget-ms must be positive"
-    );
-    anyhow::ensure!(
-        tolerance.is_finite() && tolerance > 0.0,
-        "--tolerance must be positive"
-    );
-    let chain = args.load()?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let ranges: Vec<(f64, f64)> = chain
-        .joints()
-        .iter()
-        .map(|j| match j.kind() {
-            JointKind::Continuous => (-std::f64::consts::PI, std::f64::consts::PI),
-            _ => (j.lower(), j.upper()),
-        })
-        .collect();
-    let mut targets = Vec::with_capacity(samples);
-    let mut q = vec![0.0; chain.dof()];
-    for _ in 0..samples {
-        for (qi, &(lo, hi)) in q.iter_mut().zip(&ranges) {
-            *qi = rng.random_range(lo..=hi);
-        }
-        targets.push(chain.forward(&q)?);
-    }
-    let start = chain.mid_range();
-    let (base, tip, dof) = (chain.base().to_owned(), chain.tip().to_owned(), chain.dof());
-    let mut solver = Solver::new(
-        chain,
-        SolverOptions {
-            tolerance: Tolerance {
-                position: tolerance,
-                rotation: tolerance,
+        } => Ok(atmas_bench::ik::run(
+            chain.load()?,
+            &atmas_bench::ik::Ik {
+                samples,
+                seed,
+                budget_ms,
+                tolerance,
+                attempt_iterations,
+                patience,
             },
-            budget: std::time::Duration::from_secs_f64(budget_ms / 1e3),
-            attempt_iterations,
-            patience,
-            seed,
-            ..SolverOptions::default()
-        },
-    );
-    let mut times = Vec::with_capacity(samples);
-    let mut solved = 0usize;
-    for target in &targets {
-        let began = Instant::now();
-        let outcome = solver.solve(target, Goal::Pose, &start)?;
-        times.push(began.elapsed().as_secs_f64());
-        solved += usize::from(outcome.is_solved());
+        )?),
     }
-    times.sort_by(f64::total_cmp);
-    let mean = times.iter().sum::<f64>() / times.len() as f64;
-    let pct = |p: f64| times[((times.len() - 1) as f64 * p).round() as usize];
-    println!(
-        "ik bench: {base} → {tip} ({dof} joints), {samples} random configurations within limits (seed {seed}), \
-         full pose from mid-range, tolerance {tolerance:e} m and {tolerance:e} rad, budget {budget_ms} ms"
-    );
-    println!(
-        "solved {solved}/{samples} ({:.2} %)",
-        100.0 * solved as f64 / samples as f64
-    );
-    println!(
-        "time per solve, failures included: mean {:.1} µs, p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs",
-        mean * 1e6,
-        pct(0.5) * 1e6,
-        pct(0.99) * 1e6,
-        pct(1.0) * 1e6
-    );
-    Ok(())
 }

@@ -57,6 +57,62 @@ pub(crate) struct UpArgs {
 
 pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
     let mut file = ConfigFile::load(args.config.as_deref())?;
+    let wanted = apply(&args, &mut file)?;
+    if file.operator.console.enabled {
+        // The token is made here, not in the node, so that this line can carry it.
+        let console = &mut file.operator.console;
+        let token = console.resolve_token()?;
+        println!(
+            "console: {}  (open it in a browser; without the token it only watches)",
+            console.listen_url(&token)?
+        );
+        console.token = Some(token);
+    }
+    let site = file.edge.site.clone();
+    // One session serves all three nodes: Zenoh delivers a session's own publications to its own
+    // subscribers, and other machines can still join on the cloud's endpoint.
+    let session = bus::open(&file.zenoh(NodeKind::Cloud))
+        .await
+        .context("opening the zenoh session")?;
+    // Started before the nodes, so that the recording holds the first scene and states.
+    let recording = RecordOptions {
+        out: args.record.clone(),
+        foxglove: args.foxglove,
+    };
+    let recorder = Recorder::start_if(&session, &site, &recording).await?;
+    if let Some(port) = recorder.as_ref().and_then(Recorder::foxglove_port) {
+        println!("foxglove live view: ws://127.0.0.1:{port}");
+    }
+    let stop = CancellationToken::new();
+    let mut nodes = spawn_nodes(&session, file, &stop);
+    let keys = Keys::new(&site)?;
+    let results = Subscription::<TrialResult>::declare(&session, keys.every_trial(), 256).await?;
+    let monitor = monitor(&session, &keys, stop.clone(), !args.headless);
+    let mut failure = None;
+    tokio::select! {
+        () = crate::stop_signal() => {}
+        r = monitor => if let Err(e) = r { failure = Some(e) },
+        r = print_trials(results, wanted) => if let Err(e) = r { failure = Some(e) },
+        Some(r) = nodes.join_next() => failure = flatten(r).err(),
+    }
+    stop.cancel();
+    while let Some(r) = nodes.join_next().await {
+        if let Err(e) = flatten(r) {
+            failure.get_or_insert(e);
+        }
+    }
+    if let Some(recorder) = recorder
+        && let Err(e) = recorder.finish().await
+    {
+        failure.get_or_insert(e.into());
+    }
+    bus::close(&session, crate::CLOSE_TIMEOUT).await;
+    failure.map_or(Ok(()), Err)
+}
+
+/// Applies the command line to the config: who operates, the method, trials and seed, and
+/// headless. Returns how many trials to run before stopping, if that many.
+fn apply(args: &UpArgs, file: &mut ConfigFile) -> anyhow::Result<Option<u32>> {
     let trials = match (args.trials, args.headless) {
         (Some(n), _) => Some(n),
         (None, true) => Some(15),
@@ -89,22 +145,7 @@ pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
         file.operator.console.enabled = false;
         file.edge.camera.enabled = false;
     }
-    let wanted = match &file.operator.input {
-        InputConfig::Participant(study) => study.trials,
-        _ => None,
-    };
-    if file.operator.console.enabled {
-        // The token is made here, not in the node, so that this line can carry it.
-        let console = &mut file.operator.console;
-        let token = console.resolve_token()?;
-        println!(
-            "console: {}  (open it in a browser; without the token it only watches)",
-            console.listen_url(&token)?
-        );
-        console.token = Some(token);
-    }
-    let site = file.edge.site.clone();
-    if file.cloud.site != site || file.operator.site != site {
+    if file.cloud.site != file.edge.site || file.operator.site != file.edge.site {
         anyhow::bail!(
             "`up` runs one site, but the config names sites {:?}, {:?} and {:?}",
             file.edge.site,
@@ -112,21 +153,18 @@ pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
             file.operator.site
         );
     }
-    // One session serves all three nodes: Zenoh delivers a session's own publications to its own
-    // subscribers, and other machines can still join on the cloud's endpoint.
-    let session = bus::open(&file.zenoh(NodeKind::Cloud))
-        .await
-        .context("opening the zenoh session")?;
-    // Started before the nodes, so that the recording holds the first scene and states.
-    let recording = RecordOptions {
-        out: args.record.clone(),
-        foxglove: args.foxglove,
-    };
-    let recorder = Recorder::start_if(&session, &site, &recording).await?;
-    if let Some(port) = recorder.as_ref().and_then(Recorder::foxglove_port) {
-        println!("foxglove live view: ws://127.0.0.1:{port}");
-    }
-    let stop = CancellationToken::new();
+    Ok(match &file.operator.input {
+        InputConfig::Participant(study) => study.trials,
+        _ => None,
+    })
+}
+
+/// The three nodes on `session`, each until `stop`.
+fn spawn_nodes(
+    session: &zenoh::Session,
+    file: ConfigFile,
+    stop: &CancellationToken,
+) -> JoinSet<anyhow::Result<()>> {
     let mut nodes = JoinSet::new();
     let (s, t) = (session.clone(), stop.clone());
     nodes.spawn(async move {
@@ -146,42 +184,23 @@ pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
             .await
             .context("operator node")
     });
+    nodes
+}
 
-    let keys = Keys::new(&site)?;
-    let mut results =
-        Subscription::<TrialResult>::declare(&session, keys.every_trial(), 256).await?;
-    let monitor = monitor(&session, &keys, stop.clone(), !args.headless);
-    let trials = async {
-        let mut seen = 0u32;
-        while let Some(d) = results.recv().await {
-            println!("{}", serde_json::to_string(&d.msg)?);
-            seen += 1;
-            if wanted.is_some_and(|n| seen >= n) {
-                return Ok(());
-            }
-        }
-        anyhow::Ok(())
-    };
-    let mut failure = None;
-    tokio::select! {
-        () = crate::stop_signal() => {}
-        r = monitor => if let Err(e) = r { failure = Some(e) },
-        r = trials => if let Err(e) = r { failure = Some(e) },
-        Some(r) = nodes.join_next() => failure = flatten(r).err(),
-    }
-    stop.cancel();
-    while let Some(r) = nodes.join_next().await {
-        if let Err(e) = flatten(r) {
-            failure.get_or_insert(e);
+/// Prints each finished trial as a JSON line, until `wanted` have finished (or forever).
+async fn print_trials(
+    mut results: Subscription<TrialResult>,
+    wanted: Option<u32>,
+) -> anyhow::Result<()> {
+    let mut seen = 0u32;
+    while let Some(d) = results.recv().await {
+        println!("{}", serde_json::to_string(&d.msg)?);
+        seen += 1;
+        if wanted.is_some_and(|n| seen >= n) {
+            return Ok(());
         }
     }
-    if let Some(recorder) = recorder
-        && let Err(e) = recorder.finish().await
-    {
-        failure.get_or_insert(e.into());
-    }
-    bus::close(&session, crate::CLOSE_TIMEOUT).await;
-    failure.map_or(Ok(()), Err)
+    Ok(())
 }
 
 fn flatten(r: Result<anyhow::Result<()>, tokio::task::JoinError>) -> anyhow::Result<()> {

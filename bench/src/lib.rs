@@ -14,6 +14,7 @@ mod cloud;
 mod console;
 mod edge;
 mod error;
+pub mod ik;
 mod intent;
 mod transport;
 

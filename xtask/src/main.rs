@@ -165,7 +165,21 @@ fn npm_ci(root: &Path) -> anyhow::Result<()> {
 
 fn test(root: &Path, args: &[String]) -> anyhow::Result<ExitCode> {
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
-    let status = Command::new(cargo)
+    let mut command = Command::new(cargo);
+    // `cargo run` gave this process its package's variables. Build scripts that read one
+    // (ring reads CARGO_PKG_NAME) are rerun when it changes, so passed on they would rebuild
+    // ring and all above it on every switch between `cargo test` and `cargo xtask test`.
+    for (name, _) in std::env::vars_os() {
+        let name = name.to_string_lossy();
+        if ["CARGO_PKG_", "CARGO_MANIFEST_", "CARGO_BIN_", "CARGO_CRATE_"]
+            .iter()
+            .any(|p| name.starts_with(p))
+            || name == "CARGO_PRIMARY_PACKAGE"
+        {
+            command.env_remove(name.as_ref());
+        }
+    }
+    let status = command
         .current_dir(root)
         .args(["test", "--workspace"])
         .args(args)
