@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use atmas_edge::{Chain, PANDA_BASE, PANDA_HAND, SolverOptions};
+use atmas_edge::{Chain, PANDA_BASE, PANDA_HAND};
 
 /// Which chain of which robot.
 #[derive(Debug, clap::Args)]
@@ -55,24 +55,8 @@ pub(crate) enum Ik {
     Bench {
         #[command(flatten)]
         chain: ChainArgs,
-        /// Configurations to solve for.
-        #[arg(long, default_value_t = 10_000)]
-        samples: usize,
-        /// Seed of the configurations and of the solver's restarts.
-        #[arg(long, default_value_t = 2026)]
-        seed: u64,
-        /// Time budget per solve (ms).
-        #[arg(long, default_value_t = 5.0)]
-        budget_ms: f64,
-        /// Tolerance: distance (m) and rotation angle (rad) from the target.
-        #[arg(long, default_value_t = 1e-5)]
-        tolerance: f64,
-        /// Iterations from one start before a random restart.
-        #[arg(long, default_value_t = SolverOptions::default().attempt_iterations)]
-        attempt_iterations: u32,
-        /// Consecutive iterations that fail to halve the squared error before a restart.
-        #[arg(long, default_value_t = SolverOptions::default().patience)]
-        patience: u32,
+        #[command(flatten)]
+        run: atmas_bench::ik::Ik,
     },
 }
 
@@ -91,24 +75,6 @@ pub(crate) fn fk(args: Fk) -> anyhow::Result<()> {
 
 pub(crate) fn ik(what: Ik) -> anyhow::Result<()> {
     match what {
-        Ik::Bench {
-            chain,
-            samples,
-            seed,
-            budget_ms,
-            tolerance,
-            attempt_iterations,
-            patience,
-        } => Ok(atmas_bench::ik::run(
-            chain.load()?,
-            &atmas_bench::ik::Ik {
-                samples,
-                seed,
-                budget_ms,
-                tolerance,
-                attempt_iterations,
-                patience,
-            },
-        )?),
+        Ik::Bench { chain, run } => Ok(atmas_bench::ik::run(chain.load()?, &run)?),
     }
 }

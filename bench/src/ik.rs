@@ -9,19 +9,25 @@ use rand_chacha::ChaCha8Rng;
 use crate::Error;
 
 /// How the solver is run.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, clap::Args)]
 pub struct Ik {
-    /// Random configurations solved.
+    /// Configurations to solve for.
+    #[arg(long, default_value_t = 10_000)]
     pub samples: usize,
     /// Seed of the configurations and of the solver's restarts.
+    #[arg(long, default_value_t = 2026)]
     pub seed: u64,
-    /// Time allowed per solve, ms.
+    /// Time budget per solve (ms).
+    #[arg(long, default_value_t = 5.0)]
     pub budget_ms: f64,
-    /// Position (m) and rotation (rad) tolerance.
+    /// Tolerance: distance (m) and rotation angle (rad) from the target.
+    #[arg(long, default_value_t = 1e-5)]
     pub tolerance: f64,
-    /// Iterations per attempt before a restart.
+    /// Iterations from one start before a random restart.
+    #[arg(long, default_value_t = SolverOptions::default().attempt_iterations)]
     pub attempt_iterations: u32,
-    /// Iterations without progress before a restart.
+    /// Consecutive iterations that fail to halve the squared error before a restart.
+    #[arg(long, default_value_t = SolverOptions::default().patience)]
     pub patience: u32,
 }
 
