@@ -11,6 +11,8 @@ use atmas_proto::msg::{
     RobotState, Scene, SceneRequest,
 };
 
+use atmas_edge::GrantRefusal;
+
 use crate::harness::*;
 use crate::station::Station;
 
@@ -52,19 +54,39 @@ async fn reach_and_grant(
     })
     .await
     .expect("the cloud predicts the bottle");
-    operator.request(AutonomyAction::Grant).await;
-    let s = state_where(states, "the pick to start", |s| {
-        matches!(
-            s.autonomy,
-            Autonomy::Executing { .. } | Autonomy::Refused { .. }
-        )
-    })
-    .await;
-    assert!(
-        matches!(s.autonomy, Autonomy::Executing { goal: BOTTLE, .. }),
-        "{:?}",
-        s.autonomy
-    );
+    // The prediction reaches this observer and the edge on their own paths, in no promised
+    // order: a grant can beat it to the edge, which then refuses for the prediction it holds
+    // (none yet, or an older one), as it must. An operator presses again; so does this.
+    let racing = [
+        GrantRefusal::NoPrediction.to_string(),
+        GrantRefusal::NoGoal.to_string(),
+    ];
+    for _ in 0..10 {
+        operator.request(AutonomyAction::Grant).await;
+        // A refusal that repeats looks like the one before it: a pick is what is waited for.
+        let mut last = None;
+        let started = tokio::time::timeout(Duration::from_secs(3), async {
+            loop {
+                let s = states.recv().await.expect("state stream").msg;
+                if let Autonomy::Executing { goal, .. } = s.autonomy {
+                    return goal;
+                }
+                last = Some(s.autonomy);
+            }
+        })
+        .await;
+        match (started, last) {
+            (Ok(goal), _) => {
+                assert_eq!(goal, BOTTLE, "the pick is for the predicted item");
+                return;
+            }
+            (Err(_), Some(Autonomy::Refused { reason })) if racing.contains(&reason) => {}
+            (Err(_), last) => {
+                panic!("the grant was neither executed nor refused for a race: {last:?}")
+            }
+        }
+    }
+    panic!("the edge refused every grant for a prediction it did not have yet");
 }
 
 /// A cloud and an edge on their own sessions, and a third session that watches the robot.

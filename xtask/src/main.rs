@@ -171,9 +171,14 @@ fn test(root: &Path, args: &[String]) -> anyhow::Result<ExitCode> {
     // ring and all above it on every switch between `cargo test` and `cargo xtask test`.
     for (name, _) in std::env::vars_os() {
         let name = name.to_string_lossy();
-        if ["CARGO_PKG_", "CARGO_MANIFEST_", "CARGO_BIN_", "CARGO_CRATE_"]
-            .iter()
-            .any(|p| name.starts_with(p))
+        if [
+            "CARGO_PKG_",
+            "CARGO_MANIFEST_",
+            "CARGO_BIN_",
+            "CARGO_CRATE_",
+        ]
+        .iter()
+        .any(|p| name.starts_with(p))
             || name == "CARGO_PRIMARY_PACKAGE"
         {
             command.env_remove(name.as_ref());
