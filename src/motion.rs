@@ -8,10 +8,9 @@ use anyhow::{Context, bail};
 use atmas_cloud::dmp::Dmp;
 use atmas_cloud::library::{self, demos_from_csv, demos_to_csv};
 use atmas_proto::bus::{self, ZenohSettings};
-use atmas_proto::keys::Keys;
+use atmas_proto::keys::{Keys, Service};
 use atmas_proto::msg::{
-    Basis, DemoReceipt, DemoSet, ExportRequest, GoalId, LibraryVersions, MotionLibrary,
-    VersionsRequest,
+    Basis, DemoSet, ExportRequest, GoalId, LibraryVersions, MotionLibrary, VersionsRequest,
 };
 use atmas_proto::table::number;
 use atmas_proto::wire::{self, Message};
@@ -157,10 +156,7 @@ pub(crate) async fn run(what: Motion) -> anyhow::Result<()> {
             let link = Link::open(&cloud).await?;
             let mut refused = 0;
             for demo in &demos {
-                match link
-                    .ask::<_, DemoReceipt>(&link.keys.demos(&link.task), demo)
-                    .await
-                {
+                match link.ask(&link.keys.demos_service(&link.task), demo).await {
                     Ok(r) => println!(
                         "{}: stored ({} for goal {})",
                         r.id, r.stored_for_goal, demo.goal
@@ -180,7 +176,7 @@ pub(crate) async fn run(what: Motion) -> anyhow::Result<()> {
         Motion::Export { out, cloud } => {
             let link = Link::open(&cloud).await?;
             let set: DemoSet = link
-                .ask(&link.keys.export(&link.task), &ExportRequest {})
+                .ask(&link.keys.export_service(&link.task), &ExportRequest {})
                 .await?;
             link.close().await;
             let csv = demos_to_csv(&set.demos);
@@ -200,7 +196,7 @@ async fn versions(cloud: &CloudArgs, rollback: Option<u64>) -> anyhow::Result<()
     let link = Link::open(cloud).await?;
     let list: LibraryVersions = link
         .ask(
-            &link.keys.versions(&link.task),
+            &link.keys.versions_service(&link.task),
             &VersionsRequest { rollback },
         )
         .await?;
@@ -324,7 +320,11 @@ impl Link {
     }
 
     /// Queries `key`, retrying while the session is still finding the cloud.
-    async fn ask<Req: Message, Rep: Message>(&self, key: &str, req: &Req) -> anyhow::Result<Rep> {
+    async fn ask<Req: Message, Rep: Message>(
+        &self,
+        key: &Service<Req, Rep>,
+        req: &Req,
+    ) -> anyhow::Result<Rep> {
         let deadline = Instant::now() + REACH;
         loop {
             match bus::query(&self.session, key, req, Duration::from_secs(2)).await {

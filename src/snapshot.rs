@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use atmas_operator::markers::{self, Image, MarkerStyle, PathOverlay, PathShown};
 use atmas_proto::bus::{self, Subscription};
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::{
     CameraFrame, EdgePath, Eye, IntentUpdate, NodeKind, Plan, RobotState, Scene, SceneRequest,
 };
@@ -79,29 +79,15 @@ async fn capture(
 ) -> anyhow::Result<(Image, bool)> {
     let wait = Duration::from_secs_f64(args.wait.max(0.1));
     let deadline = Instant::now() + wait;
-    let mut left =
-        Subscription::<CameraFrame>::declare(session, keys.robot(robot, Topic::CameraLeft), 4)
-            .await?;
-    let mut right =
-        Subscription::<CameraFrame>::declare(session, keys.robot(robot, Topic::CameraRight), 4)
-            .await?;
-    let mut intents =
-        Subscription::<IntentUpdate>::declare(session, keys.robot(robot, Topic::Intent), 64)
-            .await?;
-    let mut plans =
-        Subscription::<Plan>::declare(session, keys.robot(robot, Topic::Plan), 64).await?;
-    let mut states =
-        Subscription::<RobotState>::declare(session, keys.robot(robot, Topic::State), 64).await?;
-    let mut paths =
-        Subscription::<EdgePath>::declare(session, keys.robot(robot, Topic::Path), 64).await?;
-    let scene: Scene = bus::query(
-        session,
-        &keys.robot(robot, Topic::Scene),
-        &SceneRequest {},
-        wait,
-    )
-    .await
-    .with_context(|| format!("asking {robot}'s edge for its scene"))?;
+    let mut left = Subscription::declare(session, keys.port(robot, port::CAMERA_LEFT), 4).await?;
+    let mut right = Subscription::declare(session, keys.port(robot, port::CAMERA_RIGHT), 4).await?;
+    let mut intents = Subscription::declare(session, keys.port(robot, port::INTENT), 64).await?;
+    let mut plans = Subscription::declare(session, keys.port(robot, port::PLAN), 64).await?;
+    let mut states = Subscription::declare(session, keys.port(robot, port::STATE), 64).await?;
+    let mut paths = Subscription::declare(session, keys.port(robot, port::PATH), 64).await?;
+    let scene: Scene = bus::query(session, &keys.scene_service(robot), &SceneRequest {}, wait)
+        .await
+        .with_context(|| format!("asking {robot}'s edge for its scene"))?;
     let (mut l, mut r): (Option<CameraFrame>, Option<CameraFrame>) = (None, None);
     let (mut intent, mut plan): (Option<IntentUpdate>, Option<Plan>) = (None, None);
     let (mut state, mut path): (Option<RobotState>, Option<EdgePath>) = (None, None);

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use atmas_operator::InputConfig;
 use atmas_proto::bus::{self, Subscription};
-use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{IntentUpdate, Method, NodeHealth, NodeKind, RobotState, TrialResult};
+use atmas_proto::keys::{Keys, port};
+use atmas_proto::msg::{IntentUpdate, Method, NodeHealth, NodeKind, RobotState};
 use tokio::task::JoinSet;
 use tokio_util::sync::CancellationToken;
 
@@ -148,8 +148,7 @@ pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
     });
 
     let keys = Keys::new(&site)?;
-    let mut results =
-        Subscription::<TrialResult>::declare(&session, keys.every_trial(), 256).await?;
+    let mut results = Subscription::declare(&session, keys.every_trial_port(), 256).await?;
     let monitor = monitor(&session, &keys, stop.clone(), !args.headless);
     let trials = async {
         let mut seen = 0u32;
@@ -199,12 +198,9 @@ async fn monitor(
         stop.cancelled().await;
         return Ok(());
     }
-    let mut states =
-        Subscription::<RobotState>::declare(session, keys.every_robot(Topic::State), 4096).await?;
-    let mut health = Subscription::<NodeHealth>::declare(session, keys.every_health(), 256).await?;
-    let mut intents =
-        Subscription::<IntentUpdate>::declare(session, keys.every_robot(Topic::Intent), 4096)
-            .await?;
+    let mut states = Subscription::declare(session, keys.every_port(port::STATE), 4096).await?;
+    let mut health = Subscription::declare(session, keys.every_health_port(), 256).await?;
+    let mut intents = Subscription::declare(session, keys.every_port(port::INTENT), 4096).await?;
     let mut beliefs: BTreeMap<String, IntentUpdate> = BTreeMap::new();
     let started = Instant::now();
     let mut robots: BTreeMap<String, RobotState> = BTreeMap::new();

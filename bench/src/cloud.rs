@@ -6,7 +6,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use atmas_proto::bus::{self, Publisher, Subscription};
-use atmas_proto::msg::RobotState;
 use atmas_proto::wire;
 
 use crate::{Error, p50_p99, robot_state};
@@ -312,8 +311,7 @@ async fn raw_floor(robots: usize, seconds: f64, window: u64, declared: bool) -> 
 /// The cloud node on one session; the robots (a liveliness token and a state publisher each)
 /// on a second one, streaming robot states on the schedule.
 async fn cloud_node(robots: usize, seconds: f64) -> Result<(), Error> {
-    use atmas_proto::keys::{Keys, Topic};
-    use atmas_proto::msg::IntentUpdate;
+    use atmas_proto::keys::{Keys, Topic, port};
 
     let (a, b) = atmas_testkit::session_pair().await?;
     let store = tempfile_dir()?;
@@ -348,16 +346,15 @@ async fn cloud_node(robots: usize, seconds: f64) -> Result<(), Error> {
         );
         publishers.push((
             id.clone(),
-            Publisher::<RobotState>::declare(&b, keys.robot(&id, Topic::State)).await?,
+            Publisher::declare(&b, keys.port(&id, port::STATE)).await?,
         ));
         intent_keys.push(bus::DeclaredKey::declare(&b, keys.robot(&id, Topic::Intent)).await?);
     }
-    let mut intents =
-        Subscription::<IntentUpdate>::declare(&b, keys.every_robot(Topic::Intent), 1 << 16).await?;
+    let mut intents = Subscription::declare(&b, keys.every_port(port::INTENT), 1 << 16).await?;
     // The cloud's own counters tell whether states reach it and intents leave it.
-    let mut health = Subscription::<atmas_proto::msg::NodeHealth>::declare(
+    let mut health = Subscription::declare(
         &b,
-        keys.health(atmas_proto::msg::NodeKind::Cloud, "cloud-1"),
+        keys.health_port(atmas_proto::msg::NodeKind::Cloud, "cloud-1"),
         64,
     )
     .await?;
@@ -366,7 +363,7 @@ async fn cloud_node(robots: usize, seconds: f64) -> Result<(), Error> {
     loop {
         let registry: Result<atmas_proto::msg::RegistrySnapshot, _> = bus::query(
             &b,
-            &keys.registry(),
+            &keys.registry_service(),
             &atmas_proto::msg::RegistryRequest {},
             Duration::from_secs(2),
         )

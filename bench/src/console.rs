@@ -50,9 +50,9 @@ pub(crate) async fn run(
         ..OperatorConfig::default()
     };
     let keys = Keys::new(site)?;
-    let mut health = Subscription::<NodeHealth>::declare(
+    let mut health = Subscription::declare(
         &observer,
-        keys.health(NodeKind::Operator, &operator.id),
+        keys.health_port(NodeKind::Operator, &operator.id),
         64,
     )
     .await?;

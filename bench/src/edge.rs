@@ -7,8 +7,8 @@ use std::time::Duration;
 
 use atmas_edge::{Controller, EdgeConfig};
 use atmas_proto::bus::{Publisher, Subscription};
-use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{NodeHealth, NodeKind, Origin, Pose, RobotState, TeleopCommand};
+use atmas_proto::keys::{Keys, port};
+use atmas_proto::msg::{NodeHealth, NodeKind, Origin, Pose, TeleopCommand};
 use atmas_proto::time::now_ns;
 use tokio::time::MissedTickBehavior;
 use tokio_util::sync::CancellationToken;
@@ -95,15 +95,13 @@ pub(crate) async fn run(
     };
     let keys = Keys::new(&config.site)?;
     let robot = config.robot.clone();
-    let mut health = Subscription::<NodeHealth>::declare(
+    let mut health = Subscription::declare(
         &operator_session,
-        keys.health(NodeKind::Edge, &robot),
+        keys.health_port(NodeKind::Edge, &robot),
         64,
     )
     .await?;
-    let teleop =
-        Publisher::<TeleopCommand>::declare(&operator_session, keys.robot(&robot, Topic::Teleop))
-            .await?;
+    let teleop = Publisher::declare(&operator_session, keys.port(&robot, port::TELEOP)).await?;
     let stop = CancellationToken::new();
     let edge = tokio::spawn({
         let (stop, config) = (stop.clone(), config.clone());
@@ -201,17 +199,10 @@ async fn tokio_timer_loop(
     let mut controller = Controller::new(robot.clone(), config.build_driver()?, config.control);
     let period = Duration::from_secs_f64(1.0 / config.rate_hz);
     controller.set_period(period.as_secs_f64());
-    let mut commands = Subscription::<TeleopCommand>::declare(
-        edge_session,
-        keys.robot(&robot, Topic::Teleop),
-        1024,
-    )
-    .await?;
-    let state =
-        Publisher::<RobotState>::declare(edge_session, keys.robot(&robot, Topic::State)).await?;
-    let teleop =
-        Publisher::<TeleopCommand>::declare(operator_session, keys.robot(&robot, Topic::Teleop))
-            .await?;
+    let mut commands =
+        Subscription::declare(edge_session, keys.port(&robot, port::TELEOP), 1024).await?;
+    let state = Publisher::declare(edge_session, keys.port(&robot, port::STATE)).await?;
+    let teleop = Publisher::declare(operator_session, keys.port(&robot, port::TELEOP)).await?;
     teleop.wait_matched(Duration::from_secs(10)).await?;
     let warmup = Duration::from_secs(1);
     let total = warmup + Duration::from_secs_f64(seconds);

@@ -4,6 +4,7 @@
 use std::time::{Duration, Instant};
 
 use atmas_proto::bus::{self, Publisher, Subscription};
+use atmas_proto::keys::Key;
 use atmas_proto::msg::RobotState;
 use atmas_proto::wire;
 
@@ -17,11 +18,12 @@ pub(crate) async fn run(samples: usize, warmup: usize) -> Result<(), Error> {
     let size = wire::encode(&robot_state(1))?.len();
 
     // Typed path: b decodes, re-encodes and answers; a decodes the answer.
-    let bus_ping = Publisher::<RobotState>::declare(&a, "bench/bus/ping".into()).await?;
-    let mut bus_back = Subscription::<RobotState>::declare(&a, "bench/bus/pong".into(), 16).await?;
+    let bus_ping = Publisher::declare(&a, Key::<RobotState>::raw("bench/bus/ping")).await?;
+    let mut bus_back =
+        Subscription::declare(&a, Key::<RobotState>::raw("bench/bus/pong"), 16).await?;
     let mut bus_echo_in =
-        Subscription::<RobotState>::declare(&b, "bench/bus/ping".into(), 16).await?;
-    let bus_echo_out = Publisher::<RobotState>::declare(&b, "bench/bus/pong".into()).await?;
+        Subscription::declare(&b, Key::<RobotState>::raw("bench/bus/ping"), 16).await?;
+    let bus_echo_out = Publisher::declare(&b, Key::<RobotState>::raw("bench/bus/pong")).await?;
     let bus_echo = tokio::spawn(async move {
         while let Some(d) = bus_echo_in.recv().await {
             if bus_echo_out.put(&d.msg).await.is_err() {

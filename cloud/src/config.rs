@@ -139,8 +139,7 @@ fn config_error(field: &'static str, reason: String) -> Error {
 impl CloudConfig {
     /// Checks every setting, naming the first bad one.
     pub fn validate(&self) -> Result<(), Error> {
-        atmas_proto::validate::id("site", &self.site)?;
-        atmas_proto::validate::id("id", &self.id)?;
+        atmas_proto::health::validate_node(&self.site, "id", &self.id, self.health_period_s)?;
         atmas_proto::validate::id("task", &self.task)?;
         let period = |field, v: f64| {
             if v.is_finite() && v > 0.0 {
@@ -149,7 +148,6 @@ impl CloudConfig {
                 Err(config_error(field, format!("{v} is not positive")))
             }
         };
-        period("health_period_s", self.health_period_s)?;
         period("inference_rate_hz", self.inference_rate_hz)?;
         period("plan_speed_mps", self.plan_speed_mps)?;
         let at_least_one = |field, v: u64| {

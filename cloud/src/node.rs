@@ -7,12 +7,11 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use atmas_proto::bus::{DeclaredKey, Publisher, Queryable, Request, Subscription};
-use atmas_proto::health::{HealthReporter, counter};
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::health::{Failures, HealthReporter, counter};
+use atmas_proto::keys::{Keys, Topic, port};
 use atmas_proto::msg::{
-    DemoSet, Demonstration, ExportRequest, IntentUpdate, LibraryRequest, MAX_EXPORT,
-    MAX_EXPORT_SAMPLES, MotionLibrary, NodeKind, Plan, RegistryRequest, RobotState,
-    VersionsRequest,
+    DemoSet, IntentUpdate, MAX_EXPORT, MAX_EXPORT_SAMPLES, MotionLibrary, NodeKind, Plan,
+    RobotState,
 };
 use atmas_proto::time::now_ns;
 use tokio::sync::mpsc::error::TrySendError;
@@ -51,6 +50,54 @@ struct Outlets {
     _state: DeclaredKey,
 }
 
+impl Outlets {
+    async fn declare(session: &Session, keys: &Keys, robot: &str) -> Result<Self, Error> {
+        Ok(Self {
+            intent: Publisher::declare(session, keys.port(robot, port::INTENT)).await?,
+            plan: Publisher::declare(session, keys.port(robot, port::PLAN)).await?,
+            _state: DeclaredKey::declare(session, keys.robot(robot, Topic::State)).await?,
+        })
+    }
+}
+
+/// Events that failed, by kind: each is counted and logged sparsely, and the node goes on.
+#[derive(Debug)]
+struct Failed {
+    join: Failures,
+    library: Failures,
+    health: Failures,
+}
+
+impl Default for Failed {
+    fn default() -> Self {
+        Self {
+            join: Failures::new("declaring a joining robot's publishers"),
+            library: Failures::new("applying a new library version"),
+            health: Failures::new("health publish"),
+        }
+    }
+}
+
+/// Swaps `next` in and publishes it; a failure is noted in `failed`, and the node keeps the
+/// library it had.
+async fn apply(
+    library: &mut Arc<MotionLibrary>,
+    goals: &mut Arc<GoalSet>,
+    next: MotionLibrary,
+    registry: &mut Registry,
+    config: &CloudConfig,
+    publisher: &Publisher<MotionLibrary>,
+    failed: &mut Failures,
+) {
+    let applied = match swap(library, goals, next, registry, config) {
+        Ok(()) => publisher.put(library).await.map_err(Error::from),
+        Err(e) => Err(e),
+    };
+    if let Err(e) = applied {
+        failed.note(&e);
+    }
+}
+
 /// Runs the cloud node on `session` until `shutdown` resolves.
 pub async fn run(
     session: Session,
@@ -76,8 +123,7 @@ pub async fn run(
     let mut goals = GoalSet::from_library(&first)?;
     let mut library = Arc::new(first);
 
-    let mut states =
-        Subscription::<RobotState>::declare(&session, keys.every_robot(Topic::State), 8192).await?;
+    let mut states = Subscription::declare(&session, keys.every_port(port::STATE), 8192).await?;
     // History delivers the tokens of robots that were up before this node, all at once while
     // the subscriber is being declared: a bounded channel nobody drains yet would stall that
     // declaration once a site has more robots than the channel holds. Presence changes are as
@@ -92,18 +138,13 @@ pub async fn run(
         })
         .await
         .map_err(atmas_proto::Error::from)?;
-    let mut registry_q =
-        Queryable::<RegistryRequest>::declare(&session, keys.registry(), 64).await?;
-    let library_pub = Publisher::<MotionLibrary>::declare(&session, keys.library(&task)).await?;
-    let mut library_q =
-        Queryable::<LibraryRequest>::declare(&session, keys.library(&task), 64).await?;
-    let mut demo_q = Queryable::<Demonstration>::declare(&session, keys.demos(&task), 256).await?;
-    let mut demo_sub =
-        Subscription::<Demonstration>::declare(&session, keys.demos(&task), 256).await?;
-    let mut versions_q =
-        Queryable::<VersionsRequest>::declare(&session, keys.versions(&task), 16).await?;
-    let mut export_q =
-        Queryable::<ExportRequest>::declare(&session, keys.export(&task), 16).await?;
+    let mut registry_q = Queryable::declare(&session, keys.registry_service(), 64).await?;
+    let library_pub = Publisher::declare(&session, keys.library_port(&task)).await?;
+    let mut library_q = Queryable::declare(&session, keys.library_service(&task), 64).await?;
+    let mut demo_q = Queryable::declare(&session, keys.demos_service(&task), 256).await?;
+    let mut demo_sub = Subscription::declare(&session, keys.demos_port(&task), 256).await?;
+    let mut versions_q = Queryable::declare(&session, keys.versions_service(&task), 16).await?;
+    let mut export_q = Queryable::declare(&session, keys.export_service(&task), 16).await?;
     let health = HealthReporter::declare(&session, &keys, NodeKind::Cloud, &config.id).await?;
 
     // The learner's wake-up: the rollbacks made when the newest demonstration was stored.
@@ -153,6 +194,7 @@ pub async fn run(
     let mut registry = Registry::default();
     let mut outlets: HashMap<String, Outlets> = HashMap::new();
     let mut counts = Counts::default();
+    let mut failed = Failed::default();
     let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
     report.set_missed_tick_behavior(MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
@@ -168,14 +210,14 @@ pub async fn run(
                     SampleKind::Put => {
                         tracing::info!(%robot, "robot joined");
                         registry.joined(robot);
-                        outlets.insert(robot.to_owned(), Outlets {
-                            intent: Publisher::declare(&session, keys.robot(robot, Topic::Intent))
-                                .await?,
-                            plan: Publisher::declare(&session, keys.robot(robot, Topic::Plan))
-                                .await?,
-                            _state: DeclaredKey::declare(&session, keys.robot(robot, Topic::State))
-                                .await?,
-                        });
+                        match Outlets::declare(&session, &keys, robot).await {
+                            Ok(out) => {
+                                outlets.insert(robot.to_owned(), out);
+                            }
+                            Err(e) => {
+                                failed.join.note(&e);
+                            }
+                        }
                     }
                     SampleKind::Delete => {
                         tracing::info!(%robot, "robot left; its state is freed");
@@ -251,8 +293,7 @@ pub async fn run(
                         if let Some((lib, made)) = restored {
                             tracing::info!(version = lib.version, "rolled the library back");
                             applied_rollbacks = made;
-                            swap(&mut library, &mut goals, lib, &mut registry, &config)?;
-                            library_pub.put(&library).await?;
+                            apply(&mut library, &mut goals, lib, &mut registry, &config, &library_pub, &mut failed.library).await;
                         }
                         Ok(list)
                     }
@@ -285,8 +326,7 @@ pub async fn run(
                         "a rollback came after this version was learned; the rollback stands"
                     );
                 } else {
-                    swap(&mut library, &mut goals, l.library, &mut registry, &config)?;
-                    library_pub.put(&library).await?;
+                    apply(&mut library, &mut goals, l.library, &mut registry, &config, &library_pub, &mut failed.library).await;
                 }
             }
             _ = report.tick() => {
@@ -309,7 +349,9 @@ pub async fn run(
                 counters.extend(library_q.stats().counters("library.query"));
                 counters.extend(versions_q.stats().counters("versions.query"));
                 counters.extend(export_q.stats().counters("export.query"));
-                health.publish(counters).await?;
+                if let Err(e) = health.publish(counters).await {
+                    failed.health.note(&e);
+                }
             }
         }
     }
@@ -421,7 +463,7 @@ fn swap(
 
 /// Answers `request` with `answer`, or with the error as the refusal's reason.
 async fn reply<Req, Rep: atmas_proto::wire::Message>(
-    request: Request<Req>,
+    request: Request<Req, Rep>,
     answer: Result<Rep, Error>,
 ) {
     let sent = match answer {

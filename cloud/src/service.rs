@@ -189,7 +189,7 @@ pub(crate) async fn learner(
 #[derive(Debug)]
 pub(crate) enum Job {
     /// Sent as a query: answered with the receipt or the refusal.
-    Query(Request<Demonstration>),
+    Query(Request<Demonstration, DemoReceipt>),
     /// Sent as a plain put: nobody to answer.
     Put(Demonstration),
 }

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use atmas_cloud::CloudConfig;
 use atmas_proto::Error;
 use atmas_proto::bus::{self, Publisher, Subscription, ZenohSettings};
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::keys::{Keys, Topic, port};
 use atmas_proto::msg::*;
 use atmas_proto::time::now_ns;
 use tokio::task::JoinHandle;
@@ -132,7 +132,7 @@ async fn submit(
     keys: &Keys,
     demo: &Demonstration,
 ) -> Result<DemoReceipt, Error> {
-    bus::query(session, &keys.demos(TASK), demo, PATIENCE).await
+    bus::query(session, &keys.demos_service(TASK), demo, PATIENCE).await
 }
 
 fn refusal(result: Result<DemoReceipt, Error>) -> String {
@@ -145,7 +145,7 @@ fn refusal(result: Result<DemoReceipt, Error>) -> String {
 async fn current(session: &Session, keys: &Keys) -> Option<MotionLibrary> {
     bus::query(
         session,
-        &keys.library(TASK),
+        &keys.library_service(TASK),
         &LibraryRequest::default(),
         Duration::from_secs(2),
     )
@@ -168,7 +168,7 @@ async fn library_when(
 async fn versions(session: &Session, keys: &Keys, rollback: Option<u64>) -> LibraryVersions {
     bus::query(
         session,
-        &keys.versions(TASK),
+        &keys.versions_service(TASK),
         &VersionsRequest { rollback },
         PATIENCE,
     )
@@ -177,9 +177,14 @@ async fn versions(session: &Session, keys: &Keys, rollback: Option<u64>) -> Libr
 }
 
 async fn stored_ids(session: &Session, keys: &Keys) -> Vec<String> {
-    let set: DemoSet = bus::query(session, &keys.export(TASK), &ExportRequest {}, PATIENCE)
-        .await
-        .expect("export");
+    let set: DemoSet = bus::query(
+        session,
+        &keys.export_service(TASK),
+        &ExportRequest {},
+        PATIENCE,
+    )
+    .await
+    .expect("export");
     set.demos.into_iter().map(|d| d.id).collect()
 }
 
@@ -238,7 +243,7 @@ impl Robot {
             .declare_token(keys.robot(ROBOT, Topic::Alive))
             .await
             .expect("token");
-        let states = Publisher::declare(session, keys.robot(ROBOT, Topic::State))
+        let states = Publisher::declare(session, keys.port(ROBOT, port::STATE))
             .await
             .expect("publisher");
         Self {
@@ -291,7 +296,7 @@ async fn registered(session: &Session, keys: &Keys, robot: &mut Robot) {
         robot.send(now_ns()).await;
         let snapshot = bus::query::<_, RegistrySnapshot>(
             session,
-            &keys.registry(),
+            &keys.registry_service(),
             &RegistryRequest {},
             Duration::from_secs(1),
         )
@@ -315,13 +320,12 @@ async fn skewed_stamps_are_refused_counted_and_do_not_stall_inference() {
     let keys = Keys::new(&site).expect("valid site");
     let dir = tempfile::tempdir().expect("temp dir");
     let (cloud_session, observer) = pair().await;
-    let mut health = Subscription::<NodeHealth>::declare(&observer, keys.every_health(), 1024)
+    let mut health = Subscription::declare(&observer, keys.every_health_port(), 1024)
         .await
         .expect("subscribe");
-    let mut intents =
-        Subscription::<IntentUpdate>::declare(&observer, keys.robot(ROBOT, Topic::Intent), 4096)
-            .await
-            .expect("subscribe");
+    let mut intents = Subscription::declare(&observer, keys.port(ROBOT, port::INTENT), 4096)
+        .await
+        .expect("subscribe");
     let cloud = Cloud::start(&cloud_session, config(&site, dir.path()));
     let mut robot = Robot::up(&observer, &keys).await;
     registered(&observer, &keys, &mut robot).await;
@@ -357,10 +361,9 @@ async fn with_stamp_limits_off_a_stamp_at_the_end_of_the_clock_neither_crashes_n
     let keys = Keys::new(&site).expect("valid site");
     let dir = tempfile::tempdir().expect("temp dir");
     let (cloud_session, observer) = pair().await;
-    let mut intents =
-        Subscription::<IntentUpdate>::declare(&observer, keys.robot(ROBOT, Topic::Intent), 4096)
-            .await
-            .expect("subscribe");
+    let mut intents = Subscription::declare(&observer, keys.port(ROBOT, port::INTENT), 4096)
+        .await
+        .expect("subscribe");
     let cloud = Cloud::start(
         &cloud_session,
         CloudConfig {
@@ -392,7 +395,7 @@ async fn a_burst_beyond_the_writer_queue_is_answered_busy_and_the_rest_stored() 
     let keys = Keys::new(&site).expect("valid site");
     let dir = tempfile::tempdir().expect("temp dir");
     let (cloud_session, observer) = pair().await;
-    let mut health = Subscription::<NodeHealth>::declare(&observer, keys.every_health(), 1024)
+    let mut health = Subscription::declare(&observer, keys.every_health_port(), 1024)
         .await
         .expect("subscribe");
     let cloud = Cloud::start(
@@ -474,7 +477,7 @@ async fn a_retried_demonstration_gets_its_original_receipt_also_after_a_restart(
     let keys = Keys::new(&site).expect("valid site");
     let dir = tempfile::tempdir().expect("temp dir");
     let (cloud_session, observer) = pair().await;
-    let mut health = Subscription::<NodeHealth>::declare(&observer, keys.every_health(), 1024)
+    let mut health = Subscription::declare(&observer, keys.every_health_port(), 1024)
         .await
         .expect("subscribe");
     let cloud = Cloud::start(&cloud_session, config(&site, dir.path()));
@@ -523,7 +526,7 @@ async fn a_rollback_while_learning_is_pending_is_not_undone_and_the_learner_goes
     let keys = Keys::new(&site).expect("valid site");
     let dir = tempfile::tempdir().expect("temp dir");
     let (cloud_session, observer) = pair().await;
-    let mut health = Subscription::<NodeHealth>::declare(&observer, keys.every_health(), 1024)
+    let mut health = Subscription::declare(&observer, keys.every_health_port(), 1024)
         .await
         .expect("subscribe");
     // Learning waits 5 s for more demonstrations: the rollback comes within them.
@@ -572,7 +575,7 @@ async fn an_operator_over_its_quota_is_refused_and_others_are_not() {
     let keys = Keys::new(&site).expect("valid site");
     let dir = tempfile::tempdir().expect("temp dir");
     let (cloud_session, observer) = pair().await;
-    let mut health = Subscription::<NodeHealth>::declare(&observer, keys.every_health(), 1024)
+    let mut health = Subscription::declare(&observer, keys.every_health_port(), 1024)
         .await
         .expect("subscribe");
     let cloud = Cloud::start(

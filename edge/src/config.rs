@@ -291,8 +291,7 @@ impl EdgeConfig {
 
     /// Checks every setting, naming the first bad one.
     pub fn validate(&self) -> Result<(), Error> {
-        atmas_proto::validate::id("site", &self.site)?;
-        atmas_proto::validate::id("robot", &self.robot)?;
+        atmas_proto::health::validate_node(&self.site, "robot", &self.robot, self.health_period_s)?;
         if !(self.rate_hz.is_finite() && (1.0..=1_000.0).contains(&self.rate_hz)) {
             return Err(Error::Config {
                 field: "rate_hz",
@@ -305,15 +304,6 @@ impl EdgeConfig {
                 reason: format!(
                     "{} is outside 0..=98 (0: normal priority)",
                     self.realtime_priority
-                ),
-            });
-        }
-        if !(self.health_period_s.is_finite() && self.health_period_s >= 0.01) {
-            return Err(Error::Config {
-                field: "health_period_s",
-                reason: format!(
-                    "{} is not a period of at least 0.01 s",
-                    self.health_period_s
                 ),
             });
         }

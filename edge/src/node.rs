@@ -11,12 +11,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use atmas_proto::bus::{Listener, Publisher, Queryable, Request};
-use atmas_proto::health::{HealthReporter, counter};
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::health::{Failures, HealthReporter, counter};
+use atmas_proto::keys::{Keys, Topic, port};
 use atmas_proto::msg::{
-    AutonomyAction, AutonomyRequest, CameraFrame, ControlMode, Counter, EdgePath, Heartbeat,
-    IntentUpdate, NodeKind, ResetDone, ResetRequest, RobotState, Scene, SceneRequest,
-    TeleopCommand,
+    AutonomyAction, CameraFrame, ControlMode, Counter, NodeKind, ResetDone, ResetRequest,
+    RobotState,
 };
 use atmas_proto::time::now_ns;
 use zenoh::Session;
@@ -120,19 +119,19 @@ impl CameraTask {
 }
 
 /// Failures on this side of the node, by what failed.
-#[derive(Debug, Default)]
-struct Failures {
-    publish: u64,
-    reply: u64,
-    latch: u64,
+#[derive(Debug)]
+struct Failed {
+    publish: Failures,
+    reply: Failures,
+    latch: Failures,
 }
 
-impl Failures {
-    /// Counts and logs a failure of `what`, sparsely: a broken link must not flood the log.
-    fn note(count: &mut u64, what: &str, e: &dyn std::fmt::Display) {
-        *count += 1;
-        if *count <= 10 || count.is_power_of_two() {
-            tracing::warn!("{what} failed (#{count}): {e}");
+impl Default for Failed {
+    fn default() -> Self {
+        Self {
+            publish: Failures::new("publish"),
+            reply: Failures::new("reply"),
+            latch: Failures::new("the e-stop latch"),
         }
     }
 }
@@ -140,7 +139,7 @@ impl Failures {
 /// A reset being carried out: the query waits for the driver to be built and swapped in.
 #[derive(Debug)]
 struct PendingReset {
-    request: Request<ResetRequest>,
+    request: Request<ResetRequest, ResetDone>,
     /// The driver being built, until it is handed to the loop.
     build: Option<tokio::task::JoinHandle<Result<Box<dyn Driver>, Error>>>,
 }
@@ -174,38 +173,34 @@ pub async fn run(
         source,
     })?;
     let outbox = Arc::new(outbox);
-    let state = Publisher::<RobotState>::declare(&session, keys.robot(robot, Topic::State)).await?;
-    let path = Publisher::<EdgePath>::declare(&session, keys.robot(robot, Topic::Path)).await?;
-    let scene_key = keys.robot(robot, Topic::Scene);
-    let scenes = Publisher::<Scene>::declare(&session, scene_key.clone()).await?;
-    let mut scene_queries = Queryable::<SceneRequest>::declare(&session, scene_key, 16).await?;
-    let mut resets =
-        Queryable::<ResetRequest>::declare(&session, keys.robot(robot, Topic::Reset), 16).await?;
-    let teleop = Listener::<TeleopCommand>::declare(&session, keys.robot(robot, Topic::Teleop), {
+    let state = Publisher::declare(&session, keys.port(robot, port::STATE)).await?;
+    let path = Publisher::declare(&session, keys.port(robot, port::PATH)).await?;
+    let scenes = Publisher::declare(&session, keys.port(robot, port::SCENE)).await?;
+    let mut scene_queries = Queryable::declare(&session, keys.scene_service(robot), 16).await?;
+    let mut resets = Queryable::declare(&session, keys.reset_service(robot), 16).await?;
+    let teleop = Listener::declare(&session, keys.port(robot, port::TELEOP), {
         let inbox = Arc::clone(&inbox);
         move |cmd| inbox.teleop.push(cmd).is_ok()
     })
     .await?;
-    let requests =
-        Listener::<AutonomyRequest>::declare(&session, keys.robot(robot, Topic::Autonomy), {
-            let inbox = Arc::clone(&inbox);
-            move |req| {
-                if req.action == AutonomyAction::EStop {
-                    inbox.estop();
-                    true
-                } else {
-                    inbox.autonomy.push(req).is_ok()
-                }
+    let requests = Listener::declare(&session, keys.port(robot, port::AUTONOMY), {
+        let inbox = Arc::clone(&inbox);
+        move |req| {
+            if req.action == AutonomyAction::EStop {
+                inbox.estop();
+                true
+            } else {
+                inbox.autonomy.push(req).is_ok()
             }
-        })
-        .await?;
-    let heartbeats =
-        Listener::<Heartbeat>::declare(&session, keys.robot(robot, Topic::Heartbeat), {
-            let inbox = Arc::clone(&inbox);
-            move |beat| inbox.heartbeats.push(beat).is_ok()
-        })
-        .await?;
-    let intents = Listener::<IntentUpdate>::declare(&session, keys.robot(robot, Topic::Intent), {
+        }
+    })
+    .await?;
+    let heartbeats = Listener::declare(&session, keys.port(robot, port::HEARTBEAT), {
+        let inbox = Arc::clone(&inbox);
+        move |beat| inbox.heartbeats.push(beat).is_ok()
+    })
+    .await?;
+    let intents = Listener::declare(&session, keys.port(robot, port::INTENT), {
         let inbox = Arc::clone(&inbox);
         move |update| {
             // The newest prediction is the one that matters: make room for it.
@@ -217,10 +212,8 @@ pub async fn run(
     let health = HealthReporter::declare(&session, &keys, NodeKind::Edge, robot).await?;
     let camera = if config.camera.enabled {
         let eyes = [
-            Publisher::<CameraFrame>::declare(&session, keys.robot(robot, Topic::CameraLeft))
-                .await?,
-            Publisher::<CameraFrame>::declare(&session, keys.robot(robot, Topic::CameraRight))
-                .await?,
+            Publisher::declare(&session, keys.port(robot, port::CAMERA_LEFT)).await?,
+            Publisher::declare(&session, keys.port(robot, port::CAMERA_RIGHT)).await?,
         ];
         let cam = SimCamera::new(config.camera.calibration(), config.camera.jpeg_quality);
         Some(CameraTask::start(Box::new(cam), eyes))
@@ -253,7 +246,7 @@ pub async fn run(
     })?;
     tracing::info!(%robot, site = keys.site(), rate_hz = config.rate_hz, "edge running");
 
-    let mut failed = Failures::default();
+    let mut failed = Failed::default();
     let mut published: u64 = 0;
     let mut scene_replies: u64 = 0;
     let mut trials: u64 = 0;
@@ -282,18 +275,18 @@ pub async fn run(
                                 Err(e) => {
                                     // Nobody would see the arm move: it holds until states go out.
                                     inbox.publish_failed();
-                                    Failures::note(&mut failed.publish, "state publish", &e);
+                                    failed.publish.note(&format_args!("state publish: {e}"));
                                 }
                             }
                         }
                         Output::Path(p) => {
                             if let Err(e) = path.put(&p).await {
-                                Failures::note(&mut failed.publish, "path publish", &e);
+                                failed.publish.note(&format_args!("path publish: {e}"));
                             }
                         }
                         Output::Scene(s) => {
                             if let Err(e) = scenes.put(&s).await {
-                                Failures::note(&mut failed.publish, "scene publish", &e);
+                                failed.publish.note(&format_args!("scene publish: {e}"));
                             }
                             scene = s;
                         }
@@ -331,7 +324,7 @@ pub async fn run(
                                 }
                             };
                             if let Err(e) = sent {
-                                Failures::note(&mut failed.reply, "reset reply", &e);
+                                failed.reply.note(&format_args!("reset reply: {e}"));
                             }
                         }
                         Output::Counters(mut counters) => {
@@ -339,9 +332,9 @@ pub async fn run(
                                 counter("state.published", published),
                                 counter("scene.replies", scene_replies),
                                 counter("trials.started", trials),
-                                counter("publish.failed", failed.publish),
-                                counter("reply.failed", failed.reply),
-                                counter("latch.failed", failed.latch),
+                                counter("publish.failed", failed.publish.count()),
+                                counter("reply.failed", failed.reply.count()),
+                                counter("latch.failed", failed.latch.count()),
                             ]);
                             counters.extend(teleop.stats().counters("teleop"));
                             counters.extend(requests.stats().counters("autonomy"));
@@ -353,7 +346,7 @@ pub async fn run(
                                 counters.extend(camera.counters());
                             }
                             if let Err(e) = health.publish(counters).await {
-                                Failures::note(&mut failed.publish, "health publish", &e);
+                                failed.publish.note(&format_args!("health publish: {e}"));
                             }
                         }
                     }
@@ -367,7 +360,7 @@ pub async fn run(
             Some(request) = scene_queries.recv() => {
                 match request.reply(&scene).await {
                     Ok(()) => scene_replies += 1,
-                    Err(e) => Failures::note(&mut failed.reply, "scene reply", &e),
+                    Err(e) => failed.reply.note(&format_args!("scene reply: {e}")),
                 }
             }
             Some(request) = resets.recv() => {
@@ -382,7 +375,7 @@ pub async fn run(
                     Some(reason) => {
                         tracing::warn!("reset refused: {reason}");
                         if let Err(e) = request.refuse(reason).await {
-                            Failures::note(&mut failed.reply, "reset reply", &e);
+                            failed.reply.note(&format_args!("reset reply: {e}"));
                         }
                     }
                     None => {
@@ -407,13 +400,13 @@ pub async fn run(
                     Ok(Err(e)) => {
                         let reason = format!("the robot could not be rebuilt: {e}");
                         if let Err(e) = pending.request.refuse(reason).await {
-                            Failures::note(&mut failed.reply, "reset reply", &e);
+                            failed.reply.note(&format_args!("reset reply: {e}"));
                         }
                         continue;
                     }
                     Err(e) => {
                         if let Err(e) = pending.request.refuse(format!("the robot could not be rebuilt: {e}")).await {
-                            Failures::note(&mut failed.reply, "reset reply", &e);
+                            failed.reply.note(&format_args!("reset reply: {e}"));
                         }
                         continue;
                     }
@@ -422,7 +415,7 @@ pub async fn run(
                     Ok(()) => reset = Some(pending),
                     Err(_) => {
                         if let Err(e) = pending.request.refuse("busy: the control loop's queue is full").await {
-                            Failures::note(&mut failed.reply, "reset reply", &e);
+                            failed.reply.note(&format_args!("reset reply: {e}"));
                         }
                     }
                 }
@@ -445,7 +438,7 @@ pub async fn run(
 
 /// Keeps the latch file in step with the state about to be published: written before a state
 /// reports the stop, removed once one reports it cleared.
-fn keep_latch(latch: &Latch, state: &RobotState, latched: &mut bool, failed: &mut Failures) {
+fn keep_latch(latch: &Latch, state: &RobotState, latched: &mut bool, failed: &mut Failed) {
     let stopped = state.mode == ControlMode::EStop;
     if stopped == *latched {
         return;
@@ -457,6 +450,6 @@ fn keep_latch(latch: &Latch, state: &RobotState, latched: &mut bool, failed: &mu
     };
     match done {
         Ok(()) => *latched = stopped,
-        Err(e) => Failures::note(&mut failed.latch, "the e-stop latch", &e),
+        Err(e) => failed.latch.note(&e),
     }
 }

@@ -269,18 +269,8 @@ impl InputConfig {
 impl OperatorConfig {
     /// Checks every setting, naming the first bad one.
     pub fn validate(&self) -> Result<(), Error> {
-        atmas_proto::validate::id("site", &self.site)?;
-        atmas_proto::validate::id("id", &self.id)?;
+        atmas_proto::health::validate_node(&self.site, "id", &self.id, self.health_period_s)?;
         atmas_proto::validate::id("robot", &self.robot)?;
-        if !(self.health_period_s.is_finite() && self.health_period_s >= 0.01) {
-            return Err(Error::Config {
-                field: "health_period_s",
-                reason: format!(
-                    "{} is not a period of at least 0.01 s",
-                    self.health_period_s
-                ),
-            });
-        }
         if let InputConfig::Participant(study) = &self.input {
             study.validate()?;
         }

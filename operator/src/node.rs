@@ -4,12 +4,9 @@ use std::future::Future;
 use std::time::Duration;
 
 use atmas_proto::bus::{self, Publisher, Subscription};
-use atmas_proto::health::{HealthReporter, counter};
-use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{
-    AutonomyRequest, CameraFrame, EdgePath, Heartbeat, IntentUpdate, NodeKind, Plan, RobotState,
-    Scene, SceneRequest, TeleopCommand,
-};
+use atmas_proto::health::{Failures, HealthReporter, counter};
+use atmas_proto::keys::{Keys, port};
+use atmas_proto::msg::{CameraFrame, NodeKind, Scene, SceneRequest};
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
 use tokio::time::{Instant, MissedTickBehavior};
@@ -41,26 +38,17 @@ pub async fn run(
     let robot = config.robot.as_str();
     // Only its own robot's: a station's certificate may see no other robot (the site's access
     // control refuses the whole subscription otherwise).
-    let mut states =
-        Subscription::<RobotState>::declare(&session, keys.robot(robot, Topic::State), 4096)
-            .await?;
-    let mut intents =
-        Subscription::<IntentUpdate>::declare(&session, keys.robot(robot, Topic::Intent), 256)
-            .await?;
-    let mut plans =
-        Subscription::<Plan>::declare(&session, keys.robot(robot, Topic::Plan), 256).await?;
-    let mut paths =
-        Subscription::<EdgePath>::declare(&session, keys.robot(robot, Topic::Path), 64).await?;
-    let mut scenes =
-        Subscription::<Scene>::declare(&session, keys.robot(robot, Topic::Scene), 16).await?;
+    let mut states = Subscription::declare(&session, keys.port(robot, port::STATE), 4096).await?;
+    let mut intents = Subscription::declare(&session, keys.port(robot, port::INTENT), 256).await?;
+    let mut plans = Subscription::declare(&session, keys.port(robot, port::PLAN), 256).await?;
+    let mut paths = Subscription::declare(&session, keys.port(robot, port::PATH), 64).await?;
+    let mut scenes = Subscription::declare(&session, keys.port(robot, port::SCENE), 16).await?;
     let commands = Commands::new(
         robot.to_owned(),
         &config.id,
-        Publisher::<TeleopCommand>::declare(&session, keys.robot(robot, Topic::Teleop)).await?,
-        Publisher::<AutonomyRequest>::declare_urgent(&session, keys.robot(robot, Topic::Autonomy))
-            .await?,
-        Publisher::<Heartbeat>::declare_urgent(&session, keys.robot(robot, Topic::Heartbeat))
-            .await?,
+        Publisher::declare(&session, keys.port(robot, port::TELEOP)).await?,
+        Publisher::declare_urgent(&session, keys.port(robot, port::AUTONOMY)).await?,
+        Publisher::declare_urgent(&session, keys.port(robot, port::HEARTBEAT)).await?,
     );
     let health = HealthReporter::declare(&session, &keys, NodeKind::Operator, &config.id).await?;
     let (seen_tx, seen_rx) = watch::channel(Seen {
@@ -90,25 +78,15 @@ pub async fn run(
     // Frames are only taken when someone may look at them.
     let mut eyes = match &console {
         Some(_) => Some((
-            Subscription::<CameraFrame>::declare(&session, keys.robot(robot, Topic::CameraLeft), 4)
-                .await?,
-            Subscription::<CameraFrame>::declare(
-                &session,
-                keys.robot(robot, Topic::CameraRight),
-                4,
-            )
-            .await?,
+            Subscription::declare(&session, keys.port(robot, port::CAMERA_LEFT), 4).await?,
+            Subscription::declare(&session, keys.port(robot, port::CAMERA_RIGHT), 4).await?,
         )),
         None => None,
     };
     let mut input = start_input(&session, &keys, &config, &commands, &seen_rx, &seen_tx)?;
     // A late joiner asks for the scene instead of waiting for the edge to publish it again.
     {
-        let (session, key, tx) = (
-            session.clone(),
-            keys.robot(robot, Topic::Scene),
-            seen_tx.clone(),
-        );
+        let (session, key, tx) = (session.clone(), keys.scene_service(robot), seen_tx.clone());
         tokio::spawn(async move {
             if let Ok(scene) = bus::query::<SceneRequest, Scene>(
                 &session,
@@ -131,6 +109,7 @@ pub async fn run(
     tracing::info!(id = %config.id, %robot, "operator running");
 
     let mut known = std::collections::BTreeSet::new();
+    let mut health_failed = Failures::new("health publish");
     let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
     report.set_missed_tick_behavior(MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
@@ -198,7 +177,9 @@ pub async fn run(
                 if let Some(console) = &console {
                     counters.extend(console.counters());
                 }
-                health.publish(counters).await?;
+                if let Err(e) = health.publish(counters).await {
+                    health_failed.note(&e);
+                }
             }
         }
     };

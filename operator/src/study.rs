@@ -8,7 +8,7 @@
 use std::time::{Duration, Instant};
 
 use atmas_proto::bus::{self, Publisher};
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::keys::Keys;
 use atmas_proto::msg::{
     AutonomyAction, GoalId, Method, ResetDone, ResetRequest, Scene, SceneRequest, TrialResult,
 };
@@ -95,7 +95,7 @@ pub(crate) async fn run(
     method_tx: &SeenTx,
 ) -> Result<(), Error> {
     let robot = commands.robot().to_owned();
-    let results = Publisher::<TrialResult>::declare(session, keys.trials(operator)).await?;
+    let results = Publisher::declare(session, keys.trials_port(operator)).await?;
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let mut round = Vec::new();
     let mut trial = 0u32;
@@ -109,7 +109,7 @@ pub(crate) async fn run(
         method_tx.send_modify(|s| s.method = Some(method));
         let reset: ResetDone = match bus::query(
             session,
-            &keys.robot(&robot, Topic::Reset),
+            &keys.reset_service(&robot),
             &ResetRequest {
                 robot: robot.clone(),
             },
@@ -127,7 +127,7 @@ pub(crate) async fn run(
         };
         let scene: Scene = bus::query(
             session,
-            &keys.robot(&robot, Topic::Scene),
+            &keys.scene_service(&robot),
             &SceneRequest {},
             Duration::from_secs(5),
         )

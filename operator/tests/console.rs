@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 
 use atmas_operator::{ConsoleConfig, ConsoleToken, InputConfig, OperatorConfig};
 use atmas_proto::bus::{self, Subscription, ZenohSettings};
-use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{Heartbeat, NodeHealth, NodeKind};
+use atmas_proto::keys::{Keys, port};
+use atmas_proto::msg::{NodeHealth, NodeKind};
 use futures_util::{SinkExt, StreamExt};
 use serde_json::Value;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
@@ -103,7 +103,7 @@ impl Node {
     async fn health(&self) -> Subscription<NodeHealth> {
         Subscription::declare(
             &self.observer,
-            self.keys.health(NodeKind::Operator, STATION),
+            self.keys.health_port(NodeKind::Operator, STATION),
             1024,
         )
         .await
@@ -319,9 +319,9 @@ async fn one_socket_over_the_cap_is_refused_with_503() {
 async fn a_page_that_stops_answering_loses_control_and_its_socket() {
     let node = Node::start("idle", ConsoleConfig::default()).await;
     let port = node.port;
-    let mut beats = Subscription::<Heartbeat>::declare(
+    let mut beats = Subscription::declare(
         &node.observer,
-        node.keys.robot("panda-1", Topic::Heartbeat),
+        node.keys.port("panda-1", port::HEARTBEAT),
         1024,
     )
     .await

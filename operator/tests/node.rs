@@ -11,7 +11,7 @@ use atmas_operator::markers::{Image, MarkerStyle};
 use atmas_operator::{ConsoleConfig, ConsoleToken, InputConfig, OperatorConfig, StudyConfig};
 use atmas_proto::bus::{self, Publisher, Subscription, ZenohSettings};
 use atmas_proto::camera::project;
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::keys::{Keys, port};
 use atmas_proto::layout::{READY, default_camera, shelf_goals};
 use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{
@@ -116,15 +116,19 @@ fn config(site: &str, input: InputConfig, console: Option<u16>) -> OperatorConfi
 }
 
 async fn heartbeats(observer: &Session, keys: &Keys) -> Subscription<Heartbeat> {
-    Subscription::declare(observer, keys.robot(ROBOT, Topic::Heartbeat), 1024)
+    Subscription::declare(observer, keys.port(ROBOT, port::HEARTBEAT), 1024)
         .await
         .expect("subscribe to heartbeats")
 }
 
 async fn health(observer: &Session, keys: &Keys) -> Subscription<NodeHealth> {
-    Subscription::declare(observer, keys.health(NodeKind::Operator, STATION), 1024)
-        .await
-        .expect("subscribe to health")
+    Subscription::declare(
+        observer,
+        keys.health_port(NodeKind::Operator, STATION),
+        1024,
+    )
+    .await
+    .expect("subscribe to health")
 }
 
 /// The first health report satisfying `ok`.
@@ -583,14 +587,13 @@ async fn stand_in(
     cloud: MinJerk,
     mut modes: watch::Receiver<(ControlMode, Refusals)>,
 ) -> Result<std::convert::Infallible, atmas_proto::Error> {
-    let key = |t| keys.robot(ROBOT, t);
-    let states = Publisher::<RobotState>::declare(&observer, key(Topic::State)).await?;
-    let scenes = Publisher::<Scene>::declare(&observer, key(Topic::Scene)).await?;
-    let plans = Publisher::<Plan>::declare(&observer, key(Topic::Plan)).await?;
-    let intents = Publisher::<IntentUpdate>::declare(&observer, key(Topic::Intent)).await?;
-    let paths = Publisher::<EdgePath>::declare(&observer, key(Topic::Path)).await?;
-    let left = Publisher::<CameraFrame>::declare(&observer, key(Topic::CameraLeft)).await?;
-    let right = Publisher::<CameraFrame>::declare(&observer, key(Topic::CameraRight)).await?;
+    let states = Publisher::declare(&observer, keys.port(ROBOT, port::STATE)).await?;
+    let scenes = Publisher::declare(&observer, keys.port(ROBOT, port::SCENE)).await?;
+    let plans = Publisher::declare(&observer, keys.port(ROBOT, port::PLAN)).await?;
+    let intents = Publisher::declare(&observer, keys.port(ROBOT, port::INTENT)).await?;
+    let paths = Publisher::declare(&observer, keys.port(ROBOT, port::PATH)).await?;
+    let left = Publisher::declare(&observer, keys.port(ROBOT, port::CAMERA_LEFT)).await?;
+    let right = Publisher::declare(&observer, keys.port(ROBOT, port::CAMERA_RIGHT)).await?;
     let jpeg = Image::filled(640, 480, GREY)
         .encode_jpeg(90)
         .expect("a grey frame encodes");

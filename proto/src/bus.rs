@@ -21,6 +21,7 @@ use zenoh::bytes::ZBytes;
 use zenoh::key_expr::KeyExpr;
 use zenoh::query::Query;
 
+use crate::keys::{Key, Service};
 use crate::msg::{NodeKind, Refusal};
 use crate::wire::{self, Message};
 use crate::{Error, Rejection};
@@ -167,8 +168,8 @@ pub struct Publisher<M> {
 
 impl<M: Message> Publisher<M> {
     /// Declares a publisher of `M` on `key`.
-    pub async fn declare(session: &Session, key: String) -> Result<Self, Error> {
-        let inner = session.declare_publisher(key).await?;
+    pub async fn declare(session: &Session, key: Key<M>) -> Result<Self, Error> {
+        let inner = session.declare_publisher(key.into_string()).await?;
         Ok(Self {
             inner,
             _message: PhantomData,
@@ -178,9 +179,9 @@ impl<M: Message> Publisher<M> {
     /// Declares a publisher of `M` on `key` for messages that must not wait or be lost: stops
     /// and autonomy requests. They go out at real-time priority, unbatched, and block rather
     /// than drop when the link is congested.
-    pub async fn declare_urgent(session: &Session, key: String) -> Result<Self, Error> {
+    pub async fn declare_urgent(session: &Session, key: Key<M>) -> Result<Self, Error> {
         let inner = session
-            .declare_publisher(key)
+            .declare_publisher(key.into_string())
             .priority(zenoh::qos::Priority::RealTime)
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .express(true)
@@ -358,12 +359,12 @@ pub struct Subscription<M> {
 impl<M: Message> Subscription<M> {
     /// Subscribes to `M` on `key` (wildcards allowed), buffering up to `capacity` messages;
     /// messages beyond that are dropped and counted as overflow.
-    pub async fn declare(session: &Session, key: String, capacity: usize) -> Result<Self, Error> {
+    pub async fn declare(session: &Session, key: Key<M>, capacity: usize) -> Result<Self, Error> {
         let (tx, rx) = mpsc::channel(capacity.max(1));
         let stats = Arc::new(SubscriptionStats::default());
         let counting = Arc::clone(&stats);
         let inner = session
-            .declare_subscriber(key)
+            .declare_subscriber(key.into_string())
             .callback(move |sample| {
                 let key = sample.key_expr().clone().into_owned();
                 if let Ok(msg) = counting.decode::<M>(key.as_str(), sample.payload())
@@ -410,13 +411,13 @@ impl<M: Message> Listener<M> {
     /// Subscribes to `M` on `key` (wildcards allowed), calling `take` with each valid one.
     pub async fn declare(
         session: &Session,
-        key: String,
+        key: Key<M>,
         take: impl Fn(M) -> bool + Send + Sync + 'static,
     ) -> Result<Self, Error> {
         let stats = Arc::new(SubscriptionStats::default());
         let counting = Arc::clone(&stats);
         let inner = session
-            .declare_subscriber(key)
+            .declare_subscriber(key.into_string())
             .callback(move |sample| {
                 if let Ok(msg) = counting.decode::<M>(sample.key_expr().as_str(), sample.payload())
                     && !take(msg)
@@ -438,17 +439,18 @@ impl<M: Message> Listener<M> {
     }
 }
 
-/// A query received by a [`Queryable`], already decoded.
+/// A query received by a [`Queryable`], already decoded, to be answered with a `Rep`.
 #[derive(Debug)]
-pub struct Request<Req> {
+pub struct Request<Req, Rep> {
     /// The decoded request body.
     pub body: Req,
     query: Query,
+    _reply: PhantomData<fn(Rep)>,
 }
 
-impl<Req> Request<Req> {
+impl<Req, Rep: Message> Request<Req, Rep> {
     /// Answers with `reply`.
-    pub async fn reply<Rep: Message>(self, reply: &Rep) -> Result<(), Error> {
+    pub async fn reply(self, reply: &Rep) -> Result<(), Error> {
         let bytes = wire::encode(reply)?;
         self.query
             .reply(self.query.key_expr().clone(), bytes)
@@ -471,27 +473,35 @@ async fn refuse(query: &Query, reason: String) -> Result<(), Error> {
 /// A typed queryable: requests that decode arrive through [`Queryable::recv`]; those that do
 /// not are counted and refused with the decode error as the reason.
 #[derive(Debug)]
-pub struct Queryable<Req> {
-    rx: mpsc::Receiver<Request<Req>>,
+pub struct Queryable<Req, Rep> {
+    rx: mpsc::Receiver<Request<Req, Rep>>,
     stats: Arc<SubscriptionStats>,
     _inner: zenoh::query::Queryable<()>,
 }
 
-impl<Req: Message> Queryable<Req> {
-    /// Declares a queryable for `Req` on `key`, buffering up to `capacity` requests; requests
+impl<Req: Message, Rep: Message> Queryable<Req, Rep> {
+    /// Declares a queryable answering `service`, buffering up to `capacity` requests; requests
     /// beyond that are refused as "busy".
-    pub async fn declare(session: &Session, key: String, capacity: usize) -> Result<Self, Error> {
+    pub async fn declare(
+        session: &Session,
+        service: Service<Req, Rep>,
+        capacity: usize,
+    ) -> Result<Self, Error> {
         let (tx, rx) = mpsc::channel(capacity.max(1));
         let stats = Arc::new(SubscriptionStats::default());
         let counting = Arc::clone(&stats);
         let inner = session
-            .declare_queryable(key)
+            .declare_queryable(service.as_str().to_owned())
             .callback(move |query| {
                 let empty = ZBytes::new();
                 let payload = query.payload().unwrap_or(&empty);
                 let key = query.key_expr().as_str().to_owned();
                 let refusal = match counting.decode::<Req>(&key, payload) {
-                    Ok(body) => match tx.try_send(Request { body, query }) {
+                    Ok(body) => match tx.try_send(Request {
+                        body,
+                        query,
+                        _reply: PhantomData,
+                    }) {
                         Ok(()) => return,
                         Err(e) => {
                             counting.overflow.fetch_add(1, Ordering::Relaxed);
@@ -518,7 +528,7 @@ impl<Req: Message> Queryable<Req> {
     }
 
     /// The next valid request; `None` once the queryable is gone.
-    pub async fn recv(&mut self) -> Option<Request<Req>> {
+    pub async fn recv(&mut self) -> Option<Request<Req, Rep>> {
         self.rx.recv().await
     }
 
@@ -528,16 +538,17 @@ impl<Req: Message> Queryable<Req> {
     }
 }
 
-/// Sends `request` to the queryable on `key` and decodes its first answer.
+/// Sends `request` to the queryable of `service` and decodes its first answer.
 ///
 /// A refusal comes back as [`Error::Refused`] with the replier's reason; silence as
 /// [`Error::NoReply`].
 pub async fn query<Req: Message, Rep: Message>(
     session: &Session,
-    key: &str,
+    service: &Service<Req, Rep>,
     request: &Req,
     timeout: Duration,
 ) -> Result<Rep, Error> {
+    let key = service.as_str();
     let replies = session
         .get(key)
         .payload(wire::encode(request)?)

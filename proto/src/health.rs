@@ -1,6 +1,7 @@
 //! The periodic health report every node publishes on `atmas/<site>/health/<node>/<id>`.
 
-use std::time::Instant;
+use std::fmt::Display;
+use std::time::{Duration, Instant};
 
 use zenoh::Session;
 
@@ -29,7 +30,7 @@ impl HealthReporter {
     ) -> Result<Self, Error> {
         crate::validate::id("id", id)?;
         Ok(Self {
-            publisher: Publisher::declare(session, keys.health(kind, id)).await?,
+            publisher: Publisher::declare(session, keys.health_port(kind, id)).await?,
             kind,
             id: id.to_owned(),
             started: Instant::now(),
@@ -49,10 +50,128 @@ impl HealthReporter {
     }
 }
 
+/// Shortest period between health reports, in seconds: shorter would flood the site.
+pub const MIN_PERIOD_S: f64 = 0.01;
+
+/// Checks the settings every node shares, the same way for each: its `site`, its own id
+/// (`id_field` names it: `id` or `robot`), and `health_period_s`, at least [`MIN_PERIOD_S`].
+pub fn validate_node(
+    site: &str,
+    id_field: &'static str,
+    id: &str,
+    health_period_s: f64,
+) -> Result<(), Error> {
+    crate::validate::id("site", site)?;
+    crate::validate::id(id_field, id)?;
+    if health_period_s.is_finite() && health_period_s >= MIN_PERIOD_S {
+        Ok(())
+    } else {
+        Err(Error::Invalid {
+            field: "health_period_s",
+            reason: format!("{health_period_s} is not a period of at least {MIN_PERIOD_S} s"),
+        })
+    }
+}
+
+/// Failed events of one kind (a publish, a reply, a robot joining): counted, and logged at
+/// most once per [`Failures::LOG_EVERY`] with how many went unlogged since, so a broken link
+/// neither floods the log nor ends the node.
+#[derive(Debug)]
+pub struct Failures {
+    what: &'static str,
+    count: u64,
+    unlogged: u64,
+    logged_at: Option<Instant>,
+}
+
+impl Failures {
+    /// Shortest time between two log lines of one kind.
+    pub const LOG_EVERY: Duration = Duration::from_secs(1);
+
+    /// No failures yet of `what`.
+    pub const fn new(what: &'static str) -> Self {
+        Self {
+            what,
+            count: 0,
+            unlogged: 0,
+            logged_at: None,
+        }
+    }
+
+    /// Counts one failure, logging it unless one was logged less than [`Self::LOG_EVERY`] ago.
+    pub fn note(&mut self, error: &dyn Display) {
+        self.note_at(Instant::now(), error);
+    }
+
+    /// [`Self::note`] at `now`; `true` if it was logged.
+    fn note_at(&mut self, now: Instant, error: &dyn Display) -> bool {
+        self.count += 1;
+        if self
+            .logged_at
+            .is_some_and(|t| now.saturating_duration_since(t) < Self::LOG_EVERY)
+        {
+            self.unlogged += 1;
+            return false;
+        }
+        let (what, count, unlogged) = (self.what, self.count, self.unlogged);
+        tracing::warn!("{what} failed (#{count}, {unlogged} more since the last report): {error}");
+        self.unlogged = 0;
+        self.logged_at = Some(now);
+        true
+    }
+
+    /// Failures so far.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+}
+
 /// Builds a counter.
 pub fn counter(name: impl Into<String>, value: u64) -> Counter {
     Counter {
         name: name.into(),
         value,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn failures_are_all_counted_but_logged_once_a_second() {
+        let mut f = Failures::new("publish");
+        let t0 = Instant::now();
+        assert!(f.note_at(t0, &"down"));
+        assert!(!f.note_at(t0 + Duration::from_millis(10), &"down"));
+        assert!(!f.note_at(t0 + Duration::from_millis(999), &"down"));
+        assert_eq!(f.unlogged, 2);
+        assert!(f.note_at(t0 + Duration::from_secs(1), &"down"));
+        assert_eq!(f.unlogged, 0);
+        assert_eq!(f.count(), 4);
+    }
+
+    #[test]
+    fn node_settings_are_checked_alike() {
+        assert!(validate_node("lab", "id", "c1", 1.0).is_ok());
+        assert!(validate_node("lab", "id", "c1", MIN_PERIOD_S).is_ok());
+        for bad in [0.0, 0.005, -1.0, f64::NAN, f64::INFINITY] {
+            let err = validate_node("lab", "id", "c1", bad).expect_err("refused");
+            assert!(
+                matches!(
+                    err,
+                    Error::Invalid {
+                        field: "health_period_s",
+                        ..
+                    }
+                ),
+                "{bad}: {err}"
+            );
+        }
+        assert!(validate_node("a/b", "id", "c1", 1.0).is_err());
+        assert!(matches!(
+            validate_node("lab", "robot", "*", 1.0),
+            Err(Error::Invalid { field: "robot", .. })
+        ));
     }
 }

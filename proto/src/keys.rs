@@ -20,10 +20,25 @@
 //! | `atmas/<site>/registry` | [`RegistrySnapshot`](crate::msg::RegistrySnapshot) (queryable) |
 //! | `atmas/<site>/health/<node>/<id>` | [`NodeHealth`](crate::msg::NodeHealth) |
 //! | `atmas/<site>/trial/<operator>` | [`TrialResult`](crate::msg::TrialResult) |
+//!
+//! The table is also code: [`port`] holds each per-robot topic with its message type, and
+//! [`Keys`] hands out typed [`Key`]s and [`Service`]s, which the [`bus`](crate::bus) declares
+//! take, so a key and the type published or queried on it cannot disagree. The plain `String`
+//! methods ([`Keys::robot`], [`Keys::library`], ...) remain for what needs the raw key (access
+//! rules, the recorder); declaring on one takes an explicit [`Key::raw`] or [`Service::raw`].
+
+use std::fmt;
+use std::marker::PhantomData;
 
 use crate::Error;
-use crate::msg::NodeKind;
+use crate::msg::{
+    AutonomyRequest, CameraFrame, DemoReceipt, DemoSet, Demonstration, EdgePath, ExportRequest,
+    Heartbeat, IntentUpdate, LibraryRequest, LibraryVersions, MotionLibrary, NodeHealth, NodeKind,
+    Plan, RegistryRequest, RegistrySnapshot, ResetDone, ResetRequest, RobotState, Scene,
+    SceneRequest, TeleopCommand, TrialResult, VersionsRequest,
+};
 use crate::validate::id;
+use crate::wire::Message;
 
 const ROOT: &str = "atmas";
 
@@ -58,6 +73,22 @@ pub enum Topic {
 }
 
 impl Topic {
+    /// Every per-robot topic.
+    pub const ALL: [Topic; 12] = [
+        Topic::State,
+        Topic::Teleop,
+        Topic::Autonomy,
+        Topic::Intent,
+        Topic::Plan,
+        Topic::Heartbeat,
+        Topic::Path,
+        Topic::Scene,
+        Topic::CameraLeft,
+        Topic::CameraRight,
+        Topic::Reset,
+        Topic::Alive,
+    ];
+
     /// The per-robot topics an edge acts on: what a replay must not put back on a live site.
     /// Reset is a queryable, but a recording may still hold puts on its key.
     pub const COMMANDS: [Topic; 4] = [
@@ -83,6 +114,172 @@ impl Topic {
             Topic::Reset => "reset",
             Topic::Alive => "alive",
         }
+    }
+}
+
+/// A per-robot topic and the message type published on it: an entry of the [`port`] table.
+#[derive(Debug)]
+pub struct Port<M> {
+    topic: Topic,
+    _message: PhantomData<fn() -> M>,
+}
+
+impl<M> Clone for Port<M> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<M> Copy for Port<M> {}
+
+impl<M> Port<M> {
+    const fn new(topic: Topic) -> Self {
+        Self {
+            topic,
+            _message: PhantomData,
+        }
+    }
+
+    /// The topic.
+    pub const fn topic(self) -> Topic {
+        self.topic
+    }
+}
+
+macro_rules! ports {
+    ($($(#[$doc:meta])* $name:ident: $msg:ty = $topic:ident;)*) => {
+        /// The `Topic → message type` table of the per-robot topics published on.
+        pub mod port {
+            use super::*;
+
+            $($(#[$doc])* pub const $name: Port<$msg> = Port::new(Topic::$topic);)*
+
+            /// Each entry's topic and message type name, for checks over the whole table.
+            pub const ALL: &[(Topic, &str)] = &[$((Topic::$topic, <$msg as Message>::NAME)),*];
+        }
+    };
+}
+
+ports! {
+    /// Robot state, edge → all.
+    STATE: RobotState = State;
+    /// Teleop commands, operator → edge.
+    TELEOP: TeleopCommand = Teleop;
+    /// Autonomy requests, operator → edge.
+    AUTONOMY: AutonomyRequest = Autonomy;
+    /// Intent updates, cloud → all.
+    INTENT: IntentUpdate = Intent;
+    /// Plans, cloud → all.
+    PLAN: Plan = Plan;
+    /// Operator heartbeats, operator → edge.
+    HEARTBEAT: Heartbeat = Heartbeat;
+    /// The path the edge executes, edge → all.
+    PATH: EdgePath = Path;
+    /// The scene, edge → all (also answered to [`Keys::scene_service`] queries).
+    SCENE: Scene = Scene;
+    /// Left camera frames, edge → operator.
+    CAMERA_LEFT: CameraFrame = CameraLeft;
+    /// Right camera frames, edge → operator.
+    CAMERA_RIGHT: CameraFrame = CameraRight;
+}
+
+/// A key expression on which messages of type `M` are published.
+pub struct Key<M> {
+    expr: String,
+    _message: PhantomData<fn() -> M>,
+}
+
+impl<M> Key<M> {
+    /// A key `M` is published on that the [`Keys`] table does not name (a benchmark's own
+    /// key, a key read from a recording): the caller vouches for the type.
+    pub fn raw(expr: impl Into<String>) -> Self {
+        Self {
+            expr: expr.into(),
+            _message: PhantomData,
+        }
+    }
+
+    /// The key expression.
+    pub fn as_str(&self) -> &str {
+        &self.expr
+    }
+
+    /// The key expression, owned.
+    pub fn into_string(self) -> String {
+        self.expr
+    }
+}
+
+impl<M> Clone for Key<M> {
+    fn clone(&self) -> Self {
+        Self::raw(self.expr.clone())
+    }
+}
+
+impl<M> PartialEq for Key<M> {
+    fn eq(&self, other: &Self) -> bool {
+        self.expr == other.expr
+    }
+}
+
+impl<M> Eq for Key<M> {}
+
+impl<M> fmt::Debug for Key<M> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_tuple("Key").field(&self.expr).finish()
+    }
+}
+
+impl<M> fmt::Display for Key<M> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.expr)
+    }
+}
+
+/// A key expression answering `Req` queries with `Rep`.
+pub struct Service<Req, Rep> {
+    expr: String,
+    _messages: PhantomData<fn(Req) -> Rep>,
+}
+
+impl<Req, Rep> Service<Req, Rep> {
+    /// A service the [`Keys`] table does not name: the caller vouches for the types.
+    pub fn raw(expr: impl Into<String>) -> Self {
+        Self {
+            expr: expr.into(),
+            _messages: PhantomData,
+        }
+    }
+
+    /// The key expression.
+    pub fn as_str(&self) -> &str {
+        &self.expr
+    }
+}
+
+impl<Req, Rep> Clone for Service<Req, Rep> {
+    fn clone(&self) -> Self {
+        Self::raw(self.expr.clone())
+    }
+}
+
+impl<Req, Rep> PartialEq for Service<Req, Rep> {
+    fn eq(&self, other: &Self) -> bool {
+        self.expr == other.expr
+    }
+}
+
+impl<Req, Rep> Eq for Service<Req, Rep> {}
+
+impl<Req, Rep> fmt::Debug for Service<Req, Rep> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_tuple("Service").field(&self.expr).finish()
+    }
+}
+
+impl<Req, Rep> fmt::Display for Service<Req, Rep> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.expr)
     }
 }
 
@@ -171,6 +368,81 @@ impl Keys {
     pub fn every_health(&self) -> String {
         format!("{ROOT}/{}/health/**", self.site)
     }
+
+    /// The typed key of `port` for `robot`.
+    pub fn port<M>(&self, robot: &str, port: Port<M>) -> Key<M> {
+        Key::raw(self.robot(robot, port.topic()))
+    }
+
+    /// The typed key of `port` for every robot.
+    pub fn every_port<M>(&self, port: Port<M>) -> Key<M> {
+        Key::raw(self.every_robot(port.topic()))
+    }
+
+    /// The scene of `robot`, on query.
+    pub fn scene_service(&self, robot: &str) -> Service<SceneRequest, Scene> {
+        Service::raw(self.robot(robot, Topic::Scene))
+    }
+
+    /// Trial resets of `robot`.
+    pub fn reset_service(&self, robot: &str) -> Service<ResetRequest, ResetDone> {
+        Service::raw(self.robot(robot, Topic::Reset))
+    }
+
+    /// The motion library of `task` as published on each new version.
+    pub fn library_port(&self, task: &str) -> Key<MotionLibrary> {
+        Key::raw(self.library(task))
+    }
+
+    /// The motion library of `task`, current or of a given version, on query.
+    pub fn library_service(&self, task: &str) -> Service<LibraryRequest, MotionLibrary> {
+        Service::raw(self.library(task))
+    }
+
+    /// Demonstrations of `task` put without asking for a receipt.
+    pub fn demos_port(&self, task: &str) -> Key<Demonstration> {
+        Key::raw(self.demos(task))
+    }
+
+    /// Demonstrations of `task`, each answered with a receipt.
+    pub fn demos_service(&self, task: &str) -> Service<Demonstration, DemoReceipt> {
+        Service::raw(self.demos(task))
+    }
+
+    /// The version history of `task`'s library.
+    pub fn versions_service(&self, task: &str) -> Service<VersionsRequest, LibraryVersions> {
+        Service::raw(self.versions(task))
+    }
+
+    /// Every demonstration of `task`.
+    pub fn export_service(&self, task: &str) -> Service<ExportRequest, DemoSet> {
+        Service::raw(self.export(task))
+    }
+
+    /// The cloud's robot registry.
+    pub fn registry_service(&self) -> Service<RegistryRequest, RegistrySnapshot> {
+        Service::raw(self.registry())
+    }
+
+    /// The health of node `kind` named `id`.
+    pub fn health_port(&self, kind: NodeKind, id: &str) -> Key<NodeHealth> {
+        Key::raw(self.health(kind, id))
+    }
+
+    /// Every node's health.
+    pub fn every_health_port(&self) -> Key<NodeHealth> {
+        Key::raw(self.every_health())
+    }
+
+    /// The trial results of one operator station.
+    pub fn trials_port(&self, operator: &str) -> Key<TrialResult> {
+        Key::raw(self.trials(operator))
+    }
+
+    /// Every station's trial results.
+    pub fn every_trial_port(&self) -> Key<TrialResult> {
+        Key::raw(self.every_trial())
+    }
 }
 
 #[cfg(test)]
@@ -203,6 +475,60 @@ mod tests {
         assert_eq!(k.robot_of("atmas/other/robot/r7/alive"), None);
         assert_eq!(k.robot_of("atmas/labx/robot/r7/alive"), None);
         assert_eq!(k.robot_of("atmas/lab/library/pick"), None);
+    }
+
+    #[test]
+    fn every_published_topic_has_one_type() {
+        for topic in Topic::ALL {
+            let entries: Vec<&str> = port::ALL
+                .iter()
+                .filter(|(t, _)| *t == topic)
+                .map(|(_, name)| *name)
+                .collect();
+            // Reset is only queried and Alive is a liveliness token: nothing is published there.
+            let expected = usize::from(!matches!(topic, Topic::Reset | Topic::Alive));
+            assert_eq!(entries.len(), expected, "{topic:?}: {entries:?}");
+        }
+        assert_eq!(port::STATE.topic(), Topic::State);
+        assert_eq!(port::CAMERA_RIGHT.topic(), Topic::CameraRight);
+        let name = |topic| port::ALL.iter().find(|(t, _)| *t == topic).map(|(_, n)| *n);
+        assert_eq!(name(Topic::State), Some(RobotState::NAME));
+        assert_eq!(name(Topic::CameraLeft), Some(CameraFrame::NAME));
+    }
+
+    #[test]
+    fn typed_keys_are_the_raw_keys_and_round_trip() {
+        let k = Keys::new("lab").expect("valid site");
+        for &(topic, _) in port::ALL {
+            let raw = k.robot("r7", topic);
+            assert_eq!(k.robot_of(&raw), Some("r7"));
+            assert_eq!(raw, format!("atmas/lab/robot/r7/{}", topic.suffix()));
+        }
+        assert_eq!(
+            k.port("r7", port::STATE).as_str(),
+            k.robot("r7", Topic::State)
+        );
+        assert_eq!(
+            k.every_port(port::PLAN).as_str(),
+            k.every_robot(Topic::Plan)
+        );
+        assert_eq!(k.scene_service("r7").as_str(), k.robot("r7", Topic::Scene));
+        assert_eq!(k.reset_service("r7").as_str(), k.robot("r7", Topic::Reset));
+        assert_eq!(k.library_port("pick").as_str(), k.library("pick"));
+        assert_eq!(k.library_service("pick").as_str(), k.library("pick"));
+        assert_eq!(k.demos_port("pick").as_str(), k.demos("pick"));
+        assert_eq!(k.demos_service("pick").as_str(), k.demos("pick"));
+        assert_eq!(k.versions_service("pick").as_str(), k.versions("pick"));
+        assert_eq!(k.export_service("pick").as_str(), k.export("pick"));
+        assert_eq!(k.registry_service().as_str(), k.registry());
+        assert_eq!(
+            k.health_port(NodeKind::Edge, "r7").as_str(),
+            k.health(NodeKind::Edge, "r7")
+        );
+        assert_eq!(k.every_health_port().as_str(), k.every_health());
+        assert_eq!(k.trials_port("s1").as_str(), k.trials("s1"));
+        assert_eq!(k.every_trial_port().as_str(), k.every_trial());
+        assert_eq!(Key::<Plan>::raw("a/b").to_string(), "a/b");
     }
 
     #[test]

@@ -11,8 +11,8 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Duration;
 
 use atmas_proto::bus;
-use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{MAX_PAYLOAD_BYTES, Scene, SceneRequest};
+use atmas_proto::keys::Keys;
+use atmas_proto::msg::{MAX_PAYLOAD_BYTES, SceneRequest};
 use atmas_proto::time::now_ns;
 use atmas_proto::wire;
 use tokio::sync::mpsc;
@@ -339,16 +339,12 @@ impl Writer {
 
     /// The edge publishes its scene when it changes; a recorder that joins later asks for it.
     fn ask_scene(&self, robot: &str) {
-        let key = self.keys.robot(robot, Topic::Scene);
+        let service = self.keys.scene_service(robot);
+        let key = service.as_str().to_owned();
         let (session, queue) = (self.session.clone(), self.queue.clone());
         tokio::spawn(async move {
-            let reply = bus::query::<SceneRequest, Scene>(
-                &session,
-                &key,
-                &SceneRequest {},
-                Duration::from_secs(2),
-            )
-            .await;
+            let reply =
+                bus::query(&session, &service, &SceneRequest {}, Duration::from_secs(2)).await;
             // Re-encoding gives the bytes the edge sent: postcard's encoding is canonical.
             if let Ok(bytes) = reply.and_then(|scene| wire::encode(&scene)) {
                 queue.offer(bytes.len(), || Raw {

@@ -192,48 +192,42 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
         // Queries: the station may ask its robot's scene, not the other robot's, and may not
         // touch the library; the admin may.
         let ask = Duration::from_secs(2);
-        let scene_a: Result<Scene, _> = bus::query(
-            &station,
-            &k.robot(ROBOT_A, Topic::Scene),
-            &SceneRequest {},
-            ask,
-        )
-        .await;
+        let scene_a: Result<Scene, _> =
+            bus::query(&station, &k.scene_service(ROBOT_A), &SceneRequest {}, ask).await;
         assert!(
             scene_a.is_ok(),
             "the station's own robot's scene: {scene_a:?}"
         );
-        let scene_b: Result<Scene, _> = bus::query(
-            &station,
-            &k.robot(ROBOT_B, Topic::Scene),
-            &SceneRequest {},
-            ask,
-        )
-        .await;
+        let scene_b: Result<Scene, _> =
+            bus::query(&station, &k.scene_service(ROBOT_B), &SceneRequest {}, ask).await;
         assert!(scene_b.is_err(), "the station asked panda-2: {scene_b:?}");
         let rollback = VersionsRequest { rollback: Some(1) };
         let by_station: Result<LibraryVersions, _> =
-            bus::query(&station, &k.versions(TASK), &rollback, ask).await;
+            bus::query(&station, &k.versions_service(TASK), &rollback, ask).await;
         assert!(
             by_station.is_err(),
             "the station rolled back: {by_station:?}"
         );
         let stored: Result<DemoReceipt, _> =
-            bus::query(&station, &k.demos(TASK), &demo(1000), ask).await;
+            bus::query(&station, &k.demos_service(TASK), &demo(1000), ask).await;
         assert!(
             stored.is_err(),
             "the station sent a demonstration: {stored:?}"
         );
         let admin = site.session(ADMIN).await;
         let by_admin = demo(1001);
-        let receipt: DemoReceipt =
-            bus::query(&admin, &k.demos(TASK), &by_admin, Duration::from_secs(10))
-                .await
-                .expect("the admin's demonstration is stored");
+        let receipt: DemoReceipt = bus::query(
+            &admin,
+            &k.demos_service(TASK),
+            &by_admin,
+            Duration::from_secs(10),
+        )
+        .await
+        .expect("the admin's demonstration is stored");
         assert_eq!(receipt.id, by_admin.id);
         let versions: LibraryVersions = bus::query(
             &admin,
-            &k.versions(TASK),
+            &k.versions_service(TASK),
             &VersionsRequest { rollback: None },
             ask,
         )

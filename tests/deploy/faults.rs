@@ -235,7 +235,7 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
         let station = site.session(OPERATOR).await;
         let registry: RegistrySnapshot = bus::query(
             &station,
-            &site.keys.registry(),
+            &site.keys.registry_service(),
             &RegistryRequest {},
             Duration::from_secs(5),
         )
@@ -263,7 +263,7 @@ fn the_cloud_killed_during_library_updates_loses_no_acknowledged_demonstration()
         site.start(CLOUD);
         let admin = site.session(ADMIN).await;
         let k = site.keys.clone();
-        let key = k.demos("pick");
+        let key = k.demos_service("pick");
         const DEMOS: usize = 150;
         let acked = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
         let sending = Arc::new(AtomicBool::new(true));
@@ -321,7 +321,7 @@ fn the_cloud_killed_during_library_updates_loses_no_acknowledged_demonstration()
         let acked = acked.lock().expect("acks").clone();
         assert_eq!(acked.len(), DEMOS);
         let ask = Duration::from_secs(10);
-        let export: DemoSet = bus::query(&admin, &k.export("pick"), &ExportRequest {}, ask)
+        let export: DemoSet = bus::query(&admin, &k.export_service("pick"), &ExportRequest {}, ask)
             .await
             .expect("an export");
         let stored: BTreeSet<&str> = export.demos.iter().map(|d| d.id.as_str()).collect();
@@ -334,7 +334,7 @@ fn the_cloud_killed_during_library_updates_loses_no_acknowledged_demonstration()
         // the one in use is the newest.
         let versions: LibraryVersions = bus::query(
             &admin,
-            &k.versions("pick"),
+            &k.versions_service("pick"),
             &VersionsRequest { rollback: None },
             ask,
         )
@@ -345,7 +345,7 @@ fn the_cloud_killed_during_library_updates_loses_no_acknowledged_demonstration()
         for v in &versions.versions {
             let lib: MotionLibrary = bus::query(
                 &admin,
-                &k.library("pick"),
+                &k.library_service("pick"),
                 &LibraryRequest {
                     version: Some(v.version),
                 },

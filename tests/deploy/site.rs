@@ -8,7 +8,7 @@ use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
 use atmas_proto::bus::{self, ZenohSettings};
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::{ControlMode, Demonstration, RobotState, TimedPoint};
 use zenoh::Session;
 
@@ -318,7 +318,7 @@ pub(crate) struct States {
 
 impl States {
     pub(crate) async fn new(session: &Session, keys: &Keys, robot: &str) -> Self {
-        let sub = bus::Subscription::declare(session, keys.robot(robot, Topic::State), 4096)
+        let sub = bus::Subscription::declare(session, keys.port(robot, port::STATE), 4096)
             .await
             .expect("a state subscription");
         Self { sub }

@@ -4,7 +4,7 @@ use std::process::Stdio;
 use std::time::Duration;
 
 use atmas_proto::bus::Subscription;
-use atmas_proto::msg::{Method, TrialResult};
+use atmas_proto::msg::Method;
 
 use crate::site::*;
 
@@ -14,10 +14,9 @@ fn a_va_trial_runs_across_the_hosts_and_the_recorder_records_it() {
         let mut site = Site::new();
         site.start_all();
         let watcher = site.session(RECORDER).await;
-        let mut trials =
-            Subscription::<TrialResult>::declare(&watcher, site.keys.every_trial(), 64)
-                .await
-                .expect("a trial subscription");
+        let mut trials = Subscription::declare(&watcher, site.keys.every_trial_port(), 64)
+            .await
+            .expect("a trial subscription");
         let recording = site.dir.path().join("site.mcap");
         let recorder = site
             .host(RECORDER)

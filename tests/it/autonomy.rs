@@ -5,10 +5,10 @@
 use std::time::Duration;
 
 use atmas_proto::bus::{self, Subscription};
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::{
-    Autonomy, AutonomyAction, ControlMode, EdgePath, HoldReason, IntentUpdate, PathSource,
-    RobotState, Scene, SceneRequest,
+    Autonomy, AutonomyAction, ControlMode, HoldReason, IntentUpdate, PathSource, RobotState, Scene,
+    SceneRequest,
 };
 
 use crate::harness::*;
@@ -86,14 +86,12 @@ impl Rig {
         let sessions = mesh(3).await;
         let (edge, cloud, _) = configs(&site, dir.path());
         let observer = &sessions[2];
-        let states =
-            Subscription::<RobotState>::declare(observer, keys.robot(ROBOT, Topic::State), 4096)
-                .await
-                .expect("subscribe");
-        let intents =
-            Subscription::<IntentUpdate>::declare(observer, keys.robot(ROBOT, Topic::Intent), 4096)
-                .await
-                .expect("subscribe");
+        let states = Subscription::declare(observer, keys.port(ROBOT, port::STATE), 4096)
+            .await
+            .expect("subscribe");
+        let intents = Subscription::declare(observer, keys.port(ROBOT, port::INTENT), 4096)
+            .await
+            .expect("subscribe");
         let cloud = spawn(&sessions[0], |s, stop| atmas_cloud::run(s, cloud, stop));
         let edge = spawn(&sessions[1], |s, stop| atmas_edge::run(s, edge, stop));
         Self {
@@ -120,7 +118,7 @@ async fn a_granted_pick_puts_the_predicted_item_in_the_bin() {
     let scene: Scene = eventually("the scene answered", || async {
         bus::query(
             rig.observer(),
-            &rig.keys.robot(ROBOT, Topic::Scene),
+            &rig.keys.scene_service(ROBOT),
             &SceneRequest {},
             Duration::from_secs(2),
         )
@@ -131,10 +129,9 @@ async fn a_granted_pick_puts_the_predicted_item_in_the_bin() {
     assert_eq!(scene.goals.len(), 3);
     assert_eq!((scene.camera.width, scene.camera.height), (640, 480));
 
-    let mut paths =
-        Subscription::<EdgePath>::declare(rig.observer(), rig.keys.robot(ROBOT, Topic::Path), 4096)
-            .await
-            .expect("subscribe");
+    let mut paths = Subscription::declare(rig.observer(), rig.keys.port(ROBOT, port::PATH), 4096)
+        .await
+        .expect("subscribe");
     let operator = Station::start(rig.observer(), &rig.keys, ROBOT, "station-1").await;
     reach_and_grant(&operator, &mut rig.intents, &mut rig.states).await;
     // The edge says what it executes: the pick's remaining legs, ending over the bin.

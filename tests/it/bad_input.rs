@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use atmas_proto::bus;
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::keys::{Keys, Topic, port};
 use atmas_proto::msg::*;
 use atmas_proto::wire::{self, Message, WIRE_VERSION};
 use atmas_proto::{Error, Rejection};
@@ -166,10 +166,9 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     publish_raw(observer, &keys.demos("pick"), &bad_payloads(&bad_demo)).await;
 
     // A camera frame that is a valid message but no JPEG: the console counts it and skips it.
-    let frames =
-        bus::Publisher::<CameraFrame>::declare(observer, keys.robot("panda-1", Topic::CameraLeft))
-            .await
-            .expect("camera publisher");
+    let frames = bus::Publisher::declare(observer, keys.port("panda-1", port::CAMERA_LEFT))
+        .await
+        .expect("camera publisher");
     frames
         .put(&CameraFrame {
             robot: "panda-1".into(),
@@ -205,7 +204,7 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     // And an empty one, with the reason too, through the typed client.
     match bus::query::<RegistryRequest, RegistrySnapshot>(
         observer,
-        &keys.registry(),
+        &keys.registry_service(),
         &RegistryRequest {},
         Duration::from_secs(5),
     )
@@ -243,7 +242,7 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     // A reset for another robot is refused with the reason, and nothing is reset.
     match bus::query::<ResetRequest, ResetDone>(
         observer,
-        &keys.robot("panda-1", Topic::Reset),
+        &keys.reset_service("panda-1"),
         &ResetRequest {
             robot: "ghost".into(),
         },
@@ -258,7 +257,7 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     }
 
     // Still working: good teleop is accepted, a wrong robot and an old sequence are refused.
-    let teleop = bus::Publisher::<TeleopCommand>::declare(observer, teleop_key)
+    let teleop = bus::Publisher::declare(observer, keys.port("panda-1", port::TELEOP))
         .await
         .expect("publisher");
     assert!(teleop.wait_matched(PATIENCE).await.expect("matching"));
@@ -479,20 +478,14 @@ async fn hostile_payloads_on_every_key_are_counted_and_the_nodes_keep_running() 
     operator.input = atmas_operator::InputConfig::None;
     let observer = &s[3];
     let mut health = HealthWatch::new(observer, &keys).await;
-    let mut states = bus::Subscription::<RobotState>::declare(
-        observer,
-        keys.robot("panda-1", Topic::State),
-        1 << 16,
-    )
-    .await
-    .expect("subscribe to states");
-    let mut intents = bus::Subscription::<IntentUpdate>::declare(
-        observer,
-        keys.robot("panda-1", Topic::Intent),
-        1 << 12,
-    )
-    .await
-    .expect("subscribe to intents");
+    let mut states =
+        bus::Subscription::declare(observer, keys.port("panda-1", port::STATE), 1 << 16)
+            .await
+            .expect("subscribe to states");
+    let mut intents =
+        bus::Subscription::declare(observer, keys.port("panda-1", port::INTENT), 1 << 12)
+            .await
+            .expect("subscribe to intents");
     let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
     let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, edge, stop));
     let operator = spawn(&s[2], |s, stop| atmas_operator::run(s, operator, stop));
@@ -502,7 +495,7 @@ async fn hostile_payloads_on_every_key_are_counted_and_the_nodes_keep_running() 
     .await;
     let scene: Scene = bus::query(
         observer,
-        &keys.robot("panda-1", Topic::Scene),
+        &keys.scene_service("panda-1"),
         &SceneRequest {},
         PATIENCE,
     )
@@ -776,7 +769,7 @@ async fn hostile_payloads_on_every_key_are_counted_and_the_nodes_keep_running() 
         .await;
     let again: Scene = bus::query(
         observer,
-        &keys.robot("panda-1", Topic::Scene),
+        &keys.scene_service("panda-1"),
         &SceneRequest {},
         PATIENCE,
     )

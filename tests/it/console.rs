@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use atmas_operator::{ConsoleToken, InputConfig, OperatorConfig};
 use atmas_proto::bus::Subscription;
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::{
     Autonomy, ControlMode, Heartbeat, HoldReason, Method, NodeKind, RobotState,
 };
@@ -146,13 +146,9 @@ impl Rig {
         tweak(&mut operator);
         let observer = &s[3];
         let health = HealthWatch::new(observer, &keys).await;
-        let mut states = Subscription::<RobotState>::declare(
-            observer,
-            keys.robot("panda-1", Topic::State),
-            4096,
-        )
-        .await
-        .expect("subscribe");
+        let mut states = Subscription::declare(observer, keys.port("panda-1", port::STATE), 4096)
+            .await
+            .expect("subscribe");
         let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
         let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, edge, stop));
         let operator = spawn(&s[2], |s, stop| atmas_operator::run(s, operator, stop));
@@ -371,10 +367,9 @@ async fn the_heartbeats_live_as_long_as_the_page_holding_control() {
     operator.console.listen = format!("127.0.0.1:{port}");
     let token = ConsoleToken::generate().expect("a token");
     operator.console.token = Some(token.clone());
-    let mut beats =
-        Subscription::<Heartbeat>::declare(&s[1], keys.robot("panda-1", Topic::Heartbeat), 1024)
-            .await
-            .expect("subscribe");
+    let mut beats = Subscription::declare(&s[1], keys.port("panda-1", port::HEARTBEAT), 1024)
+        .await
+        .expect("subscribe");
     let operator = spawn(&s[0], |s, stop| atmas_operator::run(s, operator, stop));
     let browser = Browser::start().await;
     browser

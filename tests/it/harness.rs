@@ -74,7 +74,7 @@ where
 pub(crate) async fn registry(session: &Session, keys: &Keys) -> Option<RegistrySnapshot> {
     bus::query(
         session,
-        &keys.registry(),
+        &keys.registry_service(),
         &RegistryRequest {},
         Duration::from_secs(1),
     )
@@ -89,7 +89,7 @@ pub(crate) struct HealthWatch {
 
 impl HealthWatch {
     pub(crate) async fn new(session: &Session, keys: &Keys) -> Self {
-        let sub = Subscription::declare(session, keys.every_health(), 1024)
+        let sub = Subscription::declare(session, keys.every_health_port(), 1024)
             .await
             .expect("subscribe to health");
         Self { sub }

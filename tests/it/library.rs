@@ -6,7 +6,7 @@ use std::time::Duration;
 use atmas_cloud::CloudConfig;
 use atmas_proto::Error;
 use atmas_proto::bus::{self, Subscription};
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::*;
 use atmas_proto::wire::{Message, WIRE_VERSION};
 use zenoh::Session;
@@ -42,7 +42,13 @@ async fn submit(
     keys: &Keys,
     demo: &Demonstration,
 ) -> Result<DemoReceipt, Error> {
-    bus::query(session, &keys.demos(TASK), demo, Duration::from_secs(10)).await
+    bus::query(
+        session,
+        &keys.demos_service(TASK),
+        demo,
+        Duration::from_secs(10),
+    )
+    .await
 }
 
 /// Sends raw bytes as a demonstration query, for payloads a valid sender cannot encode.
@@ -65,16 +71,21 @@ async fn submit_raw(session: &Session, keys: &Keys, bytes: Vec<u8>) -> String {
 }
 
 async fn stored_ids(session: &Session, keys: &Keys) -> Vec<String> {
-    let set: DemoSet = bus::query(session, &keys.export(TASK), &ExportRequest {}, PATIENCE)
-        .await
-        .expect("export");
+    let set: DemoSet = bus::query(
+        session,
+        &keys.export_service(TASK),
+        &ExportRequest {},
+        PATIENCE,
+    )
+    .await
+    .expect("export");
     set.demos.into_iter().map(|d| d.id).collect()
 }
 
 async fn versions(session: &Session, keys: &Keys, rollback: Option<u64>) -> LibraryVersions {
     bus::query(
         session,
-        &keys.versions(TASK),
+        &keys.versions_service(TASK),
         &VersionsRequest { rollback },
         PATIENCE,
     )
@@ -85,7 +96,7 @@ async fn versions(session: &Session, keys: &Keys, rollback: Option<u64>) -> Libr
 async fn current(session: &Session, keys: &Keys) -> MotionLibrary {
     bus::query(
         session,
-        &keys.library(TASK),
+        &keys.library_service(TASK),
         &LibraryRequest::default(),
         PATIENCE,
     )
@@ -103,7 +114,7 @@ async fn library_when(
     eventually(what, || async {
         bus::query::<_, MotionLibrary>(
             session,
-            &keys.library(TASK),
+            &keys.library_service(TASK),
             &LibraryRequest::default(),
             Duration::from_secs(1),
         )
@@ -147,10 +158,9 @@ async fn demonstrations_are_checked_stored_learned_and_survive_a_restart() {
     let seeded = stored_ids(observer, &keys).await;
     assert_eq!(seeded.len(), 9);
 
-    let mut announcements =
-        Subscription::<MotionLibrary>::declare(observer, keys.library(TASK), 16)
-            .await
-            .expect("subscribe");
+    let mut announcements = Subscription::declare(observer, keys.library_port(TASK), 16)
+        .await
+        .expect("subscribe");
 
     // Good demonstrations are acknowledged once stored.
     let receipt = submit(observer, &keys, &reach("mine-1", 2, 200))
@@ -210,7 +220,7 @@ async fn demonstrations_are_checked_stored_learned_and_survive_a_restart() {
     // Older versions stay retrievable, and the current one can be rolled back.
     let old: MotionLibrary = bus::query(
         observer,
-        &keys.library(TASK),
+        &keys.library_service(TASK),
         &LibraryRequest { version: Some(1) },
         PATIENCE,
     )
@@ -226,7 +236,7 @@ async fn demonstrations_are_checked_stored_learned_and_survive_a_restart() {
     assert_eq!(current(observer, &keys).await.version, 1);
     match bus::query::<_, LibraryVersions>(
         observer,
-        &keys.versions(TASK),
+        &keys.versions_service(TASK),
         &VersionsRequest { rollback: Some(7) },
         PATIENCE,
     )
@@ -257,14 +267,12 @@ async fn inference_follows_a_new_library_version() {
     let (edge, _, _) = configs(&site, dir.path());
     let config = cloud_config(&site, dir.path());
     let observer = &s[2];
-    let mut intents =
-        Subscription::<IntentUpdate>::declare(observer, keys.robot("panda-1", Topic::Intent), 1024)
-            .await
-            .expect("subscribe");
-    let mut plans =
-        Subscription::<Plan>::declare(observer, keys.robot("panda-1", Topic::Plan), 1024)
-            .await
-            .expect("subscribe");
+    let mut intents = Subscription::declare(observer, keys.port("panda-1", port::INTENT), 1024)
+        .await
+        .expect("subscribe");
+    let mut plans = Subscription::declare(observer, keys.port("panda-1", port::PLAN), 1024)
+        .await
+        .expect("subscribe");
     let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, config, stop));
     let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, edge, stop));
 

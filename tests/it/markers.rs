@@ -7,8 +7,8 @@ use std::collections::HashMap;
 use atmas_operator::markers::Image;
 use atmas_operator::{InputConfig, StudyConfig};
 use atmas_proto::bus::Subscription;
-use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{CameraFrame, Encoding, Eye, Method, Plan};
+use atmas_proto::keys::{Keys, port};
+use atmas_proto::msg::{CameraFrame, Encoding, Eye, Method};
 use atmas_proto::time::now_ns;
 use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message;
@@ -46,15 +46,13 @@ async fn markers_appear_in_both_eyes_with_the_first_plan() {
     });
     let observer = &s[3];
     let robot = "panda-1";
-    let mut raw_left =
-        Subscription::<CameraFrame>::declare(observer, keys.robot(robot, Topic::CameraLeft), 256)
-            .await
-            .expect("subscribe");
-    let mut raw_right =
-        Subscription::<CameraFrame>::declare(observer, keys.robot(robot, Topic::CameraRight), 256)
-            .await
-            .expect("subscribe");
-    let mut plans = Subscription::<Plan>::declare(observer, keys.robot(robot, Topic::Plan), 256)
+    let mut raw_left = Subscription::declare(observer, keys.port(robot, port::CAMERA_LEFT), 256)
+        .await
+        .expect("subscribe");
+    let mut raw_right = Subscription::declare(observer, keys.port(robot, port::CAMERA_RIGHT), 256)
+        .await
+        .expect("subscribe");
+    let mut plans = Subscription::declare(observer, keys.port(robot, port::PLAN), 256)
         .await
         .expect("subscribe");
     let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));

@@ -2,8 +2,8 @@
 
 use atmas_edge::{CameraConfig, EdgeConfig};
 use atmas_proto::bus::Subscription;
-use atmas_proto::keys::{Keys, Topic};
-use atmas_proto::msg::{CameraFrame, Encoding, Eye, NodeKind, RobotState};
+use atmas_proto::keys::{Keys, port};
+use atmas_proto::msg::{CameraFrame, Encoding, Eye, NodeKind};
 
 use crate::harness::*;
 
@@ -16,10 +16,9 @@ async fn messages_flow_both_ways() {
     let (edge, cloud, operator) = configs(&site, dir.path());
     let observer = &s[3];
     let mut health = HealthWatch::new(observer, &keys).await;
-    let mut states =
-        Subscription::<RobotState>::declare(observer, keys.robot("panda-1", Topic::State), 64)
-            .await
-            .expect("subscribe");
+    let mut states = Subscription::declare(observer, keys.port("panda-1", port::STATE), 64)
+        .await
+        .expect("subscribe");
 
     let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
     let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, edge, stop));
@@ -140,10 +139,9 @@ async fn the_edge_streams_stereo_frames_of_its_scene() {
         ..edge
     };
     let observer = &s[1];
-    let subscribe =
-        |topic| Subscription::<CameraFrame>::declare(observer, keys.robot("panda-1", topic), 8);
-    let mut left = subscribe(Topic::CameraLeft).await.expect("subscribe");
-    let mut right = subscribe(Topic::CameraRight).await.expect("subscribe");
+    let subscribe = |port| Subscription::declare(observer, keys.port("panda-1", port), 8);
+    let mut left = subscribe(port::CAMERA_LEFT).await.expect("subscribe");
+    let mut right = subscribe(port::CAMERA_RIGHT).await.expect("subscribe");
     let started = atmas_proto::time::now_ns();
     let edge = spawn(&s[0], |s, stop| atmas_edge::run(s, edge, stop));
     let (l, r) = (next_frame(&mut left).await, next_frame(&mut right).await);

@@ -127,7 +127,7 @@ async fn a_killed_cloud_keeps_every_acknowledged_demonstration() {
     let ask_library = || async {
         bus::query::<_, MotionLibrary>(
             &observer,
-            &keys.library("pick"),
+            &keys.library_service("pick"),
             &LibraryRequest::default(),
             Duration::from_secs(1),
         )
@@ -150,7 +150,7 @@ async fn a_killed_cloud_keeps_every_acknowledged_demonstration() {
     for i in 0..5 {
         let receipt: DemoReceipt = bus::query(
             &observer,
-            &keys.demos("pick"),
+            &keys.demos_service("pick"),
             &demo(i),
             Duration::from_secs(10),
         )
@@ -170,9 +170,14 @@ async fn a_killed_cloud_keeps_every_acknowledged_demonstration() {
     let _cloud = node("cloud", dir, &cloud_config);
     let after = eventually("the restarted cloud process's library", ask_library).await;
     assert_eq!(after.version, learned.version);
-    let set: DemoSet = bus::query(&observer, &keys.export("pick"), &ExportRequest {}, PATIENCE)
-        .await
-        .expect("export");
+    let set: DemoSet = bus::query(
+        &observer,
+        &keys.export_service("pick"),
+        &ExportRequest {},
+        PATIENCE,
+    )
+    .await
+    .expect("export");
     for i in 0..5 {
         assert!(
             set.demos.iter().any(|d| d.id == format!("acked-{i}")),
@@ -185,7 +190,7 @@ async fn a_killed_cloud_keeps_every_acknowledged_demonstration() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stalled_edge_process_holds_instead_of_jumping() {
     use atmas_proto::bus::Subscription;
-    use atmas_proto::keys::Topic;
+    use atmas_proto::keys::port;
     use atmas_proto::msg::{ControlMode, HoldReason, RobotState};
 
     let site = unique_site("stall");
@@ -200,10 +205,9 @@ async fn a_stalled_edge_process_holds_instead_of_jumping() {
     })
     .await
     .expect("observer session");
-    let mut states =
-        Subscription::<RobotState>::declare(&observer, keys.robot("panda-1", Topic::State), 8192)
-            .await
-            .expect("subscribe");
+    let mut states = Subscription::declare(&observer, keys.port("panda-1", port::STATE), 8192)
+        .await
+        .expect("subscribe");
     let station = crate::station::Station::start(&observer, &keys, "panda-1", "station-1").await;
     // The hand moves on throughout, so the servo has somewhere to go every tick.
     let drive = station.hold([0.15, 0.0, 0.0], 1.5);

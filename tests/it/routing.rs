@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 
 use atmas_edge::EdgeConfig;
 use atmas_proto::bus::{DeclaredKey, Publisher, Subscription};
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::{NodeHealth, NodeKind};
 
 use crate::harness::*;
@@ -25,10 +25,10 @@ async fn a_declared_key_changes_routing_not_delivery() {
     let keys = Keys::new(&unique_site("declared")).expect("valid site");
     let s = mesh(2).await;
     let key = keys.health(NodeKind::Edge, "e");
-    let mut sub = Subscription::<NodeHealth>::declare(&s[0], keys.every_health(), 64)
+    let mut sub = Subscription::declare(&s[0], keys.every_health_port(), 64)
         .await
         .expect("subscribe");
-    let publisher = Publisher::<NodeHealth>::declare(&s[1], key.clone())
+    let publisher = Publisher::declare(&s[1], keys.health_port(NodeKind::Edge, "e"))
         .await
         .expect("declare publisher");
     assert!(publisher.wait_matched(PATIENCE).await.expect("matching"));
@@ -92,13 +92,9 @@ async fn a_robot_that_comes_back_is_served_again() {
     .await;
     let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, robot(), stop));
     eventually("robot-a streaming again", streaming).await;
-    let mut intents = Subscription::<atmas_proto::msg::IntentUpdate>::declare(
-        &s[2],
-        keys.robot("robot-a", Topic::Intent),
-        64,
-    )
-    .await
-    .expect("subscribe to intents");
+    let mut intents = Subscription::declare(&s[2], keys.port("robot-a", port::INTENT), 64)
+        .await
+        .expect("subscribe to intents");
     tokio::time::timeout(PATIENCE, intents.recv())
         .await
         .expect("an intent for robot-a after it came back")

@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use atmas_proto::bus::Subscription;
-use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::{
     AutonomyAction, AutonomyRequest, CommandKind, ControlMode, Origin, RefusalReason, RobotState,
 };
@@ -33,13 +33,9 @@ impl Rig {
         let sessions = mesh(2).await;
         let (mut config, _, _) = configs(&site, dir.path());
         config.estop_latch = Some(dir.path().join("estop").join(ROBOT));
-        let states = Subscription::<RobotState>::declare(
-            &sessions[1],
-            keys.robot(ROBOT, Topic::State),
-            4096,
-        )
-        .await
-        .expect("subscribe");
+        let states = Subscription::declare(&sessions[1], keys.port(ROBOT, port::STATE), 4096)
+            .await
+            .expect("subscribe");
         let mut rig = Self {
             keys,
             sessions,

@@ -26,7 +26,7 @@ async fn one_trial(method: Method, seed: u64) -> TrialResult {
         trials: Some(1),
         ..StudyConfig::default()
     });
-    let mut results = Subscription::<TrialResult>::declare(&s[3], keys.every_trial(), 16)
+    let mut results = Subscription::declare(&s[3], keys.every_trial_port(), 16)
         .await
         .expect("subscribe to trial results");
     let cloud = spawn(&s[0], |s, stop| atmas_cloud::run(s, cloud, stop));
