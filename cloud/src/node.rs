@@ -1,4 +1,10 @@
 //! The cloud node on the bus: robot registry, motion-library service and per-robot inference.
+//!
+//! The node is three parts: its [`Ports`] (typed, from the proto key table, each counted in
+//! the health report where it is declared), its state [`Cloud`] (the registry, the library in
+//! use and the counts, with no I/O), and the [`Pump`] that moves events between them. A
+//! failed event (a robot joining, a publish, a reply) is counted and logged at a bounded
+//! rate; only the shutdown ends the node.
 
 use std::collections::HashMap;
 use std::future::Future;
@@ -6,31 +12,32 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use atmas_proto::bus::{DeclaredKey, Publisher, Queryable, Request, Subscription};
-use atmas_proto::health::{Failures, HealthReporter, counter};
+use atmas_proto::bus::{DeclaredKey, Delivery, Publisher, Queryable, Request, Subscription};
+use atmas_proto::health::{self, Failures, HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic, port};
 use atmas_proto::msg::{
-    DemoSet, IntentUpdate, MAX_EXPORT, MAX_EXPORT_SAMPLES, MotionLibrary, NodeKind, Plan,
-    RobotState,
+    Counter, DemoReceipt, DemoSet, Demonstration, ExportRequest, IntentUpdate, LibraryRequest,
+    LibraryVersions, MAX_EXPORT, MAX_EXPORT_SAMPLES, MotionLibrary, NodeKind, Plan,
+    RegistryRequest, RegistrySnapshot, RobotState, VersionsRequest,
 };
 use atmas_proto::time::now_ns;
 use tokio::sync::mpsc::error::TrySendError;
 use tokio::sync::{mpsc, watch};
-use tokio::time::MissedTickBehavior;
+use tokio::task::JoinHandle;
 use zenoh::Session;
 use zenoh::sample::SampleKind;
 
 use crate::Error;
 use crate::config::CloudConfig;
-use crate::inference::Tracker;
+use crate::inference::{Tracker, Update};
 use crate::intent::GoalSet;
 use crate::quota::{self, Quotas};
 use crate::registry::Registry;
 use crate::service::{self, DemoCounts, Job, Learned, blocking};
 use crate::store::Store;
 
-/// Counters the loop keeps besides the bus's own.
-#[derive(Debug, Default)]
+/// Counters the state keeps besides the bus's own.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
 struct Counts {
     key_mismatch: u64,
     no_token: u64,
@@ -65,7 +72,7 @@ impl Outlets {
 struct Failed {
     join: Failures,
     library: Failures,
-    health: Failures,
+    reply: Failures,
 }
 
 impl Default for Failed {
@@ -73,29 +80,298 @@ impl Default for Failed {
         Self {
             join: Failures::new("declaring a joining robot's publishers"),
             library: Failures::new("applying a new library version"),
-            health: Failures::new("health publish"),
+            reply: Failures::new("reply"),
         }
     }
 }
 
-/// Swaps `next` in and publishes it; a failure is noted in `failed`, and the node keeps the
-/// library it had.
-async fn apply(
-    library: &mut Arc<MotionLibrary>,
-    goals: &mut Arc<GoalSet>,
-    next: MotionLibrary,
-    registry: &mut Registry,
-    config: &CloudConfig,
-    publisher: &Publisher<MotionLibrary>,
-    failed: &mut Failures,
-) {
-    let applied = match swap(library, goals, next, registry, config) {
-        Ok(()) => publisher.put(library).await.map_err(Error::from),
-        Err(e) => Err(e),
-    };
-    if let Err(e) = applied {
-        failed.note(&e);
+/// The site-wide ports of the node, each registered with the health report as it is
+/// declared.
+struct Ports {
+    states: Subscription<RobotState>,
+    presence: mpsc::UnboundedReceiver<(String, SampleKind)>,
+    _presence: zenoh::pubsub::Subscriber<()>,
+    registry: Queryable<RegistryRequest, RegistrySnapshot>,
+    library_pub: Publisher<MotionLibrary>,
+    library: Queryable<LibraryRequest, MotionLibrary>,
+    demos: Queryable<Demonstration, DemoReceipt>,
+    demo_puts: Subscription<Demonstration>,
+    versions: Queryable<VersionsRequest, LibraryVersions>,
+    export: Queryable<ExportRequest, DemoSet>,
+    health: HealthReporter,
+}
+
+impl Ports {
+    async fn declare(session: &Session, keys: &Keys, config: &CloudConfig) -> Result<Self, Error> {
+        let task = config.task.as_str();
+        let mut health =
+            HealthReporter::declare(session, keys, NodeKind::Cloud, &config.id).await?;
+        let states = Subscription::declare(session, keys.every_port(port::STATE), 8192).await?;
+        // History delivers the tokens of robots that were up before this node, all at once
+        // while the subscriber is being declared: a bounded channel nobody drains yet would
+        // stall that declaration once a site has more robots than the channel holds. Presence
+        // changes are as many as robots come and go, so an unbounded channel is safe.
+        let (presence_tx, presence) = mpsc::unbounded_channel::<(String, SampleKind)>();
+        let presence_sub = session
+            .liveliness()
+            .declare_subscriber(keys.every_robot(Topic::Alive))
+            .history(true)
+            .callback(move |sample| {
+                let _ = presence_tx.send((sample.key_expr().as_str().to_owned(), sample.kind()));
+            })
+            .await
+            .map_err(atmas_proto::Error::from)?;
+        let registry = Queryable::declare(session, keys.registry_service(), 64).await?;
+        let library = Queryable::declare(session, keys.library_service(task), 64).await?;
+        let demos = Queryable::declare(session, keys.demos_service(task), 256).await?;
+        let demo_puts = Subscription::declare(session, keys.demos_port(task), 256).await?;
+        let versions = Queryable::declare(session, keys.versions_service(task), 16).await?;
+        let export = Queryable::declare(session, keys.export_service(task), 16).await?;
+        Ok(Self {
+            states: health.track("state", states),
+            presence,
+            _presence: presence_sub,
+            registry: health.track("registry", registry),
+            library_pub: Publisher::declare(session, keys.library_port(task)).await?,
+            library: health.track("library.query", library),
+            demos: health.track("demos.query", demos),
+            demo_puts: health.track("demos.put", demo_puts),
+            versions: health.track("versions.query", versions),
+            export: health.track("export.query", export),
+            health,
+        })
     }
+}
+
+/// The node's state: what it knows of the site and the library in use. No I/O: the pump
+/// feeds it events and carries out what it answers.
+#[derive(Debug)]
+struct Cloud {
+    config: CloudConfig,
+    keys: Keys,
+    registry: Registry,
+    counts: Counts,
+    library: Arc<MotionLibrary>,
+    goals: Arc<GoalSet>,
+    /// Every library change the node makes or takes carries the rollbacks made before it; a
+    /// learned version from before the last rollback applied is stale and not taken.
+    applied_rollbacks: u64,
+    /// Inference runs on this node's monotonic clock from here, never on the robots' stamps.
+    started: Instant,
+    period_ns: u64,
+}
+
+impl Cloud {
+    fn new(
+        config: CloudConfig,
+        keys: Keys,
+        library: MotionLibrary,
+        rollbacks: u64,
+    ) -> Result<Self, Error> {
+        Ok(Self {
+            period_ns: (1e9 / config.inference_rate_hz) as u64,
+            goals: GoalSet::from_library(&library)?,
+            library: Arc::new(library),
+            config,
+            keys,
+            registry: Registry::default(),
+            counts: Counts::default(),
+            applied_rollbacks: rollbacks,
+            started: Instant::now(),
+        })
+    }
+
+    /// The clock a batch of states is judged and scheduled by, read once per batch: the
+    /// states of a batch were all waiting when it began.
+    fn clock(&self) -> Clock {
+        Clock {
+            wall_ns: now_ns(),
+            received_ns: u64::try_from(self.started.elapsed().as_nanos()).unwrap_or(u64::MAX),
+        }
+    }
+
+    /// Registers one state and runs its robot's inference on it.
+    fn infer(&mut self, clock: Clock, d: Delivery<RobotState>) -> Option<Update> {
+        let counts = &mut self.counts;
+        // A state must come from the robot it names, or one robot could pose as another.
+        if self.keys.robot_of(d.key.as_str()) != Some(d.msg.robot.as_str()) {
+            counts.key_mismatch += 1;
+            return None;
+        }
+        // Nor is a state taken whose stamp no synchronised clock would give: it would reach
+        // the robot's guidance (the plan starts at the state's stamp) and the registry as if
+        // current.
+        match stamp_refusal(&self.config, d.msg.stamp_ns, clock.wall_ns) {
+            Some(Skew::Ahead) => {
+                counts.stamp_ahead += 1;
+                return None;
+            }
+            Some(Skew::Behind) => {
+                counts.stamp_behind += 1;
+                return None;
+            }
+            None => {}
+        }
+        let Some(robot) = self.registry.state(d.msg) else {
+            counts.no_token += 1;
+            return None;
+        };
+        let (config, goals) = (&self.config, &self.goals);
+        let tracker = robot
+            .tracker
+            .get_or_insert_with(|| Tracker::new(&config.predictor, Arc::clone(goals)));
+        let state = robot.latest.as_ref()?;
+        tracker.observe(
+            state,
+            clock.received_ns,
+            self.period_ns,
+            config.plan_speed_mps,
+        )
+    }
+
+    /// Counts the outcome of publishing one update.
+    fn published(&mut self, ok: bool) {
+        if ok {
+            self.counts.intents += 1;
+        } else {
+            self.counts.publish_failed += 1;
+        }
+    }
+
+    /// Makes `next` the library in use: every robot's predictor moves to it, keeping the
+    /// robot. On an error the node keeps the library it had.
+    fn swap(&mut self, next: MotionLibrary) -> Result<(), Error> {
+        self.goals = GoalSet::from_library(&next)?;
+        self.library = Arc::new(next);
+        for robot in self.registry.robots_mut() {
+            if let Some(t) = robot.tracker.as_mut() {
+                t.swap(&self.config.predictor, Arc::clone(&self.goals));
+            }
+        }
+        Ok(())
+    }
+
+    /// A rollback was made, `made` in all: learning asked for before it is stale from now on.
+    fn rolled_back(&mut self, made: u64) {
+        self.applied_rollbacks = made;
+    }
+
+    /// Whether a learned version is still current: one learned before the last rollback
+    /// applied is not, and the rollback stands.
+    fn takes(&self, learned: &Learned) -> bool {
+        learned.rollbacks >= self.applied_rollbacks
+    }
+
+    /// The node's own counters.
+    fn counters(&self) -> Vec<Counter> {
+        let c = &self.counts;
+        vec![
+            counter("robots.alive", self.registry.len() as u64),
+            counter("state.rejected.key_mismatch", c.key_mismatch),
+            counter("state.rejected.stamp_ahead", c.stamp_ahead),
+            counter("state.rejected.stamp_behind", c.stamp_behind),
+            counter("state.ignored.no_token", c.no_token),
+            counter("intent.published", c.intents),
+            counter("intent.publish_failed", c.publish_failed),
+            counter("library.version", self.library.version),
+        ]
+    }
+}
+
+/// The demonstration writer and the learner, each a task behind a bounded channel.
+struct Background {
+    /// One writer in front of the store, behind a bounded queue: a burst beyond it is refused
+    /// as busy at once instead of piling up tasks that wait for the store.
+    jobs: mpsc::Sender<Job>,
+    quotas: Arc<Mutex<Quotas>>,
+    demo_counts: Arc<DemoCounts>,
+    writer: JoinHandle<()>,
+    learned: mpsc::Receiver<Learned>,
+    superseded: Arc<AtomicU64>,
+    learner: JoinHandle<()>,
+}
+
+impl Background {
+    fn start(store: &Arc<Store>, config: &CloudConfig, due: bool, rollbacks: u64) -> Self {
+        // The learner's wake-up: the rollbacks made when the newest demonstration was stored.
+        let (wake, wake_rx) = watch::channel(rollbacks);
+        if due {
+            tracing::info!("demonstrations arrived after the newest version; learning again");
+            wake.send_modify(|_| {});
+        }
+        let (learned_tx, learned) = mpsc::channel::<Learned>(4);
+        let superseded = Arc::new(AtomicU64::new(0));
+        let learner = tokio::spawn(service::learner(
+            Arc::clone(store),
+            config.task.clone(),
+            config.dmp.learn_settings(),
+            Duration::from_millis(config.learn_delay_ms),
+            wake_rx,
+            learned_tx,
+            Arc::clone(&superseded),
+        ));
+        let (jobs, jobs_rx) = mpsc::channel::<Job>(config.demo_queue);
+        let quotas = Arc::new(Mutex::new(Quotas::new(
+            config.demos_per_minute,
+            config.demos_pending_per_operator,
+        )));
+        let demo_counts = Arc::new(DemoCounts::default());
+        let writer = tokio::spawn(service::writer(
+            Arc::clone(store),
+            config.goals.clone(),
+            jobs_rx,
+            Arc::clone(&quotas),
+            Arc::clone(&demo_counts),
+            wake,
+        ));
+        Self {
+            jobs,
+            quotas,
+            demo_counts,
+            writer,
+            learned,
+            superseded,
+            learner,
+        }
+    }
+
+    /// The writer stores what is queued (a bounded amount) and ends; with it goes the
+    /// learner's wake-up, and the learner ends after any learning under way, so the store is
+    /// closed when this returns and a restart can open it.
+    async fn stop(self) {
+        drop(self.jobs);
+        if let Err(e) = self.writer.await {
+            tracing::warn!("the demonstration writer ended abnormally: {e}");
+        }
+        drop(self.learned);
+        if let Err(e) = self.learner.await {
+            tracing::warn!("the learner ended abnormally: {e}");
+        }
+    }
+}
+
+/// Opens the store and prepares the first library: the one stored, or one learned from
+/// seeded demonstrations. Also whether learning is due, and the rollbacks made so far.
+async fn open(config: &CloudConfig) -> Result<(Arc<Store>, MotionLibrary, bool, u64), Error> {
+    let path = config.store_path();
+    let store = Arc::new(blocking(move || Store::open(&path)).await?);
+    let (s, task, goals) = (
+        Arc::clone(&store),
+        config.task.clone(),
+        config.goals.clone(),
+    );
+    let (per_goal, seed, learn) = (
+        config.seed_demos_per_goal,
+        config.seed,
+        config.dmp.learn_settings(),
+    );
+    let (first, due, rollbacks) = blocking(move || {
+        let first = service::prepare(&s, &task, &goals, per_goal, seed, &learn)?;
+        let due = service::learning_due(&s, &first)?;
+        Ok((first, due, s.rollbacks()?))
+    })
+    .await?;
+    Ok((store, first, due, rollbacks))
 }
 
 /// Runs the cloud node on `session` until `shutdown` resolves.
@@ -106,268 +382,218 @@ pub async fn run(
 ) -> Result<(), Error> {
     config.validate()?;
     let keys = Keys::new(&config.site)?;
-    let task = config.task.clone();
-    let learn_settings = config.dmp.learn_settings();
-    let path = config.store_path();
-    let store = Arc::new(blocking(move || Store::open(&path)).await?);
-    let (first, due, rollbacks) = {
-        let (store, task, goals) = (Arc::clone(&store), task.clone(), config.goals.clone());
-        let (per_goal, seed) = (config.seed_demos_per_goal, config.seed);
-        blocking(move || {
-            let first = service::prepare(&store, &task, &goals, per_goal, seed, &learn_settings)?;
-            let due = service::learning_due(&store, &first)?;
-            Ok((first, due, store.rollbacks()?))
-        })
-        .await?
-    };
-    let mut goals = GoalSet::from_library(&first)?;
-    let mut library = Arc::new(first);
-
-    let mut states = Subscription::declare(&session, keys.every_port(port::STATE), 8192).await?;
-    // History delivers the tokens of robots that were up before this node, all at once while
-    // the subscriber is being declared: a bounded channel nobody drains yet would stall that
-    // declaration once a site has more robots than the channel holds. Presence changes are as
-    // many as robots come and go, so an unbounded channel fed by the callback is safe.
-    let (presence_tx, mut presence) = mpsc::unbounded_channel::<(String, SampleKind)>();
-    let _presence = session
-        .liveliness()
-        .declare_subscriber(keys.every_robot(Topic::Alive))
-        .history(true)
-        .callback(move |sample| {
-            let _ = presence_tx.send((sample.key_expr().as_str().to_owned(), sample.kind()));
-        })
-        .await
-        .map_err(atmas_proto::Error::from)?;
-    let mut registry_q = Queryable::declare(&session, keys.registry_service(), 64).await?;
-    let library_pub = Publisher::declare(&session, keys.library_port(&task)).await?;
-    let mut library_q = Queryable::declare(&session, keys.library_service(&task), 64).await?;
-    let mut demo_q = Queryable::declare(&session, keys.demos_service(&task), 256).await?;
-    let mut demo_sub = Subscription::declare(&session, keys.demos_port(&task), 256).await?;
-    let mut versions_q = Queryable::declare(&session, keys.versions_service(&task), 16).await?;
-    let mut export_q = Queryable::declare(&session, keys.export_service(&task), 16).await?;
-    let health = HealthReporter::declare(&session, &keys, NodeKind::Cloud, &config.id).await?;
-
-    // The learner's wake-up: the rollbacks made when the newest demonstration was stored.
-    let (wake, wake_rx) = watch::channel(rollbacks);
-    if due {
-        tracing::info!("demonstrations arrived after the newest version; learning again");
-        wake.send_modify(|_| {});
-    }
-    let (learned_tx, mut learned) = mpsc::channel::<Learned>(4);
-    let superseded = Arc::new(AtomicU64::new(0));
-    let learner = tokio::spawn(service::learner(
-        Arc::clone(&store),
-        task.clone(),
-        learn_settings,
-        Duration::from_millis(config.learn_delay_ms),
-        wake_rx,
-        learned_tx,
-        Arc::clone(&superseded),
-    ));
-    // Every library change the loop makes or takes carries the rollbacks made before it; a
-    // learned version from before the last rollback applied is stale and not taken.
-    let mut applied_rollbacks = rollbacks;
-    // One writer in front of the store, behind a bounded queue: a burst beyond it is refused as
-    // busy at once instead of piling up tasks that wait for the store.
-    let (jobs, jobs_rx) = mpsc::channel::<Job>(config.demo_queue);
-    let quotas = Arc::new(Mutex::new(Quotas::new(
-        config.demos_per_minute,
-        config.demos_pending_per_operator,
-    )));
-    let demo_counts = Arc::new(DemoCounts::default());
-    let writer = tokio::spawn(service::writer(
-        Arc::clone(&store),
-        config.goals.clone(),
-        jobs_rx,
-        Arc::clone(&quotas),
-        Arc::clone(&demo_counts),
-        wake,
-    ));
-    library_pub.put(&library).await?;
+    let (store, first, due, rollbacks) = open(&config).await?;
+    let ports = Ports::declare(&session, &keys, &config).await?;
+    let background = Background::start(&store, &config, due, rollbacks);
+    let report = health::interval(config.health_period_s);
+    let cloud = Cloud::new(config, keys, first, rollbacks)?;
+    ports.library_pub.put(&cloud.library).await?;
+    let (id, task) = (cloud.config.id.clone(), cloud.config.task.clone());
     tracing::info!(
-        id = %config.id, site = keys.site(), %task, version = library.version, "cloud running"
+        %id, site = cloud.keys.site(), %task, version = cloud.library.version, "cloud running"
     );
+    let mut pump = Pump {
+        session,
+        ports,
+        cloud,
+        store,
+        background,
+        outlets: HashMap::new(),
+        failed: Failed::default(),
+    };
+    pump.run(shutdown, report).await;
+    pump.background.stop().await;
+    tracing::info!(%id, "cloud stopped");
+    Ok(())
+}
 
-    // Inference runs on this node's monotonic clock from here, never on the robots' stamps.
-    let started = Instant::now();
-    let period_ns = (1e9 / config.inference_rate_hz) as u64;
-    let mut registry = Registry::default();
-    let mut outlets: HashMap<String, Outlets> = HashMap::new();
-    let mut counts = Counts::default();
-    let mut failed = Failed::default();
-    let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
-    report.set_missed_tick_behavior(MissedTickBehavior::Skip);
-    tokio::pin!(shutdown);
-    loop {
-        tokio::select! {
-            () = &mut shutdown => break,
-            Some((key, kind)) = presence.recv() => {
-                let Some(robot) = keys.robot_of(&key) else {
-                    tracing::warn!("liveliness token on unexpected key {key}");
-                    continue;
-                };
-                match kind {
-                    SampleKind::Put => {
-                        tracing::info!(%robot, "robot joined");
-                        registry.joined(robot);
-                        match Outlets::declare(&session, &keys, robot).await {
-                            Ok(out) => {
-                                outlets.insert(robot.to_owned(), out);
-                            }
-                            Err(e) => {
-                                failed.join.note(&e);
-                            }
-                        }
-                    }
-                    SampleKind::Delete => {
-                        tracing::info!(%robot, "robot left; its state is freed");
-                        registry.left(robot);
-                        outlets.remove(robot);
+/// Moves events between the ports and the state until the shutdown.
+struct Pump {
+    session: Session,
+    ports: Ports,
+    cloud: Cloud,
+    store: Arc<Store>,
+    background: Background,
+    outlets: HashMap<String, Outlets>,
+    failed: Failed,
+}
+
+impl Pump {
+    async fn run(&mut self, shutdown: impl Future<Output = ()>, mut report: tokio::time::Interval) {
+        tokio::pin!(shutdown);
+        loop {
+            let p = &mut self.ports;
+            tokio::select! {
+                () = &mut shutdown => break,
+                Some((key, kind)) = p.presence.recv() => self.presence(&key, kind).await,
+                Some(first) = p.states.recv() => self.states(first).await,
+                Some(request) = p.registry.recv() => {
+                    let answer = Ok(self.cloud.registry.snapshot());
+                    reply(request, answer, &mut self.failed.reply).await;
+                }
+                Some(request) = p.library.recv() => self.library_query(request).await,
+                Some(request) = p.demos.recv() => {
+                    if let Some((job, e)) = self.enqueue(Job::Query(request)) {
+                        job.answer(Err(e)).await;
                     }
                 }
-            }
-            Some(first) = states.recv() => {
-                // Read once per batch: the states of a batch were all waiting when it began.
-                let clock = Clock {
-                    wall_ns: now_ns(),
-                    received_ns: u64::try_from(started.elapsed().as_nanos()).unwrap_or(u64::MAX),
-                };
-                // Drain what has queued up before going back to select: at a thousand robots
-                // the per-wake-up cost, not the inference, is what falls behind.
-                let mut next = Some(first);
-                for _ in 0..STATE_BATCH {
-                    let Some(d) = next.take() else { break };
-                    if let Some(update) =
-                        infer(&keys, &mut registry, &mut counts, &config, &goals, period_ns, clock, d)
-                        && let Some(out) = outlets.get(&update.intent.robot)
-                    {
-                        let sent = out.intent.put(&update.intent).await;
-                        let planned = out.plan.put(&update.plan).await;
-                        if sent.is_err() || planned.is_err() {
-                            counts.publish_failed += 1;
-                        } else {
-                            counts.intents += 1;
-                        }
+                Some(d) = p.demo_puts.recv() => {
+                    if let Some((job, e)) = self.enqueue(Job::Put(d.msg)) {
+                        tracing::debug!("demonstration {} refused: {e}", job.demo().id);
                     }
-                    next = states.try_recv();
                 }
-            }
-            Some(request) = registry_q.recv() => {
-                reply(request, Ok(registry.snapshot())).await;
-            }
-            Some(request) = library_q.recv() => {
-                let answer = match request.body.version {
-                    None => Ok(MotionLibrary::clone(&library)),
-                    Some(v) if v == library.version => Ok(MotionLibrary::clone(&library)),
-                    Some(v) => {
-                        let store = Arc::clone(&store);
-                        blocking(move || store.version(v)?.ok_or(Error::NoSuchVersion(v))).await
-                    }
-                };
-                reply(request, answer).await;
-            }
-            Some(request) = demo_q.recv() => {
-                if let Some((job, e)) =
-                    enqueue(&jobs, &quotas, &demo_counts, &config, Job::Query(request))
-                {
-                    job.answer(Err(e)).await;
-                }
-            }
-            Some(d) = demo_sub.recv() => {
-                if let Some((job, e)) =
-                    enqueue(&jobs, &quotas, &demo_counts, &config, Job::Put(d.msg))
-                {
-                    tracing::debug!("demonstration {} refused: {e}", job.demo().id);
-                }
-            }
-            Some(request) = versions_q.recv() => {
-                let rollback = request.body.rollback;
-                let s = Arc::clone(&store);
-                let result = blocking(move || {
-                    let restored = rollback.map(|v| s.rollback(v)).transpose()?;
-                    Ok((restored, service::versions(&s)?))
-                })
-                .await;
-                let answer = match result {
-                    Ok((restored, list)) => {
-                        if let Some((lib, made)) = restored {
-                            tracing::info!(version = lib.version, "rolled the library back");
-                            applied_rollbacks = made;
-                            apply(&mut library, &mut goals, lib, &mut registry, &config, &library_pub, &mut failed.library).await;
-                        }
-                        Ok(list)
-                    }
-                    Err(e) => Err(e),
-                };
-                reply(request, answer).await;
-            }
-            Some(request) = export_q.recv() => {
-                let s = Arc::clone(&store);
-                let answer = blocking(move || {
-                    let demos = s.demos()?;
-                    let samples: usize = demos.iter().map(|d| d.samples.len()).sum();
-                    if demos.len() > MAX_EXPORT || samples > MAX_EXPORT_SAMPLES {
-                        return Err(Error::Store(format!(
-                            "{} demonstrations of {samples} samples are more than one export \
-                             carries ({MAX_EXPORT} of {MAX_EXPORT_SAMPLES})",
-                            demos.len()
-                        )));
-                    }
-                    Ok(DemoSet { demos })
-                })
-                .await;
-                reply(request, answer).await;
-            }
-            Some(l) = learned.recv() => {
-                if l.rollbacks < applied_rollbacks {
-                    superseded.fetch_add(1, Ordering::Relaxed);
-                    tracing::info!(
-                        version = l.library.version,
-                        "a rollback came after this version was learned; the rollback stands"
-                    );
-                } else {
-                    apply(&mut library, &mut goals, l.library, &mut registry, &config, &library_pub, &mut failed.library).await;
-                }
-            }
-            _ = report.tick() => {
-                let mut counters = vec![
-                    counter("robots.alive", registry.len() as u64),
-                    counter("state.rejected.key_mismatch", counts.key_mismatch),
-                    counter("state.rejected.stamp_ahead", counts.stamp_ahead),
-                    counter("state.rejected.stamp_behind", counts.stamp_behind),
-                    counter("state.ignored.no_token", counts.no_token),
-                    counter("intent.published", counts.intents),
-                    counter("intent.publish_failed", counts.publish_failed),
-                    counter("library.version", library.version),
-                    counter("library.learning_superseded", superseded.load(Ordering::Relaxed)),
-                ];
-                counters.extend(demo_counters(&demo_counts, &jobs, config.demo_queue));
-                counters.extend(states.stats().counters("state"));
-                counters.extend(registry_q.stats().counters("registry"));
-                counters.extend(demo_q.stats().counters("demos.query"));
-                counters.extend(demo_sub.stats().counters("demos.put"));
-                counters.extend(library_q.stats().counters("library.query"));
-                counters.extend(versions_q.stats().counters("versions.query"));
-                counters.extend(export_q.stats().counters("export.query"));
-                if let Err(e) = health.publish(counters).await {
-                    failed.health.note(&e);
-                }
+                Some(request) = p.versions.recv() => self.versions_query(request).await,
+                Some(request) = p.export.recv() => self.export_query(request).await,
+                Some(l) = self.background.learned.recv() => self.learned(l).await,
+                _ = report.tick() => self.report().await,
             }
         }
     }
-    // The writer stores what is queued (a bounded amount) and ends; with it goes the learner's
-    // wake-up, and the learner ends after any learning under way, so the store is closed when
-    // `run` returns and a restart can open it.
-    drop(jobs);
-    if let Err(e) = writer.await {
-        tracing::warn!("the demonstration writer ended abnormally: {e}");
+
+    /// A robot's liveliness token came or went.
+    async fn presence(&mut self, key: &str, kind: SampleKind) {
+        let Some(robot) = self.cloud.keys.robot_of(key) else {
+            tracing::warn!("liveliness token on unexpected key {key}");
+            return;
+        };
+        match kind {
+            SampleKind::Put => {
+                tracing::info!(%robot, "robot joined");
+                self.cloud.registry.joined(robot);
+                match Outlets::declare(&self.session, &self.cloud.keys, robot).await {
+                    Ok(out) => {
+                        self.outlets.insert(robot.to_owned(), out);
+                    }
+                    Err(e) => self.failed.join.note(&e),
+                }
+            }
+            SampleKind::Delete => {
+                tracing::info!(%robot, "robot left; its state is freed");
+                self.cloud.registry.left(robot);
+                self.outlets.remove(robot);
+            }
+        }
     }
-    drop(learned);
-    if let Err(e) = learner.await {
-        tracing::warn!("the learner ended abnormally: {e}");
+
+    /// Handles `first` and what has queued up behind it before going back to select: at a
+    /// thousand robots the per-wake-up cost, not the inference, is what falls behind.
+    async fn states(&mut self, first: Delivery<RobotState>) {
+        let clock = self.cloud.clock();
+        let mut next = Some(first);
+        for _ in 0..STATE_BATCH {
+            let Some(d) = next.take() else { break };
+            if let Some(update) = self.cloud.infer(clock, d)
+                && let Some(out) = self.outlets.get(&update.intent.robot)
+            {
+                let sent = out.intent.put(&update.intent).await;
+                let planned = out.plan.put(&update.plan).await;
+                self.cloud.published(sent.is_ok() && planned.is_ok());
+            }
+            next = self.ports.states.try_recv();
+        }
     }
-    tracing::info!(id = %config.id, "cloud stopped");
-    Ok(())
+
+    async fn library_query(&mut self, request: Request<LibraryRequest, MotionLibrary>) {
+        let library = &self.cloud.library;
+        let answer = match request.body.version {
+            None => Ok(MotionLibrary::clone(library)),
+            Some(v) if v == library.version => Ok(MotionLibrary::clone(library)),
+            Some(v) => {
+                let store = Arc::clone(&self.store);
+                blocking(move || store.version(v)?.ok_or(Error::NoSuchVersion(v))).await
+            }
+        };
+        reply(request, answer, &mut self.failed.reply).await;
+    }
+
+    async fn versions_query(&mut self, request: Request<VersionsRequest, LibraryVersions>) {
+        let rollback = request.body.rollback;
+        let s = Arc::clone(&self.store);
+        let result = blocking(move || {
+            let restored = rollback.map(|v| s.rollback(v)).transpose()?;
+            Ok((restored, service::versions(&s)?))
+        })
+        .await;
+        let answer = match result {
+            Ok((restored, list)) => {
+                if let Some((lib, made)) = restored {
+                    tracing::info!(version = lib.version, "rolled the library back");
+                    self.cloud.rolled_back(made);
+                    self.apply(lib).await;
+                }
+                Ok(list)
+            }
+            Err(e) => Err(e),
+        };
+        reply(request, answer, &mut self.failed.reply).await;
+    }
+
+    async fn export_query(&mut self, request: Request<ExportRequest, DemoSet>) {
+        let s = Arc::clone(&self.store);
+        let answer = blocking(move || {
+            let demos = s.demos()?;
+            let samples: usize = demos.iter().map(|d| d.samples.len()).sum();
+            if demos.len() > MAX_EXPORT || samples > MAX_EXPORT_SAMPLES {
+                return Err(Error::Store(format!(
+                    "{} demonstrations of {samples} samples are more than one export carries \
+                     ({MAX_EXPORT} of {MAX_EXPORT_SAMPLES})",
+                    demos.len()
+                )));
+            }
+            Ok(DemoSet { demos })
+        })
+        .await;
+        reply(request, answer, &mut self.failed.reply).await;
+    }
+
+    async fn learned(&mut self, l: Learned) {
+        if self.cloud.takes(&l) {
+            self.apply(l.library).await;
+        } else {
+            self.background.superseded.fetch_add(1, Ordering::Relaxed);
+            tracing::info!(
+                version = l.library.version,
+                "a rollback came after this version was learned; the rollback stands"
+            );
+        }
+    }
+
+    /// Swaps `next` in and publishes it; a failure is noted, and the node keeps the library
+    /// it had.
+    async fn apply(&mut self, next: MotionLibrary) {
+        let applied = match self.cloud.swap(next) {
+            Ok(()) => self
+                .ports
+                .library_pub
+                .put(&self.cloud.library)
+                .await
+                .map_err(Error::from),
+            Err(e) => Err(e),
+        };
+        if let Err(e) = applied {
+            self.failed.library.note(&e);
+        }
+    }
+
+    fn enqueue(&self, job: Job) -> Option<(Job, Error)> {
+        let b = &self.background;
+        enqueue(&b.jobs, &b.quotas, &b.demo_counts, &self.cloud.config, job)
+    }
+
+    async fn report(&mut self) {
+        let b = &self.background;
+        let mut counters = self.cloud.counters();
+        counters.push(counter(
+            "library.learning_superseded",
+            b.superseded.load(Ordering::Relaxed),
+        ));
+        counters.extend(demo_counters(
+            &b.demo_counts,
+            &b.jobs,
+            self.cloud.config.demo_queue,
+        ));
+        self.ports.health.report(counters).await;
+    }
 }
 
 /// Most states handled per wake-up of the loop.
@@ -402,76 +628,19 @@ enum Skew {
     Behind,
 }
 
-/// Registers one state and runs its robot's inference on it.
-#[allow(clippy::too_many_arguments)]
-fn infer(
-    keys: &Keys,
-    registry: &mut Registry,
-    counts: &mut Counts,
-    config: &CloudConfig,
-    goals: &Arc<GoalSet>,
-    period_ns: u64,
-    clock: Clock,
-    d: atmas_proto::bus::Delivery<RobotState>,
-) -> Option<crate::inference::Update> {
-    // A state must come from the robot it names, or one robot could pose as another.
-    if keys.robot_of(d.key.as_str()) != Some(d.msg.robot.as_str()) {
-        counts.key_mismatch += 1;
-        return None;
-    }
-    // Nor is a state taken whose stamp no synchronised clock would give: it would reach the
-    // robot's guidance (the plan starts at the state's stamp) and the registry as if current.
-    match stamp_refusal(config, d.msg.stamp_ns, clock.wall_ns) {
-        Some(Skew::Ahead) => {
-            counts.stamp_ahead += 1;
-            return None;
-        }
-        Some(Skew::Behind) => {
-            counts.stamp_behind += 1;
-            return None;
-        }
-        None => {}
-    }
-    let Some(robot) = registry.state(d.msg) else {
-        counts.no_token += 1;
-        return None;
-    };
-    let tracker = robot
-        .tracker
-        .get_or_insert_with(|| Tracker::new(&config.predictor, Arc::clone(goals)));
-    let state = robot.latest.as_ref()?;
-    tracker.observe(state, clock.received_ns, period_ns, config.plan_speed_mps)
-}
-
-/// Makes `next` the library in use: every robot's predictor moves to it, keeping the robot.
-fn swap(
-    library: &mut Arc<MotionLibrary>,
-    goals: &mut Arc<GoalSet>,
-    next: MotionLibrary,
-    registry: &mut Registry,
-    config: &CloudConfig,
-) -> Result<(), Error> {
-    *goals = GoalSet::from_library(&next)?;
-    *library = Arc::new(next);
-    for robot in registry.robots_mut() {
-        if let Some(t) = robot.tracker.as_mut() {
-            t.swap(&config.predictor, Arc::clone(goals));
-        }
-    }
-    Ok(())
-}
-
-/// Answers `request` with `answer`, or with the error as the refusal's reason.
+/// Answers `request` with `answer`, or with the error as the refusal's reason; a reply that
+/// does not go out is noted in `failed`.
 async fn reply<Req, Rep: atmas_proto::wire::Message>(
     request: Request<Req, Rep>,
     answer: Result<Rep, Error>,
+    failed: &mut Failures,
 ) {
     let sent = match answer {
         Ok(rep) => request.reply(&rep).await,
         Err(e) => request.refuse(e.to_string()).await,
     };
     if let Err(e) = sent {
-        tracing::warn!("reply failed: {e}");
+        failed.note(&e);
     }
 }
 
@@ -603,5 +772,122 @@ mod tests {
             None,
             "a limit past the clock's end"
         );
+    }
+
+    fn library(version: u64) -> MotionLibrary {
+        let demos =
+            crate::reach::ReachModel::new(3).demonstrations(&atmas_proto::layout::shelf_goals(), 2);
+        crate::library::learn("pick", version, 0, &demos, &Default::default()).expect("learns")
+    }
+
+    fn cloud() -> Cloud {
+        let config = CloudConfig {
+            max_stamp_ahead_ms: 5,
+            max_stamp_behind_ms: 60,
+            ..CloudConfig::default()
+        };
+        let keys = Keys::new(&config.site).expect("valid site");
+        Cloud::new(config, keys, library(1), 0).expect("a library with goals")
+    }
+
+    fn delivery(
+        cloud: &Cloud,
+        key_robot: &str,
+        robot: &str,
+        stamp_ns: u64,
+    ) -> Delivery<RobotState> {
+        use atmas_proto::msg::{Autonomy, ControlMode, Gripper, Pose};
+        let key = cloud.keys.robot(key_robot, Topic::State);
+        Delivery {
+            key: zenoh::key_expr::KeyExpr::try_from(key).expect("a key"),
+            msg: RobotState {
+                robot: robot.into(),
+                seq: 1,
+                stamp_ns,
+                joints: vec![],
+                ee: Pose::at([0.4, 0.0, 0.3]),
+                gripper: Gripper {
+                    opening: 1.0,
+                    holding: None,
+                },
+                mode: ControlMode::Teleop,
+                autonomy: Autonomy::Off,
+                teleop_seq: 0,
+                refusals: Default::default(),
+                world: None,
+            },
+        }
+    }
+
+    #[test]
+    fn every_refused_state_is_counted_by_why() {
+        let mut c = cloud();
+        let clock = c.clock();
+        assert!(
+            c.infer(clock, delivery(&c, "r1", "r2", clock.wall_ns))
+                .is_none()
+        );
+        assert!(
+            c.infer(clock, delivery(&c, "r1", "r1", clock.wall_ns))
+                .is_none()
+        );
+        assert!(
+            c.infer(clock, delivery(&c, "r1", "r1", clock.wall_ns + 10_000_000))
+                .is_none()
+        );
+        assert!(
+            c.infer(clock, delivery(&c, "r1", "r1", clock.wall_ns - 100_000_000))
+                .is_none()
+        );
+        let expected = Counts {
+            key_mismatch: 1,
+            no_token: 1,
+            stamp_ahead: 1,
+            stamp_behind: 1,
+            ..Counts::default()
+        };
+        assert_eq!(c.counts, expected);
+        c.registry.joined("r1");
+        let _ = c.infer(clock, delivery(&c, "r1", "r1", clock.wall_ns));
+        assert_eq!(
+            c.counts, expected,
+            "a registered robot's current state is taken"
+        );
+        assert!(
+            c.registry
+                .get("r1")
+                .and_then(|r| r.latest.as_ref())
+                .is_some()
+        );
+        let alive = c.counters();
+        assert!(alive.contains(&counter("robots.alive", 1)), "{alive:?}");
+    }
+
+    #[test]
+    fn a_learned_version_older_than_a_rollback_is_not_taken() {
+        let mut c = cloud();
+        c.rolled_back(2);
+        let stale = Learned {
+            library: library(2),
+            rollbacks: 1,
+        };
+        assert!(!c.takes(&stale));
+        let current = Learned {
+            library: library(3),
+            rollbacks: 2,
+        };
+        assert!(c.takes(&current));
+        c.swap(current.library).expect("swaps");
+        assert_eq!(c.library.version, 3);
+        assert!(c.counters().contains(&counter("library.version", 3)));
+    }
+
+    #[test]
+    fn publishes_are_counted_both_ways() {
+        let mut c = cloud();
+        c.published(true);
+        c.published(false);
+        c.published(true);
+        assert_eq!((c.counts.intents, c.counts.publish_failed), (2, 1));
     }
 }

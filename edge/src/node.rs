@@ -1,10 +1,12 @@
 //! The edge node: the control loop's thread on one side, the bus on the other.
 //!
-//! The loop ([`crate::control_loop`]) owns the controller and the driver. This side declares
-//! the keys, feeds the loop's queues from Zenoh's receive threads, publishes what the loop
-//! produces, answers scene and reset queries from what it last saw, builds drivers and checks
-//! picks off the loop, keeps the e-stop latch file, and reports health. A failed publish or
-//! reply is counted and logged at a bounded rate; it never ends the node.
+//! The loop ([`crate::control::control_loop`]) owns the controller and the driver. This side
+//! is, as every node, its [`Ports`] (typed, from the proto key table, each counted in the
+//! health report where it is declared), its state [`Edge`] (counts, the scene last seen, the
+//! latch's state, with no I/O) and a [`Pump`]: it publishes what the loop produces, answers
+//! scene and reset queries, builds drivers and checks picks off the loop, and keeps the
+//! e-stop latch file. A failed publish or reply is counted and logged at a bounded rate; it
+//! never ends the node, and a state that does not go out holds the arm.
 
 use std::future::Future;
 use std::sync::Arc;
@@ -14,16 +16,20 @@ use atmas_proto::bus::{Listener, Publisher, Queryable, Request};
 use atmas_proto::health::{Failures, HealthReporter, counter};
 use atmas_proto::keys::{Keys, Topic, port};
 use atmas_proto::msg::{
-    AutonomyAction, CameraFrame, ControlMode, Counter, NodeKind, ResetDone, ResetRequest,
-    RobotState,
+    AutonomyAction, AutonomyRequest, CameraFrame, ControlMode, Counter, EdgePath, Heartbeat,
+    IntentUpdate, NodeKind, RefusalReason, ResetDone, ResetRequest, RobotState, Scene,
+    SceneRequest, TeleopCommand,
 };
 use atmas_proto::time::now_ns;
+use tokio::task::JoinHandle;
 use zenoh::Session;
 
 use crate::Error;
 use crate::config::EdgeConfig;
-use crate::control::control_loop::{self, Control, Inbox, LoopSettings, Outbox, Output, Snapshot};
-use crate::control::controller::Controller;
+use crate::control::control_loop::{
+    self, Bell, Control, Inbox, LoopSettings, Outbox, Output, Snapshot,
+};
+use crate::control::controller::{CheckedPick, Controller};
 use crate::control::latch::Latch;
 use crate::driver::Driver;
 use crate::sim::camera::{Camera, SimCamera, View};
@@ -141,7 +147,161 @@ impl Default for Failed {
 struct PendingReset {
     request: Request<ResetRequest, ResetDone>,
     /// The driver being built, until it is handed to the loop.
-    build: Option<tokio::task::JoinHandle<Result<Box<dyn Driver>, Error>>>,
+    build: Option<JoinHandle<Result<Box<dyn Driver>, Error>>>,
+}
+
+/// What the node declares for its robot, each receiving port registered with the health
+/// report as it is declared. The listeners feed the loop's queues from Zenoh's threads.
+struct Ports {
+    state: Publisher<RobotState>,
+    path: Publisher<EdgePath>,
+    scenes: Publisher<Scene>,
+    scene_queries: Queryable<SceneRequest, Scene>,
+    resets: Queryable<ResetRequest, ResetDone>,
+    _teleop: Listener<TeleopCommand>,
+    _requests: Listener<AutonomyRequest>,
+    _heartbeats: Listener<Heartbeat>,
+    _intents: Listener<IntentUpdate>,
+    health: HealthReporter,
+    camera: Option<CameraTask>,
+}
+
+impl Ports {
+    async fn declare(
+        session: &Session,
+        keys: &Keys,
+        config: &EdgeConfig,
+        inbox: &Arc<Inbox>,
+    ) -> Result<Self, Error> {
+        let robot = config.robot.as_str();
+        let mut health = HealthReporter::declare(session, keys, NodeKind::Edge, robot).await?;
+        let scene_queries = Queryable::declare(session, keys.scene_service(robot), 16).await?;
+        let resets = Queryable::declare(session, keys.reset_service(robot), 16).await?;
+        let teleop = Listener::declare(session, keys.port(robot, port::TELEOP), {
+            let inbox = Arc::clone(inbox);
+            move |cmd| inbox.teleop.push(cmd).is_ok()
+        })
+        .await?;
+        let requests = Listener::declare(session, keys.port(robot, port::AUTONOMY), {
+            let inbox = Arc::clone(inbox);
+            move |req: AutonomyRequest| {
+                if req.action == AutonomyAction::EStop {
+                    inbox.estop();
+                    true
+                } else {
+                    inbox.autonomy.push(req).is_ok()
+                }
+            }
+        })
+        .await?;
+        let heartbeats = Listener::declare(session, keys.port(robot, port::HEARTBEAT), {
+            let inbox = Arc::clone(inbox);
+            move |beat| inbox.heartbeats.push(beat).is_ok()
+        })
+        .await?;
+        let intents = Listener::declare(session, keys.port(robot, port::INTENT), {
+            let inbox = Arc::clone(inbox);
+            move |update| {
+                // The newest prediction is the one that matters: make room for it.
+                inbox.intents.force_push(update);
+                true
+            }
+        })
+        .await?;
+        let camera = if config.camera.enabled {
+            let eyes = [
+                Publisher::declare(session, keys.port(robot, port::CAMERA_LEFT)).await?,
+                Publisher::declare(session, keys.port(robot, port::CAMERA_RIGHT)).await?,
+            ];
+            let cam = SimCamera::new(config.camera.calibration(), config.camera.jpeg_quality);
+            Some(CameraTask::start(Box::new(cam), eyes))
+        } else {
+            None
+        };
+        Ok(Self {
+            state: Publisher::declare(session, keys.port(robot, port::STATE)).await?,
+            path: Publisher::declare(session, keys.port(robot, port::PATH)).await?,
+            scenes: Publisher::declare(session, keys.port(robot, port::SCENE)).await?,
+            _teleop: health.track("teleop", teleop),
+            _requests: health.track("autonomy", requests),
+            _heartbeats: health.track("heartbeat", heartbeats),
+            _intents: health.track("intent", intents),
+            scene_queries: health.track("scene.query", scene_queries),
+            resets: health.track("reset.query", resets),
+            health,
+            camera,
+        })
+    }
+}
+
+/// The bus side's state. No I/O: the pump asks it what to do and tells it what was done.
+#[derive(Debug)]
+struct Edge {
+    robot: String,
+    /// The scene last published, to answer queries with.
+    scene: Scene,
+    /// Whether the latch file says the robot is stopped.
+    latched: bool,
+    last_mode: Option<ControlMode>,
+    published: u64,
+    scene_replies: u64,
+    trials: u64,
+}
+
+impl Edge {
+    /// Whether `mode` differs from the last state's: the robot's own record of when it held
+    /// or resumed, which outlives a network that did not carry the state.
+    fn mode_changed(&mut self, mode: ControlMode) -> bool {
+        let changed = self.last_mode != Some(mode);
+        self.last_mode = Some(mode);
+        changed
+    }
+
+    /// What the latch file must become before `state` goes out: `Some(true)` written before
+    /// a state reports the stop, `Some(false)` removed once one reports it cleared.
+    fn latch_change(&self, state: &RobotState) -> Option<bool> {
+        let stopped = state.mode == ControlMode::EStop;
+        (stopped != self.latched).then_some(stopped)
+    }
+
+    /// Why a reset asked for `robot` is refused, if it is.
+    fn reset_refusal(&self, robot: &str, under_way: bool) -> Option<String> {
+        if robot != self.robot {
+            Some(format!("this edge drives {}, not {robot}", self.robot))
+        } else if under_way {
+            Some("busy: a reset is already under way".to_owned())
+        } else {
+            None
+        }
+    }
+
+    /// The answer to a carried-out or refused reset.
+    fn reset_answer(&mut self, outcome: Result<u64, RefusalReason>) -> Result<ResetDone, String> {
+        match outcome {
+            Ok(state_seq) => {
+                self.trials += 1;
+                Ok(ResetDone {
+                    robot: self.robot.clone(),
+                    state_seq,
+                })
+            }
+            Err(RefusalReason::EStopped) => {
+                Err("the robot is emergency-stopped; clear the stop first".to_owned())
+            }
+            Err(other) => Err(format!("refused: {}", other.as_str())),
+        }
+    }
+
+    fn counters(&self, failed: &Failed, health_failed: u64) -> [Counter; 6] {
+        [
+            counter("state.published", self.published),
+            counter("scene.replies", self.scene_replies),
+            counter("trials.started", self.trials),
+            counter("publish.failed", failed.publish.count() + health_failed),
+            counter("reply.failed", failed.reply.count()),
+            counter("latch.failed", failed.latch.count()),
+        ]
+    }
 }
 
 /// Runs the edge node on `session` until `shutdown` resolves.
@@ -157,271 +317,86 @@ pub async fn run(
     let keys = Keys::new(&config.site)?;
     let robot = config.robot.as_str();
     let latch = config.estop_latch.clone().map(Latch::new);
-    let mut latched = latch.as_ref().is_some_and(Latch::engaged);
-    if latch.is_none() {
-        tracing::info!(%robot, "the e-stop latch is kept in memory only: a restarted edge forgets a stop; set [edge] estop_latch to keep it on disk");
-    }
-    let mut controller = Controller::new(robot.to_owned(), config.build_driver()?, config.control);
-    if latched {
-        tracing::warn!(%robot, "the robot was emergency-stopped before this start: it stays stopped until the stop is cleared");
-        controller = controller.latched();
-    }
-
+    let latched = latch.as_ref().is_some_and(Latch::engaged);
+    let mut controller = controller(&config, latch.is_some(), latched)?;
     let inbox = Arc::new(Inbox::new());
-    let (outbox, mut bell) = Outbox::new().map_err(|source| Error::Io {
+    let (outbox, bell) = Outbox::new().map_err(|source| Error::Io {
         path: "<edge control loop bell>".into(),
         source,
     })?;
     let outbox = Arc::new(outbox);
-    let state = Publisher::declare(&session, keys.port(robot, port::STATE)).await?;
-    let path = Publisher::declare(&session, keys.port(robot, port::PATH)).await?;
-    let scenes = Publisher::declare(&session, keys.port(robot, port::SCENE)).await?;
-    let mut scene_queries = Queryable::declare(&session, keys.scene_service(robot), 16).await?;
-    let mut resets = Queryable::declare(&session, keys.reset_service(robot), 16).await?;
-    let teleop = Listener::declare(&session, keys.port(robot, port::TELEOP), {
-        let inbox = Arc::clone(&inbox);
-        move |cmd| inbox.teleop.push(cmd).is_ok()
-    })
-    .await?;
-    let requests = Listener::declare(&session, keys.port(robot, port::AUTONOMY), {
-        let inbox = Arc::clone(&inbox);
-        move |req| {
-            if req.action == AutonomyAction::EStop {
-                inbox.estop();
-                true
-            } else {
-                inbox.autonomy.push(req).is_ok()
-            }
-        }
-    })
-    .await?;
-    let heartbeats = Listener::declare(&session, keys.port(robot, port::HEARTBEAT), {
-        let inbox = Arc::clone(&inbox);
-        move |beat| inbox.heartbeats.push(beat).is_ok()
-    })
-    .await?;
-    let intents = Listener::declare(&session, keys.port(robot, port::INTENT), {
-        let inbox = Arc::clone(&inbox);
-        move |update| {
-            // The newest prediction is the one that matters: make room for it.
-            inbox.intents.force_push(update);
-            true
-        }
-    })
-    .await?;
-    let health = HealthReporter::declare(&session, &keys, NodeKind::Edge, robot).await?;
-    let camera = if config.camera.enabled {
-        let eyes = [
-            Publisher::declare(&session, keys.port(robot, port::CAMERA_LEFT)).await?,
-            Publisher::declare(&session, keys.port(robot, port::CAMERA_RIGHT)).await?,
-        ];
-        let cam = SimCamera::new(config.camera.calibration(), config.camera.jpeg_quality);
-        Some(CameraTask::start(Box::new(cam), eyes))
-    } else {
-        None
-    };
+    let ports = Ports::declare(&session, &keys, &config, &inbox).await?;
     let token = session
         .liveliness()
         .declare_token(keys.robot(robot, Topic::Alive))
         .await
         .map_err(atmas_proto::Error::from)?;
-    let mut scene = match controller.driver().arm() {
+    let scene = match controller.driver().arm() {
         Some(arm) => arm.world().scene(),
         None => World::shelf(robot).scene(),
+    };
+    let settings = LoopSettings {
+        rate_hz: config.rate_hz,
+        camera_hz: ports.camera.as_ref().map(|_| config.camera.rate_hz),
+        health_period_s: config.health_period_s,
+        priority: config.realtime_priority,
     };
     let control = control_loop::spawn(
         controller,
         Arc::clone(&inbox),
         Arc::clone(&outbox),
-        LoopSettings {
-            rate_hz: config.rate_hz,
-            camera_hz: camera.as_ref().map(|_| config.camera.rate_hz),
-            health_period_s: config.health_period_s,
-            priority: config.realtime_priority,
-        },
+        settings,
     )
     .map_err(|source| Error::Io {
         path: "<edge control thread>".into(),
         source,
     })?;
     tracing::info!(%robot, site = keys.site(), rate_hz = config.rate_hz, "edge running");
+    let (checked_tx, checked) = tokio::sync::mpsc::channel(1);
+    let mut pump = Pump {
+        edge: Edge {
+            robot: robot.to_owned(),
+            scene,
+            latched,
+            last_mode: None,
+            published: 0,
+            scene_replies: 0,
+            trials: 0,
+        },
+        ports,
+        config: config.clone(),
+        latch,
+        inbox,
+        outbox,
+        failed: Failed::default(),
+        checked_tx,
+        reset: None,
+    };
+    pump.run(shutdown, bell, checked).await;
+    stop(control, pump.ports.camera.take()).await?;
+    token.undeclare().await.map_err(atmas_proto::Error::from)?;
+    tracing::info!(%robot, "edge stopped");
+    Ok(())
+}
 
-    let mut failed = Failed::default();
-    let mut published: u64 = 0;
-    let mut scene_replies: u64 = 0;
-    let mut trials: u64 = 0;
-    let (checked_tx, mut checked) = tokio::sync::mpsc::channel(1);
-    let mut reset: Option<PendingReset> = None;
-    let mut last_mode = None;
-    tokio::pin!(shutdown);
-    loop {
-        tokio::select! {
-            () = &mut shutdown => break,
-            () = bell.rung() => {
-                while let Some(out) = outbox.pop() {
-                    match out {
-                        Output::State(s) => {
-                            if last_mode != Some(s.mode) {
-                                // The robot's own record of when it held or resumed, which
-                                // outlives a network that did not carry the state.
-                                tracing::info!(%robot, mode = ?s.mode, stamp_ns = s.stamp_ns, "mode");
-                                last_mode = Some(s.mode);
-                            }
-                            if let Some(latch) = &latch {
-                                keep_latch(latch, &s, &mut latched, &mut failed);
-                            }
-                            match state.put(&s).await {
-                                Ok(()) => published += 1,
-                                Err(e) => {
-                                    // Nobody would see the arm move: it holds until states go out.
-                                    inbox.publish_failed();
-                                    failed.publish.note(&format_args!("state publish: {e}"));
-                                }
-                            }
-                        }
-                        Output::Path(p) => {
-                            if let Err(e) = path.put(&p).await {
-                                failed.publish.note(&format_args!("path publish: {e}"));
-                            }
-                        }
-                        Output::Scene(s) => {
-                            if let Err(e) = scenes.put(&s).await {
-                                failed.publish.note(&format_args!("scene publish: {e}"));
-                            }
-                            scene = s;
-                        }
-                        Output::Snapshot(snap) => {
-                            if let Some(camera) = &camera {
-                                camera.offer(snap);
-                            }
-                        }
-                        Output::Check(check) => {
-                            let done = checked_tx.clone();
-                            tokio::task::spawn_blocking(move || {
-                                // The node is gone only if it is stopping.
-                                let _ = done.blocking_send(check.run());
-                            });
-                        }
-                        Output::ResetDone(outcome) => {
-                            let Some(pending) = reset.take() else { continue };
-                            let sent = match outcome {
-                                Ok(state_seq) => {
-                                    trials += 1;
-                                    pending.request.reply(&ResetDone {
-                                        robot: robot.to_owned(),
-                                        state_seq,
-                                    }).await
-                                }
-                                Err(why) => {
-                                    let reason = match why {
-                                        atmas_proto::msg::RefusalReason::EStopped => {
-                                            "the robot is emergency-stopped; clear the stop first".to_owned()
-                                        }
-                                        other => format!("refused: {}", other.as_str()),
-                                    };
-                                    tracing::warn!("reset refused: {reason}");
-                                    pending.request.refuse(reason).await
-                                }
-                            };
-                            if let Err(e) = sent {
-                                failed.reply.note(&format_args!("reset reply: {e}"));
-                            }
-                        }
-                        Output::Counters(mut counters) => {
-                            counters.extend([
-                                counter("state.published", published),
-                                counter("scene.replies", scene_replies),
-                                counter("trials.started", trials),
-                                counter("publish.failed", failed.publish.count()),
-                                counter("reply.failed", failed.reply.count()),
-                                counter("latch.failed", failed.latch.count()),
-                            ]);
-                            counters.extend(teleop.stats().counters("teleop"));
-                            counters.extend(requests.stats().counters("autonomy"));
-                            counters.extend(heartbeats.stats().counters("heartbeat"));
-                            counters.extend(intents.stats().counters("intent"));
-                            counters.extend(scene_queries.stats().counters("scene.query"));
-                            counters.extend(resets.stats().counters("reset.query"));
-                            if let Some(camera) = &camera {
-                                counters.extend(camera.counters());
-                            }
-                            if let Err(e) = health.publish(counters).await {
-                                failed.publish.note(&format_args!("health publish: {e}"));
-                            }
-                        }
-                    }
-                }
-            }
-            Some(outcome) = checked.recv() => {
-                if inbox.control.push(Control::Checked(outcome)).is_err() {
-                    tracing::warn!("the control loop's queue is full: a checked pick was dropped");
-                }
-            }
-            Some(request) = scene_queries.recv() => {
-                match request.reply(&scene).await {
-                    Ok(()) => scene_replies += 1,
-                    Err(e) => failed.reply.note(&format_args!("scene reply: {e}")),
-                }
-            }
-            Some(request) = resets.recv() => {
-                let refusal = if request.body.robot != robot {
-                    Some(format!("this edge drives {robot}, not {}", request.body.robot))
-                } else if reset.is_some() {
-                    Some("busy: a reset is already under way".to_owned())
-                } else {
-                    None
-                };
-                match refusal {
-                    Some(reason) => {
-                        tracing::warn!("reset refused: {reason}");
-                        if let Err(e) = request.refuse(reason).await {
-                            failed.reply.note(&format_args!("reset reply: {e}"));
-                        }
-                    }
-                    None => {
-                        let config = config.clone();
-                        reset = Some(PendingReset {
-                            request,
-                            build: Some(tokio::task::spawn_blocking(move || config.build_driver())),
-                        });
-                    }
-                }
-            }
-            built = async {
-                match reset.as_mut().and_then(|r| r.build.as_mut()) {
-                    Some(build) => build.await,
-                    None => std::future::pending().await,
-                }
-            } => {
-                let Some(mut pending) = reset.take() else { continue };
-                pending.build = None;
-                let driver = match built {
-                    Ok(Ok(driver)) => driver,
-                    Ok(Err(e)) => {
-                        let reason = format!("the robot could not be rebuilt: {e}");
-                        if let Err(e) = pending.request.refuse(reason).await {
-                            failed.reply.note(&format_args!("reset reply: {e}"));
-                        }
-                        continue;
-                    }
-                    Err(e) => {
-                        if let Err(e) = pending.request.refuse(format!("the robot could not be rebuilt: {e}")).await {
-                            failed.reply.note(&format_args!("reset reply: {e}"));
-                        }
-                        continue;
-                    }
-                };
-                match inbox.control.push(Control::Reset(driver)) {
-                    Ok(()) => reset = Some(pending),
-                    Err(_) => {
-                        if let Err(e) = pending.request.refuse("busy: the control loop's queue is full").await {
-                            failed.reply.note(&format_args!("reset reply: {e}"));
-                        }
-                    }
-                }
-            }
-        }
+/// The controller, still stopped if the latch file says the robot was emergency-stopped
+/// before this start.
+fn controller(config: &EdgeConfig, on_disk: bool, latched: bool) -> Result<Controller, Error> {
+    let robot = config.robot.as_str();
+    if !on_disk {
+        tracing::info!(%robot, "the e-stop latch is kept in memory only: a restarted edge forgets a stop; set [edge] estop_latch to keep it on disk");
     }
+    let controller = Controller::new(robot.to_owned(), config.build_driver()?, config.control);
+    Ok(if latched {
+        tracing::warn!(%robot, "the robot was emergency-stopped before this start: it stays stopped until the stop is cleared");
+        controller.latched()
+    } else {
+        controller
+    })
+}
+
+/// Stops the control loop (which holds the arm) and then the camera.
+async fn stop(control: control_loop::LoopHandle, camera: Option<CameraTask>) -> Result<(), Error> {
     tokio::task::spawn_blocking(move || control.stop())
         .await
         .map_err(|_| Error::Io {
@@ -431,25 +406,281 @@ pub async fn run(
     if let Some(camera) = camera {
         camera.stop().await;
     }
-    token.undeclare().await.map_err(atmas_proto::Error::from)?;
-    tracing::info!(%robot, "edge stopped");
     Ok(())
 }
 
-/// Keeps the latch file in step with the state about to be published: written before a state
-/// reports the stop, removed once one reports it cleared.
-fn keep_latch(latch: &Latch, state: &RobotState, latched: &mut bool, failed: &mut Failed) {
-    let stopped = state.mode == ControlMode::EStop;
-    if stopped == *latched {
-        return;
+/// Moves the loop's outputs onto the bus and the bus's queries into the loop.
+struct Pump {
+    edge: Edge,
+    ports: Ports,
+    config: EdgeConfig,
+    latch: Option<Latch>,
+    inbox: Arc<Inbox>,
+    outbox: Arc<Outbox>,
+    failed: Failed,
+    checked_tx: tokio::sync::mpsc::Sender<CheckedPick>,
+    reset: Option<PendingReset>,
+}
+
+impl Pump {
+    async fn run(
+        &mut self,
+        shutdown: impl Future<Output = ()>,
+        mut bell: Bell,
+        mut checked: tokio::sync::mpsc::Receiver<CheckedPick>,
+    ) {
+        tokio::pin!(shutdown);
+        loop {
+            tokio::select! {
+                () = &mut shutdown => break,
+                () = bell.rung() => {
+                    while let Some(out) = self.outbox.pop() {
+                        self.output(out).await;
+                    }
+                }
+                Some(outcome) = checked.recv() => {
+                    if self.inbox.control.push(Control::Checked(outcome)).is_err() {
+                        tracing::warn!("the control loop's queue is full: a checked pick was dropped");
+                    }
+                }
+                Some(request) = self.ports.scene_queries.recv() => {
+                    match request.reply(&self.edge.scene).await {
+                        Ok(()) => self.edge.scene_replies += 1,
+                        Err(e) => self.failed.reply.note(&format_args!("scene reply: {e}")),
+                    }
+                }
+                Some(request) = self.ports.resets.recv() => self.reset_asked(request).await,
+                built = async {
+                    match self.reset.as_mut().and_then(|r| r.build.as_mut()) {
+                        Some(build) => build.await,
+                        None => std::future::pending().await,
+                    }
+                } => self.reset_built(built).await,
+            }
+        }
     }
-    let done = if stopped {
-        latch.engage(&state.robot, now_ns())
-    } else {
-        latch.release()
-    };
-    match done {
-        Ok(()) => *latched = stopped,
-        Err(e) => failed.latch.note(&e),
+
+    async fn output(&mut self, out: Output) {
+        match out {
+            Output::State(s) => self.state(s).await,
+            Output::Path(p) => {
+                if let Err(e) = self.ports.path.put(&p).await {
+                    self.failed.publish.note(&format_args!("path publish: {e}"));
+                }
+            }
+            Output::Scene(s) => {
+                if let Err(e) = self.ports.scenes.put(&s).await {
+                    self.failed
+                        .publish
+                        .note(&format_args!("scene publish: {e}"));
+                }
+                self.edge.scene = s;
+            }
+            Output::Snapshot(snap) => {
+                if let Some(camera) = &self.ports.camera {
+                    camera.offer(snap);
+                }
+            }
+            Output::Check(check) => {
+                let done = self.checked_tx.clone();
+                tokio::task::spawn_blocking(move || {
+                    // The node is gone only if it is stopping.
+                    let _ = done.blocking_send(check.run());
+                });
+            }
+            Output::ResetDone(outcome) => {
+                let Some(pending) = self.reset.take() else {
+                    return;
+                };
+                let answer = self.edge.reset_answer(outcome);
+                self.answer_reset(pending.request, answer).await;
+            }
+            Output::Counters(mut counters) => {
+                counters.extend(self.edge.counters(&self.failed, self.ports.health.failed()));
+                if let Some(camera) = &self.ports.camera {
+                    counters.extend(camera.counters());
+                }
+                self.ports.health.report(counters).await;
+            }
+        }
+    }
+
+    async fn state(&mut self, s: RobotState) {
+        if self.edge.mode_changed(s.mode) {
+            tracing::info!(robot = %self.edge.robot, mode = ?s.mode, stamp_ns = s.stamp_ns, "mode");
+        }
+        if let Some(latch) = &self.latch
+            && let Some(stopped) = self.edge.latch_change(&s)
+        {
+            let done = if stopped {
+                latch.engage(&s.robot, now_ns())
+            } else {
+                latch.release()
+            };
+            match done {
+                Ok(()) => self.edge.latched = stopped,
+                Err(e) => self.failed.latch.note(&e),
+            }
+        }
+        match self.ports.state.put(&s).await {
+            Ok(()) => self.edge.published += 1,
+            Err(e) => {
+                // Nobody would see the arm move: it holds until states go out.
+                self.inbox.publish_failed();
+                self.failed
+                    .publish
+                    .note(&format_args!("state publish: {e}"));
+            }
+        }
+    }
+
+    async fn reset_asked(&mut self, request: Request<ResetRequest, ResetDone>) {
+        match self
+            .edge
+            .reset_refusal(&request.body.robot, self.reset.is_some())
+        {
+            Some(reason) => self.answer_reset(request, Err(reason)).await,
+            None => {
+                let config = self.config.clone();
+                self.reset = Some(PendingReset {
+                    request,
+                    build: Some(tokio::task::spawn_blocking(move || config.build_driver())),
+                });
+            }
+        }
+    }
+
+    async fn reset_built(
+        &mut self,
+        built: Result<Result<Box<dyn Driver>, Error>, tokio::task::JoinError>,
+    ) {
+        let Some(mut pending) = self.reset.take() else {
+            return;
+        };
+        pending.build = None;
+        let driver = match built {
+            Ok(Ok(driver)) => driver,
+            Ok(Err(e)) => {
+                let reason = format!("the robot could not be rebuilt: {e}");
+                return self.answer_reset(pending.request, Err(reason)).await;
+            }
+            Err(e) => {
+                let reason = format!("the robot could not be rebuilt: {e}");
+                return self.answer_reset(pending.request, Err(reason)).await;
+            }
+        };
+        match self.inbox.control.push(Control::Reset(driver)) {
+            Ok(()) => self.reset = Some(pending),
+            Err(_) => {
+                let reason = "busy: the control loop's queue is full".to_owned();
+                self.answer_reset(pending.request, Err(reason)).await;
+            }
+        }
+    }
+
+    async fn answer_reset(
+        &mut self,
+        request: Request<ResetRequest, ResetDone>,
+        answer: Result<ResetDone, String>,
+    ) {
+        let sent = match answer {
+            Ok(done) => request.reply(&done).await,
+            Err(reason) => {
+                tracing::warn!("reset refused: {reason}");
+                request.refuse(reason).await
+            }
+        };
+        if let Err(e) = sent {
+            self.failed.reply.note(&format_args!("reset reply: {e}"));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use atmas_proto::msg::{Autonomy, Gripper, Pose};
+
+    fn edge() -> Edge {
+        Edge {
+            robot: "r1".into(),
+            scene: World::shelf("r1").scene(),
+            latched: false,
+            last_mode: None,
+            published: 0,
+            scene_replies: 0,
+            trials: 0,
+        }
+    }
+
+    fn state(mode: ControlMode) -> RobotState {
+        RobotState {
+            robot: "r1".into(),
+            seq: 1,
+            stamp_ns: 0,
+            joints: vec![],
+            ee: Pose::at([0.0; 3]),
+            gripper: Gripper {
+                opening: 1.0,
+                holding: None,
+            },
+            mode,
+            autonomy: Autonomy::Off,
+            teleop_seq: 0,
+            refusals: Default::default(),
+            world: None,
+        }
+    }
+
+    #[test]
+    fn the_latch_follows_the_stop_both_ways() {
+        let mut e = edge();
+        assert_eq!(e.latch_change(&state(ControlMode::Idle)), None);
+        assert_eq!(e.latch_change(&state(ControlMode::EStop)), Some(true));
+        e.latched = true;
+        assert_eq!(e.latch_change(&state(ControlMode::EStop)), None);
+        assert_eq!(e.latch_change(&state(ControlMode::Teleop)), Some(false));
+    }
+
+    #[test]
+    fn a_mode_is_logged_once_per_change() {
+        let mut e = edge();
+        assert!(e.mode_changed(ControlMode::Idle));
+        assert!(!e.mode_changed(ControlMode::Idle));
+        assert!(e.mode_changed(ControlMode::EStop));
+    }
+
+    #[test]
+    fn resets_are_refused_for_another_robot_or_while_one_is_under_way() {
+        let mut e = edge();
+        assert!(
+            e.reset_refusal("r2", false)
+                .is_some_and(|r| r.contains("not r2"))
+        );
+        assert!(
+            e.reset_refusal("r1", true)
+                .is_some_and(|r| r.starts_with("busy"))
+        );
+        assert_eq!(e.reset_refusal("r1", false), None);
+        let stopped = e.reset_answer(Err(RefusalReason::EStopped));
+        assert!(stopped.is_err_and(|r| r.contains("emergency-stopped")));
+        assert_eq!(e.trials, 0, "a refused reset starts no trial");
+        let done = e.reset_answer(Ok(41)).expect("carried out");
+        assert_eq!(
+            (done.robot.as_str(), done.state_seq, e.trials),
+            ("r1", 41, 1)
+        );
+    }
+
+    #[test]
+    fn health_failures_count_as_failed_publishes() {
+        let e = edge();
+        let mut failed = Failed::default();
+        failed.publish.note(&"down");
+        let counters = e.counters(&failed, 2);
+        assert!(
+            counters.contains(&counter("publish.failed", 3)),
+            "{counters:?}"
+        );
     }
 }

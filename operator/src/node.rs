@@ -1,25 +1,134 @@
 //! The operator node on the bus.
+//!
+//! As every node: its [`Ports`] (typed, from the proto key table, each counted in the health
+//! report where it is declared), its state [`Operator`] (what it has seen of the site, with no
+//! I/O), and a pump loop between them. A failed event is counted and logged at a bounded rate;
+//! only the shutdown or the configured input failing ends the node.
 
+use std::collections::BTreeSet;
 use std::future::Future;
 use std::time::Duration;
 
-use atmas_proto::bus::{self, Publisher, Subscription};
-use atmas_proto::health::{Failures, HealthReporter, counter};
+use atmas_proto::bus::{self, Delivery, Publisher, Subscription};
+use atmas_proto::health::{self, HealthReporter, counter};
 use atmas_proto::keys::{Keys, port};
-use atmas_proto::msg::{CameraFrame, NodeKind, Scene, SceneRequest};
+use atmas_proto::msg::{
+    CameraFrame, Counter, EdgePath, IntentUpdate, NodeKind, Plan, RobotState, Scene, SceneRequest,
+};
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
-use tokio::time::{Instant, MissedTickBehavior};
+use tokio::time::Instant;
 use zenoh::Session;
 
 use crate::Error;
-use crate::command::Commands;
+use crate::command::{Commands, SentCounts};
 use crate::config::{InputConfig, OperatorConfig};
 use crate::console::{Console, Driver};
 use crate::markers::MarkerStyle;
 use crate::script::HandScript;
 use crate::seen::{Seen, SeenRx, SeenTx};
 use crate::study;
+
+/// The left and right camera streams.
+type Eyes = (Subscription<CameraFrame>, Subscription<CameraFrame>);
+
+/// What the node takes from the bus, each registered with the health report as it is
+/// declared. Only its own robot's: a station's certificate may see no other robot (the
+/// site's access control refuses the whole subscription otherwise).
+struct Ports {
+    states: Subscription<RobotState>,
+    intents: Subscription<IntentUpdate>,
+    plans: Subscription<Plan>,
+    paths: Subscription<EdgePath>,
+    scenes: Subscription<Scene>,
+    /// Frames are only taken when someone may look at them.
+    eyes: Option<Eyes>,
+    health: HealthReporter,
+}
+
+impl Ports {
+    async fn declare(
+        session: &Session,
+        keys: &Keys,
+        config: &OperatorConfig,
+        health: HealthReporter,
+    ) -> Result<Self, Error> {
+        let mut health = health;
+        let robot = config.robot.as_str();
+        let states = Subscription::declare(session, keys.port(robot, port::STATE), 4096).await?;
+        let intents = Subscription::declare(session, keys.port(robot, port::INTENT), 256).await?;
+        let plans = Subscription::declare(session, keys.port(robot, port::PLAN), 256).await?;
+        let paths = Subscription::declare(session, keys.port(robot, port::PATH), 64).await?;
+        let scenes = Subscription::declare(session, keys.port(robot, port::SCENE), 16).await?;
+        let eyes = if config.console.enabled {
+            let left = Subscription::declare(session, keys.port(robot, port::CAMERA_LEFT), 4);
+            let right = Subscription::declare(session, keys.port(robot, port::CAMERA_RIGHT), 4);
+            Some((
+                health.track("camera.left", left.await?),
+                health.track("camera.right", right.await?),
+            ))
+        } else {
+            None
+        };
+        Ok(Self {
+            states: health.track("state", states),
+            intents: health.track("intent", intents),
+            plans: health.track("plan", plans),
+            paths: health.track("path", paths),
+            scenes: health.track("scene", scenes),
+            eyes,
+            health,
+        })
+    }
+}
+
+/// The node's state: the robots it has heard of. No I/O.
+#[derive(Debug)]
+struct Operator {
+    keys: Keys,
+    robot: String,
+    known: BTreeSet<String>,
+}
+
+impl Operator {
+    fn new(keys: Keys, robot: String) -> Self {
+        Self {
+            keys,
+            robot,
+            known: BTreeSet::new(),
+        }
+    }
+
+    /// Takes a state: one from a robot other than the one its key names is ignored. The
+    /// state to show if it is of this node's robot.
+    fn state(&mut self, d: Delivery<RobotState>) -> Option<RobotState> {
+        match self.keys.robot_of(d.key.as_str()) {
+            Some(r) if r == d.msg.robot => {
+                if !self.known.contains(r) {
+                    self.known.insert(r.to_owned());
+                }
+                (r == self.robot).then_some(d.msg)
+            }
+            _ => None,
+        }
+    }
+
+    /// Whether what `robot` sent (an edge path) is of this node's robot.
+    fn ours(&self, robot: &str) -> bool {
+        robot == self.robot
+    }
+
+    /// The node's own counters, with what its commands sent.
+    fn counters(&self, sent: SentCounts) -> Vec<Counter> {
+        vec![
+            counter("robots.known", self.known.len() as u64),
+            counter("teleop.sent", sent.teleop),
+            counter("autonomy.sent", sent.requests),
+            counter("heartbeat.sent", sent.heartbeats),
+            counter("heartbeat.failed", sent.heartbeat_failures),
+        ]
+    }
+}
 
 /// Runs the operator node on `session` until `shutdown` resolves.
 ///
@@ -36,13 +145,8 @@ pub async fn run(
     config.validate()?;
     let keys = Keys::new(&config.site)?;
     let robot = config.robot.as_str();
-    // Only its own robot's: a station's certificate may see no other robot (the site's access
-    // control refuses the whole subscription otherwise).
-    let mut states = Subscription::declare(&session, keys.port(robot, port::STATE), 4096).await?;
-    let mut intents = Subscription::declare(&session, keys.port(robot, port::INTENT), 256).await?;
-    let mut plans = Subscription::declare(&session, keys.port(robot, port::PLAN), 256).await?;
-    let mut paths = Subscription::declare(&session, keys.port(robot, port::PATH), 64).await?;
-    let mut scenes = Subscription::declare(&session, keys.port(robot, port::SCENE), 16).await?;
+    let health = HealthReporter::declare(&session, &keys, NodeKind::Operator, &config.id).await?;
+    let ports = Ports::declare(&session, &keys, &config, health).await?;
     let commands = Commands::new(
         robot.to_owned(),
         &config.id,
@@ -50,147 +154,141 @@ pub async fn run(
         Publisher::declare_urgent(&session, keys.port(robot, port::AUTONOMY)).await?,
         Publisher::declare_urgent(&session, keys.port(robot, port::HEARTBEAT)).await?,
     );
-    let health = HealthReporter::declare(&session, &keys, NodeKind::Operator, &config.id).await?;
     let (seen_tx, seen_rx) = watch::channel(Seen {
         method: Some(config.method),
         ..Seen::default()
     });
-
-    let console = if config.console.enabled {
-        let driver = match config.input {
-            InputConfig::Console => Driver::Person,
-            _ => Driver::Simulated,
-        };
-        let console = Console::start(
-            config.console.clone(),
-            driver,
-            seen_rx.clone(),
-            commands.clone(),
-            MarkerStyle::default(),
-        )
-        .await?;
-        // As Jupyter does: whoever starts the node opens this address, token and all.
-        tracing::info!(addr = %console.addr(), "console: {}", console.url());
-        Some(console)
-    } else {
-        None
-    };
-    // Frames are only taken when someone may look at them.
-    let mut eyes = match &console {
-        Some(_) => Some((
-            Subscription::declare(&session, keys.port(robot, port::CAMERA_LEFT), 4).await?,
-            Subscription::declare(&session, keys.port(robot, port::CAMERA_RIGHT), 4).await?,
-        )),
-        None => None,
-    };
-    let mut input = start_input(&session, &keys, &config, &commands, &seen_rx, &seen_tx)?;
-    // A late joiner asks for the scene instead of waiting for the edge to publish it again.
-    {
-        let (session, key, tx) = (session.clone(), keys.scene_service(robot), seen_tx.clone());
-        tokio::spawn(async move {
-            if let Ok(scene) = bus::query::<SceneRequest, Scene>(
-                &session,
-                &key,
-                &SceneRequest {},
-                Duration::from_secs(2),
-            )
-            .await
-            {
-                tx.send_if_modified(|s| {
-                    let fresh = s.scene.is_none();
-                    if fresh {
-                        s.scene = Some(scene);
-                    }
-                    fresh
-                });
-            }
-        });
-    }
+    let console = start_console(&config, &seen_rx, &commands).await?;
+    let input = start_input(&session, &keys, &config, &commands, &seen_rx, &seen_tx)?;
+    ask_scene(&session, &keys, robot, &seen_tx);
     tracing::info!(id = %config.id, %robot, "operator running");
-
-    let mut known = std::collections::BTreeSet::new();
-    let mut health_failed = Failures::new("health publish");
-    let mut report = tokio::time::interval(Duration::from_secs_f64(config.health_period_s));
-    report.set_missed_tick_behavior(MissedTickBehavior::Skip);
-    tokio::pin!(shutdown);
-    let outcome = loop {
-        tokio::select! {
-            () = &mut shutdown => break Ok(()),
-            Some(d) = states.recv() => {
-                match keys.robot_of(d.key.as_str()) {
-                    Some(r) if r == d.msg.robot => {
-                        if !known.contains(r) {
-                            known.insert(r.to_owned());
-                        }
-                        if r == robot {
-                            seen_tx.send_modify(|s| s.state = Some(d.msg));
-                        }
-                    }
-                    _ => {}
-                }
-            }
-            Some(d) = intents.recv() => {
-                seen_tx.send_modify(|s| s.intent = Some((std::time::Instant::now(), d.msg)));
-            }
-            Some(d) = plans.recv() => {
-                seen_tx.send_modify(|s| s.plan = Some((std::time::Instant::now(), d.msg)));
-            }
-            Some(d) = paths.recv() => {
-                if d.msg.robot == robot {
-                    seen_tx.send_modify(|s| s.path = Some((std::time::Instant::now(), d.msg)));
-                }
-            }
-            Some(d) = scenes.recv() => {
-                seen_tx.send_modify(|s| s.scene = Some(d.msg));
-            }
-            Some(d) = next_frame(&mut eyes) => {
-                if let Some(console) = &console {
-                    console.frame(d);
-                }
-            }
-            result = wait(&mut input), if input.is_some() => {
-                input = None;
-                match result {
-                    // A finished study leaves the console watching.
-                    Ok(()) => tracing::info!("input finished"),
-                    Err(e) => break Err(e),
-                }
-            }
-            _ = report.tick() => {
-                let sent = commands.sent();
-                let mut counters = vec![
-                    counter("robots.known", known.len() as u64),
-                    counter("teleop.sent", sent.teleop),
-                    counter("autonomy.sent", sent.requests),
-                    counter("heartbeat.sent", sent.heartbeats),
-                    counter("heartbeat.failed", sent.heartbeat_failures),
-                ];
-                counters.extend(states.stats().counters("state"));
-                counters.extend(intents.stats().counters("intent"));
-                counters.extend(plans.stats().counters("plan"));
-                counters.extend(paths.stats().counters("path"));
-                counters.extend(scenes.stats().counters("scene"));
-                if let Some((left, right)) = &eyes {
-                    counters.extend(left.stats().counters("camera.left"));
-                    counters.extend(right.stats().counters("camera.right"));
-                }
-                if let Some(console) = &console {
-                    counters.extend(console.counters());
-                }
-                if let Err(e) = health.publish(counters).await {
-                    health_failed.note(&e);
-                }
-            }
-        }
+    let mut pump = Pump {
+        state: Operator::new(keys, robot.to_owned()),
+        ports,
+        commands,
+        seen: seen_tx,
+        console,
+        input,
     };
-    if let Some(task) = input {
+    let outcome = pump
+        .run(shutdown, health::interval(config.health_period_s))
+        .await;
+    if let Some(task) = pump.input.take() {
         task.abort();
     }
-    if let Some(console) = console {
+    if let Some(console) = pump.console.take() {
         console.stop();
     }
     tracing::info!(id = %config.id, "operator stopped");
     outcome
+}
+
+/// Starts the console if it is enabled, for a person or to watch a simulated input.
+async fn start_console(
+    config: &OperatorConfig,
+    seen: &SeenRx,
+    commands: &Commands,
+) -> Result<Option<Console>, Error> {
+    if !config.console.enabled {
+        return Ok(None);
+    }
+    let driver = match config.input {
+        InputConfig::Console => Driver::Person,
+        _ => Driver::Simulated,
+    };
+    let console = Console::start(
+        config.console.clone(),
+        driver,
+        seen.clone(),
+        commands.clone(),
+        MarkerStyle::default(),
+    )
+    .await?;
+    // As Jupyter does: whoever starts the node opens this address, token and all.
+    tracing::info!(addr = %console.addr(), "console: {}", console.url());
+    Ok(Some(console))
+}
+
+/// A late joiner asks for the scene instead of waiting for the edge to publish it again; a
+/// scene that arrived meanwhile is newer and stays.
+fn ask_scene(session: &Session, keys: &Keys, robot: &str, seen: &SeenTx) {
+    let (session, service, tx) = (session.clone(), keys.scene_service(robot), seen.clone());
+    tokio::spawn(async move {
+        let asked = bus::query(&session, &service, &SceneRequest {}, Duration::from_secs(2));
+        if let Ok(scene) = asked.await {
+            tx.send_if_modified(|s| {
+                let fresh = s.scene.is_none();
+                if fresh {
+                    s.scene = Some(scene);
+                }
+                fresh
+            });
+        }
+    });
+}
+
+/// Moves what the ports take into what the console and the input see, until the shutdown.
+struct Pump {
+    state: Operator,
+    ports: Ports,
+    commands: Commands,
+    seen: SeenTx,
+    console: Option<Console>,
+    input: Option<InputTask>,
+}
+
+impl Pump {
+    async fn run(
+        &mut self,
+        shutdown: impl Future<Output = ()>,
+        mut report: tokio::time::Interval,
+    ) -> Result<(), Error> {
+        tokio::pin!(shutdown);
+        loop {
+            let p = &mut self.ports;
+            let seen = &self.seen;
+            let now = std::time::Instant::now;
+            tokio::select! {
+                () = &mut shutdown => return Ok(()),
+                Some(d) = p.states.recv() => {
+                    if let Some(state) = self.state.state(d) {
+                        seen.send_modify(|s| s.state = Some(state));
+                    }
+                }
+                Some(d) = p.intents.recv() => seen.send_modify(|s| s.intent = Some((now(), d.msg))),
+                Some(d) = p.plans.recv() => seen.send_modify(|s| s.plan = Some((now(), d.msg))),
+                Some(d) = p.paths.recv() => {
+                    if self.state.ours(&d.msg.robot) {
+                        seen.send_modify(|s| s.path = Some((now(), d.msg)));
+                    }
+                }
+                Some(d) = p.scenes.recv() => seen.send_modify(|s| s.scene = Some(d.msg)),
+                Some(d) = next_frame(&mut p.eyes) => {
+                    if let Some(console) = &self.console {
+                        console.frame(d);
+                    }
+                }
+                result = wait(&mut self.input), if self.input.is_some() => {
+                    self.input = None;
+                    match result {
+                        // A finished study leaves the console watching.
+                        Ok(()) => tracing::info!("input finished"),
+                        // The configured operator is gone: the node has nothing to drive by.
+                        Err(e) => return Err(e),
+                    }
+                }
+                _ = report.tick() => self.report().await,
+            }
+        }
+    }
+
+    async fn report(&mut self) {
+        let mut counters = self.state.counters(self.commands.sent());
+        if let Some(console) = &self.console {
+            counters.extend(console.counters());
+        }
+        self.ports.health.report(counters).await;
+    }
 }
 
 type InputTask = JoinHandle<Result<(), Error>>;
@@ -286,5 +384,65 @@ async fn play(script: HandScript, looped: bool, commands: Commands) -> Result<()
             return Ok(());
         }
         lap += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use atmas_proto::msg::{Autonomy, ControlMode, Gripper, Pose};
+
+    fn delivery(keys: &Keys, key_robot: &str, robot: &str) -> Delivery<RobotState> {
+        let key = keys.port(key_robot, port::STATE).into_string();
+        Delivery {
+            key: zenoh::key_expr::KeyExpr::try_from(key).expect("a key"),
+            msg: RobotState {
+                robot: robot.into(),
+                seq: 1,
+                stamp_ns: 0,
+                joints: vec![],
+                ee: Pose::at([0.0; 3]),
+                gripper: Gripper {
+                    opening: 1.0,
+                    holding: None,
+                },
+                mode: ControlMode::Idle,
+                autonomy: Autonomy::Off,
+                teleop_seq: 0,
+                refusals: Default::default(),
+                world: None,
+            },
+        }
+    }
+
+    #[test]
+    fn only_its_own_robots_true_states_are_shown() {
+        let keys = Keys::new("lab").expect("valid site");
+        let mut op = Operator::new(keys.clone(), "r1".into());
+        assert!(
+            op.state(delivery(&keys, "r1", "r2")).is_none(),
+            "posing as another"
+        );
+        assert!(
+            op.state(delivery(&keys, "r2", "r2")).is_none(),
+            "another robot"
+        );
+        assert!(op.state(delivery(&keys, "r1", "r1")).is_some());
+        assert!(op.state(delivery(&keys, "r1", "r1")).is_some());
+        let sent = SentCounts {
+            teleop: 3,
+            requests: 0,
+            heartbeats: 0,
+            heartbeat_failures: 1,
+        };
+        let counters = op.counters(sent);
+        assert!(
+            counters.contains(&counter("robots.known", 2)),
+            "{counters:?}"
+        );
+        assert!(counters.contains(&counter("teleop.sent", 3)));
+        assert!(counters.contains(&counter("heartbeat.failed", 1)));
+        assert!(op.ours("r1"));
+        assert!(!op.ours("r2"));
     }
 }

@@ -1,23 +1,53 @@
 //! The periodic health report every node publishes on `atmas/<site>/health/<node>/<id>`.
 
 use std::fmt::Display;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use zenoh::Session;
 
 use crate::Error;
-use crate::bus::Publisher;
+use crate::bus::{Listener, Publisher, Queryable, Subscription, SubscriptionStats};
 use crate::keys::Keys;
 use crate::msg::{Counter, NodeHealth, NodeKind};
 use crate::time::now_ns;
+use crate::wire::Message;
 
-/// Publishes one node's [`NodeHealth`].
+/// A port whose receive counts (valid, refused by class, overflowed) go into every health
+/// report of its node.
+pub trait Counted {
+    /// The port's receive counts.
+    fn receive_stats(&self) -> Arc<SubscriptionStats>;
+}
+
+impl<M: Message> Counted for Subscription<M> {
+    fn receive_stats(&self) -> Arc<SubscriptionStats> {
+        self.stats()
+    }
+}
+
+impl<M: Message> Counted for Listener<M> {
+    fn receive_stats(&self) -> Arc<SubscriptionStats> {
+        self.stats()
+    }
+}
+
+impl<Req: Message, Rep: Message> Counted for Queryable<Req, Rep> {
+    fn receive_stats(&self) -> Arc<SubscriptionStats> {
+        self.stats()
+    }
+}
+
+/// Publishes one node's [`NodeHealth`]: the counters the node passes in, then those of every
+/// port [tracked](Self::track) when it was declared, so no node lists its ports by hand.
 #[derive(Debug)]
 pub struct HealthReporter {
     publisher: Publisher<NodeHealth>,
     kind: NodeKind,
     id: String,
     started: Instant,
+    ports: Vec<(&'static str, Arc<SubscriptionStats>)>,
+    failed: Failures,
 }
 
 impl HealthReporter {
@@ -34,10 +64,27 @@ impl HealthReporter {
             kind,
             id: id.to_owned(),
             started: Instant::now(),
+            ports: Vec::new(),
+            failed: Failures::new("health publish"),
         })
     }
 
-    /// Publishes `counters` as the node's current health.
+    /// Reports `port`'s receive counts as `<prefix>.received`, `<prefix>.rejected.*`, ... in
+    /// every report from now on, and hands the port back.
+    pub fn track<P: Counted>(&mut self, prefix: &'static str, port: P) -> P {
+        self.ports.push((prefix, port.receive_stats()));
+        port
+    }
+
+    /// `own` followed by every tracked port's counters.
+    pub fn counters(&self, mut own: Vec<Counter>) -> Vec<Counter> {
+        for (prefix, stats) in &self.ports {
+            own.extend(stats.counters(prefix));
+        }
+        own
+    }
+
+    /// Publishes `counters` as the node's current health, exactly as given.
     pub async fn publish(&self, counters: Vec<Counter>) -> Result<(), Error> {
         let report = NodeHealth {
             kind: self.kind,
@@ -48,6 +95,28 @@ impl HealthReporter {
         };
         self.publisher.put(&report).await
     }
+
+    /// Publishes `own` and the tracked ports' counters. A failed report is counted and
+    /// logged at a bounded rate: a node must not stop for want of a health report.
+    pub async fn report(&mut self, own: Vec<Counter>) {
+        let counters = self.counters(own);
+        if let Err(e) = self.publish(counters).await {
+            self.failed.note(&e);
+        }
+    }
+
+    /// Reports that failed so far.
+    pub fn failed(&self) -> u64 {
+        self.failed.count()
+    }
+}
+
+/// The clock of a node's periodic health reports: every `period_s` seconds (validated by
+/// [`validate_node`]), skipping the ticks a busy node missed rather than bursting them.
+pub fn interval(period_s: f64) -> tokio::time::Interval {
+    let mut report = tokio::time::interval(Duration::from_secs_f64(period_s));
+    report.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    report
 }
 
 /// Shortest period between health reports, in seconds: shorter would flood the site.
