@@ -790,32 +790,14 @@ mod tests {
         Cloud::new(config, keys, library(1), 0).expect("a library with goals")
     }
 
-    fn delivery(
-        cloud: &Cloud,
-        key_robot: &str,
-        robot: &str,
-        stamp_ns: u64,
-    ) -> Delivery<RobotState> {
-        use atmas_proto::msg::{Autonomy, ControlMode, Gripper, Pose};
-        let key = cloud.keys.robot(key_robot, Topic::State);
+    fn delivery(cloud: &Cloud, key: &str, robot: &str, stamp_ns: u64) -> Delivery<RobotState> {
+        let key = cloud.keys.robot(key, Topic::State);
         Delivery {
             key: zenoh::key_expr::KeyExpr::try_from(key).expect("a key"),
-            msg: RobotState {
-                robot: robot.into(),
-                seq: 1,
-                stamp_ns,
-                joints: vec![],
-                ee: Pose::at([0.4, 0.0, 0.3]),
-                gripper: Gripper {
-                    opening: 1.0,
-                    holding: None,
-                },
-                mode: ControlMode::Teleop,
-                autonomy: Autonomy::Off,
-                teleop_seq: 0,
-                refusals: Default::default(),
-                world: None,
-            },
+            msg: atmas_testkit::robot_state(robot)
+                .seq(1)
+                .stamp_ns(stamp_ns)
+                .build(),
         }
     }
 

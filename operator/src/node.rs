@@ -390,28 +390,12 @@ async fn play(script: HandScript, looped: bool, commands: Commands) -> Result<()
 #[cfg(test)]
 mod tests {
     use super::*;
-    use atmas_proto::msg::{Autonomy, ControlMode, Gripper, Pose};
 
     fn delivery(keys: &Keys, key_robot: &str, robot: &str) -> Delivery<RobotState> {
         let key = keys.port(key_robot, port::STATE).into_string();
         Delivery {
             key: zenoh::key_expr::KeyExpr::try_from(key).expect("a key"),
-            msg: RobotState {
-                robot: robot.into(),
-                seq: 1,
-                stamp_ns: 0,
-                joints: vec![],
-                ee: Pose::at([0.0; 3]),
-                gripper: Gripper {
-                    opening: 1.0,
-                    holding: None,
-                },
-                mode: ControlMode::Idle,
-                autonomy: Autonomy::Off,
-                teleop_seq: 0,
-                refusals: Default::default(),
-                world: None,
-            },
+            msg: atmas_testkit::robot_state(robot).seq(1).build(),
         }
     }
 
