@@ -1,6 +1,5 @@
 //! `atmas`: runs the ATMAS nodes, alone or all together, and its benchmarks.
 
-mod config;
 mod deploy;
 mod kinematics;
 mod motion;
@@ -18,7 +17,7 @@ use atmas_proto::bus;
 use atmas_proto::msg::NodeKind;
 use clap::{Parser, Subcommand};
 
-use crate::config::ConfigFile;
+use atmas_deploy::ConfigFile;
 
 /// How long a node waits for Zenoh to close before it exits anyway.
 const CLOSE_TIMEOUT: Duration = Duration::from_secs(1);

@@ -2,21 +2,18 @@
 //! (import, export, versions, rollback) or offline on files (learn, rollout).
 
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::{Context, bail};
-use atmas_cloud::dmp::Dmp;
+use atmas_cloud::client::LibraryClient;
 use atmas_cloud::library::{self, demos_from_csv, demos_to_csv};
 use atmas_proto::bus::{self, ZenohSettings};
-use atmas_proto::keys::{Keys, Service};
-use atmas_proto::msg::{
-    Basis, DemoSet, ExportRequest, GoalId, LibraryVersions, MotionLibrary, VersionsRequest,
-};
-use atmas_proto::table::number;
-use atmas_proto::wire::{self, Message};
-use zenoh::Session;
+use atmas_proto::keys::Keys;
+use atmas_proto::msg::{Basis, GoalId, MotionLibrary, NodeKind};
+use atmas_proto::table::trajectory_csv;
+use atmas_proto::wire;
 
-use crate::config::ConfigFile;
+use atmas_deploy::ConfigFile;
 
 #[derive(Debug, clap::Subcommand)]
 pub(crate) enum Motion {
@@ -142,43 +139,47 @@ pub(crate) async fn run(what: Motion) -> anyhow::Result<()> {
     match what {
         Motion::Learn { demos, out, dmp } => learn(&demos, &out, &dmp),
         Motion::Rollout {
-            library,
+            library: file,
             goal,
             start,
             end,
             steps,
             out,
-        } => rollout(&library, goal, start, end, steps, &out),
+        } => {
+            let path = library::rollout(&read_library(&file)?, goal, start, end, steps)
+                .with_context(|| file.display().to_string())?;
+            std::fs::write(&out, trajectory_csv(&path))
+                .with_context(|| format!("writing {}", out.display()))
+        }
         Motion::Import { file, cloud } => {
             let text = std::fs::read_to_string(&file)
                 .with_context(|| format!("reading {}", file.display()))?;
             let demos = demos_from_csv(&text).with_context(|| file.display().to_string())?;
-            let link = Link::open(&cloud).await?;
             let mut refused = 0;
-            for demo in &demos {
-                match link.ask(&link.keys.demos_service(&link.task), demo).await {
-                    Ok(r) => println!(
-                        "{}: stored ({} for goal {})",
-                        r.id, r.stored_for_goal, demo.goal
-                    ),
-                    Err(e) => {
-                        refused += 1;
-                        println!("{}: refused: {e}", demo.id);
+            with_cloud(&cloud, async |client| {
+                for demo in &demos {
+                    match client.store(demo).await {
+                        Ok(r) => println!(
+                            "{}: stored ({} for goal {})",
+                            r.id, r.stored_for_goal, demo.goal
+                        ),
+                        Err(e @ atmas_cloud::Error::Unreachable { .. }) => return Err(e),
+                        Err(e) => {
+                            refused += 1;
+                            println!("{}: refused: {e}", demo.id);
+                        }
                     }
                 }
-            }
-            link.close().await;
+                Ok(())
+            })
+            .await?;
             if refused > 0 {
                 bail!("{refused} of {} demonstrations refused", demos.len());
             }
             Ok(())
         }
         Motion::Export { out, cloud } => {
-            let link = Link::open(&cloud).await?;
-            let set: DemoSet = link
-                .ask(&link.keys.export_service(&link.task), &ExportRequest {})
-                .await?;
-            link.close().await;
+            let set = with_cloud(&cloud, async |client| client.export().await).await?;
             let csv = demos_to_csv(&set.demos);
             match out {
                 Some(path) => std::fs::write(&path, csv)
@@ -193,14 +194,7 @@ pub(crate) async fn run(what: Motion) -> anyhow::Result<()> {
 }
 
 async fn versions(cloud: &CloudArgs, rollback: Option<u64>) -> anyhow::Result<()> {
-    let link = Link::open(cloud).await?;
-    let list: LibraryVersions = link
-        .ask(
-            &link.keys.versions_service(&link.task),
-            &VersionsRequest { rollback },
-        )
-        .await?;
-    link.close().await;
+    let list = with_cloud(cloud, async |client| client.versions(rollback).await).await?;
     println!("version,created_ns,demos,current");
     for v in &list.versions {
         let current = if list.current == Some(v.version) {
@@ -248,98 +242,30 @@ fn learn(demos: &Path, out: &Path, args: &DmpArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn rollout(
-    library: &Path,
-    goal: GoalId,
-    start: Option<[f64; 3]>,
-    end: Option<[f64; 3]>,
-    steps: usize,
-    out: &Path,
-) -> anyhow::Result<()> {
-    let lib = read_library(library)?;
-    let primitive = lib
-        .primitives
-        .iter()
-        .find(|p| p.goal == goal)
-        .with_context(|| {
-            let have: Vec<String> = lib.primitives.iter().map(|p| p.goal.to_string()).collect();
-            format!("no goal {goal} in the library (it has {})", have.join(", "))
-        })?;
-    if steps < 2 {
-        bail!("--steps must be at least 2");
-    }
-    let dmp = Dmp::from_params(primitive.dmp.clone())?;
-    let start = start.unwrap_or(primitive.dmp.x0);
-    let end = end.unwrap_or(primitive.dmp.goal);
-    let path = dmp.rollout(start, end, steps);
-    let tau = primitive.dmp.tau;
-    let mut csv = String::from("t,x,y,z\n");
-    for (i, p) in path.iter().enumerate() {
-        let t = tau * i as f64 / (steps - 1) as f64;
-        let [x, y, z] = p.map(number);
-        csv += &format!("{},{x},{y},{z}\n", number(t));
-    }
-    std::fs::write(out, csv).with_context(|| format!("writing {}", out.display()))?;
-    Ok(())
-}
-
-/// A short-lived session to the running cloud.
-struct Link {
-    session: Session,
-    keys: Keys,
-    task: String,
-}
-
-/// How long a command keeps trying to reach the cloud.
-const REACH: Duration = Duration::from_secs(10);
-
-impl Link {
-    async fn open(args: &CloudArgs) -> anyhow::Result<Self> {
-        let file = ConfigFile::load(args.config.as_deref())?;
-        let mut settings = file.zenoh(atmas_proto::msg::NodeKind::Cloud);
-        if settings.config_file.is_none() {
-            // A command joins, it does not host: no fixed listening port, connect to the nodes.
-            let defaults = ZenohSettings::loopback(atmas_proto::msg::NodeKind::Cloud);
-            if settings == defaults {
-                settings.connect = defaults
-                    .listen
-                    .into_iter()
-                    .chain(defaults.connect)
-                    .collect();
-            }
-            settings.listen.clear();
+/// Runs `call` against the running cloud `args` names, over a session of its own.
+async fn with_cloud<T>(
+    args: &CloudArgs,
+    call: impl AsyncFnOnce(&LibraryClient<'_>) -> Result<T, atmas_cloud::Error>,
+) -> anyhow::Result<T> {
+    let file = ConfigFile::load(args.config.as_deref())?;
+    let mut settings = file.zenoh(NodeKind::Cloud);
+    if settings.config_file.is_none() {
+        // A command joins, it does not host: no fixed listening port, connect to the nodes.
+        let defaults = ZenohSettings::loopback(NodeKind::Cloud);
+        if settings == defaults {
+            settings.connect = defaults
+                .listen
+                .into_iter()
+                .chain(defaults.connect)
+                .collect();
         }
-        let session = bus::open(&settings)
-            .await
-            .context("opening the zenoh session")?;
-        Ok(Self {
-            session,
-            keys: Keys::new(&file.cloud.site)?,
-            task: file.cloud.task.clone(),
-        })
+        settings.listen.clear();
     }
-
-    /// Queries `key`, retrying while the session is still finding the cloud.
-    async fn ask<Req: Message, Rep: Message>(
-        &self,
-        key: &Service<Req, Rep>,
-        req: &Req,
-    ) -> anyhow::Result<Rep> {
-        let deadline = Instant::now() + REACH;
-        loop {
-            match bus::query(&self.session, key, req, Duration::from_secs(2)).await {
-                Err(atmas_proto::Error::NoReply { .. }) if Instant::now() < deadline => {
-                    tokio::time::sleep(Duration::from_millis(100)).await;
-                }
-                Err(atmas_proto::Error::NoReply { .. }) => {
-                    bail!("no cloud answered on {key} within {REACH:?}; is `atmas cloud` running?")
-                }
-                other => return Ok(other?),
-            }
-        }
-    }
-
-    async fn close(self) {
-        bus::close(&self.session, crate::CLOSE_TIMEOUT).await;
-    }
+    let keys = Keys::new(&file.cloud.site)?;
+    let session = bus::open(&settings)
+        .await
+        .context("opening the zenoh session")?;
+    let result = call(&LibraryClient::new(&session, keys, &file.cloud.task)).await;
+    bus::close(&session, crate::CLOSE_TIMEOUT).await;
+    Ok(result?)
 }

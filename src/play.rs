@@ -17,7 +17,7 @@ use atmas_proto::bus;
 use atmas_proto::msg::NodeKind;
 use atmas_record::playback;
 
-use crate::config::ConfigFile;
+use atmas_deploy::ConfigFile;
 
 #[derive(Debug, clap::Args)]
 pub(crate) struct PlayArgs {

@@ -9,7 +9,7 @@ use atmas_proto::bus;
 use atmas_proto::msg::NodeKind;
 use atmas_record::{RecordOptions, Recorder};
 
-use crate::config::ConfigFile;
+use atmas_deploy::ConfigFile;
 
 /// `atmas record`: records a running system.
 #[derive(Debug, clap::Args)]

@@ -3,8 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use atmas_cloud::intent::{Cosine, GoalSet, PredictorKind, PredictorSettings};
-use atmas_proto::table::number;
+use atmas_cloud::intent::{Cosine, GoalSet, PredictorKind, PredictorSettings, Replay};
 
 #[derive(Debug, clap::Subcommand)]
 pub(crate) enum Intent {
@@ -80,28 +79,10 @@ fn replay(
     trajectory: &Path,
     settings: &PredictorSettings,
 ) -> anyhow::Result<String> {
-    let lib = crate::motion::read_library(library)?;
-    let goals = GoalSet::from_library(&lib)?;
+    let goals = GoalSet::from_library(&crate::motion::read_library(library)?)?;
     let text = std::fs::read_to_string(trajectory)
         .with_context(|| format!("reading {}", trajectory.display()))?;
     let samples =
         atmas_proto::table::trajectory(&text).with_context(|| trajectory.display().to_string())?;
-    let mut p = settings.build(std::sync::Arc::clone(&goals));
-    let mut csv = String::from("t,predicted");
-    for g in &goals.goals {
-        csv += &format!(",p_{}", g.id);
-    }
-    csv.push('\n');
-    let mut predicted = String::new();
-    for s in &samples {
-        if p.observe(s.p) {
-            predicted = goals.goals[p.best().0].id.to_string();
-        }
-        csv += &format!("{},{predicted}", number(s.t));
-        for &q in p.posterior() {
-            csv += &format!(",{}", number(q));
-        }
-        csv.push('\n');
-    }
-    Ok(csv)
+    Ok(Replay::run(&goals, &samples, settings).to_csv())
 }

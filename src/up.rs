@@ -13,7 +13,7 @@ use atmas_proto::msg::{IntentUpdate, Method, NodeHealth, NodeKind, RobotState, T
 use tokio::task::JoinSet;
 use tokio_util::sync::CancellationToken;
 
-use crate::config::ConfigFile;
+use atmas_deploy::ConfigFile;
 use atmas_record::{RecordOptions, Recorder};
 
 /// Who operates the robot.

@@ -55,6 +55,14 @@ pub enum Error {
     /// DMP settings or parameters are unusable.
     #[error("DMP: {0}")]
     DmpSettings(String),
+    /// No cloud answered a library call.
+    #[error("no cloud answered on {key} within {within:?}; is `atmas cloud` running?")]
+    Unreachable {
+        /// The service's key.
+        key: String,
+        /// How long the call kept trying.
+        within: std::time::Duration,
+    },
     /// The configuration is unusable.
     #[error("cloud config `{field}`: {reason}")]
     Config {

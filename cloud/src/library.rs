@@ -115,6 +115,52 @@ pub fn demos_from_csv(text: &str) -> Result<Vec<Demonstration>, Error> {
         .collect())
 }
 
+/// `goal`'s primitive of `library` rolled out over its duration in `steps` samples, from
+/// `start` to `end` (the learned start and goal where not given).
+pub fn rollout(
+    library: &MotionLibrary,
+    goal: GoalId,
+    start: Option<[f64; 3]>,
+    end: Option<[f64; 3]>,
+    steps: usize,
+) -> Result<Vec<TimedPoint>, Error> {
+    let primitive = library
+        .primitives
+        .iter()
+        .find(|p| p.goal == goal)
+        .ok_or_else(|| {
+            let have: Vec<String> = library
+                .primitives
+                .iter()
+                .map(|p| p.goal.to_string())
+                .collect();
+            Error::Library(format!(
+                "no goal {goal} (the library has {})",
+                have.join(", ")
+            ))
+        })?;
+    if steps < 2 {
+        return Err(Error::Library(format!(
+            "{steps} rollout steps, need at least 2"
+        )));
+    }
+    let dmp = Dmp::from_params(primitive.dmp.clone())?;
+    let path = dmp.rollout(
+        start.unwrap_or(primitive.dmp.x0),
+        end.unwrap_or(primitive.dmp.goal),
+        steps,
+    );
+    let tau = primitive.dmp.tau;
+    Ok(path
+        .into_iter()
+        .enumerate()
+        .map(|(i, p)| TimedPoint {
+            t: tau * i as f64 / (steps - 1) as f64,
+            p,
+        })
+        .collect())
+}
+
 /// Writes demonstrations as CSV with header `demo,goal,t,x,y,z`.
 pub fn demos_to_csv(demos: &[Demonstration]) -> String {
     let mut out = String::from("demo,goal,t,x,y,z\n");

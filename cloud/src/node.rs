@@ -36,15 +36,16 @@ use crate::registry::Registry;
 use crate::service::{self, DemoCounts, Job, Learned, blocking};
 use crate::store::Store;
 
-/// Counters the state keeps besides the bus's own.
-#[derive(Debug, Default, Clone, PartialEq, Eq)]
-struct Counts {
-    key_mismatch: u64,
-    no_token: u64,
-    stamp_ahead: u64,
-    stamp_behind: u64,
-    intents: u64,
-    publish_failed: u64,
+atmas_proto::counts! {
+    /// What the node did with the states it heard and the inferences it made.
+    struct Counts {
+        key_mismatch => "state.rejected.key_mismatch",
+        stamp_ahead => "state.rejected.stamp_ahead",
+        stamp_behind => "state.rejected.stamp_behind",
+        no_token => "state.ignored.no_token",
+        intents => "intent.published",
+        publish_failed => "intent.publish_failed",
+    }
 }
 
 /// What the node declares on the bus for each robot while it is registered.
@@ -264,17 +265,12 @@ impl Cloud {
 
     /// The node's own counters.
     fn counters(&self) -> Vec<Counter> {
-        let c = &self.counts;
-        vec![
+        let mut out = vec![
             counter("robots.alive", self.registry.len() as u64),
-            counter("state.rejected.key_mismatch", c.key_mismatch),
-            counter("state.rejected.stamp_ahead", c.stamp_ahead),
-            counter("state.rejected.stamp_behind", c.stamp_behind),
-            counter("state.ignored.no_token", c.no_token),
-            counter("intent.published", c.intents),
-            counter("intent.publish_failed", c.publish_failed),
             counter("library.version", self.library.version),
-        ]
+        ];
+        out.extend(self.counts.counters());
+        out
     }
 }
 

@@ -85,25 +85,9 @@ impl Registry {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use atmas_proto::msg::{Autonomy, ControlMode, Gripper, Pose};
 
     fn state(robot: &str, seq: u64) -> RobotState {
-        RobotState {
-            robot: robot.into(),
-            seq,
-            stamp_ns: 0,
-            joints: vec![],
-            ee: Pose::at([0.0; 3]),
-            gripper: Gripper {
-                opening: 1.0,
-                holding: None,
-            },
-            mode: ControlMode::Idle,
-            autonomy: Autonomy::Off,
-            teleop_seq: 0,
-            refusals: Default::default(),
-            world: None,
-        }
+        atmas_testkit::robot_state(robot).seq(seq).build()
     }
 
     #[test]

@@ -50,6 +50,23 @@ pub enum Error {
         #[source]
         source: rcgen::Error,
     },
+    /// A node config file could not be read.
+    #[error("reading {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A node config file is not a valid config.
+    #[error("parsing {path}: {reason}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, and where.
+        reason: String,
+    },
     /// A directory or file could not be written.
     #[error("writing {path}: {source}")]
     Io {

@@ -32,8 +32,10 @@
 //! # }
 //! ```
 
+mod config;
 mod error;
 
+pub use config::ConfigFile;
 pub use error::Error;
 
 use std::fmt::Write as _;
@@ -833,7 +835,7 @@ mod tests {
 
     #[test]
     fn every_machines_zenoh_config_is_accepted_by_zenoh() {
-        // The node configs are parsed by the binary's own test of `config/deploy/`.
+        // The node configs are parsed by `config`'s test of `config/deploy/`.
         let site = example();
         for m in &site.machines {
             let config = zenoh::Config::from_json5(&site.zenoh(m))

@@ -599,7 +599,6 @@ impl Pump {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use atmas_proto::msg::{Autonomy, Gripper, Pose};
 
     fn edge() -> Edge {
         Edge {
@@ -614,22 +613,7 @@ mod tests {
     }
 
     fn state(mode: ControlMode) -> RobotState {
-        RobotState {
-            robot: "r1".into(),
-            seq: 1,
-            stamp_ns: 0,
-            joints: vec![],
-            ee: Pose::at([0.0; 3]),
-            gripper: Gripper {
-                opening: 1.0,
-                holding: None,
-            },
-            mode,
-            autonomy: Autonomy::Off,
-            teleop_seq: 0,
-            refusals: Default::default(),
-            world: None,
-        }
+        atmas_testkit::robot_state("r1").seq(1).mode(mode).build()
     }
 
     #[test]

@@ -71,9 +71,11 @@ pub enum Error {
         /// What was wrong with it.
         reason: String,
     },
-    /// An image could not be encoded as JPEG.
-    #[error("JPEG encoding: {reason}")]
+    /// An image could not be encoded.
+    #[error("{format} encoding: {reason}")]
     Encode {
+        /// The image format: JPEG or PNG.
+        format: &'static str,
         /// Why.
         reason: String,
     },
@@ -96,6 +98,22 @@ pub enum Error {
         camera_width: u32,
         /// The calibrated height, pixels.
         camera_height: u32,
+    },
+    /// The robot's edge did not answer for its scene, so nothing can be drawn in its frames.
+    #[error("asking {robot}'s edge for its scene: {source}")]
+    Scene {
+        /// The robot.
+        robot: String,
+        /// What the query met.
+        source: atmas_proto::Error,
+    },
+    /// No stereo pair arrived in time for a snapshot.
+    #[error("no stereo pair from {robot} within {within:?}")]
+    NoStereoPair {
+        /// The robot.
+        robot: String,
+        /// How long it waited.
+        within: std::time::Duration,
     },
     /// A marker style setting is unusable.
     #[error("marker style `{field}`: {reason}")]

@@ -33,6 +33,7 @@ mod node;
 pub mod participant;
 mod script;
 mod seen;
+mod snapshot;
 mod study;
 
 pub use config::{ConsoleConfig, InputConfig, OperatorConfig};
@@ -42,4 +43,5 @@ pub use markers::{Image, Marker, MarkerStyle, Overlay};
 pub use node::run;
 pub use participant::{HumanModel, Participant};
 pub use script::{HandSample, HandScript, SHIPPED_HAND};
+pub use snapshot::{Snapshot, SnapshotOptions, snapshot};
 pub use study::StudyConfig;

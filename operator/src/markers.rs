@@ -174,12 +174,14 @@ impl Image {
     pub fn encode_jpeg(&self, quality: u8) -> Result<Vec<u8>, Error> {
         let side = |s: u32| {
             u16::try_from(s).map_err(|_| Error::Encode {
+                format: "JPEG",
                 reason: format!("a {s} px side is more than JPEG's 65535"),
             })
         };
         let (width, height) = (side(self.width)?, side(self.height)?);
         if self.rgb.len() != 3 * usize::from(width) * usize::from(height) {
             return Err(Error::Encode {
+                format: "JPEG",
                 reason: format!("{} bytes of RGB for {width}×{height} px", self.rgb.len()),
             });
         }
@@ -188,9 +190,44 @@ impl Image {
         jpeg_encoder::Encoder::new(&mut data, quality.clamp(1, 100))
             .encode(&self.rgb, width, height, jpeg_encoder::ColorType::Rgb)
             .map_err(|e| Error::Encode {
+                format: "JPEG",
                 reason: e.to_string(),
             })?;
         Ok(data)
+    }
+
+    /// The image as an 8-bit RGB PNG.
+    pub fn encode_png(&self) -> Result<Vec<u8>, Error> {
+        let failed = |e: png::EncodingError| Error::Encode {
+            format: "PNG",
+            reason: e.to_string(),
+        };
+        let mut data = Vec::new();
+        let mut encoder = png::Encoder::new(&mut data, self.width, self.height);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        let mut writer = encoder.write_header().map_err(failed)?;
+        writer.write_image_data(&self.rgb).map_err(failed)?;
+        writer.finish().map_err(failed)?;
+        Ok(data)
+    }
+
+    /// `images` next to each other, left to right, on the height of the tallest.
+    pub fn side_by_side(images: &[Image]) -> Image {
+        let width: u32 = images.iter().map(|i| i.width).sum();
+        let height = images.iter().map(|i| i.height).max().unwrap_or(0);
+        let mut out = Image::filled(width, height, [0, 0, 0]);
+        let mut x0 = 0usize;
+        for image in images {
+            let (w, h) = (image.width as usize, image.height as usize);
+            for y in 0..h {
+                let src = &image.rgb[y * w * 3..(y + 1) * w * 3];
+                let at = (y * width as usize + x0) * 3;
+                out.rgb[at..at + w * 3].copy_from_slice(src);
+            }
+            x0 += w;
+        }
+        out
     }
 
     /// Pixel (`x`, `y`), `None` outside the image.

@@ -5,6 +5,8 @@ use std::time::Instant;
 
 use atmas_proto::msg::{EdgePath, IntentUpdate, Method, Plan, RobotState, Scene};
 
+use crate::markers::{PathOverlay, PathShown};
+
 /// The latest of everything about the robot driven.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct Seen {
@@ -29,6 +31,23 @@ impl Seen {
             .as_ref()
             .map(|(_, i)| i)
             .filter(|i| i.state_seq > state_seq)
+    }
+
+    /// What the view shows over the frames, and whose path: none in FTW, which shows the
+    /// camera as it is, nor without a scene to draw in.
+    pub(crate) fn overlay(&self, now_ns: u64) -> Option<(PathOverlay<'_>, Option<PathShown>)> {
+        let scene = self.scene.as_ref()?;
+        if !self.method.is_some_and(Method::shows_markers) {
+            return None;
+        }
+        Some(PathOverlay::choose(
+            scene,
+            self.state.as_ref(),
+            self.path.as_ref().map(|(_, p)| p),
+            self.plan.as_ref().map(|(_, p)| p),
+            self.intent.as_ref().map(|(_, i)| i),
+            now_ns,
+        ))
     }
 
     /// The plan if it arrived after `since`.

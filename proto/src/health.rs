@@ -195,6 +195,45 @@ impl Failures {
     }
 }
 
+/// Declares a struct of `u64` counts, each field beside the name its health counter is
+/// reported under, and its `counters()`: a name is written once, so a count cannot be left out
+/// of the report or reported under another field's name.
+///
+/// ```
+/// atmas_proto::counts! {
+///     /// What a node did.
+///     pub struct Done {
+///         /// Messages sent.
+///         sent => "messages.sent",
+///     }
+/// }
+///
+/// let done = Done { sent: 3 };
+/// assert_eq!(done.counters().collect::<Vec<_>>(), [atmas_proto::health::counter("messages.sent", 3)]);
+/// ```
+#[macro_export]
+macro_rules! counts {
+    (
+        $(#[$meta:meta])*
+        $vis:vis struct $name:ident {
+            $( $(#[$field_meta:meta])* $field:ident => $key:literal ),* $(,)?
+        }
+    ) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+        $vis struct $name {
+            $( $(#[$field_meta])* $vis $field: u64, )*
+        }
+
+        impl $name {
+            /// Every count, under the name it is reported by.
+            $vis fn counters(&self) -> impl Iterator<Item = $crate::msg::Counter> + use<> {
+                [$( $crate::health::counter($key, self.$field) ),*].into_iter()
+            }
+        }
+    };
+}
+
 /// Builds a counter.
 pub fn counter(name: impl Into<String>, value: u64) -> Counter {
     Counter {

@@ -154,6 +154,16 @@ pub fn trajectory(text: &str) -> Result<Vec<crate::msg::TimedPoint>, Error> {
     Ok(out)
 }
 
+/// Writes a timed trajectory as CSV `t,x,y,z`, which [`trajectory`] reads back exactly.
+pub fn trajectory_csv(samples: &[crate::msg::TimedPoint]) -> String {
+    let mut csv = String::from("t,x,y,z\n");
+    for s in samples {
+        let [x, y, z] = s.p.map(number);
+        csv += &format!("{},{x},{y},{z}\n", number(s.t));
+    }
+    csv
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -163,6 +173,7 @@ mod tests {
         let t = trajectory("# reach\nt,x,y,z\n0,1,2,3\n\n0.5,1,2,4\n").expect("valid");
         assert_eq!(t.len(), 2);
         assert_eq!(t[1].p, [1.0, 2.0, 4.0]);
+        assert_eq!(trajectory(&trajectory_csv(&t)).expect("reads back"), t);
     }
 
     #[test]

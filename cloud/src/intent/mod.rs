@@ -18,10 +18,12 @@ mod cost;
 mod goal_directed;
 #[cfg(test)]
 mod paper;
+mod replay;
 mod window;
 
 pub use cost::{GoalModel, GoalSet, fast_acos};
 pub use goal_directed::{GoalDirected, SOFTQ_CLIP};
+pub use replay::{Replay, ReplayRow};
 pub use window::WindowPredictor;
 
 use goal_directed::Rule;

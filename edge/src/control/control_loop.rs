@@ -20,7 +20,7 @@ use atmas_proto::msg::{
 use atmas_proto::time::now_ns;
 use crossbeam_queue::ArrayQueue;
 
-use crate::control::controller::{CheckedPick, ControlCounts, Controller, GateCounts, PickCheck};
+use crate::control::controller::{CheckedPick, Controller, GateCounts, PickCheck};
 use crate::control::rt;
 use crate::driver::{Driver, HoldSwitch};
 use crate::kinematics::geometry::Solid;
@@ -588,7 +588,7 @@ impl Ticker {
         counters.extend(gate_counters("teleop", c.teleop_counts()));
         counters.extend(gate_counters("autonomy", c.request_counts()));
         counters.extend(gate_counters("heartbeat", c.heartbeat_counts()));
-        counters.extend(control_counters(c.counts()));
+        counters.extend(c.counts().counters());
         counters.push(counter(
             "control.outputs_dropped",
             self.outbox.dropped.load(Ordering::Relaxed),
@@ -606,20 +606,4 @@ fn gate_counters(topic: &str, c: GateCounts) -> Vec<Counter> {
             )
         }))
         .collect()
-}
-
-fn control_counters(c: ControlCounts) -> [Counter; 11] {
-    [
-        counter("control.publish_holds", c.publish_holds),
-        counter("control.ik_failures", c.ik_failures),
-        counter("control.holds", c.holds),
-        counter("control.estops", c.estops),
-        counter("control.overruns", c.overruns),
-        counter("control.driver_faults", c.driver_faults),
-        counter("control.watchdog_trips", c.watchdog_trips),
-        counter("autonomy.refused", c.grants_refused),
-        counter("autonomy.picks_started", c.picks_started),
-        counter("autonomy.picks_done", c.picks_done),
-        counter("autonomy.takeovers", c.takeovers),
-    ]
 }

@@ -170,31 +170,32 @@ fn bad(field: &'static str, reason: String) -> crate::Error {
     crate::Error::Config { field, reason }
 }
 
-/// Counts of what the controller did, for health reports.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct ControlCounts {
-    /// Ticks the servo could not step towards the target.
-    pub ik_failures: u64,
-    /// Autonomy grants refused.
-    pub grants_refused: u64,
-    /// Picks started.
-    pub picks_started: u64,
-    /// Picks finished.
-    pub picks_done: u64,
-    /// Picks stopped by the operator.
-    pub takeovers: u64,
-    /// Watchdog holds (deadman, lost supervisor).
-    pub holds: u64,
-    /// E-stops taken.
-    pub estops: u64,
-    /// Ticks more than two periods late, held instead of stepped.
-    pub overruns: u64,
-    /// Measurements from the driver that were not finite.
-    pub driver_faults: u64,
-    /// Ticks after the loop's external watchdog held the arm.
-    pub watchdog_trips: u64,
-    /// Ticks held because a state could not be published.
-    pub publish_holds: u64,
+atmas_proto::counts! {
+    /// Counts of what the controller did, for health reports.
+    pub struct ControlCounts {
+        /// Ticks the servo could not step towards the target.
+        ik_failures => "control.ik_failures",
+        /// Autonomy grants refused.
+        grants_refused => "autonomy.refused",
+        /// Picks started.
+        picks_started => "autonomy.picks_started",
+        /// Picks finished.
+        picks_done => "autonomy.picks_done",
+        /// Picks stopped by the operator.
+        takeovers => "autonomy.takeovers",
+        /// Watchdog holds (deadman, lost supervisor).
+        holds => "control.holds",
+        /// E-stops taken.
+        estops => "control.estops",
+        /// Ticks more than two periods late, held instead of stepped.
+        overruns => "control.overruns",
+        /// Measurements from the driver that were not finite.
+        driver_faults => "control.driver_faults",
+        /// Ticks after the loop's external watchdog held the arm.
+        watchdog_trips => "control.watchdog_trips",
+        /// Ticks held because a state could not be published.
+        publish_holds => "control.publish_holds",
+    }
 }
 
 /// A grant's pick, to be checked against the world off the control loop.
@@ -282,6 +283,8 @@ pub struct PlannedPath {
 struct Supervisor {
     origin: Origin,
     heard: f64,
+    /// Heard from since the last tick: that counts as heard at the coming tick.
+    heard_since_tick: bool,
 }
 
 /// The state of one trial: everything a reset puts back as at start, on the driver of the
@@ -304,6 +307,8 @@ struct TrialState {
     stalled: Option<f64>,
     /// When the operator was last heard from.
     last_input: Option<f64>,
+    /// Input taken since the last tick: that counts as heard at the coming tick.
+    input_since_tick: bool,
     intent: Option<(f64, IntentUpdate)>,
     /// The tool pose measured at the last tick.
     tool: Isometry3<f64>,
@@ -312,6 +317,19 @@ struct TrialState {
 }
 
 impl TrialState {
+    /// Dates what was heard since the last tick at this tick's `clock`: messages wait in the
+    /// inbox while the loop stalls, and the loop's own stall is no one's silence.
+    fn heard_at(&mut self, clock: f64) {
+        if std::mem::take(&mut self.input_since_tick) {
+            self.last_input = Some(clock);
+        }
+        if let Some(s) = self.supervisor.as_mut()
+            && std::mem::take(&mut s.heard_since_tick)
+        {
+            s.heard = clock;
+        }
+    }
+
     fn start(driver: &mut dyn Driver, teleop: TeleopConfig) -> Self {
         let (joints_out, tool) = match driver.arm() {
             Some(arm) => (
@@ -336,6 +354,7 @@ impl TrialState {
             checking: None,
             supervisor: None,
             last_input: None,
+            input_since_tick: false,
             intent: None,
             measured: None,
         }
@@ -518,7 +537,7 @@ impl Controller {
         if let Err(why) = admitted {
             return Err(self.refuse(kind, &cmd.origin, cmd.seq, why));
         }
-        self.per_trial.last_input = Some(self.clock);
+        self.per_trial.input_since_tick = true;
         self.last_teleop_seq = cmd.seq;
         match self.follow(cmd) {
             Ok(()) => {
@@ -591,7 +610,7 @@ impl Controller {
             .as_mut()
             .filter(|s| s.origin == beat.origin)
         {
-            s.heard = self.clock;
+            s.heard_since_tick = true;
         }
         Ok(())
     }
@@ -725,6 +744,7 @@ impl Controller {
                 self.per_trial.supervisor = Some(Supervisor {
                     origin,
                     heard: self.clock,
+                    heard_since_tick: true,
                 });
             }
             Err(reason) => self.refuse_grant(reason),
@@ -801,6 +821,7 @@ impl Controller {
     pub fn tick(&mut self, dt: f64, now_ns: u64) -> RobotState {
         let dt = if dt.is_finite() { dt.max(0.0) } else { 0.0 };
         self.clock += dt;
+        self.per_trial.heard_at(self.clock);
         if dt > 2.0 * self.period {
             self.counts.overruns += 1;
             self.tick_hold.get_or_insert(HoldReason::Overrun);

@@ -45,8 +45,8 @@ use tokio::sync::{broadcast, mpsc};
 use crate::Error;
 use crate::command::Commands;
 use crate::config::ConsoleConfig;
-use crate::markers::{self, MarkerStyle, PathOverlay, PathShown};
-use crate::seen::{Seen, SeenRx};
+use crate::markers::{self, MarkerStyle, PathShown};
+use crate::seen::SeenRx;
 use access::{Access, token_param};
 use session::{Challenge, Page, Slot, page_session};
 
@@ -187,6 +187,33 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 }
 
 impl Hub {
+    fn new(
+        config: ConsoleConfig,
+        access: Access,
+        driver: Driver,
+        seen: SeenRx,
+        commands: Commands,
+    ) -> Self {
+        let (frames, _) = broadcast::channel(8);
+        Self {
+            access,
+            config,
+            driver,
+            seen,
+            commands,
+            frames,
+            control: Mutex::new(None),
+            beats: Mutex::new(HashMap::new()),
+            next_page: AtomicU64::new(1),
+            recent: Mutex::new(VecDeque::with_capacity(RECENT_FRAMES)),
+            latency: Mutex::new(Latency::default()),
+            counts: Counts::default(),
+            refusals: Mutex::new(BTreeMap::new()),
+            open: AtomicUsize::new(0),
+            clear: Mutex::new(None),
+        }
+    }
+
     /// Whether a person is at the console: a page holds control and its heartbeat is fresh.
     fn person_present(&self) -> bool {
         let Some(holder) = *lock(&self.control) else {
@@ -255,24 +282,8 @@ impl Console {
             source,
         })?;
         let url = config.url(addr, &token);
-        let (frames, _) = broadcast::channel(8);
-        let hub = Arc::new(Hub {
-            access: Access::new(&config, addr, token),
-            config,
-            driver,
-            seen,
-            commands,
-            frames,
-            control: Mutex::new(None),
-            beats: Mutex::new(HashMap::new()),
-            next_page: AtomicU64::new(1),
-            recent: Mutex::new(VecDeque::with_capacity(RECENT_FRAMES)),
-            latency: Mutex::new(Latency::default()),
-            counts: Counts::default(),
-            refusals: Mutex::new(BTreeMap::new()),
-            open: AtomicUsize::new(0),
-            clear: Mutex::new(None),
-        });
+        let access = Access::new(&config, addr, token);
+        let hub = Arc::new(Hub::new(config, access, driver, seen, commands));
         let app = Router::new()
             .route("/", get(page))
             .route("/ws", get(socket))
@@ -421,7 +432,7 @@ async fn composite(hub: Arc<Hub>, mut rx: mpsc::Receiver<CameraFrame>, style: Ma
         let quality = hub.config.jpeg_quality;
         let style = Arc::clone(&style);
         let done = tokio::task::spawn_blocking(move || -> Result<CameraFrame, Error> {
-            match overlay(&seen, now_ns()) {
+            match seen.overlay(now_ns()) {
                 Some((overlay, _)) => markers::compose_path(&frame, &overlay, &style, quality),
                 // FTW shows the camera as it is, and so does a view with no scene to draw in;
                 // the frame is still decoded, so that a broken one is skipped here rather
@@ -459,23 +470,6 @@ async fn composite(hub: Arc<Hub>, mut rx: mpsc::Receiver<CameraFrame>, style: Ma
         // No page open is not an error.
         let _ = hub.frames.send(Bytes::from(bytes));
     }
-}
-
-/// What the view shows over the frames, and whose path: none in FTW, which shows the camera as
-/// it is, nor without a scene to draw in.
-fn overlay(seen: &Seen, now_ns: u64) -> Option<(PathOverlay<'_>, Option<PathShown>)> {
-    let scene = seen.scene.as_ref()?;
-    if !seen.method.is_some_and(Method::shows_markers) {
-        return None;
-    }
-    Some(PathOverlay::choose(
-        scene,
-        seen.state.as_ref(),
-        seen.path.as_ref().map(|(_, p)| p),
-        seen.plan.as_ref().map(|(_, p)| p),
-        seen.intent.as_ref().map(|(_, i)| i),
-        now_ns,
-    ))
 }
 
 async fn page() -> Html<&'static str> {
@@ -594,7 +588,7 @@ fn status(
     };
     let latency = lock(&hub.latency);
     let view_age = page.and_then(Page::view_age_ms);
-    let path = overlay(&seen, now_ns()).and_then(|(_, shown)| shown);
+    let path = seen.overlay(now_ns()).and_then(|(_, shown)| shown);
     json!({
         "type": "status",
         "robot": hub.commands.robot(),

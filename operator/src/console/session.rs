@@ -567,3 +567,273 @@ fn nonce_eq(a: &str, b: &str) -> bool {
     use subtle::ConstantTimeEq;
     bool::from(a.as_bytes().ct_eq(b.as_bytes()))
 }
+
+#[cfg(test)]
+mod tests {
+    //! The page's messages through [`input`], against a hub whose commands go out on a real
+    //! (lone) Zenoh session and are read back from it.
+
+    use super::*;
+    use crate::command::Commands;
+    use crate::config::ConsoleConfig;
+    use crate::console::Driver;
+    use crate::console::access::{Access, ConsoleToken};
+    use crate::seen::{Seen, SeenTx};
+    use atmas_proto::bus::{self, Publisher, Subscription, ZenohSettings};
+    use atmas_proto::keys::{Keys, port};
+    use atmas_proto::msg::{AutonomyRequest, TeleopCommand};
+    use serde_json::Value;
+    use tokio::sync::watch;
+    use zenoh::Session;
+
+    const WAIT: Duration = Duration::from_secs(2);
+
+    struct Rig {
+        hub: Hub,
+        teleop: Subscription<TeleopCommand>,
+        autonomy: Subscription<AutonomyRequest>,
+        seen: SeenTx,
+        _session: Session,
+    }
+
+    impl Rig {
+        async fn new(driver: Driver, method: Method) -> Self {
+            let session = bus::open(&ZenohSettings::default())
+                .await
+                .expect("a lone peer");
+            let keys = Keys::new("unit").expect("a site");
+            let teleop = Subscription::declare(&session, keys.port("r1", port::TELEOP), 16)
+                .await
+                .expect("teleop subscription");
+            let autonomy = Subscription::declare(&session, keys.port("r1", port::AUTONOMY), 16)
+                .await
+                .expect("autonomy subscription");
+            let commands = Commands::new(
+                "r1".into(),
+                "s1",
+                Publisher::declare(&session, keys.port("r1", port::TELEOP))
+                    .await
+                    .expect("teleop"),
+                Publisher::declare(&session, keys.port("r1", port::AUTONOMY))
+                    .await
+                    .expect("autonomy"),
+                Publisher::declare(&session, keys.port("r1", port::HEARTBEAT))
+                    .await
+                    .expect("heartbeat"),
+            );
+            let config = ConsoleConfig::default();
+            let token = ConsoleToken::generate().expect("a token");
+            let bound = "127.0.0.1:8080".parse().expect("an address");
+            let access = Access::new(&config, bound, token);
+            let (seen, seen_rx) = watch::channel(Seen {
+                method: Some(method),
+                ..Seen::default()
+            });
+            Self {
+                hub: Hub::new(config, access, driver, seen_rx, commands),
+                teleop,
+                autonomy,
+                seen,
+                _session: session,
+            }
+        }
+
+        /// Page `id`'s message `text`, as a page with the token sends it.
+        async fn send(&self, id: u64, text: Value) -> Result<Option<Value>, Refusal> {
+            input(&self.hub, id, true, &mut Page::default(), &text.to_string()).await
+        }
+
+        async fn next_request(&mut self) -> AutonomyAction {
+            let d = tokio::time::timeout(WAIT, self.autonomy.recv())
+                .await
+                .expect("a request in time")
+                .expect("the subscription is open");
+            d.msg.action
+        }
+    }
+
+    fn code(outcome: Result<Option<Value>, Refusal>) -> &'static str {
+        match outcome {
+            Ok(_) => "accepted",
+            Err(refusal) => refusal.code(),
+        }
+    }
+
+    fn hand(x: f64) -> Value {
+        json!({
+            "type": "hand",
+            "position": [x, 0.0, 0.3],
+            "orientation": [0.0, 0.0, 0.0, 1.0],
+            "clutch": true,
+            "grip": false,
+        })
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+    async fn a_page_without_the_token_may_say_it_is_alive_and_what_it_showed_only() {
+        let rig = Rig::new(Driver::Person, Method::Va).await;
+        lock(&rig.hub.recent).push_back((Eye::Left, 7, now_ns()));
+        let mut page = Page::default();
+        let mut watch =
+            async |text: Value| input(&rig.hub, 1, false, &mut page, &text.to_string()).await;
+        assert_eq!(code(watch(json!({"type": "heartbeat"})).await), "accepted");
+        let shown = json!({"type": "shown", "eye": "left", "seq": 7});
+        assert_eq!(code(watch(shown).await), "accepted");
+        let unknown = json!({"type": "shown", "eye": "right", "seq": 7});
+        assert_eq!(code(watch(unknown).await), "unknown_frame");
+        for message in [
+            json!({"type": "control", "take": true}),
+            hand(0.3),
+            json!({"type": "autonomy", "action": "estop"}),
+            json!({"type": "autonomy", "action": "clear_estop"}),
+            json!({"type": "confirm_clear_estop", "challenge": "00"}),
+        ] {
+            assert_eq!(
+                code(watch(message.clone()).await),
+                "watch_only",
+                "{message}"
+            );
+        }
+        assert!(
+            page.shown_capture_ns.is_some(),
+            "the shown frame dates the view"
+        );
+        assert_eq!(*lock(&rig.hub.control), None);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+    async fn what_is_not_a_console_message_is_malformed() {
+        let rig = Rig::new(Driver::Person, Method::Va).await;
+        for text in [
+            "not json",
+            r#"{"type":"fly"}"#,
+            r#"{"type":"hand","position":[0,0,0]}"#,
+            r#"{"type":"heartbeat","extra":1}"#,
+            r#"{"type":"control","take":"yes"}"#,
+            r#"{"type":"shown","eye":"middle","seq":1}"#,
+        ] {
+            let outcome = input(&rig.hub, 1, true, &mut Page::default(), text).await;
+            assert_eq!(code(outcome), "malformed", "{text}");
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+    async fn only_the_page_in_control_drives_and_only_within_range() {
+        let mut rig = Rig::new(Driver::Person, Method::Va).await;
+        assert_eq!(code(rig.send(1, hand(0.3)).await), "no_control");
+        let take = json!({"type": "control", "take": true});
+        assert_eq!(code(rig.send(1, take.clone()).await), "accepted");
+        assert_eq!(code(rig.send(2, take.clone()).await), "other_has_control");
+        assert_eq!(code(rig.send(2, hand(0.3)).await), "no_control");
+
+        assert_eq!(code(rig.send(1, hand(0.3)).await), "accepted");
+        let sent = tokio::time::timeout(WAIT, rig.teleop.recv())
+            .await
+            .expect("a command in time")
+            .expect("open");
+        assert_eq!(sent.msg.hand.position, [0.3, 0.0, 0.3]);
+        assert!(sent.msg.clutch && !sent.msg.grip);
+
+        let far = hand(HAND_RANGE_M + 0.1);
+        assert_eq!(code(rig.send(1, far).await), "out_of_range");
+        let mut bent = hand(0.3);
+        bent["orientation"] = json!([0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(code(rig.send(1, bent).await), "out_of_range");
+        assert!(
+            rig.teleop.try_recv().is_none(),
+            "a refused hand is not sent"
+        );
+
+        let release = json!({"type": "control", "take": false});
+        assert_eq!(code(rig.send(2, release.clone()).await), "accepted");
+        assert_eq!(
+            *lock(&rig.hub.control),
+            Some(1),
+            "another page cannot release it"
+        );
+        assert_eq!(code(rig.send(1, release).await), "accepted");
+        assert_eq!(code(rig.send(2, take).await), "accepted");
+        assert_eq!(*lock(&rig.hub.control), Some(2));
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+    async fn the_switch_is_for_va_and_the_page_in_control_but_the_stop_is_everyones() {
+        let mut rig = Rig::new(Driver::Person, Method::Ftm).await;
+        let grant = json!({"type": "autonomy", "action": "grant"});
+        assert_eq!(code(rig.send(1, grant.clone()).await), "no_control");
+        rig.send(1, json!({"type": "control", "take": true}))
+            .await
+            .expect("control");
+        assert_eq!(code(rig.send(1, grant.clone()).await), "not_va");
+
+        let estop = json!({"type": "autonomy", "action": "estop"});
+        assert_eq!(code(rig.send(2, estop).await), "accepted");
+        assert_eq!(rig.next_request().await, AutonomyAction::EStop);
+
+        rig.seen.send_modify(|s| s.method = Some(Method::Va));
+        assert_eq!(code(rig.send(1, grant).await), "accepted");
+        assert_eq!(rig.next_request().await, AutonomyAction::Grant);
+        let revoke = json!({"type": "autonomy", "action": "revoke"});
+        assert_eq!(code(rig.send(2, revoke.clone()).await), "no_control");
+        assert_eq!(code(rig.send(1, revoke).await), "accepted");
+        assert_eq!(rig.next_request().await, AutonomyAction::Revoke);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+    async fn an_estop_is_cleared_by_the_page_in_control_confirming_its_own_challenge() {
+        let mut rig = Rig::new(Driver::Person, Method::Va).await;
+        let ask = json!({"type": "autonomy", "action": "clear_estop"});
+        assert_eq!(code(rig.send(1, ask.clone()).await), "clear_needs_control");
+        rig.send(1, json!({"type": "control", "take": true}))
+            .await
+            .expect("control");
+        let confirm =
+            |challenge: &str| json!({"type": "confirm_clear_estop", "challenge": challenge});
+        let challenge = |reply: Option<Value>| -> String {
+            let reply = reply.expect("a challenge");
+            assert_eq!(reply["type"], "confirm_clear_estop");
+            reply["challenge"].as_str().expect("a string").to_owned()
+        };
+
+        let first = challenge(rig.send(1, ask.clone()).await.expect("asked"));
+        assert_eq!(code(rig.send(2, confirm(&first)).await), "no_clear_pending");
+        assert_eq!(
+            code(rig.send(1, confirm("wrong")).await),
+            "no_clear_pending"
+        );
+        assert_eq!(
+            code(rig.send(1, confirm(&first)).await),
+            "no_clear_pending",
+            "a challenge answers once, even wrongly"
+        );
+        assert!(rig.autonomy.try_recv().is_none(), "nothing cleared yet");
+
+        let second = challenge(rig.send(1, ask).await.expect("asked again"));
+        let done = rig.send(1, confirm(&second)).await.expect("cleared");
+        assert_eq!(done.expect("a reply")["type"], "estop_cleared");
+        assert_eq!(rig.next_request().await, AutonomyAction::ClearEStop);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+    async fn with_a_simulated_operator_pages_supervise_they_do_not_drive() {
+        let mut rig = Rig::new(Driver::Simulated, Method::Va).await;
+        let take = json!({"type": "control", "take": true});
+        assert_eq!(code(rig.send(1, take).await), "simulated");
+        assert_eq!(code(rig.send(1, hand(0.3)).await), "no_control");
+        let estop = json!({"type": "autonomy", "action": "estop"});
+        assert_eq!(code(rig.send(1, estop).await), "accepted");
+        assert_eq!(rig.next_request().await, AutonomyAction::EStop);
+        let ask = json!({"type": "autonomy", "action": "clear_estop"});
+        let reply = rig
+            .send(1, ask)
+            .await
+            .expect("any page with the token may clear");
+        let nonce = reply.expect("a challenge")["challenge"]
+            .as_str()
+            .expect("a string")
+            .to_owned();
+        let confirm = json!({"type": "confirm_clear_estop", "challenge": nonce});
+        assert_eq!(code(rig.send(1, confirm).await), "accepted");
+        assert_eq!(rig.next_request().await, AutonomyAction::ClearEStop);
+    }
+}

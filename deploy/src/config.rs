@@ -1,8 +1,9 @@
-//! The node config file: one TOML file with a `[zenoh]` table and one table per node.
+//! The node config file: one TOML file with a `[zenoh]` table and one table per node, which
+//! every `atmas` command reads and [`Site::write`](crate::Site::write) writes one of per
+//! machine.
 
 use std::path::Path;
 
-use anyhow::Context;
 use atmas_cloud::CloudConfig;
 use atmas_edge::EdgeConfig;
 use atmas_operator::OperatorConfig;
@@ -10,27 +11,36 @@ use atmas_proto::bus::ZenohSettings;
 use atmas_proto::msg::NodeKind;
 use serde::Deserialize;
 
+use crate::Error;
+
 /// A whole config file; every table is optional.
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub(crate) struct ConfigFile {
+pub struct ConfigFile {
     /// How to reach Zenoh; each node's loopback default when absent.
     zenoh: Option<ZenohSettings>,
-    pub(crate) edge: EdgeConfig,
-    pub(crate) cloud: CloudConfig,
-    pub(crate) operator: OperatorConfig,
+    /// The `[edge]` table.
+    pub edge: EdgeConfig,
+    /// The `[cloud]` table.
+    pub cloud: CloudConfig,
+    /// The `[operator]` table.
+    pub operator: OperatorConfig,
 }
 
 impl ConfigFile {
     /// Reads `path`, or the defaults when there is none.
-    pub(crate) fn load(path: Option<&Path>) -> anyhow::Result<Self> {
+    pub fn load(path: Option<&Path>) -> Result<Self, Error> {
         let Some(path) = path else {
             return Ok(Self::default());
         };
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let mut file: Self =
-            toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        let mut file: Self = toml::from_str(&text).map_err(|e| Error::Parse {
+            path: path.to_owned(),
+            reason: e.to_string(),
+        })?;
         // A Zenoh file is named relative to the config that names it, as a machine's
         // directory from `atmas deploy certs` holds both side by side.
         if let Some(zenoh) = file.zenoh.as_mut()
@@ -44,7 +54,7 @@ impl ConfigFile {
     }
 
     /// The Zenoh settings for a node of `kind`.
-    pub(crate) fn zenoh(&self, kind: NodeKind) -> ZenohSettings {
+    pub fn zenoh(&self, kind: NodeKind) -> ZenohSettings {
         self.zenoh
             .clone()
             .unwrap_or_else(|| ZenohSettings::loopback(kind))
@@ -54,6 +64,29 @@ impl ConfigFile {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The workspace root, which holds the shipped configs.
+    fn repo() -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+    }
+
+    #[test]
+    fn a_missing_or_broken_file_is_named() {
+        let dir = tempfile::tempdir().expect("a directory");
+        let missing = dir.path().join("absent.toml");
+        let err = ConfigFile::load(Some(&missing)).expect_err("no file");
+        assert!(
+            matches!(&err, Error::Read { path, .. } if *path == missing),
+            "{err}"
+        );
+        let broken = dir.path().join("broken.toml");
+        std::fs::write(&broken, "[edge\n").expect("written");
+        let err = ConfigFile::load(Some(&broken)).expect_err("not TOML");
+        assert!(
+            matches!(&err, Error::Parse { path, .. } if *path == broken),
+            "{err}"
+        );
+    }
 
     #[test]
     fn an_empty_file_gives_the_defaults() {
@@ -69,7 +102,7 @@ mod tests {
     /// machine's node config there is one this binary reads.
     #[test]
     fn every_deployed_machines_config_parses() {
-        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/deploy");
+        let root = repo().join("config/deploy");
         let mut read = 0;
         for dir in std::fs::read_dir(&root).expect("config/deploy") {
             let path = dir.expect("an entry").path().join("atmas.toml");
@@ -85,7 +118,7 @@ mod tests {
     #[test]
     fn the_example_config_is_the_defaults_spelled_out() {
         let file: ConfigFile =
-            toml::from_str(include_str!("../config/example.toml")).expect("example parses");
+            toml::from_str(include_str!("../../config/example.toml")).expect("example parses");
         assert_eq!(file.edge, EdgeConfig::default());
         assert_eq!(file.cloud, CloudConfig::default());
         assert_eq!(file.operator, OperatorConfig::default());
@@ -103,7 +136,7 @@ mod tests {
             ("robot-panda-2", NodeKind::Edge),
             ("station-s1", NodeKind::Operator),
         ] {
-            let file = Path::new("config/deploy").join(dir).join("atmas.toml");
+            let file = repo().join("config/deploy").join(dir).join("atmas.toml");
             let file_config = ConfigFile::load(Some(&file)).expect(dir);
             match kind {
                 NodeKind::Cloud => file_config.cloud.validate().expect(dir),
@@ -114,7 +147,7 @@ mod tests {
             let named = zenoh.config_file.clone().expect("names a Zenoh file");
             assert_eq!(
                 named,
-                Path::new("config/deploy").join(dir).join("zenoh.json5")
+                repo().join("config/deploy").join(dir).join("zenoh.json5")
             );
             zenoh
                 .to_config()

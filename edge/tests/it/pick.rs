@@ -189,8 +189,78 @@ fn a_silent_supervisor_mid_pick_holds_the_arm_and_a_silent_cloud_does_not() {
             break;
         }
     }
+    // The last beat counts as heard at tick 99, which it came before; the hold is the first
+    // tick more than 0.2 s after that.
     let ticks = ticks_to_hold.expect("the arm holds");
-    assert!(ticks as f64 * DT <= 0.2 + DT, "held after {ticks} ticks");
+    assert!(
+        ticks as f64 * DT <= 0.2 + 2.0 * DT,
+        "held after {ticks} ticks"
+    );
+}
+
+/// Messages wait in the inbox while the loop stalls (a busy machine, a page fault): the
+/// stall holds the arm for its tick, but what was heard during it is not silence.
+#[test]
+fn a_stalled_loop_is_not_the_operators_silence() {
+    let stall = 0.3;
+    let mut c = controller();
+    predict(&mut c, 3, 0.9, 1);
+    c.teleop(&hand(1, false), 0).expect("admitted");
+    grant(&mut c, 1, AutonomyAction::Grant);
+    // The hand keeps sending, which does not count: the panel granted the pick.
+    let present = |c: &mut Controller, seq: u64, beating: bool| {
+        let sent = TeleopCommand {
+            stamp_ns: seq,
+            ..hand(seq + 1, false)
+        };
+        c.teleop(&sent, seq).expect("admitted");
+        if beating {
+            beat(c, seq);
+        }
+    };
+    for tick in 1..50u64 {
+        present(&mut c, tick, true);
+        assert_eq!(c.tick(DT, tick).mode, ControlMode::Autonomous);
+    }
+    // Heard during the stall, handled before the late tick.
+    present(&mut c, 50, true);
+    let late = c.tick(stall, 50);
+    assert_eq!(late.mode, ControlMode::Hold(HoldReason::Overrun));
+    assert!(
+        matches!(late.autonomy, Autonomy::Executing { .. }),
+        "{:?}",
+        late.autonomy
+    );
+    present(&mut c, 51, true);
+    assert_eq!(
+        c.tick(DT, 51).mode,
+        ControlMode::Autonomous,
+        "the pick goes on"
+    );
+    // A stall in which the panel was not heard is its silence.
+    present(&mut c, 52, false);
+    let silent = c.tick(stall, 52);
+    assert_eq!(silent.autonomy, Autonomy::Off);
+    assert_eq!(silent.mode, ControlMode::Hold(HoldReason::Overrun));
+    present(&mut c, 53, false);
+    assert_eq!(
+        c.tick(DT, 53).mode,
+        ControlMode::Hold(HoldReason::SupervisorLost)
+    );
+
+    // The same for the hand and the deadman.
+    let mut c = controller();
+    c.teleop(&hand(1, true), 0).expect("admitted");
+    assert_eq!(c.tick(DT, 0).mode, ControlMode::Teleop);
+    c.teleop(&hand(2, true), 0).expect("admitted");
+    assert_eq!(
+        c.tick(stall, 1).mode,
+        ControlMode::Hold(HoldReason::Overrun)
+    );
+    c.teleop(&hand(3, true), 0).expect("admitted");
+    assert_eq!(c.tick(DT, 2).mode, ControlMode::Teleop, "no deadman");
+    c.tick(stall, 3);
+    assert_eq!(c.tick(DT, 4).mode, ControlMode::Hold(HoldReason::Deadman));
 }
 
 #[test]
@@ -206,7 +276,11 @@ fn silence_from_the_operator_stops_the_arm() {
         assert!(ticks < 1000, "never stopped");
     }
     assert_eq!(state.mode, ControlMode::Hold(HoldReason::Deadman));
-    assert!(ticks as f64 * DT <= 0.2 + DT, "stopped after {ticks} ticks");
+    // The hand counts as heard at the first tick, which it came before.
+    assert!(
+        ticks as f64 * DT <= 0.2 + 2.0 * DT,
+        "stopped after {ticks} ticks"
+    );
     // Input returning releases the hold.
     c.teleop(&hand(2, false), 0).expect("admitted");
     assert_eq!(c.tick(DT, 0).mode, ControlMode::Idle);
