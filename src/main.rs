@@ -7,6 +7,7 @@ mod play;
 mod record;
 mod replay;
 mod snapshot;
+mod study;
 mod up;
 
 use std::path::PathBuf;
@@ -66,6 +67,11 @@ enum Command {
     Play(play::PlayArgs),
     /// Write the operator's composited view now as a PNG (the paper's Fig. 3).
     Snapshot(snapshot::SnapshotArgs),
+    /// User studies: simulated participants, and the paper's analysis of any study.
+    Study {
+        #[command(subcommand)]
+        what: study::Study,
+    },
     /// Set up a deployment across machines: certificates and configs.
     Deploy {
         #[command(subcommand)]
@@ -105,6 +111,7 @@ async fn main() -> anyhow::Result<()> {
         Command::Bench { what } => Ok(atmas_bench::run(what).await?),
         Command::Deploy { what } => deploy::run(what),
         Command::Snapshot(args) => snapshot::run(args).await,
+        Command::Study { what } => study::run(what).await,
         Command::Record(args) => record::run(args).await,
         Command::Play(args) => play::run(args).await,
         Command::Fk(args) => kinematics::fk(args),

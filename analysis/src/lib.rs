@@ -22,11 +22,13 @@ mod anova;
 pub mod dist;
 mod error;
 mod friedman;
+mod power;
 mod tukey;
 
 pub use anova::{FTest, rm_anova};
 pub use error::Error;
 pub use friedman::{ChiSquareTest, friedman};
+pub use power::{Design, rm_anova_power};
 pub use tukey::{Comparison, tukey_hsd};
 
 /// Checks a within-subject design `data[subject][condition]` for `test`: at least two

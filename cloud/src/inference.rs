@@ -44,6 +44,12 @@ impl Tracker {
         }
     }
 
+    /// Forgets what the predictor observed (a new trial begins); the robot's sequence goes on.
+    pub fn reset(&mut self) {
+        self.predictor.reset();
+        self.next_due_ns = None;
+    }
+
     /// Swaps in a new library version; the window starts over, the robot's sequence goes on.
     pub fn swap(&mut self, settings: &PredictorSettings, goals: Arc<GoalSet>) {
         self.predictor = settings.build(goals);

@@ -27,6 +27,7 @@ pub mod reach;
 mod registry;
 mod service;
 pub mod store;
+pub mod trial;
 
 pub use config::{CloudConfig, DmpConfig};
 pub use error::Error;

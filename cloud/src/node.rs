@@ -18,7 +18,8 @@ use atmas_proto::keys::{Keys, Topic, port};
 use atmas_proto::msg::{
     Counter, DemoReceipt, DemoSet, Demonstration, ExportRequest, IntentUpdate, LibraryRequest,
     LibraryVersions, MAX_EXPORT, MAX_EXPORT_SAMPLES, MotionLibrary, NodeKind, Plan,
-    RegistryRequest, RegistrySnapshot, RobotState, VersionsRequest,
+    RegistryRequest, RegistrySnapshot, RobotState, TrialResult, TrialStart, TrialTrace,
+    VersionsRequest,
 };
 use atmas_proto::time::now_ns;
 use tokio::sync::mpsc::error::TrySendError;
@@ -33,6 +34,7 @@ use crate::inference::{Tracker, Update};
 use crate::intent::GoalSet;
 use crate::quota::{self, Quotas};
 use crate::registry::Registry;
+use crate::trial::Trace;
 use crate::service::{self, DemoCounts, Job, Learned, blocking};
 use crate::store::Store;
 
@@ -45,6 +47,11 @@ atmas_proto::counts! {
         no_token => "state.ignored.no_token",
         intents => "intent.published",
         publish_failed => "intent.publish_failed",
+        trials_started => "trial.started",
+        trial_key_mismatch => "trial.rejected.key_mismatch",
+        trial_no_robot => "trial.rejected.no_robot",
+        traces => "trace.published",
+        trace_failed => "trace.publish_failed",
     }
 }
 
@@ -53,6 +60,7 @@ atmas_proto::counts! {
 struct Outlets {
     intent: Publisher<IntentUpdate>,
     plan: Publisher<Plan>,
+    trace: Publisher<TrialTrace>,
     /// The robot's state key: without it every state would be routed by matching it against
     /// every robot's keys, and at a thousand robots that, not inference, is what falls behind.
     _state: DeclaredKey,
@@ -63,6 +71,7 @@ impl Outlets {
         Ok(Self {
             intent: Publisher::declare(session, keys.port(robot, port::INTENT)).await?,
             plan: Publisher::declare(session, keys.port(robot, port::PLAN)).await?,
+            trace: Publisher::declare(session, keys.port(robot, port::TRACE)).await?,
             _state: DeclaredKey::declare(session, keys.robot(robot, Topic::State)).await?,
         })
     }
@@ -90,6 +99,8 @@ impl Default for Failed {
 /// declared.
 struct Ports {
     states: Subscription<RobotState>,
+    trial_starts: Subscription<TrialStart>,
+    trial_ends: Subscription<TrialResult>,
     presence: mpsc::UnboundedReceiver<(String, SampleKind)>,
     _presence: zenoh::pubsub::Subscriber<()>,
     registry: Queryable<RegistryRequest, RegistrySnapshot>,
@@ -108,6 +119,8 @@ impl Ports {
         let mut health =
             HealthReporter::declare(session, keys, NodeKind::Cloud, &config.id).await?;
         let states = Subscription::declare(session, keys.every_port(port::STATE), 8192).await?;
+        let trial_starts = Subscription::declare(session, keys.every_port(port::TRIAL), 256).await?;
+        let trial_ends = Subscription::declare(session, keys.every_trial_port(), 256).await?;
         // History delivers the tokens of robots that were up before this node, all at once
         // while the subscriber is being declared: a bounded channel nobody drains yet would
         // stall that declaration once a site has more robots than the channel holds. Presence
@@ -130,6 +143,8 @@ impl Ports {
         let export = Queryable::declare(session, keys.export_service(task), 16).await?;
         Ok(Self {
             states: health.track("state", states),
+            trial_starts: health.track("trial.start", trial_starts),
+            trial_ends: health.track("trial.end", trial_ends),
             presence,
             _presence: presence_sub,
             registry: health.track("registry", registry),
@@ -222,12 +237,46 @@ impl Cloud {
             .tracker
             .get_or_insert_with(|| Tracker::new(&config.predictor, Arc::clone(goals)));
         let state = robot.latest.as_ref()?;
-        tracker.observe(
+        let update = tracker.observe(
             state,
             clock.received_ns,
             self.period_ns,
             config.plan_speed_mps,
-        )
+        )?;
+        if let Some(trial) = robot.trial.as_mut() {
+            trial.record(&update.intent, clock.received_ns);
+        }
+        Some(update)
+    }
+
+    /// A study trial starts on a robot: its predictor starts afresh, so that nothing of the
+    /// trial before leaks into this one's window, and its trace opens.
+    fn trial_started(&mut self, clock: Clock, d: Delivery<TrialStart>) {
+        if self.keys.robot_of(d.key.as_str()) != Some(d.msg.robot.as_str()) {
+            self.counts.trial_key_mismatch += 1;
+            return;
+        }
+        let Some(robot) = self.registry.get_mut(&d.msg.robot) else {
+            self.counts.trial_no_robot += 1;
+            return;
+        };
+        if let Some(tracker) = robot.tracker.as_mut() {
+            tracker.reset();
+        }
+        robot.trial = Some(Trace::new(d.msg, &self.goals, clock.received_ns));
+        self.counts.trials_started += 1;
+    }
+
+    /// A study trial ended: its trace, if this robot's trial under way is the one that ended.
+    fn trial_ended(&mut self, d: &Delivery<TrialResult>) -> Option<TrialTrace> {
+        // A station reports only its own trials.
+        if d.key.as_str() != self.keys.trials(&d.msg.operator) {
+            self.counts.trial_key_mismatch += 1;
+            return None;
+        }
+        let robot = self.registry.get_mut(&d.msg.robot)?;
+        let trial = robot.trial.take_if(|t| t.ends_with(&d.msg))?;
+        Some(trial.finish())
     }
 
     /// Counts the outcome of publishing one update.
@@ -423,6 +472,11 @@ impl Pump {
                 () = &mut shutdown => break,
                 Some((key, kind)) = p.presence.recv() => self.presence(&key, kind).await,
                 Some(first) = p.states.recv() => self.states(first).await,
+                Some(d) = p.trial_starts.recv() => {
+                    let clock = self.cloud.clock();
+                    self.cloud.trial_started(clock, d);
+                }
+                Some(d) = p.trial_ends.recv() => self.trial_ended(&d).await,
                 Some(request) = p.registry.recv() => {
                     let answer = Ok(self.cloud.registry.snapshot());
                     reply(request, answer, &mut self.failed.reply).await;
@@ -486,6 +540,21 @@ impl Pump {
                 self.cloud.published(sent.is_ok() && planned.is_ok());
             }
             next = self.ports.states.try_recv();
+        }
+    }
+
+    async fn trial_ended(&mut self, d: &Delivery<TrialResult>) {
+        let Some(trace) = self.cloud.trial_ended(d) else {
+            return;
+        };
+        let sent = match self.outlets.get(&trace.robot) {
+            Some(out) => out.trace.put(&trace).await.is_ok(),
+            None => false,
+        };
+        if sent {
+            self.cloud.counts.traces += 1;
+        } else {
+            self.cloud.counts.trace_failed += 1;
         }
     }
 
@@ -839,6 +908,69 @@ mod tests {
         );
         let alive = c.counters();
         assert!(alive.contains(&counter("robots.alive", 1)), "{alive:?}");
+    }
+
+    #[test]
+    fn a_trial_start_empties_the_window_and_its_own_result_closes_the_trace() {
+        use atmas_proto::msg::Method;
+        let mut c = cloud();
+        c.registry.joined("r1");
+        let wall_ns = now_ns();
+        let period = c.period_ns;
+        let mut i = 0u64;
+        // One state a period, the hand moving: what the window predictor decides on.
+        let mut feed = |c: &mut Cloud, n: usize| -> usize {
+            let mut updates = 0;
+            for _ in 0..n {
+                i += 1;
+                let clock = Clock {
+                    wall_ns,
+                    received_ns: i * period,
+                };
+                let mut d = delivery(c, "r1", "r1", wall_ns);
+                d.msg.seq = i;
+                d.msg.ee.position = [0.3 + 0.002 * i as f64, 0.0, 0.45];
+                updates += usize::from(c.infer(clock, d).is_some());
+            }
+            updates
+        };
+        let window = c.config.predictor.window;
+        assert_eq!(feed(&mut c, window * 2 + window / 2), 2);
+        let start = TrialStart {
+            robot: "r1".into(),
+            operator: "s1".into(),
+            trial: 1,
+            method: Method::Ftm,
+            target: 2,
+            reset_seq: i,
+            stamp_ns: wall_ns,
+        };
+        let key = |k: String| zenoh::key_expr::KeyExpr::try_from(k).expect("a key");
+        let on = |robot: &str, msg: TrialStart| Delivery {
+            key: key(c.keys.robot(robot, Topic::Trial)),
+            msg,
+        };
+        let forged = on("r2", start.clone());
+        let real = on("r1", start);
+        c.trial_started(c.clock(), forged);
+        assert_eq!(c.counts.trial_key_mismatch, 1, "a start names its own robot");
+        c.trial_started(c.clock(), real);
+        // Half a window was left from before: without the reset it would decide sooner.
+        assert_eq!(feed(&mut c, window - 1), 0, "the window starts empty");
+        assert_eq!(feed(&mut c, 1), 1);
+
+        let ended = |operator: &str, trial, keyed: &str| Delivery {
+            key: key(c.keys.trials(keyed)),
+            msg: atmas_testkit::trial_result(operator, "r1", trial),
+        };
+        let (elsewhere, other, own) = (ended("s1", 1, "s2"), ended("s1", 2, "s1"), ended("s1", 1, "s1"));
+        assert!(c.trial_ended(&elsewhere).is_none(), "reported from another station's key");
+        assert!(c.trial_ended(&other).is_none(), "another trial");
+        let trace = c.trial_ended(&own).expect("this trial's trace");
+        assert_eq!((trace.robot.as_str(), trace.trial, trace.steps.len()), ("r1", 1, 1));
+        assert_eq!(trace.goals.len(), c.goals.goals.len());
+        assert!(c.trial_ended(&own).is_none(), "a trace is given once");
+        assert_eq!(c.counts.trials_started, 1);
     }
 
     #[test]

@@ -5,6 +5,7 @@ use std::collections::HashMap;
 use atmas_proto::msg::{RegistrySnapshot, RobotEntry, RobotState};
 
 use crate::inference::Tracker;
+use crate::trial::Trace;
 
 /// Per-robot bookkeeping.
 #[derive(Debug, Default)]
@@ -15,6 +16,8 @@ pub struct Robot {
     pub latest: Option<RobotState>,
     /// Its inference, once a library is there to infer with.
     pub tracker: Option<Tracker>,
+    /// The study trial under way on it, if one is.
+    pub trial: Option<Trace>,
 }
 
 /// Robots by id. Membership is the liveliness token: a robot is registered while its token is
@@ -54,6 +57,11 @@ impl Registry {
     /// The robot `id`, if registered.
     pub fn get(&self, id: &str) -> Option<&Robot> {
         self.robots.get(id)
+    }
+
+    /// The robot `id`, if registered, to change.
+    pub fn get_mut(&mut self, id: &str) -> Option<&mut Robot> {
+        self.robots.get_mut(id)
     }
 
     /// Number of robots registered.

@@ -46,7 +46,7 @@ use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
     AutonomyRequest, CameraFrame, Demonstration, EdgePath, ExportRequest, Heartbeat, IntentUpdate,
     LibraryRequest, NodeHealth, NodeKind, Plan, Refusal, RegistryRequest, ResetDone, ResetRequest,
-    RobotState, Scene, SceneRequest, TeleopCommand, TrialResult, VersionsRequest,
+    RobotState, Scene, SceneRequest, TeleopCommand, TrialResult, TrialStart, TrialTrace, VersionsRequest,
 };
 use atmas_proto::wire::Message;
 use rcgen::{
@@ -412,6 +412,18 @@ impl Site {
                 TrialResult::MAX_BYTES,
             ),
             (
+                "trial start",
+                &["put"],
+                vec![robot(Topic::Trial)],
+                TrialStart::MAX_BYTES,
+            ),
+            (
+                "trace",
+                &["put"],
+                vec![robot(Topic::Trace)],
+                TrialTrace::MAX_BYTES,
+            ),
+            (
                 "registry query",
                 &["query"],
                 vec![k.registry()],
@@ -527,7 +539,10 @@ impl Site {
                 ]
             }
             Role::Station { id, robot: r } => {
-                let mut sent = robot(r, &[Topic::Teleop, Topic::Autonomy, Topic::Heartbeat]);
+                let mut sent = robot(
+                    r,
+                    &[Topic::Teleop, Topic::Autonomy, Topic::Heartbeat, Topic::Trial],
+                );
                 sent.push(k.trials(id));
                 sent.push(k.health(NodeKind::Operator, id));
                 let mut queried = robot(r, &[Topic::Scene, Topic::Reset]);

@@ -8,9 +8,10 @@
 use std::time::{Duration, Instant};
 
 use atmas_proto::bus::{self, Publisher};
-use atmas_proto::keys::Keys;
+use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::{
     AutonomyAction, GoalId, Method, ResetDone, ResetRequest, Scene, SceneRequest, TrialResult,
+    TrialStart,
 };
 use rand::SeedableRng;
 use rand::seq::{IndexedRandom, SliceRandom};
@@ -32,8 +33,13 @@ pub struct StudyConfig {
     pub seed: u64,
     /// The methods to run; several are interleaved as the paper's protocol does.
     pub methods: Vec<Method>,
+    /// Trials of each method in a round: the paper's 15 trials are one round of 5 each.
+    pub trials_per_method: u32,
     /// Trials before the participant stops; none runs until the node stops.
     pub trials: Option<u32>,
+    /// Trials of the schedule already run (a session resumed): they are drawn, not run, so
+    /// that the rest of the schedule is what it would have been.
+    pub resume_after: u32,
     /// A trial that has not put its item in the bin by then fails, s.
     pub time_limit_s: f64,
     /// How the participant moves.
@@ -45,7 +51,9 @@ impl Default for StudyConfig {
         Self {
             seed: 1,
             methods: Method::ALL.to_vec(),
+            trials_per_method: 5,
             trials: None,
+            resume_after: 0,
             time_limit_s: 60.0,
             model: HumanModel::default(),
         }
@@ -61,6 +69,12 @@ impl StudyConfig {
                 reason: "names no method".into(),
             });
         }
+        if !(1..=1000).contains(&self.trials_per_method) {
+            return Err(Error::Config {
+                field: "participant.trials_per_method",
+                reason: format!("{} is outside 1..=1000", self.trials_per_method),
+            });
+        }
         if !(self.time_limit_s.is_finite() && self.time_limit_s > 0.0) {
             return Err(Error::Config {
                 field: "participant.time_limit_s",
@@ -71,17 +85,45 @@ impl StudyConfig {
     }
 }
 
-/// The order of methods: rounds in which each method comes five times, shuffled, as in the
-/// paper's within-subjects protocol (15 trials, 5 per method, randomised).
-fn schedule(rng: &mut ChaCha8Rng, methods: &[Method], round: &mut Vec<Method>) -> Method {
-    if round.is_empty() {
-        for &m in methods {
-            round.extend(std::iter::repeat_n(m, 5));
+/// A participant's trials in order: rounds in which each method comes `per_method` times,
+/// shuffled, as in the paper's within-subjects protocol (15 trials, 5 per method,
+/// randomised), each for a random item. One seeded generator draws both, a trial's method
+/// first, so the same seed gives the same session.
+#[derive(Debug)]
+struct Schedule {
+    rng: ChaCha8Rng,
+    methods: Vec<Method>,
+    per_method: u32,
+    round: Vec<Method>,
+}
+
+impl Schedule {
+    fn new(seed: u64, methods: &[Method], per_method: u32) -> Self {
+        Self {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            methods: methods.to_vec(),
+            per_method,
+            round: Vec::new(),
         }
-        round.shuffle(rng);
     }
-    // A round was just filled if it was empty, and methods is not.
-    round.pop().unwrap_or(Method::Va)
+
+    /// The next trial's method.
+    fn method(&mut self) -> Method {
+        if self.round.is_empty() {
+            for &m in &self.methods {
+                self.round
+                    .extend(std::iter::repeat_n(m, self.per_method as usize));
+            }
+            self.round.shuffle(&mut self.rng);
+        }
+        // A round was just filled if it was empty, and methods is not.
+        self.round.pop().unwrap_or(Method::Va)
+    }
+
+    /// That trial's item, of `goals`.
+    fn target(&mut self, goals: &[GoalId]) -> Option<GoalId> {
+        goals.choose(&mut self.rng).copied()
+    }
 }
 
 /// Runs trials until `config.trials` are done or `stop` resolves.
@@ -96,17 +138,23 @@ pub(crate) async fn run(
 ) -> Result<(), Error> {
     let robot = commands.robot().to_owned();
     let results = Publisher::declare(session, keys.trials_port(operator)).await?;
-    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let mut round = Vec::new();
+    let starts = Publisher::declare(session, keys.port(&robot, port::TRIAL)).await?;
+    let mut schedule = Schedule::new(config.seed, &config.methods, config.trials_per_method);
     let mut trial = 0u32;
     // The first reset waits for the robot to be there.
     while seen.borrow_and_update().state.is_none() {
         seen.changed().await.map_err(|_| closed())?;
     }
+    if config.resume_after > 0 {
+        let goals = item_ids(&scene(session, keys, &robot).await?);
+        while trial < config.resume_after {
+            trial += 1;
+            schedule.method();
+            schedule.target(&goals);
+        }
+        tracing::info!(trial, "resuming after the trials already run");
+    }
     while config.trials.is_none_or(|n| trial < n) {
-        trial += 1;
-        let method = schedule(&mut rng, &config.methods, &mut round);
-        method_tx.send_modify(|s| s.method = Some(method));
         let reset: ResetDone = match bus::query(
             session,
             &keys.reset_service(&robot),
@@ -119,21 +167,18 @@ pub(crate) async fn run(
         {
             Ok(done) => done,
             Err(e) => {
-                tracing::warn!("trial {trial}: the robot did not reset ({e}); retrying in 1 s");
-                trial -= 1;
+                let next = trial + 1;
+                tracing::warn!("trial {next}: the robot did not reset ({e}); retrying in 1 s");
                 tokio::time::sleep(Duration::from_secs(1)).await;
                 continue;
             }
         };
-        let scene: Scene = bus::query(
-            session,
-            &keys.scene_service(&robot),
-            &SceneRequest {},
-            Duration::from_secs(5),
-        )
-        .await?;
-        let goals: Vec<GoalId> = scene.goals.iter().map(|g| g.id).collect();
-        let Some(&target) = goals.choose(&mut rng) else {
+        // Drawn once the robot is reset: a failed reset leaves the schedule as it was.
+        trial += 1;
+        let method = schedule.method();
+        method_tx.send_modify(|s| s.method = Some(method));
+        let scene = scene(session, keys, &robot).await?;
+        let Some(target) = schedule.target(&item_ids(&scene)) else {
             return Err(Error::Config {
                 field: "scene",
                 reason: "the robot's scene has no items to pick".into(),
@@ -143,6 +188,18 @@ pub(crate) async fn run(
             .seed
             .wrapping_mul(1_000_003)
             .wrapping_add(u64::from(trial));
+        // The trial's boundary on the bus: the cloud starts this robot's predictor afresh.
+        starts
+            .put(&TrialStart {
+                robot: robot.clone(),
+                operator: operator.to_owned(),
+                trial,
+                method,
+                target,
+                reset_seq: reset.state_seq,
+                stamp_ns: atmas_proto::time::now_ns(),
+            })
+            .await?;
         let result = one(
             commands,
             seen,
@@ -283,6 +340,15 @@ async fn one(
     })
 }
 
+async fn scene(session: &Session, keys: &Keys, robot: &str) -> Result<Scene, Error> {
+    let request = &SceneRequest {};
+    Ok(bus::query(session, &keys.scene_service(robot), request, Duration::from_secs(5)).await?)
+}
+
+fn item_ids(scene: &Scene) -> Vec<GoalId> {
+    scene.goals.iter().map(|g| g.id).collect()
+}
+
 fn closed() -> Error {
     Error::Stopped("it no longer watches its robot")
 }
@@ -292,21 +358,40 @@ mod tests {
     use super::*;
 
     #[test]
-    fn each_round_has_five_trials_of_each_method_in_a_seeded_order() {
-        let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let mut round = Vec::new();
-        let first: Vec<Method> = (0..15)
-            .map(|_| schedule(&mut rng, &Method::ALL, &mut round))
-            .collect();
-        for m in Method::ALL {
-            assert_eq!(first.iter().filter(|&&x| x == m).count(), 5);
+    fn each_round_has_its_trials_of_each_method_in_a_seeded_order() {
+        let goals = [1, 2, 3];
+        let session = |seed| -> Vec<(Method, Option<GoalId>)> {
+            let mut s = Schedule::new(seed, &Method::ALL, 5);
+            (0..30).map(|_| (s.method(), s.target(&goals))).collect()
+        };
+        let first = session(7);
+        for round in first.chunks(15) {
+            for m in Method::ALL {
+                assert_eq!(round.iter().filter(|(x, _)| *x == m).count(), 5);
+            }
         }
-        let mut again = ChaCha8Rng::seed_from_u64(7);
-        let mut round = Vec::new();
-        let replay: Vec<Method> = (0..15)
-            .map(|_| schedule(&mut again, &Method::ALL, &mut round))
-            .collect();
-        assert_eq!(first, replay);
+        assert_eq!(first, session(7));
+        assert_ne!(first, session(8));
         assert_ne!(first[..5], first[5..10], "shuffled, not blocked");
+        assert!(first.iter().all(|(_, g)| g.is_some_and(|g| goals.contains(&g))));
+        let mut two = Schedule::new(7, &Method::ALL, 2);
+        let round: Vec<Method> = (0..6).map(|_| two.method()).collect();
+        assert_eq!(round.iter().filter(|&&m| m == Method::Va).count(), 2);
+    }
+
+    #[test]
+    fn a_resumed_session_goes_on_with_the_schedule_it_had() {
+        let goals = [1, 2, 3];
+        let mut whole = Schedule::new(3, &Method::ALL, 5);
+        let all: Vec<(Method, Option<GoalId>)> =
+            (0..15).map(|_| (whole.method(), whole.target(&goals))).collect();
+        let mut resumed = Schedule::new(3, &Method::ALL, 5);
+        for _ in 0..6 {
+            resumed.method();
+            resumed.target(&goals);
+        }
+        let rest: Vec<(Method, Option<GoalId>)> =
+            (0..9).map(|_| (resumed.method(), resumed.target(&goals))).collect();
+        assert_eq!(rest, all[6..]);
     }
 }

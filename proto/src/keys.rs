@@ -68,13 +68,17 @@ pub enum Topic {
     CameraRight,
     /// Trial resets, study harness → edge (a queryable).
     Reset,
+    /// Trial starts, study harness → cloud and recorders.
+    Trial,
+    /// Each trial's belief over time, cloud → recorders.
+    Trace,
     /// The edge's liveliness token.
     Alive,
 }
 
 impl Topic {
     /// Every per-robot topic.
-    pub const ALL: [Topic; 12] = [
+    pub const ALL: [Topic; 14] = [
         Topic::State,
         Topic::Teleop,
         Topic::Autonomy,
@@ -86,6 +90,8 @@ impl Topic {
         Topic::CameraLeft,
         Topic::CameraRight,
         Topic::Reset,
+        Topic::Trial,
+        Topic::Trace,
         Topic::Alive,
     ];
 
@@ -112,6 +118,8 @@ impl Topic {
             Topic::CameraLeft => "camera/left",
             Topic::CameraRight => "camera/right",
             Topic::Reset => "reset",
+            Topic::Trial => "trial",
+            Topic::Trace => "trace",
             Topic::Alive => "alive",
         }
     }
@@ -181,6 +189,10 @@ ports! {
     CAMERA_LEFT: CameraFrame = CameraLeft;
     /// Right camera frames, edge → operator.
     CAMERA_RIGHT: CameraFrame = CameraRight;
+    /// Trial starts, study harness → cloud and recorders.
+    TRIAL: TrialStart = Trial;
+    /// Each trial's belief over time, cloud → recorders.
+    TRACE: TrialTrace = Trace;
 }
 
 /// A key expression on which messages of type `M` are published.

@@ -1315,6 +1315,110 @@ impl Message for TrialResult {
     }
 }
 
+/// A study trial begins on a robot: the station's study harness says so once the robot's
+/// world is reset, and the cloud starts that robot's predictor afresh and keeps the trial's
+/// trace until its [`TrialResult`].
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TrialStart {
+    /// Robot of the trial.
+    pub robot: String,
+    /// Operator station that runs it.
+    pub operator: String,
+    /// Trial number in this run, from 1.
+    pub trial: u32,
+    /// Method of the trial.
+    pub method: Method,
+    /// Item to be picked.
+    pub target: GoalId,
+    /// The reset's state sequence number: the robot's states after it are of this trial.
+    pub reset_seq: u64,
+    /// When the trial started, Unix ns.
+    pub stamp_ns: u64,
+}
+
+impl Message for TrialStart {
+    const KIND: u8 = 26;
+    const NAME: &'static str = "TrialStart";
+    const MAX_BYTES: usize = HEADER + 2 * ID + 2 * U32 + TAG + 2 * U64;
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)?;
+        id("operator", &self.operator)
+    }
+}
+
+/// Most inference steps in a [`TrialTrace`]: a minute of the sliding predictor at 100 Hz.
+pub const MAX_TRACE_STEPS: usize = 6_000;
+/// Most values (steps × goals) in each of a [`TrialTrace`]'s series.
+pub const MAX_TRACE_VALUES: usize = 24_000;
+
+/// One inference step of a trial.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TraceStep {
+    /// Since the trial's start on the cloud's clock, s.
+    pub t_s: f64,
+    /// The posterior of each goal, in the trace's goal order.
+    pub probability: Vec<f64>,
+    /// Each goal's user cost (eq. 6) summed over the trial's steps so far.
+    pub cumulative_cost: Vec<f64>,
+}
+
+/// A trial's belief over time, as the cloud inferred it step by step (the data of the paper's
+/// Figs. 4–7), published when the trial's [`TrialResult`] arrives.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrialTrace {
+    /// Robot of the trial.
+    pub robot: String,
+    /// Operator station that ran it.
+    pub operator: String,
+    /// Trial number in that station's run.
+    pub trial: u32,
+    /// Library version the steps were inferred with first.
+    pub library_version: u64,
+    /// The goals, in the order of each step's values.
+    pub goals: Vec<GoalId>,
+    /// The steps, in time order.
+    pub steps: Vec<TraceStep>,
+    /// Steps beyond the bounds ([`MAX_TRACE_STEPS`], [`MAX_TRACE_VALUES`]), not kept.
+    pub dropped: u64,
+}
+
+impl Message for TrialTrace {
+    const KIND: u8 = 27;
+    const NAME: &'static str = "TrialTrace";
+    const MAX_BYTES: usize = HEADER
+        + 2 * ID
+        + U32
+        + 2 * U64
+        + seq(MAX_GOALS, U32)
+        + size::varint(MAX_TRACE_STEPS as u64)
+        + MAX_TRACE_STEPS * (F64 + 2 * size::varint(MAX_GOALS as u64))
+        + 2 * MAX_TRACE_VALUES * F64;
+    fn validate(&self) -> Result<(), Error> {
+        id("robot", &self.robot)?;
+        id("operator", &self.operator)?;
+        max_len("goals", self.goals.len(), MAX_GOALS)?;
+        max_len("steps", self.steps.len(), MAX_TRACE_STEPS)?;
+        let values = self.steps.len().saturating_mul(self.goals.len());
+        max_len("steps × goals", values, MAX_TRACE_VALUES)?;
+        for step in &self.steps {
+            finite("steps.t_s", step.t_s)?;
+            for (field, series) in [
+                ("steps.probability", &step.probability),
+                ("steps.cumulative_cost", &step.cumulative_cost),
+            ] {
+                if series.len() != self.goals.len() {
+                    return Err(Error::Invalid {
+                        field,
+                        reason: format!("{} values for {} goals", series.len(), self.goals.len()),
+                    });
+                }
+                finite_all(field, series)?;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The largest [`Message::MAX_BYTES`] of any kind: no valid payload on the bus is longer.
 pub const MAX_PAYLOAD_BYTES: usize = {
     let all = [
@@ -1343,6 +1447,8 @@ pub const MAX_PAYLOAD_BYTES: usize = {
         ResetRequest::MAX_BYTES,
         ResetDone::MAX_BYTES,
         TrialResult::MAX_BYTES,
+        TrialStart::MAX_BYTES,
+        TrialTrace::MAX_BYTES,
     ];
     let mut largest = 0;
     let mut i = 0;

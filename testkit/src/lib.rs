@@ -12,7 +12,7 @@ pub use port::free_port;
 pub use process::{Process, Signal};
 
 pub use session::session_pair;
-pub use state::{StateBuilder, robot_state};
+pub use state::{StateBuilder, robot_state, trial_result};
 
 /// A fresh temporary directory, removed when the guard drops.
 pub fn temp_dir() -> Result<tempfile::TempDir, Error> {

@@ -1,6 +1,8 @@
 //! Robot states as tests and benchmarks need them: an idle arm, varied field by field.
 
-use atmas_proto::msg::{Autonomy, ControlMode, GoalId, Gripper, Pose, RobotState};
+use atmas_proto::msg::{
+    Autonomy, ControlMode, GoalId, Gripper, Method, Pose, RobotState, TrialResult,
+};
 
 /// An idle arm of `robot` with no joints, its hand open at (0.3, 0, 0.45) m, sequence 0.
 pub fn robot_state(robot: &str) -> StateBuilder {
@@ -120,5 +122,24 @@ mod tests {
             ..idle
         };
         assert_eq!(built, expected);
+    }
+}
+
+/// A successful FTM trial `trial` of station `operator` on `robot`: the bottle (goal 2) in the
+/// bin after 12.5 s without a collision.
+pub fn trial_result(operator: &str, robot: &str, trial: u32) -> TrialResult {
+    TrialResult {
+        operator: operator.into(),
+        robot: robot.into(),
+        trial,
+        method: Method::Ftm,
+        target: 2,
+        target_name: "bottle".into(),
+        duration_s: 12.5,
+        collisions: 0,
+        success: true,
+        predicted_at_half: None,
+        changed_mind: false,
+        autonomous: false,
     }
 }

@@ -78,3 +78,83 @@ async fn a_va_trial_is_handed_to_the_robot() {
         "the participant handed over and the robot finished: {result:?}"
     );
 }
+
+/// The simulated study end to end: two participants at once on one bus, one trial of each
+/// method each, every trial kept with its trace; the report analyses it; and a study cut short
+/// resumes with the trials its schedule had left, as they were drawn.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_simulated_study_runs_resumes_and_is_reported() {
+    use atmas_study::{Report, Simulation, StudyDir};
+
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let out = tmp.path().join("study");
+    let simulation = Simulation {
+        site: unique_site("simulate"),
+        participants: 2,
+        trials_per_method: 1,
+        ..Simulation::paper(11)
+    };
+    let dir = StudyDir::create(&out, &simulation.info()).expect("a study directory");
+    let session = mesh(1).await.remove(0);
+    let ran = simulation
+        .run(&session, &dir, |_| {})
+        .await
+        .expect("the study runs");
+    assert_eq!(ran, 6);
+    let rows = dir.trials().expect("the trials");
+    for p in ["P01", "P02"] {
+        let mut methods: Vec<Method> = rows
+            .iter()
+            .filter(|r| r.participant == p)
+            .map(|r| r.method)
+            .collect();
+        methods.sort_by_key(|m| m.as_str());
+        assert_eq!(methods, [Method::Ftm, Method::Ftw, Method::Va], "{p}");
+    }
+    for row in &rows {
+        let trace = dir
+            .trace(&row.participant, row.trial)
+            .expect("readable")
+            .unwrap_or_else(|| panic!("a trace of {} trial {}", row.participant, row.trial));
+        assert!(!trace.steps.is_empty(), "the cloud inferred during the trial");
+        let first = &trace.steps[0];
+        assert!((first.probability.iter().sum::<f64>() - 1.0).abs() < 1e-6);
+        // The predictor started afresh at the trial's start: its first decision comes a
+        // window of states in, not at once from the trial before.
+        assert!(first.t_s > 0.05, "first step at {} s", first.t_s);
+        let last = trace.steps.last().expect("steps");
+        assert!(last.cumulative_cost.iter().all(|c| *c >= 0.0));
+    }
+    let report = Report::new(&dir.info().expect("info"), &rows).expect("a report");
+    assert_eq!(report.label, "2 simulated participants");
+    assert_eq!(report.summaries.iter().map(|s| s.trials).sum::<usize>(), 6);
+
+    // Cut short: P02's last two trials are lost; the rerun draws the same ones again.
+    let file = out.join("trials.jsonl");
+    let text = std::fs::read_to_string(&file).expect("trials.jsonl");
+    let (p02, others): (Vec<&str>, Vec<&str>) = text.lines().partition(|l| l.contains("\"P02\""));
+    let kept: Vec<&str> = others.into_iter().chain(p02.iter().copied().take(1)).collect();
+    std::fs::write(&file, kept.join("\n") + "\n").expect("rewritten");
+    let ran = simulation
+        .run(&session, &dir, |_| {})
+        .await
+        .expect("the study resumes");
+    assert_eq!(ran, 2, "only P02's last two trials run again");
+    let again = dir.trials().expect("the trials");
+    let drawn = |rows: &[atmas_study::TrialRow]| -> Vec<(u32, Method, String)> {
+        let mut v: Vec<(u32, Method, String)> = rows
+            .iter()
+            .filter(|r| r.participant == "P02")
+            .map(|r| (r.trial, r.method, r.item.clone()))
+            .collect();
+        v.sort_by_key(|(t, _, _)| *t);
+        v
+    };
+    assert_eq!(drawn(&again), drawn(&rows), "the same schedule, trial by trial");
+    assert_eq!(
+        simulation.run(&session, &dir, |_| {}).await.expect("done"),
+        0,
+        "a finished study runs nothing"
+    );
+    atmas_proto::bus::close(&session, PATIENCE).await;
+}

@@ -570,9 +570,10 @@ fn status(
             .and_then(|s| s.goals.iter().find(|g| g.id == goal))
             .map_or_else(|| format!("goal {goal}"), |g| g.name.clone())
     };
-    let beliefs: Vec<serde_json::Value> = seen
-        .intent
-        .as_ref()
+    // FTW is the condition without assistance: the page is told nothing the cloud predicts.
+    let assisted = seen.method.is_some_and(Method::shows_markers);
+    let intent = seen.intent.as_ref().filter(|_| assisted);
+    let beliefs: Vec<serde_json::Value> = intent
         .map(|(_, i)| {
             i.beliefs
                 .iter()
@@ -596,15 +597,15 @@ fn status(
         "control": control,
         "access": if authenticated { "drive" } else { "watch" },
         "state": seen.state.as_ref().map(robot_json),
-        "predicted": seen.intent.as_ref().and_then(|(_, i)| i.predicted),
-        "confidence": seen.intent.as_ref().map(|(_, i)| i.confidence),
+        "predicted": intent.and_then(|(_, i)| i.predicted),
+        "confidence": intent.map(|(_, i)| i.confidence),
         "beliefs": beliefs,
-        "library_version": seen.intent.as_ref().map(|(_, i)| i.library_version),
+        "library_version": intent.map(|(_, i)| i.library_version),
         "path": path.map(PathShown::as_str),
         "link": {
             "state_age_ms": state_age,
-            "intent_age_ms": seen.intent.as_ref().map(|(at, _)| age_ms(*at)),
-            "plan_age_ms": seen.plan.as_ref().map(|(at, _)| age_ms(*at)),
+            "intent_age_ms": intent.map(|(at, _)| age_ms(*at)),
+            "plan_age_ms": seen.plan.as_ref().filter(|_| assisted).map(|(at, _)| age_ms(*at)),
             "path_age_ms": seen.path.as_ref().map(|(at, _)| age_ms(*at)),
         },
         "latency_ms": latency.percentiles().map(|[p50, p95, p99]| json!({ "p50": p50, "p95": p95, "p99": p99 })),

@@ -815,6 +815,41 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+    async fn without_assistance_the_page_is_told_nothing_predicted() {
+        use atmas_proto::msg::{GoalBelief, IntentUpdate};
+        let rig = Rig::new(Driver::Person, Method::Ftw).await;
+        let belief = |goal, probability| GoalBelief {
+            goal,
+            probability,
+            cost: 0.0,
+        };
+        let intent = IntentUpdate {
+            robot: "r1".into(),
+            seq: 1,
+            state_seq: 1,
+            state_stamp_ns: 0,
+            library_version: 1,
+            beliefs: vec![belief(1, 0.1), belief(2, 0.8), belief(3, 0.1)],
+            predicted: Some(2),
+            confidence: 0.8,
+        };
+        rig.seen
+            .send_modify(|s| s.intent = Some((Instant::now(), intent)));
+        let ftw = status(&rig.hub, Some(1), None, true);
+        for field in ["predicted", "confidence", "library_version"] {
+            assert!(ftw[field].is_null(), "FTW shows {field}: {ftw}");
+        }
+        assert_eq!(ftw["beliefs"], json!([]));
+        assert!(ftw["link"]["intent_age_ms"].is_null());
+        for method in [Method::Ftm, Method::Va] {
+            rig.seen.send_modify(|s| s.method = Some(method));
+            let shown = status(&rig.hub, Some(1), None, true);
+            assert_eq!(shown["predicted"], 2, "{method:?}");
+            assert_eq!(shown["beliefs"].as_array().map(Vec::len), Some(3));
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
     async fn with_a_simulated_operator_pages_supervise_they_do_not_drive() {
         let mut rig = Rig::new(Driver::Simulated, Method::Va).await;
         let take = json!({"type": "control", "take": true});

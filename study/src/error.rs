@@ -1,0 +1,65 @@
+//! Why a study could not be run, read or reported.
+
+use std::path::PathBuf;
+
+/// A study that could not be run, read, analysed or written.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// A file or directory could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The path.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A study file is not what it should hold.
+    #[error("{path}{}: {reason}", line.map(|l| format!(" line {l}")).unwrap_or_default())]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// The line, where one is to blame.
+        line: Option<usize>,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A study directory already holds another study.
+    #[error("{path} holds another study ({reason}); choose another --out or resume it as it was")]
+    Mismatch {
+        /// The directory.
+        path: PathBuf,
+        /// How the two differ.
+        reason: String,
+    },
+    /// A setting is unusable.
+    #[error("--{option}: {reason}")]
+    Option {
+        /// The option.
+        option: &'static str,
+        /// Why.
+        reason: String,
+    },
+    /// A node of the simulated study failed.
+    #[error("the {node} node: {reason}")]
+    Node {
+        /// Which node.
+        node: String,
+        /// Its error.
+        reason: String,
+    },
+    /// The bus failed.
+    #[error(transparent)]
+    Proto(#[from] atmas_proto::Error),
+    /// The participants did not finish in time.
+    #[error("{done} of {wanted} trials finished within {within:?}")]
+    Unfinished {
+        /// Trials finished.
+        done: usize,
+        /// Trials wanted.
+        wanted: usize,
+        /// How long the study ran.
+        within: std::time::Duration,
+    },
+}
