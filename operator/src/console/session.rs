@@ -708,7 +708,7 @@ mod tests {
             "not json",
             r#"{"type":"fly"}"#,
             r#"{"type":"hand","position":[0,0,0]}"#,
-            r#"{"type":"heartbeat","extra":1}"#,
+            r#"{"type":"control","take":true,"extra":1}"#,
             r#"{"type":"control","take":"yes"}"#,
             r#"{"type":"shown","eye":"middle","seq":1}"#,
         ] {
