@@ -39,7 +39,11 @@ pub fn rm_anova_power(design: &Design, f: f64) -> Result<f64, Error> {
     }
     for (what, value, ok) in [
         ("effect size f", f, f.is_finite() && f >= 0.0),
-        ("correlation", correlation, (-1.0..1.0).contains(&correlation)),
+        (
+            "correlation",
+            correlation,
+            (-1.0..1.0).contains(&correlation),
+        ),
         ("alpha", alpha, alpha > 0.0 && alpha < 1.0),
     ] {
         if !ok {
@@ -98,7 +102,6 @@ fn noncentral_f_sf(x: f64, d1: f64, d2: f64, lambda: f64) -> f64 {
     while j >= 0.0 {
         let w = weight(j);
         cdf += term(j);
-        mass += w;
         if w < 1e-17 {
             break;
         }
@@ -132,13 +135,37 @@ mod tests {
             correlation: 0.5,
             alpha: 0.05,
         };
-        close(rm_anova_power(&design(7), 0.25).expect("power"), 0.2304091549059364);
-        close(rm_anova_power(&design(7), 0.40).expect("power"), 0.5215781980885767);
-        close(rm_anova_power(&design(30), 0.25).expect("power"), 0.8414051380799844);
-        close(rm_anova_power(&design(30), 0.40).expect("power"), 0.99823440394634);
+        close(
+            rm_anova_power(&design(7), 0.25).expect("power"),
+            0.2304091549059364,
+        );
+        close(
+            rm_anova_power(&design(7), 0.40).expect("power"),
+            0.5215781980885767,
+        );
+        close(
+            rm_anova_power(&design(30), 0.25).expect("power"),
+            0.8414051380799844,
+        );
+        close(
+            rm_anova_power(&design(30), 0.40).expect("power"),
+            0.99823440394634,
+        );
         let none = rm_anova_power(&design(7), 0.0).expect("power");
-        assert!((none - 0.05).abs() < 1e-6, "no effect is found as often as α: {none}");
+        assert!(
+            (none - 0.05).abs() < 1e-6,
+            "no effect is found as often as α: {none}"
+        );
         assert!(rm_anova_power(&design(1), 0.25).is_err());
-        assert!(rm_anova_power(&Design { correlation: 1.0, ..design(7) }, 0.25).is_err());
+        assert!(
+            rm_anova_power(
+                &Design {
+                    correlation: 1.0,
+                    ..design(7)
+                },
+                0.25
+            )
+            .is_err()
+        );
     }
 }

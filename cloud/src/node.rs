@@ -34,9 +34,9 @@ use crate::inference::{Tracker, Update};
 use crate::intent::GoalSet;
 use crate::quota::{self, Quotas};
 use crate::registry::Registry;
-use crate::trial::Trace;
 use crate::service::{self, DemoCounts, Job, Learned, blocking};
 use crate::store::Store;
+use crate::trial::Trace;
 
 atmas_proto::counts! {
     /// What the node did with the states it heard and the inferences it made.
@@ -119,7 +119,8 @@ impl Ports {
         let mut health =
             HealthReporter::declare(session, keys, NodeKind::Cloud, &config.id).await?;
         let states = Subscription::declare(session, keys.every_port(port::STATE), 8192).await?;
-        let trial_starts = Subscription::declare(session, keys.every_port(port::TRIAL), 256).await?;
+        let trial_starts =
+            Subscription::declare(session, keys.every_port(port::TRIAL), 256).await?;
         let trial_ends = Subscription::declare(session, keys.every_trial_port(), 256).await?;
         // History delivers the tokens of robots that were up before this node, all at once
         // while the subscriber is being declared: a bounded channel nobody drains yet would
@@ -942,7 +943,7 @@ mod tests {
             trial: 1,
             method: Method::Ftm,
             target: 2,
-            reset_seq: i,
+            reset_seq: 0,
             stamp_ns: wall_ns,
         };
         let key = |k: String| zenoh::key_expr::KeyExpr::try_from(k).expect("a key");
@@ -953,7 +954,10 @@ mod tests {
         let forged = on("r2", start.clone());
         let real = on("r1", start);
         c.trial_started(c.clock(), forged);
-        assert_eq!(c.counts.trial_key_mismatch, 1, "a start names its own robot");
+        assert_eq!(
+            c.counts.trial_key_mismatch, 1,
+            "a start names its own robot"
+        );
         c.trial_started(c.clock(), real);
         // Half a window was left from before: without the reset it would decide sooner.
         assert_eq!(feed(&mut c, window - 1), 0, "the window starts empty");
@@ -963,11 +967,21 @@ mod tests {
             key: key(c.keys.trials(keyed)),
             msg: atmas_testkit::trial_result(operator, "r1", trial),
         };
-        let (elsewhere, other, own) = (ended("s1", 1, "s2"), ended("s1", 2, "s1"), ended("s1", 1, "s1"));
-        assert!(c.trial_ended(&elsewhere).is_none(), "reported from another station's key");
+        let (elsewhere, other, own) = (
+            ended("s1", 1, "s2"),
+            ended("s1", 2, "s1"),
+            ended("s1", 1, "s1"),
+        );
+        assert!(
+            c.trial_ended(&elsewhere).is_none(),
+            "reported from another station's key"
+        );
         assert!(c.trial_ended(&other).is_none(), "another trial");
         let trace = c.trial_ended(&own).expect("this trial's trace");
-        assert_eq!((trace.robot.as_str(), trace.trial, trace.steps.len()), ("r1", 1, 1));
+        assert_eq!(
+            (trace.robot.as_str(), trace.trial, trace.steps.len()),
+            ("r1", 1, 1)
+        );
         assert_eq!(trace.goals.len(), c.goals.goals.len());
         assert!(c.trial_ended(&own).is_none(), "a trace is given once");
         assert_eq!(c.counts.trials_started, 1);

@@ -42,7 +42,11 @@ impl Trace {
     /// as dropped.
     pub fn record(&mut self, intent: &IntentUpdate, at_ns: u64) {
         let same_goals = intent.beliefs.len() == self.goals.len()
-            && intent.beliefs.iter().zip(&self.goals).all(|(b, &g)| b.goal == g);
+            && intent
+                .beliefs
+                .iter()
+                .zip(&self.goals)
+                .all(|(b, &g)| b.goal == g);
         let room = self.steps.len() < MAX_TRACE_STEPS
             && (self.steps.len() + 1) * self.goals.len() <= MAX_TRACE_VALUES;
         if !(same_goals && room) {

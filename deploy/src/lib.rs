@@ -46,7 +46,8 @@ use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
     AutonomyRequest, CameraFrame, Demonstration, EdgePath, ExportRequest, Heartbeat, IntentUpdate,
     LibraryRequest, NodeHealth, NodeKind, Plan, Refusal, RegistryRequest, ResetDone, ResetRequest,
-    RobotState, Scene, SceneRequest, TeleopCommand, TrialResult, TrialStart, TrialTrace, VersionsRequest,
+    RobotState, Scene, SceneRequest, TeleopCommand, TrialResult, TrialStart, TrialTrace,
+    VersionsRequest,
 };
 use atmas_proto::wire::Message;
 use rcgen::{
@@ -541,7 +542,12 @@ impl Site {
             Role::Station { id, robot: r } => {
                 let mut sent = robot(
                     r,
-                    &[Topic::Teleop, Topic::Autonomy, Topic::Heartbeat, Topic::Trial],
+                    &[
+                        Topic::Teleop,
+                        Topic::Autonomy,
+                        Topic::Heartbeat,
+                        Topic::Trial,
+                    ],
                 );
                 sent.push(k.trials(id));
                 sent.push(k.health(NodeKind::Operator, id));
@@ -836,12 +842,18 @@ mod tests {
                     .join("../config/deploy")
                     .join(&m.dir)
                     .join(file);
+                if std::env::var_os("ATMAS_REGENERATE_DEPLOY").is_some() {
+                    std::fs::write(&path, &text)
+                        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                    continue;
+                }
                 let on_disk = std::fs::read_to_string(&path)
                     .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
                 assert_eq!(
                     on_disk,
                     text,
-                    "{} differs from the generator's; regenerate it",
+                    "{} differs from the generator's; regenerate it with \
+                     `ATMAS_REGENERATE_DEPLOY=1 cargo test --workspace --lib checked_in`",
                     path.display()
                 );
             }

@@ -25,6 +25,9 @@ use crate::command::Commands;
 use crate::participant::{HumanModel, Participant, View};
 use crate::seen::{SeenRx, SeenTx};
 
+/// How long the first trial waits for the cloud to infer on the robot.
+const CLOUD_PATIENCE: Duration = Duration::from_secs(10);
+
 /// How the simulated participant's trials run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -141,9 +144,19 @@ pub(crate) async fn run(
     let starts = Publisher::declare(session, keys.port(&robot, port::TRIAL)).await?;
     let mut schedule = Schedule::new(config.seed, &config.methods, config.trials_per_method);
     let mut trial = 0u32;
-    // The first reset waits for the robot to be there.
+    // The first reset waits for the robot to be there, and a while for the cloud to serve it:
+    // a trial started before the cloud knows the robot has no trace.
     while seen.borrow_and_update().state.is_none() {
         seen.changed().await.map_err(|_| closed())?;
+    }
+    let cloud = async {
+        while seen.borrow_and_update().intent.is_none() {
+            seen.changed().await.map_err(|_| closed())?;
+        }
+        Ok::<(), Error>(())
+    };
+    if tokio::time::timeout(CLOUD_PATIENCE, cloud).await.is_err() {
+        tracing::warn!("no prediction from the cloud yet; the trials go on without traces");
     }
     if config.resume_after > 0 {
         let goals = item_ids(&scene(session, keys, &robot).await?);
@@ -342,7 +355,13 @@ async fn one(
 
 async fn scene(session: &Session, keys: &Keys, robot: &str) -> Result<Scene, Error> {
     let request = &SceneRequest {};
-    Ok(bus::query(session, &keys.scene_service(robot), request, Duration::from_secs(5)).await?)
+    Ok(bus::query(
+        session,
+        &keys.scene_service(robot),
+        request,
+        Duration::from_secs(5),
+    )
+    .await?)
 }
 
 fn item_ids(scene: &Scene) -> Vec<GoalId> {
@@ -373,7 +392,11 @@ mod tests {
         assert_eq!(first, session(7));
         assert_ne!(first, session(8));
         assert_ne!(first[..5], first[5..10], "shuffled, not blocked");
-        assert!(first.iter().all(|(_, g)| g.is_some_and(|g| goals.contains(&g))));
+        assert!(
+            first
+                .iter()
+                .all(|(_, g)| g.is_some_and(|g| goals.contains(&g)))
+        );
         let mut two = Schedule::new(7, &Method::ALL, 2);
         let round: Vec<Method> = (0..6).map(|_| two.method()).collect();
         assert_eq!(round.iter().filter(|&&m| m == Method::Va).count(), 2);
@@ -383,15 +406,17 @@ mod tests {
     fn a_resumed_session_goes_on_with_the_schedule_it_had() {
         let goals = [1, 2, 3];
         let mut whole = Schedule::new(3, &Method::ALL, 5);
-        let all: Vec<(Method, Option<GoalId>)> =
-            (0..15).map(|_| (whole.method(), whole.target(&goals))).collect();
+        let all: Vec<(Method, Option<GoalId>)> = (0..15)
+            .map(|_| (whole.method(), whole.target(&goals)))
+            .collect();
         let mut resumed = Schedule::new(3, &Method::ALL, 5);
         for _ in 0..6 {
             resumed.method();
             resumed.target(&goals);
         }
-        let rest: Vec<(Method, Option<GoalId>)> =
-            (0..9).map(|_| (resumed.method(), resumed.target(&goals))).collect();
+        let rest: Vec<(Method, Option<GoalId>)> = (0..9)
+            .map(|_| (resumed.method(), resumed.target(&goals)))
+            .collect();
         assert_eq!(rest, all[6..]);
     }
 }

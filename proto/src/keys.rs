@@ -35,7 +35,7 @@ use crate::msg::{
     AutonomyRequest, CameraFrame, DemoReceipt, DemoSet, Demonstration, EdgePath, ExportRequest,
     Heartbeat, IntentUpdate, LibraryRequest, LibraryVersions, MotionLibrary, NodeHealth, NodeKind,
     Plan, RegistryRequest, RegistrySnapshot, ResetDone, ResetRequest, RobotState, Scene,
-    SceneRequest, TeleopCommand, TrialResult, VersionsRequest,
+    SceneRequest, TeleopCommand, TrialResult, TrialStart, TrialTrace, VersionsRequest,
 };
 use crate::validate::id;
 use crate::wire::Message;

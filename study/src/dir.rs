@@ -206,8 +206,16 @@ impl StudyDir {
             if !row.time_s.is_finite() || row.time_s < 0.0 {
                 return Err(format(&file, Some(i + 1), "time_s is not a duration"));
             }
-            if let Some(q) = [row.q1, row.q2, row.q3].into_iter().flatten().find(|q| !(1..=7).contains(q)) {
-                return Err(format(&file, Some(i + 1), format!("answer {q} is not 1 to 7")));
+            if let Some(q) = [row.q1, row.q2, row.q3]
+                .into_iter()
+                .flatten()
+                .find(|q| !(1..=7).contains(q))
+            {
+                return Err(format(
+                    &file,
+                    Some(i + 1),
+                    format!("answer {q} is not 1 to 7"),
+                ));
             }
             rows.push(row);
         }
@@ -236,7 +244,9 @@ impl StudyDir {
     }
 
     fn trace_path(&self, participant: &str, trial: u32) -> PathBuf {
-        self.path.join(TRACES).join(format!("{participant}-{trial:03}.json"))
+        self.path
+            .join(TRACES)
+            .join(format!("{participant}-{trial:03}.json"))
     }
 }
 
@@ -317,10 +327,18 @@ mod tests {
             Err(Error::Format { line: Some(2), .. }) => {}
             other => panic!("expected line 2 named, got {other:?}"),
         }
-        let off = serde_json::to_string(&TrialRow { q2: Some(9), ..row(2) }).expect("json");
+        let off = serde_json::to_string(&TrialRow {
+            q2: Some(9),
+            ..row(2)
+        })
+        .expect("json");
         std::fs::write(&trials, format!("{good}{off}\n")).expect("written");
         match dir.trials() {
-            Err(Error::Format { line: Some(2), reason, .. }) => assert!(reason.contains('9')),
+            Err(Error::Format {
+                line: Some(2),
+                reason,
+                ..
+            }) => assert!(reason.contains('9')),
             other => panic!("expected the answer refused, got {other:?}"),
         }
     }

@@ -46,5 +46,5 @@ mod simulate;
 pub use dir::{ParticipantInfo, StudyDir, StudyInfo, StudyKind, TrialRow};
 pub use error::Error;
 pub use population::Population;
-pub use report::{Measure, MeasureTests, MethodSummary, Report, trials_csv};
+pub use report::{EFFECTS, Measure, MeasureTests, MethodSummary, Report, trials_csv};
 pub use simulate::{Simulation, participant_id};

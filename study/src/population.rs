@@ -44,7 +44,8 @@ impl Population {
         let mut rng = ChaCha8Rng::seed_from_u64(own);
         let speed = (self.speed_log_sd * normal(&mut rng)).exp();
         let precision = (self.precision_log_sd * normal(&mut rng)).exp();
-        let uniform = |rng: &mut ChaCha8Rng, (lo, hi): (f64, f64)| lo + (hi - lo) * rng.random::<f64>();
+        let uniform =
+            |rng: &mut ChaCha8Rng, (lo, hi): (f64, f64)| lo + (hi - lo) * rng.random::<f64>();
         let model = HumanModel {
             fitts_a_s: base.fitts_a_s / speed,
             fitts_b_s: base.fitts_b_s / speed,
@@ -81,9 +82,15 @@ mod tests {
         assert_eq!(drawn[3], p.draw(&base, 11, 3));
         assert_ne!(drawn[3].0, drawn[4].0);
         assert_ne!(drawn[3].1, p.draw(&base, 12, 3).1);
-        let speeds: Vec<f64> = drawn.iter().map(|(m, _)| base.fitts_b_s / m.fitts_b_s).collect();
+        let speeds: Vec<f64> = drawn
+            .iter()
+            .map(|(m, _)| base.fitts_b_s / m.fitts_b_s)
+            .collect();
         let log_mean = speeds.iter().map(|s| s.ln()).sum::<f64>() / speeds.len() as f64;
-        assert!(log_mean.abs() < 0.15, "speeds centre on the base model: {log_mean}");
+        assert!(
+            log_mean.abs() < 0.15,
+            "speeds centre on the base model: {log_mean}"
+        );
         assert!(speeds.iter().any(|&s| s > 1.1) && speeds.iter().any(|&s| s < 0.9));
     }
 }

@@ -144,11 +144,7 @@ impl Report {
             StudyKind::Simulated => format!("{} simulated participants", participants.len()),
             StudyKind::People => format!("{} participants", participants.len()),
         };
-        let summaries = info
-            .methods
-            .iter()
-            .map(|&m| summary(m, rows))
-            .collect();
+        let summaries = info.methods.iter().map(|&m| summary(m, rows)).collect();
         let tests = Measure::ALL
             .into_iter()
             .filter(|m| !m.likert() || rows.iter().any(|r| m.of(r).is_some()))
@@ -245,15 +241,24 @@ impl Report {
             let cells: Vec<String> = self.summaries.iter().map(cell).collect();
             let _ = writeln!(t, "| {label} | {} |", cells.join(" | "));
         };
-        row(&mut t, "trials (in the bin)", &|s| format!("{} ({})", s.trials, s.successes));
+        row(&mut t, "trials (in the bin)", &|s| {
+            format!("{} ({})", s.trials, s.successes)
+        });
         row(&mut t, "time, s: mean (sd)", &|s| {
-            let sd = if s.time_sd.is_finite() { format!("{:.2}", s.time_sd) } else { "–".into() };
+            let sd = if s.time_sd.is_finite() {
+                format!("{:.2}", s.time_sd)
+            } else {
+                "–".into()
+            };
             format!("{:.2} ({sd})", s.time_mean)
         });
         row(&mut t, "collisions: median (mean)", &|s| {
             format!("{} ({:.2})", s.collisions_median, s.collisions_mean)
         });
-        for (i, q) in ["q1 usability", "q2 control", "q3 responsiveness"].iter().enumerate() {
+        for (i, q) in ["q1 usability", "q2 control", "q3 responsiveness"]
+            .iter()
+            .enumerate()
+        {
             if self.summaries.iter().any(|s| s.likert_medians[i].is_some()) {
                 row(&mut t, &format!("{q}: median"), &|s| {
                     s.likert_medians[i].map_or_else(|| "–".into(), |m| m.to_string())
@@ -265,19 +270,41 @@ impl Report {
 
     /// The report's text: Table I and the tests, in words.
     pub fn markdown(&self) -> String {
-        let mut md = format!("# Study report: {}\n\n## Table I\n\n{}\n## Tests\n\n", self.label, self.table());
+        let mut md = format!(
+            "# Study report: {}\n\n## Table I\n\n{}\n## Tests\n\n",
+            self.label,
+            self.table()
+        );
         for t in &self.tests {
-            let _ = write!(md, "- **{}** ({} participants): ", t.measure.name(), t.participants.len());
+            let _ = write!(
+                md,
+                "- **{}** ({} participants): ",
+                t.measure.name(),
+                t.participants.len()
+            );
             match &t.anova {
                 Ok(f) => {
-                    let _ = write!(md, "RM-ANOVA F({:.0}, {:.0}) = {:.2}, p = {}", f.df_num, f.df_den, f.f, p_text(f.p));
+                    let _ = write!(
+                        md,
+                        "RM-ANOVA F({:.0}, {:.0}) = {:.2}, p = {}",
+                        f.df_num,
+                        f.df_den,
+                        f.f,
+                        p_text(f.p)
+                    );
                 }
                 Err(why) => {
                     let _ = write!(md, "RM-ANOVA not computed ({why})");
                 }
             }
             if let Some(Ok(c)) = &t.friedman {
-                let _ = write!(md, "; Friedman χ²({:.0}) = {:.2}, p = {}", c.df, c.statistic, p_text(c.p));
+                let _ = write!(
+                    md,
+                    "; Friedman χ²({:.0}) = {:.2}, p = {}",
+                    c.df,
+                    c.statistic,
+                    p_text(c.p)
+                );
             }
             md.push('\n');
             if let Some(tukey) = &t.tukey {
@@ -317,7 +344,10 @@ impl Report {
 
     /// Writes `trials.csv`, `report.json`, `table1.md` and `report.md` into `out`.
     pub fn write(&self, rows: &[TrialRow], out: &Path) -> Result<(), Error> {
-        std::fs::create_dir_all(out).map_err(|source| Error::Io { path: out.to_owned(), source })?;
+        std::fs::create_dir_all(out).map_err(|source| Error::Io {
+            path: out.to_owned(),
+            source,
+        })?;
         let put = |name: &str, text: String| {
             let path = out.join(name);
             std::fs::write(&path, text).map_err(|source| Error::Io { path, source })
@@ -349,7 +379,8 @@ pub fn trials_csv(rows: &[TrialRow]) -> String {
             opt(r.q1),
             opt(r.q2),
             opt(r.q3),
-            r.predicted_at_half.map_or_else(String::new, |b| b.to_string()),
+            r.predicted_at_half
+                .map_or_else(String::new, |b| b.to_string()),
             r.changed_mind,
             r.autonomous
         );
@@ -366,7 +397,11 @@ fn upper(m: Method) -> &'static str {
 }
 
 fn p_text(p: f64) -> String {
-    if p < 0.001 { "< 0.001".into() } else { format!("{p:.3}") }
+    if p < 0.001 {
+        "< 0.001".into()
+    } else {
+        format!("{p:.3}")
+    }
 }
 
 fn summary(method: Method, rows: &[TrialRow]) -> MethodSummary {
@@ -382,7 +417,11 @@ fn summary(method: Method, rows: &[TrialRow]) -> MethodSummary {
         time_sd: sd(&times),
         collisions_median: median(&collisions).unwrap_or(f64::NAN),
         collisions_mean: mean(&collisions),
-        likert_medians: [likert(Measure::Q1), likert(Measure::Q2), likert(Measure::Q3)],
+        likert_medians: [
+            likert(Measure::Q1),
+            likert(Measure::Q2),
+            likert(Measure::Q3),
+        ],
     }
 }
 
@@ -421,7 +460,10 @@ fn measure_tests(
             .map(|j| data.iter().map(|row| row[j]).collect())
             .collect();
         let slices: Vec<&[f64]> = groups.iter().map(Vec::as_slice).collect();
-        (Some(tukey_hsd(&slices, 0.95).map_err(|e| e.to_string())), None)
+        (
+            Some(tukey_hsd(&slices, 0.95).map_err(|e| e.to_string())),
+            None,
+        )
     };
     MeasureTests {
         measure,
@@ -455,7 +497,11 @@ fn median(v: &[f64]) -> Option<f64> {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
     let n = s.len();
-    Some(if n % 2 == 1 { s[n / 2] } else { (s[n / 2 - 1] + s[n / 2]) / 2.0 })
+    Some(if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        (s[n / 2 - 1] + s[n / 2]) / 2.0
+    })
 }
 
 #[cfg(test)]
@@ -499,7 +545,10 @@ mod tests {
     }
 
     fn close(got: f64, expected: f64) {
-        assert!((got - expected).abs() <= 1e-9 * expected.abs(), "{got} vs {expected}");
+        assert!(
+            (got - expected).abs() <= 1e-9 * expected.abs(),
+            "{got} vs {expected}"
+        );
     }
 
     /// Each participant's two trials a method are averaged before the ANOVA: the cell means
@@ -522,8 +571,16 @@ mod tests {
         let f = time.anova.as_ref().expect("computed");
         close(f.f, 20.552529182879415);
         close(f.p, 0.007864470439859739);
-        let pairs = time.tukey.as_ref().expect("Tukey").as_ref().expect("computed");
-        close(pairs[1].difference, (41.0 + 38.5 + 39.1 - 44.9 - 45.3 - 43.0) / 3.0);
+        let pairs = time
+            .tukey
+            .as_ref()
+            .expect("Tukey")
+            .as_ref()
+            .expect("computed");
+        close(
+            pairs[1].difference,
+            (41.0 + 38.5 + 39.1 - 44.9 - 45.3 - 43.0) / 3.0,
+        );
         // Collisions differ by method alone: no error variance, and the report says so.
         assert!(report.tests[1].anova.is_err());
         assert_eq!(report.tests.len(), 2, "no Likert tests without answers");
@@ -536,16 +593,30 @@ mod tests {
         assert!(table.starts_with("| | FTW | FTM | VA |"), "{table}");
         assert!(!table.contains("q1"));
         let csv = trials_csv(&rows);
-        assert!(csv.starts_with("participant,trial,method,item,time_s,collisions,success,q1,q2,q3,"));
+        assert!(
+            csv.starts_with("participant,trial,method,item,time_s,collisions,success,q1,q2,q3,")
+        );
         assert_eq!(csv.lines().count(), rows.len() + 1);
-        assert!(csv.lines().nth(1).is_some_and(|l| l.starts_with("P01,1,FTW,can,39.5,0,true,,,,")));
+        assert!(
+            csv.lines()
+                .nth(1)
+                .is_some_and(|l| l.starts_with("P01,1,FTW,can,39.5,0,true,,,,"))
+        );
     }
 
     /// The Likert answers are the analysis crate's worked example (statsmodels and scipy gave
     /// F, χ² and p); a participant without answers under one method is left out.
     #[test]
     fn likert_items_get_the_anova_and_friedmans_test() {
-        let answers = [[5, 6, 6], [4, 4, 6], [6, 5, 7], [3, 5, 5], [5, 5, 5], [4, 6, 7], [6, 6, 6]];
+        let answers = [
+            [5, 6, 6],
+            [4, 4, 6],
+            [6, 5, 7],
+            [3, 5, 5],
+            [5, 5, 5],
+            [4, 6, 7],
+            [6, 6, 6],
+        ];
         let mut rows = Vec::new();
         for (p, cells) in answers.iter().enumerate() {
             for (m, &q) in cells.iter().enumerate() {
@@ -557,19 +628,42 @@ mod tests {
                 });
             }
         }
-        rows.push(TrialRow { q1: Some(7), ..row(7, 0, 1, 30.0, 0) });
+        rows.push(TrialRow {
+            q1: Some(7),
+            ..row(7, 0, 1, 30.0, 0)
+        });
         let report = Report::new(&info(StudyKind::People, 8), &rows).expect("a report");
         assert_eq!(report.label, "8 participants");
-        let q1 = report.tests.iter().find(|t| t.measure == Measure::Q1).expect("q1 tested");
-        assert_eq!(q1.participants.len(), 7, "P08 answered under one method only");
+        let q1 = report
+            .tests
+            .iter()
+            .find(|t| t.measure == Measure::Q1)
+            .expect("q1 tested");
+        assert_eq!(
+            q1.participants.len(),
+            7,
+            "P08 answered under one method only"
+        );
         let f = q1.anova.as_ref().expect("computed");
         close(f.f, 5.083333333333326);
         close(f.p, 0.02517011111574553);
-        let c = q1.friedman.as_ref().expect("Friedman").as_ref().expect("computed");
+        let c = q1
+            .friedman
+            .as_ref()
+            .expect("Friedman")
+            .as_ref()
+            .expect("computed");
         close(c.statistic, 6.705882352941172);
         close(c.p, 0.034981316424350185);
-        let q2 = report.tests.iter().find(|t| t.measure == Measure::Q2).expect("q2 tested");
-        assert!(q2.anova.is_err(), "the same answer everywhere has no variance");
+        let q2 = report
+            .tests
+            .iter()
+            .find(|t| t.measure == Measure::Q2)
+            .expect("q2 tested");
+        assert!(
+            q2.anova.is_err(),
+            "the same answer everywhere has no variance"
+        );
         let json = report.to_json();
         assert_eq!(json["tests"][2]["measure"], "q1");
         assert!(json["tests"][3]["rm_anova"]["not_computed"].is_string());
@@ -579,7 +673,10 @@ mod tests {
         close(medium, 0.2304091549059364);
         close(large, 0.5215781980885767);
         let md = report.markdown();
-        assert!(md.contains("medium effect (Cohen's f = 0.25) with probability 0.23"), "{md}");
+        assert!(
+            md.contains("medium effect (Cohen's f = 0.25) with probability 0.23"),
+            "{md}"
+        );
         assert!(md.contains("q1 usability: median"), "{md}");
         assert!(md.contains("Friedman χ²(2) = 6.71"), "{md}");
     }

@@ -16,9 +16,9 @@ use tokio::task::JoinSet;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 
+use crate::Error;
 use crate::dir::{ParticipantInfo, StudyDir, StudyInfo, StudyKind, TrialRow};
 use crate::population::Population;
-use crate::Error;
 
 /// How long a trace may come after its trial's result.
 const TRACE_GRACE: Duration = Duration::from_secs(3);

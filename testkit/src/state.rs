@@ -84,6 +84,25 @@ impl StateBuilder {
     }
 }
 
+/// A successful FTM trial `trial` of station `operator` on `robot`: the bottle (goal 2) in the
+/// bin after 12.5 s without a collision.
+pub fn trial_result(operator: &str, robot: &str, trial: u32) -> TrialResult {
+    TrialResult {
+        operator: operator.into(),
+        robot: robot.into(),
+        trial,
+        method: Method::Ftm,
+        target: 2,
+        target_name: "bottle".into(),
+        duration_s: 12.5,
+        collisions: 0,
+        success: true,
+        predicted_at_half: None,
+        changed_mind: false,
+        autonomous: false,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -122,24 +141,5 @@ mod tests {
             ..idle
         };
         assert_eq!(built, expected);
-    }
-}
-
-/// A successful FTM trial `trial` of station `operator` on `robot`: the bottle (goal 2) in the
-/// bin after 12.5 s without a collision.
-pub fn trial_result(operator: &str, robot: &str, trial: u32) -> TrialResult {
-    TrialResult {
-        operator: operator.into(),
-        robot: robot.into(),
-        trial,
-        method: Method::Ftm,
-        target: 2,
-        target_name: "bottle".into(),
-        duration_s: 12.5,
-        collisions: 0,
-        success: true,
-        predicted_at_half: None,
-        changed_mind: false,
-        autonomous: false,
     }
 }

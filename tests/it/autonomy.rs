@@ -223,7 +223,11 @@ async fn losing_the_supervising_station_mid_pick_holds_the_arm() {
 
     operator.beat(false);
     let stopped_beating = atmas_proto::time::now_ns();
-    let held = state_where(&mut rig.states, "the hold", |s| s.autonomy == Autonomy::Off).await;
+    // A tick that ran late shows its own one-tick hold (Overrun) over the lasting one.
+    let held = state_where(&mut rig.states, "the hold", |s| {
+        s.autonomy == Autonomy::Off && s.mode != ControlMode::Hold(HoldReason::Overrun)
+    })
+    .await;
     assert_eq!(held.mode, ControlMode::Hold(HoldReason::SupervisorLost));
     assert!(held.world.expect("simulated").in_bin.is_empty());
     // The last beat went out at most 100 ms before it stopped; the edge holds 200 ms after

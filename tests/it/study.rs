@@ -111,12 +111,25 @@ async fn a_simulated_study_runs_resumes_and_is_reported() {
         methods.sort_by_key(|m| m.as_str());
         assert_eq!(methods, [Method::Ftm, Method::Ftw, Method::Va], "{p}");
     }
+    let missing: Vec<(String, u32)> = rows
+        .iter()
+        .filter(|r| {
+            dir.trace(&r.participant, r.trial)
+                .expect("readable")
+                .is_none()
+        })
+        .map(|r| (r.participant.clone(), r.trial))
+        .collect();
+    assert!(missing.is_empty(), "trials without a trace: {missing:?}");
     for row in &rows {
         let trace = dir
             .trace(&row.participant, row.trial)
             .expect("readable")
-            .unwrap_or_else(|| panic!("a trace of {} trial {}", row.participant, row.trial));
-        assert!(!trace.steps.is_empty(), "the cloud inferred during the trial");
+            .expect("a trace");
+        assert!(
+            !trace.steps.is_empty(),
+            "the cloud inferred during the trial"
+        );
         let first = &trace.steps[0];
         assert!((first.probability.iter().sum::<f64>() - 1.0).abs() < 1e-6);
         // The predictor started afresh at the trial's start: its first decision comes a
@@ -133,7 +146,10 @@ async fn a_simulated_study_runs_resumes_and_is_reported() {
     let file = out.join("trials.jsonl");
     let text = std::fs::read_to_string(&file).expect("trials.jsonl");
     let (p02, others): (Vec<&str>, Vec<&str>) = text.lines().partition(|l| l.contains("\"P02\""));
-    let kept: Vec<&str> = others.into_iter().chain(p02.iter().copied().take(1)).collect();
+    let kept: Vec<&str> = others
+        .into_iter()
+        .chain(p02.iter().copied().take(1))
+        .collect();
     std::fs::write(&file, kept.join("\n") + "\n").expect("rewritten");
     let ran = simulation
         .run(&session, &dir, |_| {})
@@ -150,7 +166,11 @@ async fn a_simulated_study_runs_resumes_and_is_reported() {
         v.sort_by_key(|(t, _, _)| *t);
         v
     };
-    assert_eq!(drawn(&again), drawn(&rows), "the same schedule, trial by trial");
+    assert_eq!(
+        drawn(&again),
+        drawn(&rows),
+        "the same schedule, trial by trial"
+    );
     assert_eq!(
         simulation.run(&session, &dir, |_| {}).await.expect("done"),
         0,
