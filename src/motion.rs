@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use atmas_cloud::client::LibraryClient;
 use atmas_cloud::library::{self, demos_from_csv, demos_to_csv};
-use atmas_proto::bus::{self, ZenohSettings};
+use atmas_proto::bus;
 use atmas_proto::keys::Keys;
 use atmas_proto::msg::{Basis, GoalId, MotionLibrary, NodeKind};
 use atmas_proto::table::trajectory_csv;
@@ -248,21 +248,8 @@ async fn with_cloud<T>(
     call: impl AsyncFnOnce(&LibraryClient<'_>) -> Result<T, atmas_cloud::Error>,
 ) -> anyhow::Result<T> {
     let file = ConfigFile::load(args.config.as_deref())?;
-    let mut settings = file.zenoh(NodeKind::Cloud);
-    if settings.config_file.is_none() {
-        // A command joins, it does not host: no fixed listening port, connect to the nodes.
-        let defaults = ZenohSettings::loopback(NodeKind::Cloud);
-        if settings == defaults {
-            settings.connect = defaults
-                .listen
-                .into_iter()
-                .chain(defaults.connect)
-                .collect();
-        }
-        settings.listen.clear();
-    }
     let keys = Keys::new(&file.cloud.site)?;
-    let session = bus::open(&settings)
+    let session = bus::open(&file.joining(NodeKind::Cloud))
         .await
         .context("opening the zenoh session")?;
     let result = call(&LibraryClient::new(&session, keys, &file.cloud.task)).await;

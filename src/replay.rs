@@ -16,36 +16,18 @@ pub(crate) enum Intent {
         #[arg(long)]
         trajectory: PathBuf,
         /// Predictor.
-        #[arg(long, default_value = "paper", value_parser = parse_kind)]
+        #[arg(long, default_value = "paper", value_parser = str::parse::<PredictorKind>)]
         predictor: PredictorKind,
         /// Window length K.
         #[arg(long, default_value_t = 10)]
         window: usize,
         /// Cosine term on absolute positions (the paper) or on displacements from the start.
-        #[arg(long, default_value = "displacement", value_parser = parse_cosine)]
+        #[arg(long, default_value = "displacement", value_parser = str::parse::<Cosine>)]
         cosine: Cosine,
         /// Output CSV; standard output when absent.
         #[arg(long)]
         out: Option<PathBuf>,
     },
-}
-
-fn parse_kind(s: &str) -> Result<PredictorKind, String> {
-    PredictorKind::ALL
-        .into_iter()
-        .find(|k| k.as_str() == s)
-        .ok_or_else(|| {
-            let names: Vec<&str> = PredictorKind::ALL.iter().map(|k| k.as_str()).collect();
-            format!("{s:?} is not one of {}", names.join(", "))
-        })
-}
-
-fn parse_cosine(s: &str) -> Result<Cosine, String> {
-    match s {
-        "absolute" => Ok(Cosine::Absolute),
-        "displacement" => Ok(Cosine::Displacement),
-        other => Err(format!("{other:?} is not absolute or displacement")),
-    }
 }
 
 pub(crate) fn run(what: Intent) -> anyhow::Result<()> {

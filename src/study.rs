@@ -4,8 +4,6 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::Context;
-use atmas_proto::bus::{self, ZenohSettings};
 use atmas_study::{Report, Simulation, StudyDir};
 
 #[derive(Debug, clap::Subcommand)]
@@ -61,20 +59,14 @@ pub(crate) async fn run(what: Study) -> anyhow::Result<()> {
             for p in &info.participants {
                 println!("participant {} seed {}", p.id, p.seed);
             }
-            // A bus of its own: no other site's nodes, and none of the default ports taken.
-            let session = bus::open(&ZenohSettings::default())
-                .await
-                .context("opening the zenoh session")?;
             let started = Instant::now();
             let ran = simulation
-                .run(&session, &dir, |row| {
+                .run_alone(&dir, |row| {
                     if let Ok(line) = serde_json::to_string(row) {
                         println!("{line}");
                     }
                 })
-                .await;
-            bus::close(&session, crate::CLOSE_TIMEOUT).await;
-            let ran = ran?;
+                .await?;
             println!(
                 "{ran} trials in {:.0} s into {}; `atmas study report {}` analyses them",
                 started.elapsed().as_secs_f64(),

@@ -1,15 +1,13 @@
 //! `atmas up`: all three nodes in one process on one machine, the console served, and either
 //! the simulated participant running trials or a person at the console.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use atmas_operator::InputConfig;
 use atmas_proto::bus::{self, Subscription};
-use atmas_proto::keys::{Keys, port};
-use atmas_proto::msg::{IntentUpdate, Method, NodeHealth, NodeKind, RobotState, TrialResult};
+use atmas_proto::keys::Keys;
+use atmas_proto::msg::{Method, NodeKind, TrialResult};
 use tokio::task::JoinSet;
 use tokio_util::sync::CancellationToken;
 
@@ -87,11 +85,17 @@ pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
     let mut nodes = spawn_nodes(&session, file, &stop);
     let keys = Keys::new(&site)?;
     let results = Subscription::declare(&session, keys.every_trial_port(), 256).await?;
-    let monitor = monitor(&session, &keys, stop.clone(), !args.headless);
+    let monitor = async {
+        if args.headless {
+            stop.cancelled().await;
+            return Ok(());
+        }
+        atmas_record::monitor::print_lines(&session, &keys, stop.cancelled()).await
+    };
     let mut failure = None;
     tokio::select! {
         () = crate::stop_signal() => {}
-        r = monitor => if let Err(e) = r { failure = Some(e) },
+        r = monitor => if let Err(e) = r { failure = Some(e.into()) },
         r = print_trials(results, wanted) => if let Err(e) = r { failure = Some(e) },
         Some(r) = nodes.join_next() => failure = flatten(r).err(),
     }
@@ -205,86 +209,4 @@ async fn print_trials(
 
 fn flatten(r: Result<anyhow::Result<()>, tokio::task::JoinError>) -> anyhow::Result<()> {
     r.context("node task")?
-}
-
-/// Prints, once a second, each robot's latest state and each node's health.
-async fn monitor(
-    session: &zenoh::Session,
-    keys: &Keys,
-    stop: CancellationToken,
-    print: bool,
-) -> anyhow::Result<()> {
-    if !print {
-        stop.cancelled().await;
-        return Ok(());
-    }
-    let mut states = Subscription::declare(session, keys.every_port(port::STATE), 4096).await?;
-    let mut health = Subscription::declare(session, keys.every_health_port(), 256).await?;
-    let mut intents = Subscription::declare(session, keys.every_port(port::INTENT), 4096).await?;
-    let mut beliefs: BTreeMap<String, IntentUpdate> = BTreeMap::new();
-    let started = Instant::now();
-    let mut robots: BTreeMap<String, RobotState> = BTreeMap::new();
-    let mut nodes: BTreeMap<(u8, String), NodeHealth> = BTreeMap::new();
-    let mut tick = tokio::time::interval(Duration::from_secs(1));
-    loop {
-        tokio::select! {
-            () = stop.cancelled() => return Ok(()),
-            Some(d) = states.recv() => { robots.insert(d.msg.robot.clone(), d.msg); }
-            Some(d) = health.recv() => { nodes.insert((d.msg.kind as u8, d.msg.id.clone()), d.msg); }
-            Some(d) = intents.recv() => { beliefs.insert(d.msg.robot.clone(), d.msg); }
-            _ = tick.tick() => {
-                let mut line = format!("[{:>6.1} s]", started.elapsed().as_secs_f64());
-                for s in robots.values() {
-                    let [x, y, z] = s.ee.position;
-                    line += &format!(
-                        " {} #{} {:?} ee=({x:.3},{y:.3},{z:.3})",
-                        s.robot, s.seq, s.mode
-                    );
-                    if let Some(i) = beliefs.get(&s.robot) {
-                        let p: Vec<String> = i
-                            .beliefs
-                            .iter()
-                            .map(|b| format!("{}:{:.2}", b.goal, b.probability))
-                            .collect();
-                        line += &format!(
-                            " goal {} ({:.0} %) [{}] lib v{}",
-                            i.predicted.map_or("-".into(), |g| g.to_string()),
-                            i.confidence * 100.0,
-                            p.join(" "),
-                            i.library_version
-                        );
-                    }
-                    line += " |";
-                }
-                for h in nodes.values() {
-                    line += &format!(" {}", summary(h));
-                }
-                println!("{line}");
-            }
-        }
-    }
-}
-
-fn summary(h: &NodeHealth) -> String {
-    match h.kind {
-        NodeKind::Edge => format!(
-            "edge {}: {} states, teleop {} ok/{} refused;",
-            h.id,
-            h.counter("state.published"),
-            h.counter("teleop.accepted"),
-            h.counter_sum("teleop.rejected."),
-        ),
-        NodeKind::Cloud => format!(
-            "cloud {}: {} robot(s) alive, {} states;",
-            h.id,
-            h.counter("robots.alive"),
-            h.counter("state.received")
-        ),
-        NodeKind::Operator => format!(
-            "operator {}: {} teleop sent, {} robot(s) seen;",
-            h.id,
-            h.counter("teleop.sent"),
-            h.counter("robots.known")
-        ),
-    }
 }

@@ -59,6 +59,25 @@ impl ConfigFile {
             .clone()
             .unwrap_or_else(|| ZenohSettings::loopback(kind))
     }
+
+    /// The Zenoh settings for a command that joins the site as `kind` would, without hosting:
+    /// it listens on no fixed port, and with the loopback defaults it connects to all three
+    /// nodes' ports. A Zenoh file is used as it is.
+    pub fn joining(&self, kind: NodeKind) -> ZenohSettings {
+        let mut settings = self.zenoh(kind);
+        if settings.config_file.is_none() {
+            let defaults = ZenohSettings::loopback(kind);
+            if settings == defaults {
+                settings.connect = defaults
+                    .listen
+                    .into_iter()
+                    .chain(defaults.connect)
+                    .collect();
+            }
+            settings.listen.clear();
+        }
+        settings
+    }
 }
 
 #[cfg(test)]

@@ -26,6 +26,7 @@
 mod error;
 mod file;
 mod live;
+pub mod monitor;
 pub mod playback;
 mod recorder;
 mod translate;

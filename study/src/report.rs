@@ -286,7 +286,7 @@ impl Report {
                 Ok(f) => {
                     let _ = write!(
                         md,
-                        "RM-ANOVA F({:.0}, {:.0}) = {:.2}, p = {}",
+                        "RM-ANOVA F({:.0}, {:.0}) = {:.2}, {}",
                         f.df_num,
                         f.df_den,
                         f.f,
@@ -300,7 +300,7 @@ impl Report {
             if let Some(Ok(c)) = &t.friedman {
                 let _ = write!(
                     md,
-                    "; Friedman χ²({:.0}) = {:.2}, p = {}",
+                    "; Friedman χ²({:.0}) = {:.2}, {}",
                     c.df,
                     c.statistic,
                     p_text(c.p)
@@ -313,7 +313,7 @@ impl Report {
                         for c in pairs {
                             let _ = writeln!(
                                 md,
-                                "  - Tukey HSD {} − {}: {:+.3} (95 % CI {:.3} to {:.3}), p = {}",
+                                "  - Tukey HSD {} − {}: {:+.3} (95 % CI {:.3} to {:.3}), {}",
                                 upper(self.methods[c.a]),
                                 upper(self.methods[c.b]),
                                 c.difference,

@@ -197,6 +197,19 @@ impl Simulation {
         outcome
     }
 
+    /// Runs the study as [`Simulation::run`] does, on a bus of its own: no other site's nodes
+    /// on it, and none of the default ports taken.
+    pub async fn run_alone(
+        &self,
+        dir: &StudyDir,
+        progress: impl FnMut(&TrialRow),
+    ) -> Result<usize, Error> {
+        let session = atmas_proto::bus::open(&atmas_proto::bus::ZenohSettings::default()).await?;
+        let ran = self.run(&session, dir, progress).await;
+        atmas_proto::bus::close(&session, Duration::from_secs(1)).await;
+        ran
+    }
+
     /// The cloud, and each participant's robot and station.
     fn spawn(
         &self,

@@ -84,6 +84,40 @@ impl PredictorKind {
     }
 }
 
+impl std::str::FromStr for PredictorKind {
+    type Err = Error;
+
+    /// A kind by the name [`PredictorKind::as_str`] gives it.
+    fn from_str(s: &str) -> Result<Self, Error> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| Error::Config {
+                field: "predictor",
+                reason: format!(
+                    "{s:?} is not one of {}",
+                    Self::ALL.map(Self::as_str).join(", ")
+                ),
+            })
+    }
+}
+
+impl std::str::FromStr for Cosine {
+    type Err = Error;
+
+    /// `absolute` or `displacement`.
+    fn from_str(s: &str) -> Result<Self, Error> {
+        match s {
+            "absolute" => Ok(Cosine::Absolute),
+            "displacement" => Ok(Cosine::Displacement),
+            other => Err(Error::Config {
+                field: "cosine",
+                reason: format!("{other:?} is not absolute or displacement"),
+            }),
+        }
+    }
+}
+
 /// Predictor settings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -78,10 +78,23 @@ impl Replay {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::intent::PredictorKind;
+    use crate::intent::{Cosine, PredictorKind};
     use crate::library::{self, LearnSettings};
     use crate::reach::ReachModel;
     use atmas_proto::layout::shelf_goals;
+
+    #[test]
+    fn predictors_and_cosines_are_named_as_the_command_line_spells_them() {
+        for kind in PredictorKind::ALL {
+            assert_eq!(kind.as_str().parse::<PredictorKind>().ok(), Some(kind));
+        }
+        let err = "windowed"
+            .parse::<PredictorKind>()
+            .expect_err("no such predictor");
+        assert!(err.to_string().contains("paper, sliding"), "{err}");
+        assert_eq!("absolute".parse::<Cosine>().ok(), Some(Cosine::Absolute));
+        assert!("relative".parse::<Cosine>().is_err());
+    }
 
     #[test]
     fn a_reach_to_a_goal_ends_predicting_it() {
