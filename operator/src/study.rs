@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 use atmas_proto::bus::{self, Publisher};
 use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::{
-    AutonomyAction, GoalId, Method, ResetDone, ResetRequest, Scene, SceneRequest, TrialResult,
-    TrialStart,
+    AutonomyAction, GoalId, Method, ResetDone, ResetRequest, RobotState, Scene, SceneRequest,
+    TrialResult, TrialStart,
 };
 use rand::SeedableRng;
 use rand::seq::{IndexedRandom, SliceRandom};
@@ -144,20 +144,7 @@ pub(crate) async fn run(
     let starts = Publisher::declare(session, keys.port(&robot, port::TRIAL)).await?;
     let mut schedule = Schedule::new(config.seed, &config.methods, config.trials_per_method);
     let mut trial = 0u32;
-    // The first reset waits for the robot to be there, and a while for the cloud to serve it:
-    // a trial started before the cloud knows the robot has no trace.
-    while seen.borrow_and_update().state.is_none() {
-        seen.changed().await.map_err(|_| closed())?;
-    }
-    let cloud = async {
-        while seen.borrow_and_update().intent.is_none() {
-            seen.changed().await.map_err(|_| closed())?;
-        }
-        Ok::<(), Error>(())
-    };
-    if tokio::time::timeout(CLOUD_PATIENCE, cloud).await.is_err() {
-        tracing::warn!("no prediction from the cloud yet; the trials go on without traces");
-    }
+    ready(seen).await?;
     if config.resume_after > 0 {
         let goals = item_ids(&scene(session, keys, &robot).await?);
         while trial < config.resume_after {
@@ -168,16 +155,7 @@ pub(crate) async fn run(
         tracing::info!(trial, "resuming after the trials already run");
     }
     while config.trials.is_none_or(|n| trial < n) {
-        let reset: ResetDone = match bus::query(
-            session,
-            &keys.reset_service(&robot),
-            &ResetRequest {
-                robot: robot.clone(),
-            },
-            Duration::from_secs(5),
-        )
-        .await
-        {
+        let reset = match reset(session, keys, &robot).await {
             Ok(done) => done,
             Err(e) => {
                 let next = trial + 1;
@@ -319,18 +297,7 @@ async fn one(
             .hand(action.hand, action.clutch, action.grip, 0)
             .await?;
     };
-    // Let go of the arm before the next trial resets it.
-    commands
-        .hand(
-            atmas_proto::msg::Pose::at(last.ee.position),
-            false,
-            false,
-            0,
-        )
-        .await?;
-    if !success {
-        commands.request(AutonomyAction::Revoke).await?;
-    }
+    let_go(commands, &last, success).await?;
     let target_name = trial
         .scene
         .goals
@@ -353,6 +320,40 @@ async fn one(
     })
 }
 
+/// Waits for the robot to be there, and a while for the cloud to serve it: a trial started
+/// before the cloud knows the robot has no trace.
+async fn ready(seen: &mut SeenRx) -> Result<(), Error> {
+    while seen.borrow_and_update().state.is_none() {
+        seen.changed().await.map_err(|_| closed())?;
+    }
+    let cloud = async {
+        while seen.borrow_and_update().intent.is_none() {
+            seen.changed().await.map_err(|_| closed())?;
+        }
+        Ok::<(), Error>(())
+    };
+    match tokio::time::timeout(CLOUD_PATIENCE, cloud).await {
+        Ok(served) => served,
+        Err(_) => {
+            tracing::warn!("no prediction from the cloud yet; the trials go on without traces");
+            Ok(())
+        }
+    }
+}
+
+async fn reset(session: &Session, keys: &Keys, robot: &str) -> Result<ResetDone, Error> {
+    let request = &ResetRequest {
+        robot: robot.to_owned(),
+    };
+    Ok(bus::query(
+        session,
+        &keys.reset_service(robot),
+        request,
+        Duration::from_secs(5),
+    )
+    .await?)
+}
+
 async fn scene(session: &Session, keys: &Keys, robot: &str) -> Result<Scene, Error> {
     let request = &SceneRequest {};
     Ok(bus::query(
@@ -366,6 +367,16 @@ async fn scene(session: &Session, keys: &Keys, robot: &str) -> Result<Scene, Err
 
 fn item_ids(scene: &Scene) -> Vec<GoalId> {
     scene.goals.iter().map(|g| g.id).collect()
+}
+
+/// Lets go of the arm before the next trial resets it, and takes back a pick still under way.
+async fn let_go(commands: &Commands, last: &RobotState, success: bool) -> Result<(), Error> {
+    let here = atmas_proto::msg::Pose::at(last.ee.position);
+    commands.hand(here, false, false, 0).await?;
+    if !success {
+        commands.request(AutonomyAction::Revoke).await?;
+    }
+    Ok(())
 }
 
 fn closed() -> Error {
