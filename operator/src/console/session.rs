@@ -464,49 +464,67 @@ async fn input(
                 position,
                 orientation,
             };
-            if let Some(v) = position
-                .iter()
-                .find(|v| !(v.is_finite() && v.abs() <= HAND_RANGE_M))
-            {
-                return Err(Refusal::OutOfRange(format!(
-                    "hand position component {v} is outside ±{HAND_RANGE_M} m"
-                )));
-            }
-            pose.validate("hand")
-                .map_err(|e| Refusal::OutOfRange(e.to_string()))?;
-            let age = page.view_age_ms().unwrap_or(0);
-            hub.commands
-                .hand(pose, clutch, grip, u32::try_from(age).unwrap_or(u32::MAX))
-                .await
-                .map_err(|e| Refusal::Send(e.to_string()))?;
-            hub.counts.hands_sent.fetch_add(1, Ordering::Relaxed);
-            Ok(None)
+            hand(hub, page, pose, clutch, grip).await
         }
         Input::ConfirmClearEstop { challenge } => confirm_clear(hub, id, &challenge).await,
-        Input::Autonomy { action } => {
-            let action = match action {
-                // Stopping is every authenticated page's right, whoever drives.
-                Switch::Estop => AutonomyAction::EStop,
-                Switch::ClearEstop => return ask_clear(hub, id),
-                Switch::Grant | Switch::Revoke if !has_control() => {
-                    return Err(Refusal::NoControl);
-                }
-                Switch::Grant => {
-                    let method = hub.seen.borrow().method;
-                    if !method.is_some_and(Method::may_switch) {
-                        return Err(Refusal::NotVa(method.map_or("no method", Method::as_str)));
-                    }
-                    AutonomyAction::Grant
-                }
-                Switch::Revoke => AutonomyAction::Revoke,
-            };
-            hub.commands
-                .request(action)
-                .await
-                .map_err(|e| Refusal::Send(e.to_string()))?;
-            Ok(None)
-        }
+        Input::Autonomy { action } => switch(hub, id, action, has_control()).await,
     }
+}
+
+/// The page in control sends a hand pose: within reach of the mapping, and a valid pose.
+async fn hand(
+    hub: &Hub,
+    page: &Page,
+    pose: Pose,
+    clutch: bool,
+    grip: bool,
+) -> Result<Option<serde_json::Value>, Refusal> {
+    if let Some(v) = pose
+        .position
+        .iter()
+        .find(|v| !(v.is_finite() && v.abs() <= HAND_RANGE_M))
+    {
+        return Err(Refusal::OutOfRange(format!(
+            "hand position component {v} is outside ±{HAND_RANGE_M} m"
+        )));
+    }
+    pose.validate("hand")
+        .map_err(|e| Refusal::OutOfRange(e.to_string()))?;
+    let age = page.view_age_ms().unwrap_or(0);
+    hub.commands
+        .hand(pose, clutch, grip, u32::try_from(age).unwrap_or(u32::MAX))
+        .await
+        .map_err(|e| Refusal::Send(e.to_string()))?;
+    hub.counts.hands_sent.fetch_add(1, Ordering::Relaxed);
+    Ok(None)
+}
+
+/// The autonomy switch and the e-stop from page `id`, which `has_control` or not.
+async fn switch(
+    hub: &Hub,
+    id: u64,
+    action: Switch,
+    has_control: bool,
+) -> Result<Option<serde_json::Value>, Refusal> {
+    let action = match action {
+        // Stopping is every authenticated page's right, whoever drives.
+        Switch::Estop => AutonomyAction::EStop,
+        Switch::ClearEstop => return ask_clear(hub, id),
+        Switch::Grant | Switch::Revoke if !has_control => return Err(Refusal::NoControl),
+        Switch::Grant => {
+            let method = hub.seen.borrow().method;
+            if !method.is_some_and(Method::may_switch) {
+                return Err(Refusal::NotVa(method.map_or("no method", Method::as_str)));
+            }
+            AutonomyAction::Grant
+        }
+        Switch::Revoke => AutonomyAction::Revoke,
+    };
+    hub.commands
+        .request(action)
+        .await
+        .map_err(|e| Refusal::Send(e.to_string()))?;
+    Ok(None)
 }
 
 /// Page `id` asks to clear the e-stop: it is given a challenge to confirm.
