@@ -316,6 +316,36 @@ mod tests {
     }
 
     #[test]
+    fn a_trace_is_kept_and_one_that_is_not_a_valid_trace_is_refused() {
+        use atmas_proto::msg::TraceStep;
+        let tmp = tempfile::tempdir().expect("a directory");
+        let dir = StudyDir::create(tmp.path(), &info(StudyKind::Simulated)).expect("made");
+        let mut trace = TrialTrace {
+            robot: "arm-p01".into(),
+            operator: "P01".into(),
+            trial: 4,
+            library_version: 1,
+            goals: vec![1, 2],
+            steps: vec![TraceStep {
+                t_s: 0.1,
+                probability: vec![0.3, 0.7],
+                cumulative_cost: vec![1.0, 0.2],
+            }],
+            dropped: 0,
+        };
+        assert_eq!(dir.trace("P01", 4).expect("readable"), None);
+        dir.write_trace("P01", &trace).expect("kept");
+        assert_eq!(
+            dir.trace("P01", 4).expect("readable").as_ref(),
+            Some(&trace)
+        );
+        // Edited by hand: a goal's value gone.
+        trace.steps[0].probability.pop();
+        dir.write_trace("P01", &trace).expect("written as it is");
+        assert!(matches!(dir.trace("P01", 4), Err(Error::Format { .. })));
+    }
+
+    #[test]
     fn a_broken_line_or_an_answer_off_the_scale_is_named_by_its_line() {
         let tmp = tempfile::tempdir().expect("a directory");
         let dir = StudyDir::create(tmp.path(), &info(StudyKind::People)).expect("made");

@@ -41,6 +41,9 @@ pub enum Error {
         /// Why.
         reason: String,
     },
+    /// The participants' settings are ones their stations would refuse.
+    #[error("the participants' settings: {0}")]
+    Settings(#[source] atmas_operator::Error),
     /// A node of the simulated study failed.
     #[error("the {node} node: {reason}")]
     Node {

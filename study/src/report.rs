@@ -145,12 +145,11 @@ impl Report {
             StudyKind::People => format!("{} participants", participants.len()),
         };
         let summaries = info.methods.iter().map(|&m| summary(m, rows)).collect();
-        let tests = Measure::ALL
+        let tests: Vec<MeasureTests> = Measure::ALL
             .into_iter()
             .filter(|m| !m.likert() || rows.iter().any(|r| m.of(r).is_some()))
             .map(|m| measure_tests(m, &info.methods, &participants, rows))
             .collect();
-        let tests: Vec<MeasureTests> = tests;
         // G*Power's default correlation between repeated measures: the power is stated for
         // it, not estimated from the sample.
         let power = tests.first().and_then(|time| {
@@ -490,6 +489,8 @@ fn sd(v: &[f64]) -> f64 {
     (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
 }
 
+/// The statistical median (the mean of the middle two of an even count), as Table I reports
+/// it; `atmas_proto::stats::percentile` is a measured sample by design, not this.
 fn median(v: &[f64]) -> Option<f64> {
     if v.is_empty() {
         return None;

@@ -85,26 +85,28 @@ impl Simulation {
                 reason: format!("{} is outside 1..=99", self.participants),
             });
         }
-        if !(1..=100).contains(&self.trials_per_method) {
-            return Err(Error::Option {
-                option: "trials-per-method",
-                reason: format!("{} is outside 1..=100", self.trials_per_method),
-            });
-        }
-        if !(self.time_limit_s.is_finite() && self.time_limit_s > 0.0) {
-            return Err(Error::Option {
-                option: "time-limit",
-                reason: format!("{} s is not a positive duration", self.time_limit_s),
-            });
-        }
         atmas_proto::validate::id("site", &self.site).map_err(|e| Error::Option {
             option: "site",
             reason: e.to_string(),
         })?;
-        self.base.validate().map_err(|e| Error::Option {
-            option: "model",
-            reason: e.to_string(),
-        })
+        // The settings each station runs with, checked as the station checks them.
+        self.study_config(0, self.base, 0)
+            .validate()
+            .map_err(Error::Settings)
+    }
+
+    /// What a participant's station runs: their seed and model, the study's schedule, and the
+    /// trials they already ran.
+    fn study_config(&self, seed: u64, model: HumanModel, resume_after: u32) -> StudyConfig {
+        StudyConfig {
+            seed,
+            methods: Method::ALL.to_vec(),
+            trials_per_method: self.trials_per_method,
+            trials: Some(self.trials_per_method * Method::ALL.len() as u32),
+            resume_after,
+            time_limit_s: self.time_limit_s,
+            model,
+        }
     }
 
     /// Runs the study on `session` into `dir`, resuming where its trials stop: the nodes of
@@ -250,15 +252,11 @@ impl Simulation {
                     enabled: false,
                     ..ConsoleConfig::default()
                 },
-                input: InputConfig::Participant(StudyConfig {
-                    seed: p.seed,
-                    methods: Method::ALL.to_vec(),
-                    trials_per_method: self.trials_per_method,
-                    trials: Some(self.trials_per_method * Method::ALL.len() as u32),
-                    resume_after: done.get(&p.id).copied().unwrap_or(0),
-                    time_limit_s: self.time_limit_s,
-                    model: p.model.unwrap_or(self.base),
-                }),
+                input: InputConfig::Participant(self.study_config(
+                    p.seed,
+                    p.model.unwrap_or(self.base),
+                    done.get(&p.id).copied().unwrap_or(0),
+                )),
                 ..OperatorConfig::default()
             };
             let (s, t) = (session.clone(), stop.clone());
@@ -279,4 +277,43 @@ impl Simulation {
 /// The id of participant `index` (from 0): `P01`, `P02`, …
 pub fn participant_id(index: u32) -> String {
     format!("P{:02}", index + 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_no_station_would_run_are_refused_by_name() {
+        let ok = Simulation::paper(1);
+        ok.validate().expect("the paper's study");
+        let refused = |s: Simulation| s.validate().expect_err("refused").to_string();
+        assert!(
+            refused(Simulation {
+                participants: 0,
+                ..ok.clone()
+            })
+            .contains("--participants")
+        );
+        assert!(
+            refused(Simulation {
+                site: "a/b".into(),
+                ..ok.clone()
+            })
+            .contains("--site")
+        );
+        let limit = refused(Simulation {
+            time_limit_s: f64::NAN,
+            ..ok.clone()
+        });
+        assert!(limit.contains("time_limit_s"), "{limit}");
+        let per = refused(Simulation {
+            trials_per_method: 0,
+            ..ok.clone()
+        });
+        assert!(per.contains("trials_per_method"), "{per}");
+        let mut base = ok.base;
+        base.tolerance_m = -1.0;
+        assert!(refused(Simulation { base, ..ok }).contains("tolerance_m"));
+    }
 }

@@ -350,6 +350,37 @@ fn motion_kinds() {
 }
 
 #[test]
+fn study_kinds() {
+    check(TrialStart {
+        robot: id('r'),
+        operator: id('o'),
+        trial: u32::MAX,
+        method: Method::Va,
+        target: u32::MAX,
+        reset_seq: u64::MAX,
+        stamp_ns: u64::MAX,
+    });
+    // Both bounds at once: the most steps, each as many goals as the values allow.
+    let goals = MAX_TRACE_VALUES / MAX_TRACE_STEPS;
+    check(TrialTrace {
+        robot: id('r'),
+        operator: id('o'),
+        trial: u32::MAX,
+        library_version: u64::MAX,
+        goals: vec![u32::MAX; goals],
+        steps: vec![
+            TraceStep {
+                t_s: 1.0,
+                probability: vec![0.5; goals],
+                cumulative_cost: vec![2.0; goals],
+            };
+            MAX_TRACE_STEPS
+        ],
+        dropped: u64::MAX,
+    });
+}
+
+#[test]
 fn aggregate_bounds_are_validated() {
     let mut set = DemoSet {
         demos: (0..MAX_EXPORT_SAMPLES / MAX_SAMPLES)
@@ -397,7 +428,9 @@ fn every_kind_has_a_bound_below_the_session_limit() {
         DemoSet,
         ResetRequest,
         ResetDone,
-        TrialResult
+        TrialResult,
+        TrialStart,
+        TrialTrace
     );
     for (name, max) in bounds {
         assert!(max <= MAX_PAYLOAD_BYTES, "{name}: {max}");

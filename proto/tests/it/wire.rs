@@ -351,6 +351,8 @@ fn kinds_are_distinct() {
         ResetRequest::KIND,
         ResetDone::KIND,
         TrialResult::KIND,
+        TrialStart::KIND,
+        TrialTrace::KIND,
     ];
     kinds.sort_unstable();
     let n = kinds.len();
@@ -435,6 +437,22 @@ fn garbage_never_panics() {
     }
 }
 
+fn trace() -> TrialTrace {
+    TrialTrace {
+        robot: "r1".into(),
+        operator: "s1".into(),
+        trial: 2,
+        library_version: 1,
+        goals: vec![1, 2],
+        steps: vec![TraceStep {
+            t_s: 0.1,
+            probability: vec![0.4, 0.6],
+            cumulative_cost: vec![1.0, 0.5],
+        }],
+        dropped: 0,
+    }
+}
+
 #[test]
 fn non_finite_numbers_are_refused_both_ways() {
     for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
@@ -473,6 +491,13 @@ fn non_finite_numbers_are_refused_both_ways() {
         let mut h = health();
         h.uptime_s = bad;
         assert_eq!(rejection::<NodeHealth>(&raw(&h)), Rejection::Invalid);
+
+        let mut tr = trace();
+        tr.steps[0].cumulative_cost[1] = bad;
+        assert_eq!(rejection::<TrialTrace>(&raw(&tr)), Rejection::Invalid);
+        let mut tr = trace();
+        tr.steps[0].t_s = bad;
+        assert_eq!(rejection::<TrialTrace>(&raw(&tr)), Rejection::Invalid);
     }
 }
 
@@ -518,6 +543,48 @@ fn bounds_and_shapes_are_enforced() {
     let mut sc = scene();
     sc.bin.half_extents[0] = 0.0;
     assert_eq!(rejection::<Scene>(&raw(&sc)), Rejection::Invalid);
+
+    // A trace's steps hold one value per goal, and no more values than the bound.
+    let mut tr = trace();
+    tr.steps[0].probability.pop();
+    assert!(matches!(
+        wire::encode(&tr),
+        Err(Error::Invalid {
+            field: "steps.probability",
+            ..
+        })
+    ));
+    assert_eq!(rejection::<TrialTrace>(&raw(&tr)), Rejection::Invalid);
+    let mut tr = trace();
+    tr.goals = vec![1; MAX_TRACE_VALUES / MAX_TRACE_STEPS + 1];
+    tr.steps = Vec::new();
+    wire::encode(&tr).expect("no steps, no values");
+    let step = TraceStep {
+        t_s: 0.0,
+        probability: vec![0.0; tr.goals.len()],
+        cumulative_cost: vec![0.0; tr.goals.len()],
+    };
+    tr.steps = vec![step; MAX_TRACE_STEPS];
+    assert!(matches!(
+        wire::encode(&tr),
+        Err(Error::TooLong {
+            field: "steps × goals",
+            ..
+        })
+    ));
+
+    let mut start = TrialStart {
+        robot: "r1".into(),
+        operator: "s1".into(),
+        trial: 1,
+        method: Method::Ftm,
+        target: 2,
+        reset_seq: 0,
+        stamp_ns: 0,
+    };
+    wire::encode(&start).expect("valid");
+    start.operator = "s/1".into();
+    assert_eq!(rejection::<TrialStart>(&raw(&start)), Rejection::Invalid);
 }
 
 // Each message above, as written by wire-format version 1.
