@@ -6,7 +6,12 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use atmas_proto::bus::{self, Publisher, Subscription};
+use atmas_proto::keys::{Keys, Topic, port};
+use atmas_proto::msg::RobotState;
 use atmas_proto::wire;
+use tokio::sync::mpsc;
+use zenoh::Session;
+use zenoh::bytes::ZBytes;
 
 use crate::{Error, p50_p99, robot_state};
 
@@ -181,67 +186,125 @@ pub(crate) async fn run(robots: usize, seconds: f64, undeclared_floor: bool) -> 
 /// way the bus delivers (a callback into a Tokio channel). With `declared`, both sides declare
 /// the keys they receive on, as the cloud node does.
 async fn raw_floor(robots: usize, seconds: f64, window: u64, declared: bool) -> Result<(), Error> {
-    use atmas_proto::keys::{Keys, Topic};
-
     let (a, b) = atmas_testkit::session_pair().await?;
     let keys = Keys::new(&format!("floor{}", std::process::id()))?;
     let size = wire::encode(&robot_state(1))?.len();
-
-    // The serving side, on `a`.
-    let (seen_tx, mut seen) = tokio::sync::mpsc::unbounded_channel();
-    let _presence = a
-        .liveliness()
-        .declare_subscriber(keys.every_robot(Topic::Alive))
-        .history(true)
-        .callback(move |_| {
-            let _ = seen_tx.send(());
-        })
-        .await
-        .map_err(Error::Zenoh)?;
-    let (state_tx, mut state_rx) =
-        tokio::sync::mpsc::channel::<(usize, zenoh::bytes::ZBytes)>(8192);
-    let serving_keys = keys.clone();
-    let _states = a
-        .declare_subscriber(keys.every_robot(Topic::State))
-        .callback(move |s| {
-            if let Some(i) = robot_index(&serving_keys, s.key_expr().as_str()) {
-                let _ = state_tx.try_send((i, s.payload().clone()));
-            }
-        })
-        .await
-        .map_err(Error::Zenoh)?;
-    let mut replies = Vec::with_capacity(robots);
-    let mut declared_keys = Vec::new();
+    let (server, mut seen) = FloorServer::start(&a, &b, &keys, robots, window, declared).await?;
+    let (_replies, mut reply_rx) = floor_replies(&b, &keys).await?;
+    let mut tokens = Vec::with_capacity(robots);
+    let mut publishers = Vec::with_capacity(robots);
     for i in 0..robots {
         let id = format!("r{i}");
-        replies.push(
-            a.declare_publisher(keys.robot(&id, Topic::Intent))
-                .await
-                .map_err(Error::Zenoh)?,
+        tokens.push(
+            b.liveliness()
+                .declare_token(keys.robot(&id, Topic::Alive))
+                .await?,
         );
-        if declared {
-            declared_keys.push(bus::DeclaredKey::declare(&a, keys.robot(&id, Topic::State)).await?);
-            declared_keys
-                .push(bus::DeclaredKey::declare(&b, keys.robot(&id, Topic::Intent)).await?);
-        }
+        publishers.push(b.declare_publisher(keys.robot(&id, Topic::State)).await?);
     }
-    let server = tokio::spawn(async move {
-        let mut counts = vec![0u64; replies.len()];
-        while let Some((i, payload)) = state_rx.recv().await {
-            let (Some(n), Some(reply)) = (counts.get_mut(i), replies.get(i)) else {
-                continue;
-            };
-            *n += 1;
-            if *n % window == 0 && reply.put(payload).await.is_err() {
-                break;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    for _ in 0..robots {
+        tokio::time::timeout_at(deadline.into(), seen.recv())
+            .await
+            .map_err(|_| Error::NeverMatched("every robot's token, at the floor"))?;
+    }
+    let sent = Arc::new(AtomicU64::new(0));
+    let sender = tokio::spawn(send_raw(publishers, size, Arc::clone(&sent)));
+    let served = collect(robots, seconds, &sent, async || reply_rx.recv().await).await;
+    sender.abort();
+    server.task.abort();
+    drop((tokens, server));
+    bus::close(&a, crate::CLOSE_TIMEOUT).await;
+    bus::close(&b, crate::CLOSE_TIMEOUT).await;
+    let name = match declared {
+        true => "raw zenoh, keys declared",
+        false => "raw zenoh, keys not declared",
+    };
+    served.print(name, ROBOT_RATE_HZ / window as f64);
+    Ok(())
+}
+
+/// The floor's serving side, on session `a`: it learns the robots from their tokens and
+/// answers every `window`-th state of each with that state's bytes.
+struct FloorServer {
+    task: tokio::task::JoinHandle<()>,
+    _presence: zenoh::pubsub::Subscriber<()>,
+    _states: zenoh::pubsub::Subscriber<()>,
+    _declared_keys: Vec<bus::DeclaredKey>,
+}
+
+impl FloorServer {
+    /// The server, and a channel that yields once per robot token seen.
+    async fn start(
+        a: &Session,
+        b: &Session,
+        keys: &Keys,
+        robots: usize,
+        window: u64,
+        declared: bool,
+    ) -> Result<(Self, mpsc::UnboundedReceiver<()>), Error> {
+        let (seen_tx, seen) = mpsc::unbounded_channel();
+        let _presence = a
+            .liveliness()
+            .declare_subscriber(keys.every_robot(Topic::Alive))
+            .history(true)
+            .callback(move |_| {
+                let _ = seen_tx.send(());
+            })
+            .await?;
+        let (state_tx, mut state_rx) = mpsc::channel::<(usize, ZBytes)>(8192);
+        let serving_keys = keys.clone();
+        let _states = a
+            .declare_subscriber(keys.every_robot(Topic::State))
+            .callback(move |s| {
+                if let Some(i) = robot_index(&serving_keys, s.key_expr().as_str()) {
+                    let _ = state_tx.try_send((i, s.payload().clone()));
+                }
+            })
+            .await?;
+        let mut replies = Vec::with_capacity(robots);
+        let mut _declared_keys = Vec::new();
+        for i in 0..robots {
+            let id = format!("r{i}");
+            replies.push(a.declare_publisher(keys.robot(&id, Topic::Intent)).await?);
+            if declared {
+                _declared_keys
+                    .push(bus::DeclaredKey::declare(a, keys.robot(&id, Topic::State)).await?);
+                _declared_keys
+                    .push(bus::DeclaredKey::declare(b, keys.robot(&id, Topic::Intent)).await?);
             }
         }
-    });
+        let task = tokio::spawn(async move {
+            let mut counts = vec![0u64; replies.len()];
+            while let Some((i, payload)) = state_rx.recv().await {
+                let (Some(n), Some(reply)) = (counts.get_mut(i), replies.get(i)) else {
+                    continue;
+                };
+                *n += 1;
+                if *n % window == 0 && reply.put(payload).await.is_err() {
+                    break;
+                }
+            }
+        });
+        let server = Self {
+            task,
+            _presence,
+            _states,
+            _declared_keys,
+        };
+        Ok((server, seen))
+    }
+}
 
-    // The robots, on `b`.
-    let (reply_tx, mut reply_rx) = tokio::sync::mpsc::channel::<(usize, u64)>(1 << 16);
+/// The floor's robots' end of the replies, on session `b`: robot index and the stamp the
+/// answered state carried in its first 8 bytes.
+async fn floor_replies(
+    b: &Session,
+    keys: &Keys,
+) -> Result<(zenoh::pubsub::Subscriber<()>, mpsc::Receiver<(usize, u64)>), Error> {
+    let (reply_tx, reply_rx) = mpsc::channel::<(usize, u64)>(1 << 16);
     let robot_keys = keys.clone();
-    let _replies = b
+    let subscriber = b
         .declare_subscriber(keys.every_robot(Topic::Intent))
         .callback(move |s| {
             let stamp = s
@@ -254,65 +317,123 @@ async fn raw_floor(robots: usize, seconds: f64, window: u64, declared: bool) -> 
                 let _ = reply_tx.try_send((i, u64::from_le_bytes(stamp)));
             }
         })
-        .await
-        .map_err(Error::Zenoh)?;
-    let mut tokens = Vec::with_capacity(robots);
-    let mut publishers = Vec::with_capacity(robots);
-    for i in 0..robots {
-        let id = format!("r{i}");
-        tokens.push(
-            b.liveliness()
-                .declare_token(keys.robot(&id, Topic::Alive))
-                .await
-                .map_err(Error::Zenoh)?,
-        );
-        publishers.push(
-            b.declare_publisher(keys.robot(&id, Topic::State))
-                .await
-                .map_err(Error::Zenoh)?,
-        );
+        .await?;
+    Ok((subscriber, reply_rx))
+}
+
+/// The floor's robots sending on the schedule: `size` bytes each, stamped in the first 8.
+async fn send_raw(
+    publishers: Vec<zenoh::pubsub::Publisher<'static>>,
+    size: usize,
+    sent: Arc<AtomicU64>,
+) {
+    let mut schedule = Schedule::new();
+    loop {
+        let (due, _) = schedule.next(publishers.len()).await;
+        for i in due {
+            let mut payload = vec![0x5a_u8; size];
+            payload[..8].copy_from_slice(&atmas_proto::time::now_ns().to_le_bytes());
+            if publishers[i].put(payload).await.is_err() {
+                return;
+            }
+            sent.fetch_add(1, Ordering::Relaxed);
+        }
     }
-    let deadline = Instant::now() + Duration::from_secs(60);
-    for _ in 0..robots {
-        tokio::time::timeout_at(deadline.into(), seen.recv())
-            .await
-            .map_err(|_| Error::NeverMatched("every robot's token, at the floor"))?;
+}
+
+/// The simulated robots of one session standing in for a fleet of edges.
+struct Fleet {
+    publishers: Vec<(String, Publisher<RobotState>)>,
+    _tokens: Vec<zenoh::liveliness::LivelinessToken>,
+    // One session stands in for a thousand edges here, so it knows every robot's keys and
+    // needs the intent keys declared as a node serving them all does; a real edge knows one.
+    _intent_keys: Vec<bus::DeclaredKey>,
+}
+
+impl Fleet {
+    async fn declare(b: &Session, keys: &Keys, robots: usize) -> Result<Self, Error> {
+        let mut fleet = Self {
+            publishers: Vec::with_capacity(robots),
+            _tokens: Vec::with_capacity(robots),
+            _intent_keys: Vec::with_capacity(robots),
+        };
+        for i in 0..robots {
+            let id = format!("r{i}");
+            fleet._tokens.push(
+                b.liveliness()
+                    .declare_token(keys.robot(&id, Topic::Alive))
+                    .await?,
+            );
+            let publisher = Publisher::declare(b, keys.port(&id, port::STATE)).await?;
+            fleet.publishers.push((id.clone(), publisher));
+            fleet
+                ._intent_keys
+                .push(bus::DeclaredKey::declare(b, keys.robot(&id, Topic::Intent)).await?);
+        }
+        Ok(fleet)
     }
-    let sent = Arc::new(AtomicU64::new(0));
-    let counted = Arc::clone(&sent);
-    let sender = tokio::spawn(async move {
+
+    /// Streams states on the schedule, each robot walking the same reaches from its own
+    /// offset, until a put fails.
+    async fn send(
+        publishers: Vec<(String, Publisher<RobotState>)>,
+        path: Vec<[f64; 3]>,
+        sent: Arc<AtomicU64>,
+    ) {
         let mut schedule = Schedule::new();
         loop {
-            let (due, _) = schedule.next(publishers.len()).await;
+            let (due, seq) = schedule.next(publishers.len()).await;
             for i in due {
-                let mut payload = vec![0x5a_u8; size];
-                payload[..8].copy_from_slice(&atmas_proto::time::now_ns().to_le_bytes());
-                if publishers[i].put(payload).await.is_err() {
+                let (id, publisher) = &publishers[i];
+                let mut state = robot_state(seq);
+                state.robot.clone_from(id);
+                state.ee.position = path[(seq as usize + i * 7) % path.len()];
+                if publisher.put(&state).await.is_err() {
                     return;
                 }
-                counted.fetch_add(1, Ordering::Relaxed);
+                sent.fetch_add(1, Ordering::Relaxed);
             }
         }
-    });
-    let served = collect(robots, seconds, &sent, async || reply_rx.recv().await).await;
-    sender.abort();
-    server.abort();
-    drop((tokens, declared_keys));
-    bus::close(&a, crate::CLOSE_TIMEOUT).await;
-    bus::close(&b, crate::CLOSE_TIMEOUT).await;
-    let name = match declared {
-        true => "raw zenoh, keys declared",
-        false => "raw zenoh, keys not declared",
-    };
-    served.print(name, ROBOT_RATE_HZ / window as f64);
-    Ok(())
+    }
+}
+
+/// Reaches to each shelf goal in turn, the end-effector path the fleet streams.
+fn reach_path() -> Vec<[f64; 3]> {
+    let mut people = atmas_cloud::reach::ReachModel::new(7);
+    let goals = atmas_proto::layout::shelf_goals();
+    (0..6)
+        .flat_map(|i| {
+            let start = people.start();
+            people.reach(start, goals[i % 3].pose.position)
+        })
+        .map(|s| s.p)
+        .collect()
+}
+
+/// Waits until the cloud's registry lists every robot.
+async fn wait_registered(b: &Session, keys: &Keys, robots: usize) -> Result<(), Error> {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let registry: Result<atmas_proto::msg::RegistrySnapshot, _> = bus::query(
+            b,
+            &keys.registry_service(),
+            &atmas_proto::msg::RegistryRequest {},
+            Duration::from_secs(2),
+        )
+        .await;
+        if registry.is_ok_and(|r| r.robots.len() == robots) {
+            return Ok(());
+        }
+        if Instant::now() >= deadline {
+            return Err(Error::NotRegistered(robots));
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
 }
 
 /// The cloud node on one session; the robots (a liveliness token and a state publisher each)
 /// on a second one, streaming robot states on the schedule.
 async fn cloud_node(robots: usize, seconds: f64) -> Result<(), Error> {
-    use atmas_proto::keys::{Keys, Topic, port};
-
     let (a, b) = atmas_testkit::session_pair().await?;
     let store = tempfile_dir()?;
     let site = format!("bench{}", std::process::id());
@@ -330,26 +451,7 @@ async fn cloud_node(robots: usize, seconds: f64) -> Result<(), Error> {
         config,
         stop.clone().cancelled_owned(),
     ));
-
-    let mut publishers = Vec::with_capacity(robots);
-    let mut tokens = Vec::with_capacity(robots);
-    // One session stands in for a thousand edges here, so it knows every robot's keys and
-    // needs the intent keys declared as a node serving them all does; a real edge knows one.
-    let mut intent_keys = Vec::with_capacity(robots);
-    for i in 0..robots {
-        let id = format!("r{i}");
-        tokens.push(
-            b.liveliness()
-                .declare_token(keys.robot(&id, Topic::Alive))
-                .await
-                .map_err(Error::Zenoh)?,
-        );
-        publishers.push((
-            id.clone(),
-            Publisher::declare(&b, keys.port(&id, port::STATE)).await?,
-        ));
-        intent_keys.push(bus::DeclaredKey::declare(&b, keys.robot(&id, Topic::Intent)).await?);
-    }
+    let mut fleet = Fleet::declare(&b, &keys, robots).await?;
     let mut intents = Subscription::declare(&b, keys.every_port(port::INTENT), 1 << 16).await?;
     // The cloud's own counters tell whether states reach it and intents leave it.
     let mut health = Subscription::declare(
@@ -358,54 +460,10 @@ async fn cloud_node(robots: usize, seconds: f64) -> Result<(), Error> {
         64,
     )
     .await?;
-    // Wait until the cloud serves every robot before measuring.
-    let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        let registry: Result<atmas_proto::msg::RegistrySnapshot, _> = bus::query(
-            &b,
-            &keys.registry_service(),
-            &atmas_proto::msg::RegistryRequest {},
-            Duration::from_secs(2),
-        )
-        .await;
-        if registry.is_ok_and(|r| r.robots.len() == robots) {
-            break;
-        }
-        if Instant::now() >= deadline {
-            return Err(Error::NotRegistered(robots));
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-
-    let path: Vec<[f64; 3]> = {
-        let mut people = atmas_cloud::reach::ReachModel::new(7);
-        let goals = atmas_proto::layout::shelf_goals();
-        (0..6)
-            .flat_map(|i| {
-                let start = people.start();
-                people.reach(start, goals[i % 3].pose.position)
-            })
-            .map(|s| s.p)
-            .collect()
-    };
+    wait_registered(&b, &keys, robots).await?;
     let sent = Arc::new(AtomicU64::new(0));
-    let counted = Arc::clone(&sent);
-    let sender = tokio::spawn(async move {
-        let mut schedule = Schedule::new();
-        loop {
-            let (due, seq) = schedule.next(publishers.len()).await;
-            for i in due {
-                let (id, publisher) = &publishers[i];
-                let mut state = robot_state(seq);
-                state.robot.clone_from(id);
-                state.ee.position = path[(seq as usize + i * 7) % path.len()];
-                if publisher.put(&state).await.is_err() {
-                    return;
-                }
-                counted.fetch_add(1, Ordering::Relaxed);
-            }
-        }
-    });
+    let publishers = std::mem::take(&mut fleet.publishers);
+    let sender = tokio::spawn(Fleet::send(publishers, reach_path(), Arc::clone(&sent)));
 
     // The first and the last health report during the run give the cloud's own rates.
     while health.try_recv().is_some() {}
@@ -425,26 +483,31 @@ async fn cloud_node(robots: usize, seconds: f64) -> Result<(), Error> {
     sender.abort();
     stop.cancel();
     let _ = node.await;
-    drop((tokens, intent_keys));
+    drop(fleet);
     bus::close(&a, crate::CLOSE_TIMEOUT).await;
     bus::close(&b, crate::CLOSE_TIMEOUT).await;
     let _ = std::fs::remove_dir_all(&store);
 
     served.print("cloud node", ROBOT_RATE_HZ / window as f64);
     if let (Some(before), Some(after)) = (first, last) {
-        let rate = |name: &str| {
-            let span = (after.uptime_s - before.uptime_s).max(1e-9);
-            (after.counter(name).saturating_sub(before.counter(name))) as f64 / span
-        };
-        println!(
-            "  {:<30} {:.0} states/s received, {:.0}/s dropped on its full queue, {:.0} intents/s published",
-            "cloud node's own counters",
-            rate("state.received"),
-            rate("state.overflow"),
-            rate("intent.published"),
-        );
+        print_own_counters(&before, &after);
     }
     Ok(())
+}
+
+/// The cloud's own rates between two of its health reports.
+fn print_own_counters(before: &atmas_proto::msg::NodeHealth, after: &atmas_proto::msg::NodeHealth) {
+    let rate = |name: &str| {
+        let span = (after.uptime_s - before.uptime_s).max(1e-9);
+        (after.counter(name).saturating_sub(before.counter(name))) as f64 / span
+    };
+    println!(
+        "  {:<30} {:.0} states/s received, {:.0}/s dropped on its full queue, {:.0} intents/s published",
+        "cloud node's own counters",
+        rate("state.received"),
+        rate("state.overflow"),
+        rate("intent.published"),
+    );
 }
 
 /// A fresh temporary directory for a benchmark's store.

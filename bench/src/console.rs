@@ -26,19 +26,9 @@ pub(crate) async fn run(
     chromium: &str,
 ) -> Result<(), Error> {
     let site = "bench-console";
-    let port = atmas_testkit::free_port()?;
     let store = tempfile_path()?;
-    let edge = EdgeConfig {
-        site: site.into(),
-        ..EdgeConfig::default()
-    };
-    let cloud = CloudConfig {
-        site: site.into(),
-        store: Some(store.clone()),
-        ..CloudConfig::default()
-    };
     let console = ConsoleConfig {
-        listen: format!("127.0.0.1:{port}"),
+        listen: format!("127.0.0.1:{}", atmas_testkit::free_port()?),
         token: Some(ConsoleToken::generate()?),
         ..ConsoleConfig::default()
     };
@@ -49,56 +39,17 @@ pub(crate) async fn run(
         console,
         ..OperatorConfig::default()
     };
-    let keys = Keys::new(site)?;
     let mut health = Subscription::declare(
         &observer,
-        keys.health_port(NodeKind::Operator, &operator.id),
+        Keys::new(site)?.health_port(NodeKind::Operator, &operator.id),
         64,
     )
     .await?;
     let stop = CancellationToken::new();
-    let mut tasks = tokio::task::JoinSet::new();
-    let (s, t) = (nodes.clone(), stop.clone());
-    tasks.spawn(async move {
-        atmas_cloud::run(s, cloud, t.cancelled_owned())
-            .await
-            .map_err(Error::from)
-    });
-    let (s, t) = (nodes.clone(), stop.clone());
-    tasks.spawn(async move {
-        atmas_edge::run(s, edge, t.cancelled_owned())
-            .await
-            .map_err(Error::from)
-    });
-    let (s, t) = (nodes.clone(), stop.clone());
-    tasks.spawn(async move {
-        atmas_operator::run(s, operator, t.cancelled_owned())
-            .await
-            .map_err(Error::from)
-    });
+    let mut tasks = spawn_nodes(&nodes, site, &store, operator, &stop);
     tokio::time::sleep(Duration::from_secs(1)).await;
     let profile = std::env::temp_dir().join(format!("atmas-bench-console-{}", std::process::id()));
-    let mut browser = Command::new(chromium)
-        .args([
-            "--headless=new",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--disable-dev-shm-usage",
-        ])
-        .arg(format!("--user-data-dir={}", profile.display()))
-        .arg(&url)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .map_err(|source| Error::Io {
-            what: format!("starting {chromium}"),
-            source,
-        })?;
+    let mut browser = open_headless(chromium, &profile, &url)?;
 
     // The latency window holds the last 600 displayed frames, 10 s at 30 frames/s per eye.
     let warmup = Duration::from_secs(12);
@@ -123,6 +74,79 @@ pub(crate) async fn run(
     }
     let _ = std::fs::remove_dir_all(&profile);
     let _ = std::fs::remove_file(&store);
+    print_reports(seconds, &reports)
+}
+
+/// Cloud, edge and operator of `site` on one session, until `stop`.
+fn spawn_nodes(
+    nodes: &Session,
+    site: &str,
+    store: &std::path::Path,
+    operator: OperatorConfig,
+    stop: &CancellationToken,
+) -> tokio::task::JoinSet<Result<(), Error>> {
+    let edge = EdgeConfig {
+        site: site.into(),
+        ..EdgeConfig::default()
+    };
+    let cloud = CloudConfig {
+        site: site.into(),
+        store: Some(store.to_owned()),
+        ..CloudConfig::default()
+    };
+    let mut tasks = tokio::task::JoinSet::new();
+    let (s, t) = (nodes.clone(), stop.clone());
+    tasks.spawn(async move {
+        atmas_cloud::run(s, cloud, t.cancelled_owned())
+            .await
+            .map_err(Error::from)
+    });
+    let (s, t) = (nodes.clone(), stop.clone());
+    tasks.spawn(async move {
+        atmas_edge::run(s, edge, t.cancelled_owned())
+            .await
+            .map_err(Error::from)
+    });
+    let (s, t) = (nodes.clone(), stop.clone());
+    tasks.spawn(async move {
+        atmas_operator::run(s, operator, t.cancelled_owned())
+            .await
+            .map_err(Error::from)
+    });
+    tasks
+}
+
+/// A headless Chromium showing `url`, with a profile of its own.
+fn open_headless(
+    chromium: &str,
+    profile: &std::path::Path,
+    url: &str,
+) -> Result<std::process::Child, Error> {
+    Command::new(chromium)
+        .args([
+            "--headless=new",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--disable-dev-shm-usage",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg(url)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .map_err(|source| Error::Io {
+            what: format!("starting {chromium}"),
+            source,
+        })
+}
+
+/// The operator's figures: the worst and the last frame rates, the last latency window.
+fn print_reports(seconds: f64, reports: &[NodeHealth]) -> Result<(), Error> {
     let Some(last) = reports.last() else {
         return Err(Error::NoReport("operator"));
     };

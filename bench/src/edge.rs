@@ -75,6 +75,56 @@ impl Figures {
     }
 }
 
+impl Figures {
+    /// The node's own figures over its health reports: counts between the first and the last,
+    /// lateness percentiles of the median window, the worst tick of all.
+    fn of_reports(reports: &[NodeHealth]) -> Result<Self, Error> {
+        let (Some(first), Some(last)) = (reports.first(), reports.last()) else {
+            return Err(Error::NoReport("edge"));
+        };
+        let delta = |name: &str| last.counter(name) - first.counter(name);
+        Ok(Self {
+            ticks: delta("control.ticks"),
+            misses: delta("control.deadline_misses"),
+            window_s: last.uptime_s - first.uptime_s,
+            p50_us: median_window(reports, "control.late_us.p50"),
+            p99_us: median_window(reports, "control.late_us.p99"),
+            max_us: worst(reports, "control.late_us.max"),
+        })
+    }
+}
+
+/// The median over the health windows of a per-window figure.
+fn median_window(reports: &[NodeHealth], name: &str) -> u64 {
+    let mut values: Vec<u64> = reports.iter().map(|r| r.counter(name)).collect();
+    values.sort_unstable();
+    percentile(&values, 0.5)
+}
+
+/// The largest over the health windows of a per-window figure.
+fn worst(reports: &[NodeHealth], name: &str) -> u64 {
+    reports.iter().map(|r| r.counter(name)).max().unwrap_or(0)
+}
+
+/// What the loop's ticks did besides starting on time: their work, IK holds, accepted teleop,
+/// overruns and watchdog trips.
+fn print_work(reports: &[NodeHealth]) {
+    let (Some(first), Some(last)) = (reports.first(), reports.last()) else {
+        return;
+    };
+    let delta = |name: &str| last.counter(name) - first.counter(name);
+    println!(
+        "    ({} health windows; p50/p99 are the median window's; a tick's work p99 {} µs (median window), max {} µs; IK holds {}, teleop accepted {}, overruns {}, watchdog trips {})",
+        reports.len().saturating_sub(1),
+        median_window(reports, "control.work_us.p99"),
+        worst(reports, "control.work_us.max"),
+        delta("control.ik_failures"),
+        delta("teleop.accepted"),
+        delta("control.overruns"),
+        delta("control.watchdog_trips"),
+    );
+}
+
 /// The `q`-quantile of `sorted`, 0 when nothing was measured.
 fn percentile(sorted: &[u64], q: f64) -> u64 {
     atmas_proto::stats::percentile(sorted, q).unwrap_or(0)
@@ -125,61 +175,13 @@ pub(crate) async fn run(
     driving.await.map_err(|e| Error::Task("hand", e))??;
     stop.cancel();
     edge.await.map_err(|e| Error::Task("edge", e))??;
-    let (Some(first), Some(last)) = (reports.first(), reports.last()) else {
-        return Err(Error::NoReport("edge"));
-    };
-    let delta = |name: &str| last.counter(name) - first.counter(name);
-    let mut p99s: Vec<u64> = reports
-        .iter()
-        .map(|r| r.counter("control.late_us.p99"))
-        .collect();
-    let mut p50s: Vec<u64> = reports
-        .iter()
-        .map(|r| r.counter("control.late_us.p50"))
-        .collect();
-    p99s.sort_unstable();
-    p50s.sort_unstable();
-    let node = Figures {
-        ticks: delta("control.ticks"),
-        misses: delta("control.deadline_misses"),
-        window_s: last.uptime_s - first.uptime_s,
-        p50_us: percentile(&p50s, 0.5),
-        p99_us: percentile(&p99s, 0.5),
-        max_us: reports
-            .iter()
-            .map(|r| r.counter("control.late_us.max"))
-            .max()
-            .unwrap_or(0),
-    };
+    let node = Figures::of_reports(&reports)?;
     println!(
         "edge control loop, {rate_hz} Hz, kinematic simulator, Panda servo, teleop at 100 Hz over TCP loopback, {:.1} s each",
         node.window_s
     );
     node.print("edge node (own thread, absolute deadlines)", rate_hz);
-    println!(
-        "    ({} health windows; p50/p99 are the median window's; a tick's work p99 {} µs (median window), max {} µs; IK holds {}, teleop accepted {}, overruns {}, watchdog trips {})",
-        reports.len().saturating_sub(1),
-        percentile(
-            &{
-                let mut w: Vec<u64> = reports
-                    .iter()
-                    .map(|r| r.counter("control.work_us.p99"))
-                    .collect();
-                w.sort_unstable();
-                w
-            },
-            0.5
-        ),
-        reports
-            .iter()
-            .map(|r| r.counter("control.work_us.max"))
-            .max()
-            .unwrap_or(0),
-        delta("control.ik_failures"),
-        delta("teleop.accepted"),
-        delta("control.overruns"),
-        delta("control.watchdog_trips"),
-    );
+    print_work(&reports);
 
     let timer = tokio_timer_loop(&edge_session, &operator_session, &config, seconds).await?;
     timer.print("Tokio interval timer, same controller", rate_hz);

@@ -15,7 +15,7 @@ pub enum Error {
     Bus(#[from] atmas_proto::Error),
     /// Raw Zenoh, where a benchmark uses it beside the bus.
     #[error("zenoh: {0}")]
-    Zenoh(#[source] zenoh::Error),
+    Zenoh(#[from] zenoh::Error),
     /// The edge node under measurement failed.
     #[error(transparent)]
     Edge(#[from] atmas_edge::Error),

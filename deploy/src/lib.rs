@@ -326,170 +326,147 @@ impl Site {
     /// crossing the site to be refused by every receiver. Zenoh applies the smallest limit
     /// whose keys match; anything else keeps the link's reassembly limit.
     fn low_pass_filter(&self) -> Value {
-        let k = &self.keys;
-        let robot = |t| k.robot("*", t);
+        fn limit(id: &str, messages: &[&str], keys: Vec<String>, size: usize) -> Value {
+            json!({
+                "id": id,
+                "flows": ["ingress"],
+                "messages": messages,
+                "key_exprs": keys,
+                "size_limit": size,
+            })
+        }
+        fn put<M: Message>(id: &str, keys: Vec<String>) -> Value {
+            limit(id, &["put"], keys, M::MAX_BYTES)
+        }
+        fn query<M: Message>(id: &str, keys: Vec<String>) -> Value {
+            limit(id, &["query"], keys, M::MAX_BYTES)
+        }
         // A query's answer is the reply or a refusal, whichever is longer.
         fn answer<M: Message>() -> usize {
             M::MAX_BYTES.max(Refusal::MAX_BYTES)
         }
-        let limits: Vec<(&str, &[&str], Vec<String>, usize)> = vec![
-            (
-                "state",
-                &["put"],
-                vec![robot(Topic::State)],
-                RobotState::MAX_BYTES,
-            ),
-            (
-                "teleop",
-                &["put"],
-                vec![robot(Topic::Teleop)],
-                TeleopCommand::MAX_BYTES,
-            ),
-            (
-                "autonomy",
-                &["put"],
-                vec![robot(Topic::Autonomy)],
-                AutonomyRequest::MAX_BYTES,
-            ),
-            (
-                "heartbeat",
-                &["put"],
-                vec![robot(Topic::Heartbeat)],
-                Heartbeat::MAX_BYTES,
-            ),
-            (
-                "path",
-                &["put"],
-                vec![robot(Topic::Path)],
-                EdgePath::MAX_BYTES,
-            ),
-            (
-                "intent",
-                &["put"],
-                vec![robot(Topic::Intent)],
-                IntentUpdate::MAX_BYTES,
-            ),
-            ("plan", &["put"], vec![robot(Topic::Plan)], Plan::MAX_BYTES),
-            (
-                "camera",
-                &["put"],
-                vec![robot(Topic::CameraLeft), robot(Topic::CameraRight)],
-                CameraFrame::MAX_BYTES,
-            ),
-            (
-                "scene",
-                &["put", "reply"],
-                vec![robot(Topic::Scene)],
-                answer::<Scene>(),
-            ),
-            (
-                "scene query",
-                &["query"],
-                vec![robot(Topic::Scene)],
-                SceneRequest::MAX_BYTES,
-            ),
-            (
-                "reset query",
-                &["query"],
-                vec![robot(Topic::Reset)],
-                ResetRequest::MAX_BYTES,
-            ),
-            (
-                "reset reply",
-                &["reply"],
-                vec![robot(Topic::Reset)],
-                answer::<ResetDone>(),
-            ),
-            (
-                "health",
-                &["put"],
-                vec![k.every_health()],
-                NodeHealth::MAX_BYTES,
-            ),
-            (
-                "trial",
-                &["put"],
-                vec![k.every_trial()],
-                TrialResult::MAX_BYTES,
-            ),
-            (
-                "trial start",
-                &["put"],
-                vec![robot(Topic::Trial)],
-                TrialStart::MAX_BYTES,
-            ),
-            (
-                "trace",
-                &["put"],
-                vec![robot(Topic::Trace)],
-                TrialTrace::MAX_BYTES,
-            ),
-            (
-                "registry query",
-                &["query"],
-                vec![k.registry()],
-                RegistryRequest::MAX_BYTES,
-            ),
-            (
-                "demonstrations",
-                &["put", "query"],
-                vec![k.demos("*")],
-                Demonstration::MAX_BYTES,
-            ),
-            (
-                "library query",
-                &["query"],
-                vec![k.library("*")],
-                LibraryRequest::MAX_BYTES,
-            ),
-            (
-                "versions query",
-                &["query"],
-                vec![k.versions("*")],
-                VersionsRequest::MAX_BYTES,
-            ),
-            (
-                "export query",
-                &["query"],
-                vec![k.export("*")],
-                ExportRequest::MAX_BYTES,
-            ),
-        ];
-        Value::Array(
-            limits
-                .into_iter()
-                .map(|(id, messages, keys, size)| {
-                    json!({
-                        "id": id,
-                        "flows": ["ingress"],
-                        "messages": messages,
-                        "key_exprs": keys,
-                        "size_limit": size,
-                    })
-                })
-                .collect(),
-        )
+        let k = &self.keys;
+        let robot = |t| vec![k.robot("*", t)];
+        let cameras = self.robot_keys("*", &[Topic::CameraLeft, Topic::CameraRight]);
+        let scene = limit(
+            "scene",
+            &["put", "reply"],
+            robot(Topic::Scene),
+            answer::<Scene>(),
+        );
+        let reset = limit(
+            "reset reply",
+            &["reply"],
+            robot(Topic::Reset),
+            answer::<ResetDone>(),
+        );
+        let demos = limit(
+            "demonstrations",
+            &["put", "query"],
+            vec![k.demos("*")],
+            Demonstration::MAX_BYTES,
+        );
+        Value::Array(vec![
+            put::<RobotState>("state", robot(Topic::State)),
+            put::<TeleopCommand>("teleop", robot(Topic::Teleop)),
+            put::<AutonomyRequest>("autonomy", robot(Topic::Autonomy)),
+            put::<Heartbeat>("heartbeat", robot(Topic::Heartbeat)),
+            put::<EdgePath>("path", robot(Topic::Path)),
+            put::<IntentUpdate>("intent", robot(Topic::Intent)),
+            put::<Plan>("plan", robot(Topic::Plan)),
+            put::<CameraFrame>("camera", cameras),
+            scene,
+            query::<SceneRequest>("scene query", robot(Topic::Scene)),
+            query::<ResetRequest>("reset query", robot(Topic::Reset)),
+            reset,
+            put::<NodeHealth>("health", vec![k.every_health()]),
+            put::<TrialResult>("trial", vec![k.every_trial()]),
+            put::<TrialStart>("trial start", robot(Topic::Trial)),
+            put::<TrialTrace>("trace", robot(Topic::Trace)),
+            query::<RegistryRequest>("registry query", vec![k.registry()]),
+            demos,
+            query::<LibraryRequest>("library query", vec![k.library("*")]),
+            query::<VersionsRequest>("versions query", vec![k.versions("*")]),
+            query::<ExportRequest>("export query", vec![k.export("*")]),
+        ])
     }
 
     /// What a machine of `role` may send (ingress) and be sent (egress).
     fn grants(&self, role: &Role) -> Vec<Grant> {
-        let k = &self.keys;
-        let site = format!("atmas/{}/**", k.site());
-        let robot = |r: &str, topics: &[Topic]| -> Vec<String> {
-            topics.iter().map(|&t| k.robot(r, t)).collect()
+        let mut grants = match role {
+            Role::Cloud => return Vec::new(),
+            Role::Robot(r) => self.robot_grants(r),
+            Role::Station { id, robot } => self.station_grants(id, robot),
+            Role::Admin => self.admin_grants(),
+            Role::Recorder => self.recorder_grants(),
         };
         // Declarations pass everywhere: a client learns from them which subscribers and
         // queryables exist (and sends nothing to keys nobody listens on). They carry key
         // names, never data.
-        let declarations = Grant::egress(
+        grants.push(Grant::egress(
             "learns who listens",
             &[
                 "declare_subscriber",
                 "declare_queryable",
                 "declare_liveliness_subscriber",
             ],
-            vec![site.clone()],
+            vec![self.site_keys()],
+        ));
+        grants
+    }
+
+    /// Every key of the site.
+    fn site_keys(&self) -> String {
+        format!("atmas/{}/**", self.keys.site())
+    }
+
+    /// Robot `r`'s keys of `topics`.
+    fn robot_keys(&self, r: &str, topics: &[Topic]) -> Vec<String> {
+        topics.iter().map(|&t| self.keys.robot(r, t)).collect()
+    }
+
+    /// A robot publishes its own, hears its commands and answers its queries.
+    fn robot_grants(&self, r: &str) -> Vec<Grant> {
+        let k = &self.keys;
+        let commands = self.robot_keys(r, &[Topic::Teleop, Topic::Autonomy, Topic::Heartbeat]);
+        let mut heard = commands.clone();
+        heard.push(k.robot(r, Topic::Intent));
+        let queried = self.robot_keys(r, &[Topic::Scene, Topic::Reset]);
+        let mut published = self.robot_keys(
+            r,
+            &[
+                Topic::State,
+                Topic::Path,
+                Topic::Scene,
+                Topic::CameraLeft,
+                Topic::CameraRight,
+            ],
         );
+        published.push(k.health(NodeKind::Edge, r));
+        vec![
+            Grant::ingress("publishes its own", &["put"], published),
+            Grant::ingress(
+                "listens to its commands",
+                &["declare_subscriber"],
+                heard.clone(),
+            ),
+            Grant::ingress(
+                "answers its queries",
+                &["declare_queryable", "reply"],
+                queried.clone(),
+            ),
+            Grant::ingress(
+                "says it is alive",
+                &["liveliness_token"],
+                vec![k.robot(r, Topic::Alive)],
+            ),
+            Grant::egress("hears its commands", &["put"], heard),
+            Grant::egress("is asked", &["query"], queried),
+        ]
+    }
+
+    /// Station `id` commands and watches robot `r`, and nothing else.
+    fn station_grants(&self, id: &str, r: &str) -> Vec<Grant> {
         const WATCHED: [Topic; 7] = [
             Topic::State,
             Topic::Intent,
@@ -499,117 +476,80 @@ impl Site {
             Topic::CameraLeft,
             Topic::CameraRight,
         ];
-        match role {
-            Role::Cloud => Vec::new(),
-            Role::Robot(r) => {
-                let commands = robot(r, &[Topic::Teleop, Topic::Autonomy, Topic::Heartbeat]);
-                let mut heard = commands.clone();
-                heard.push(k.robot(r, Topic::Intent));
-                let queried = robot(r, &[Topic::Scene, Topic::Reset]);
-                let mut published = robot(
-                    r,
-                    &[
-                        Topic::State,
-                        Topic::Path,
-                        Topic::Scene,
-                        Topic::CameraLeft,
-                        Topic::CameraRight,
-                    ],
-                );
-                published.push(k.health(NodeKind::Edge, r));
-                vec![
-                    Grant::ingress("publishes its own", &["put"], published),
-                    Grant::ingress(
-                        "listens to its commands",
-                        &["declare_subscriber"],
-                        heard.clone(),
-                    ),
-                    Grant::ingress(
-                        "answers its queries",
-                        &["declare_queryable", "reply"],
-                        queried.clone(),
-                    ),
-                    Grant::ingress(
-                        "says it is alive",
-                        &["liveliness_token"],
-                        vec![k.robot(r, Topic::Alive)],
-                    ),
-                    Grant::egress("hears its commands", &["put"], heard),
-                    Grant::egress("is asked", &["query"], queried),
-                    declarations,
-                ]
-            }
-            Role::Station { id, robot: r } => {
-                let mut sent = robot(
-                    r,
-                    &[
-                        Topic::Teleop,
-                        Topic::Autonomy,
-                        Topic::Heartbeat,
-                        Topic::Trial,
-                    ],
-                );
-                sent.push(k.trials(id));
-                sent.push(k.health(NodeKind::Operator, id));
-                let mut queried = robot(r, &[Topic::Scene, Topic::Reset]);
-                queried.push(k.registry());
-                let alive = vec![k.robot(r, Topic::Alive)];
-                vec![
-                    Grant::ingress("commands its robot", &["put"], sent),
-                    Grant::ingress(
-                        "watches its robot",
-                        &["declare_subscriber"],
-                        robot(r, &WATCHED),
-                    ),
-                    Grant::ingress("asks", &["query"], queried.clone()),
-                    Grant::ingress(
-                        "watches its robot's liveliness",
-                        &["declare_liveliness_subscriber", "liveliness_query"],
-                        alive.clone(),
-                    ),
-                    Grant::egress("sees its robot", &["put"], robot(r, &WATCHED)),
-                    Grant::egress("is answered", &["reply"], queried),
-                    Grant::egress("sees its robot alive", &["liveliness_token"], alive),
-                    declarations,
-                ]
-            }
-            Role::Admin => {
-                let library = format!("atmas/{}/library/**", k.site());
-                let demos = k.demos("*");
-                let mut queried = vec![library.clone(), k.registry()];
-                queried.sort();
-                vec![
-                    Grant::ingress("sends demonstrations", &["put"], vec![demos]),
-                    Grant::ingress("asks", &["query"], queried.clone()),
-                    Grant::ingress(
-                        "watches the library",
-                        &["declare_subscriber"],
-                        vec![library.clone()],
-                    ),
-                    Grant::egress("sees the library", &["put"], vec![library]),
-                    Grant::egress("is answered", &["reply"], queried),
-                    declarations,
-                ]
-            }
-            Role::Recorder => {
-                let scenes = vec![k.every_robot(Topic::Scene)];
-                vec![
-                    Grant::ingress(
-                        "listens to everything",
-                        &[
-                            "declare_subscriber",
-                            "declare_liveliness_subscriber",
-                            "liveliness_query",
-                        ],
-                        vec![site.clone()],
-                    ),
-                    Grant::ingress("asks for scenes", &["query"], scenes.clone()),
-                    Grant::egress("hears everything", &["put", "liveliness_token"], vec![site]),
-                    Grant::egress("is answered scenes", &["reply"], scenes),
-                    declarations,
-                ]
-            }
-        }
+        let k = &self.keys;
+        let mut sent = self.robot_keys(
+            r,
+            &[
+                Topic::Teleop,
+                Topic::Autonomy,
+                Topic::Heartbeat,
+                Topic::Trial,
+            ],
+        );
+        sent.push(k.trials(id));
+        sent.push(k.health(NodeKind::Operator, id));
+        let mut queried = self.robot_keys(r, &[Topic::Scene, Topic::Reset]);
+        queried.push(k.registry());
+        let alive = vec![k.robot(r, Topic::Alive)];
+        vec![
+            Grant::ingress("commands its robot", &["put"], sent),
+            Grant::ingress(
+                "watches its robot",
+                &["declare_subscriber"],
+                self.robot_keys(r, &WATCHED),
+            ),
+            Grant::ingress("asks", &["query"], queried.clone()),
+            Grant::ingress(
+                "watches its robot's liveliness",
+                &["declare_liveliness_subscriber", "liveliness_query"],
+                alive.clone(),
+            ),
+            Grant::egress("sees its robot", &["put"], self.robot_keys(r, &WATCHED)),
+            Grant::egress("is answered", &["reply"], queried),
+            Grant::egress("sees its robot alive", &["liveliness_token"], alive),
+        ]
+    }
+
+    /// The administrator teaches and reads the motion library.
+    fn admin_grants(&self) -> Vec<Grant> {
+        let k = &self.keys;
+        let library = format!("atmas/{}/library/**", k.site());
+        let mut queried = vec![library.clone(), k.registry()];
+        queried.sort();
+        vec![
+            Grant::ingress("sends demonstrations", &["put"], vec![k.demos("*")]),
+            Grant::ingress("asks", &["query"], queried.clone()),
+            Grant::ingress(
+                "watches the library",
+                &["declare_subscriber"],
+                vec![library.clone()],
+            ),
+            Grant::egress("sees the library", &["put"], vec![library]),
+            Grant::egress("is answered", &["reply"], queried),
+        ]
+    }
+
+    /// The recorder hears everything and sends nothing but scene queries.
+    fn recorder_grants(&self) -> Vec<Grant> {
+        let scenes = vec![self.keys.every_robot(Topic::Scene)];
+        vec![
+            Grant::ingress(
+                "listens to everything",
+                &[
+                    "declare_subscriber",
+                    "declare_liveliness_subscriber",
+                    "liveliness_query",
+                ],
+                vec![self.site_keys()],
+            ),
+            Grant::ingress("asks for scenes", &["query"], scenes.clone()),
+            Grant::egress(
+                "hears everything",
+                &["put", "liveliness_token"],
+                vec![self.site_keys()],
+            ),
+            Grant::egress("is answered scenes", &["reply"], scenes),
+        ]
     }
 
     /// The machine's `atmas.toml`.

@@ -147,59 +147,25 @@ pub(crate) async fn page_session(
     let mut status_tick = tokio::time::interval(Duration::from_millis(100));
     let mut ping = tokio::time::interval(idle / 4);
     let mut heard = Instant::now();
-    let mut bucket = Bucket::new(hub.config.max_inputs_per_s);
-    let (mut dropped, mut noticed) = (0u64, None::<Instant>);
+    let mut limiter = Limiter::new(hub.config.max_inputs_per_s);
     let mut page = Page::default();
     let mut writer_done = false;
     let end = loop {
         tokio::select! {
             message = stream.next() => {
-                let message = match message {
-                    Some(Ok(m)) => m,
-                    Some(Err(e)) => {
-                        tracing::debug!(page = id, "console socket: {e}");
-                        break if too_big(&e) { End::TooBig } else { End::Broken };
+                let text = match Heard::of(message, id) {
+                    Heard::Text(text) => Some(text),
+                    Heard::Binary => None,
+                    Heard::Control => {
+                        heard = Instant::now();
+                        continue;
                     }
-                    None => break End::Closed,
+                    Heard::End(end) => break end,
                 };
                 heard = Instant::now();
-                let text = match message {
-                    Message::Text(text) => Some(text),
-                    Message::Binary(_) => None,
-                    Message::Ping(_) | Message::Pong(_) => continue,
-                    Message::Close(_) => break End::Closed,
-                };
-                if !bucket.take() {
-                    dropped += 1;
-                    hub.counts.rate_limited.fetch_add(1, Ordering::Relaxed);
-                    if noticed.is_none_or(|at| at.elapsed() >= RATE_NOTICE_EVERY) {
-                        noticed = Some(Instant::now());
-                        tell(json!({
-                            "type": "error",
-                            "code": "rate_limited",
-                            "message": format!(
-                                "too many messages: {dropped} dropped so far (at most {} a second)",
-                                hub.config.max_inputs_per_s
-                            ),
-                        }));
-                    }
-                    continue;
-                }
-                let outcome = match text {
-                    Some(text) => input(&hub, id, authenticated, &mut page, text.as_str()).await,
-                    None => Err(Refusal::Binary),
-                };
-                match outcome {
-                    Ok(Some(reply)) => tell(reply),
-                    Ok(None) => {}
-                    Err(refusal) => {
-                        hub.refused(refusal.code());
-                        tell(json!({
-                            "type": "error",
-                            "code": refusal.code(),
-                            "message": refusal.to_string(),
-                        }));
-                    }
+                let text = text.as_ref().map(|t| t.as_str());
+                if let Some(reply) = answer(&hub, id, authenticated, &mut page, &mut limiter, text).await {
+                    tell(reply);
                 }
             }
             () = tokio::time::sleep_until((heard + idle).into()) => break End::Idle,
@@ -219,37 +185,11 @@ pub(crate) async fn page_session(
     };
     // Control goes first: a page gone quiet must not hold it while its farewell drains.
     let released = hub.release(id);
-    let farewell = match end {
-        End::Closed => None,
-        End::Broken => {
-            hub.counts.broken.fetch_add(1, Ordering::Relaxed);
-            None
+    for message in farewell(&hub, end) {
+        let reply = matches!(message, Message::Text(_));
+        if out.try_send(message).is_err() && reply {
+            hub.counts.replies_dropped.fetch_add(1, Ordering::Relaxed);
         }
-        End::Idle => {
-            hub.counts.idle_closed.fetch_add(1, Ordering::Relaxed);
-            Some((
-                CLOSE_GOING_AWAY,
-                "nothing heard from the page: control released",
-            ))
-        }
-        End::TooBig => {
-            hub.counts.oversized.fetch_add(1, Ordering::Relaxed);
-            tell(json!({
-                "type": "error",
-                "code": "too_big",
-                "message": format!(
-                    "a message was larger than {} bytes; the socket is closed",
-                    hub.config.max_message_bytes
-                ),
-            }));
-            Some((CLOSE_TOO_BIG, "message too big"))
-        }
-    };
-    if let Some((code, reason)) = farewell {
-        let _ = out.try_send(Message::Close(Some(CloseFrame {
-            code,
-            reason: reason.into(),
-        })));
     }
     drop(out);
     if !writer_done
@@ -260,6 +200,171 @@ pub(crate) async fn page_session(
         writer.abort();
     }
     tracing::info!(page = id, released, "console page closed");
+}
+
+/// Acts on one message of page `id` (`None`: not text) within its rate: what the page is
+/// told, if anything.
+async fn answer(
+    hub: &Hub,
+    id: u64,
+    authenticated: bool,
+    page: &mut Page,
+    limiter: &mut Limiter,
+    text: Option<&str>,
+) -> Option<serde_json::Value> {
+    if let Admission::Drop { notice } = limiter.admit(text) {
+        hub.counts.rate_limited.fetch_add(1, Ordering::Relaxed);
+        return notice.then(|| limiter.notice(hub.config.max_inputs_per_s));
+    }
+    let outcome = match text {
+        Some(text) => input(hub, id, authenticated, page, text).await,
+        None => Err(Refusal::Binary),
+    };
+    match outcome {
+        Ok(reply) => reply,
+        Err(refusal) => {
+            hub.refused(refusal.code());
+            Some(json!({
+                "type": "error",
+                "code": refusal.code(),
+                "message": refusal.to_string(),
+            }))
+        }
+    }
+}
+
+/// What the socket brought.
+enum Heard {
+    Text(axum::extract::ws::Utf8Bytes),
+    Binary,
+    /// A ping or a pong: the page is alive, nothing to act on.
+    Control,
+    End(End),
+}
+
+impl Heard {
+    fn of(message: Option<Result<Message, axum::Error>>, id: u64) -> Self {
+        match message {
+            Some(Ok(Message::Text(text))) => Self::Text(text),
+            Some(Ok(Message::Binary(_))) => Self::Binary,
+            Some(Ok(Message::Ping(_) | Message::Pong(_))) => Self::Control,
+            Some(Ok(Message::Close(_))) | None => Self::End(End::Closed),
+            Some(Err(e)) => {
+                tracing::debug!(page = id, "console socket: {e}");
+                Self::End(if too_big(&e) {
+                    End::TooBig
+                } else {
+                    End::Broken
+                })
+            }
+        }
+    }
+}
+
+/// Counts how the socket ended; what the page is told last, if anything.
+fn farewell(hub: &Hub, end: End) -> Vec<Message> {
+    let close = |code, reason: &str| {
+        Message::Close(Some(CloseFrame {
+            code,
+            reason: reason.into(),
+        }))
+    };
+    match end {
+        End::Closed => Vec::new(),
+        End::Broken => {
+            hub.counts.broken.fetch_add(1, Ordering::Relaxed);
+            Vec::new()
+        }
+        End::Idle => {
+            hub.counts.idle_closed.fetch_add(1, Ordering::Relaxed);
+            // A page gone quiet reads nothing more; the close frame is for its socket.
+            vec![close(
+                CLOSE_GOING_AWAY,
+                "nothing heard from the page: control released",
+            )]
+        }
+        End::TooBig => {
+            hub.counts.oversized.fetch_add(1, Ordering::Relaxed);
+            let why = json!({
+                "type": "error",
+                "code": "too_big",
+                "message": format!(
+                    "a message was larger than {} bytes; the socket is closed",
+                    hub.config.max_message_bytes
+                ),
+            });
+            vec![
+                Message::Text(why.to_string().into()),
+                close(CLOSE_TOO_BIG, "message too big"),
+            ]
+        }
+    }
+}
+
+/// Whether a page's message is acted on.
+#[derive(Debug, PartialEq, Eq)]
+enum Admission {
+    Act,
+    /// Over the page's rate: dropped, and with `notice` the page is due a word about it.
+    Drop {
+        notice: bool,
+    },
+}
+
+/// A page's rate limit. The excess is dropped, except an e-stop: a stop always goes through,
+/// however many messages came before it.
+#[derive(Debug)]
+struct Limiter {
+    bucket: Bucket,
+    dropped: u64,
+    noticed: Option<Instant>,
+}
+
+impl Limiter {
+    fn new(per_s: u32) -> Self {
+        Self {
+            bucket: Bucket::new(per_s),
+            dropped: 0,
+            noticed: None,
+        }
+    }
+
+    /// Whether to act on a message (`None`: not text).
+    fn admit(&mut self, text: Option<&str>) -> Admission {
+        if self.bucket.take() || text.is_some_and(is_stop) {
+            return Admission::Act;
+        }
+        self.dropped += 1;
+        let notice = self
+            .noticed
+            .is_none_or(|at| at.elapsed() >= RATE_NOTICE_EVERY);
+        if notice {
+            self.noticed = Some(Instant::now());
+        }
+        Admission::Drop { notice }
+    }
+
+    /// What the page is told of its dropped messages.
+    fn notice(&self, per_s: u32) -> serde_json::Value {
+        json!({
+            "type": "error",
+            "code": "rate_limited",
+            "message": format!(
+                "too many messages: {} dropped so far (at most {per_s} a second)",
+                self.dropped
+            ),
+        })
+    }
+}
+
+/// Whether a page's text is the e-stop.
+fn is_stop(text: &str) -> bool {
+    matches!(
+        serde_json::from_str(text),
+        Ok(Input::Autonomy {
+            action: Switch::Estop
+        })
+    )
 }
 
 /// Whether the socket failed on a message over `max_message_bytes`. axum's error hides
@@ -605,6 +710,38 @@ mod tests {
     use zenoh::Session;
 
     const WAIT: Duration = Duration::from_secs(2);
+
+    #[test]
+    fn past_its_rate_a_page_is_dropped_and_told_once_a_second_but_its_stop_goes_through() {
+        let mut limiter = Limiter::new(3);
+        let hand = json!({"type": "hand", "position": [0.0, 0.0, 0.0],
+            "orientation": [0.0, 0.0, 0.0, 1.0], "clutch": true, "grip": false})
+        .to_string();
+        let stop = json!({"type": "autonomy", "action": "estop"}).to_string();
+        let grant = json!({"type": "autonomy", "action": "grant"}).to_string();
+        for _ in 0..3 {
+            assert_eq!(limiter.admit(Some(&hand)), Admission::Act);
+        }
+        assert_eq!(limiter.admit(Some(&hand)), Admission::Drop { notice: true });
+        assert_eq!(
+            limiter.admit(Some(&grant)),
+            Admission::Drop { notice: false }
+        );
+        assert_eq!(limiter.admit(None), Admission::Drop { notice: false });
+        for _ in 0..100 {
+            assert_eq!(limiter.admit(Some(&stop)), Admission::Act);
+        }
+        assert_eq!(
+            limiter.admit(Some("{\"type\": \"autonomy\", \"action\": \"est")),
+            Admission::Drop { notice: false }
+        );
+        let notice = limiter.notice(3);
+        assert_eq!(notice["code"], "rate_limited");
+        assert_eq!(
+            notice["message"],
+            "too many messages: 4 dropped so far (at most 3 a second)"
+        );
+    }
 
     struct Rig {
         hub: Hub,
