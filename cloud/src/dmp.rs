@@ -123,6 +123,50 @@ fn step_matrix(k: f64, d: f64, h: f64) -> [[f64; 2]; 2] {
     sum
 }
 
+/// The basis weights whose normalised mixture best fits the forcing `target` at each
+/// `phase` of the grid, least squares.
+fn fit_weights(
+    phase: &[f64],
+    target: &[Vector3<f64>],
+    basis: Basis,
+    centers: &[f64],
+    widths: &[f64],
+) -> Result<Vec<[f64; 3]>, Error> {
+    let (m, bases) = (phase.len(), centers.len());
+    let mut phi = DMatrix::<f64>::zeros(m, bases);
+    for (i, &s) in phase.iter().enumerate() {
+        let row: Vec<f64> = (0..bases)
+            .map(|j| psi(basis, centers[j], widths[j], s))
+            .collect();
+        let sum: f64 = row.iter().sum();
+        if sum > 0.0 {
+            for (j, v) in row.into_iter().enumerate() {
+                phi[(i, j)] = v / sum;
+            }
+        }
+    }
+    let rhs = DMatrix::from_fn(m, 3, |i, c| target[i][c]);
+    let mut normal = phi.transpose() * &phi;
+    // A whisper of ridge keeps bases the grid barely touches from making it singular.
+    let ridge = 1e-10 * normal.trace().max(1e-300) / bases as f64;
+    for j in 0..bases {
+        normal[(j, j)] += ridge;
+    }
+    let weights = normal
+        .cholesky()
+        .ok_or_else(|| Error::DmpSettings("the basis matrix is singular".into()))?
+        .solve(&(phi.transpose() * rhs));
+    let weights: Vec<[f64; 3]> = (0..bases)
+        .map(|j| [weights[(j, 0)], weights[(j, 1)], weights[(j, 2)]])
+        .collect();
+    if weights.iter().flatten().any(|w| !w.is_finite()) {
+        return Err(Error::DmpSettings(
+            "learning produced non-finite weights".into(),
+        ));
+    }
+    Ok(weights)
+}
+
 /// Basis centres and widths in phase `s`: centres equally spaced in time from `s = 1` to
 /// `s = e^{-α}`.
 fn basis_layout(n: usize, alpha: f64, basis: Basis) -> (Vec<f64>, Vec<f64>) {
@@ -284,37 +328,7 @@ impl Dmp {
         }
 
         let (centers, widths) = basis_layout(bases, alpha, settings.basis);
-        let mut phi = DMatrix::<f64>::zeros(m, bases);
-        for (i, &s) in phase.iter().enumerate() {
-            let row: Vec<f64> = (0..bases)
-                .map(|j| psi(settings.basis, centers[j], widths[j], s))
-                .collect();
-            let sum: f64 = row.iter().sum();
-            if sum > 0.0 {
-                for (j, v) in row.into_iter().enumerate() {
-                    phi[(i, j)] = v / sum;
-                }
-            }
-        }
-        let rhs = DMatrix::from_fn(m, 3, |i, c| target[i][c]);
-        let mut normal = phi.transpose() * &phi;
-        // A whisper of ridge keeps bases the grid barely touches from making it singular.
-        let ridge = 1e-10 * normal.trace().max(1e-300) / bases as f64;
-        for j in 0..bases {
-            normal[(j, j)] += ridge;
-        }
-        let weights = normal
-            .cholesky()
-            .ok_or_else(|| Error::DmpSettings("the basis matrix is singular".into()))?
-            .solve(&(phi.transpose() * rhs));
-        let weights: Vec<[f64; 3]> = (0..bases)
-            .map(|j| [weights[(j, 0)], weights[(j, 1)], weights[(j, 2)]])
-            .collect();
-        if weights.iter().flatten().any(|w| !w.is_finite()) {
-            return Err(Error::DmpSettings(
-                "learning produced non-finite weights".into(),
-            ));
-        }
+        let weights = fit_weights(&phase, &target, settings.basis, &centers, &widths)?;
         Ok(Dmp {
             params: DmpParams {
                 k,

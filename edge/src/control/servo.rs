@@ -7,11 +7,11 @@
 //! slows smoothly in the direction it cannot move instead of stopping: the false singularity
 //! stops that users of other servo loops complain about cannot happen here.
 
-use nalgebra::{Cholesky, Isometry3, Matrix3, Matrix6, Matrix6xX, Vector6};
+use nalgebra::{Isometry3, Matrix3, Matrix6xX, Vector6};
 
 use crate::error::Error;
 use crate::kinematics::chain::Chain;
-use crate::kinematics::ik::{Goal, pose_error};
+use crate::kinematics::ik::{Goal, damped_step, pose_error};
 
 /// How the servo tracks.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -99,23 +99,7 @@ impl Servo {
         dt: f64,
         out: &mut [f64],
     ) -> Result<Tracking, Error> {
-        let n = self.chain.dof();
-        if out.len() != n {
-            return Err(Error::JointCount {
-                expected: n,
-                got: out.len(),
-            });
-        }
-        if !(dt.is_finite() && dt >= 0.0) {
-            return Err(Error::NonFinite { what: "servo dt" });
-        }
-        if !target.translation.vector.iter().all(|v| v.is_finite())
-            || !target.rotation.coords.iter().all(|v| v.is_finite())
-        {
-            return Err(Error::NonFinite {
-                what: "servo target",
-            });
-        }
+        self.check(target, dt, out)?;
         let start_pose = self.chain.jacobian(q, &mut self.jacobian)?;
         let weight = match goal {
             Goal::Pose => 1.0,
@@ -148,40 +132,14 @@ impl Servo {
             } else {
                 self.manipulability(goal)
             };
-            let threshold = self.options.manipulability_threshold;
-            let damping = if w < threshold {
-                let k = 1.0 - w / threshold;
-                self.options.max_damping.powi(2) * k * k
-            } else {
-                0.0
-            } + 1e-9;
-            let mut normal = Matrix6::from_diagonal_element(damping);
-            for c in 0..n {
-                let column = self.jacobian.fixed_view::<6, 1>(0, c);
-                normal.ger(1.0, &column, &column, 1.0);
-            }
-            let Some(cholesky) = Cholesky::new(normal) else {
+            let Some(step) = damped_step(&self.jacobian, self.damping(w), &error) else {
                 break;
             };
-            let step = cholesky.solve(&error);
-            for i in 0..n {
+            for i in 0..self.work.len() {
                 self.work[i] += self.jacobian.fixed_view::<6, 1>(0, i).dot(&step);
             }
         }
-        // One factor for every joint keeps the direction of the motion, so the end effector
-        // slows along its path instead of veering.
-        let mut speed_scale: f64 = 1.0;
-        for (i, joint) in self.chain.joints().iter().enumerate() {
-            let dq = (self.work[i] - q[i]).abs();
-            let allowed = joint.velocity() * self.options.velocity_scale * dt;
-            if dq > allowed {
-                speed_scale = speed_scale.min(allowed / dq);
-            }
-        }
-        for (i, joint) in self.chain.joints().iter().enumerate() {
-            out[i] =
-                (q[i] + speed_scale * (self.work[i] - q[i])).clamp(joint.lower(), joint.upper());
-        }
+        let speed_scale = self.limit_speed(q, dt, out);
         let end_pose = self.chain.forward_unchecked(out);
         let end_error = pose_error(&end_pose, target, weight);
         let position_error = end_error.fixed_rows::<3>(0).norm();
@@ -198,6 +156,62 @@ impl Servo {
                 && !gained(0, position_error)
                 && !gained(3, rotation_error),
         })
+    }
+
+    /// An output of the chain's joint count, a duration and a target, all finite.
+    fn check(&self, target: &Isometry3<f64>, dt: f64, out: &[f64]) -> Result<(), Error> {
+        let n = self.chain.dof();
+        if out.len() != n {
+            return Err(Error::JointCount {
+                expected: n,
+                got: out.len(),
+            });
+        }
+        if !(dt.is_finite() && dt >= 0.0) {
+            return Err(Error::NonFinite { what: "servo dt" });
+        }
+        if !target.translation.vector.iter().all(|v| v.is_finite())
+            || !target.rotation.coords.iter().all(|v| v.is_finite())
+        {
+            return Err(Error::NonFinite {
+                what: "servo target",
+            });
+        }
+        Ok(())
+    }
+
+    /// Damping for manipulability `w`: none above the threshold, rising to the maximum as the
+    /// arm nears a singularity.
+    fn damping(&self, w: f64) -> f64 {
+        let threshold = self.options.manipulability_threshold;
+        let damping = if w < threshold {
+            let k = 1.0 - w / threshold;
+            self.options.max_damping.powi(2) * k * k
+        } else {
+            0.0
+        };
+        damping + 1e-9
+    }
+
+    /// Writes to `out` the step from `q` towards the solution in `work`, slowed so that no
+    /// joint exceeds its scaled velocity limit over `dt` and clamped to the joint limits;
+    /// returns the factor it was slowed by.
+    fn limit_speed(&self, q: &[f64], dt: f64, out: &mut [f64]) -> f64 {
+        // One factor for every joint keeps the direction of the motion, so the end effector
+        // slows along its path instead of veering.
+        let mut speed_scale: f64 = 1.0;
+        for (i, joint) in self.chain.joints().iter().enumerate() {
+            let dq = (self.work[i] - q[i]).abs();
+            let allowed = joint.velocity() * self.options.velocity_scale * dt;
+            if dq > allowed {
+                speed_scale = speed_scale.min(allowed / dq);
+            }
+        }
+        for (i, joint) in self.chain.joints().iter().enumerate() {
+            out[i] =
+                (q[i] + speed_scale * (self.work[i] - q[i])).clamp(joint.lower(), joint.upper());
+        }
+        speed_scale
     }
 
     /// √det(J Jᵀ) over the rows the goal uses: the volume of the velocities the arm can make.

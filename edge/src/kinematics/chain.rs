@@ -149,116 +149,28 @@ impl Chain {
         let robot = urdf_rs::read_from_string(urdf).map_err(|e| Error::Urdf {
             reason: e.to_string(),
         })?;
-        for link in [base, tip] {
-            if !robot.links.iter().any(|l| l.name == link) {
-                return Err(Error::UnknownLink { link: link.into() });
-            }
-        }
-        let mut parent_joint: HashMap<&str, &urdf_rs::Joint> = HashMap::new();
-        for joint in &robot.joints {
-            if parent_joint.insert(&joint.child.link, joint).is_some() {
-                return Err(Error::Urdf {
-                    reason: format!(
-                        "link `{}` is the child of more than one joint",
-                        joint.child.link
-                    ),
-                });
-            }
-        }
-        // Walk up from the tip: in a tree every link has one parent, so the base is on this
-        // path if and only if the two are joined by a serial chain with the base above.
-        let mut path = Vec::new();
-        let mut link = tip;
-        while link != base {
-            let Some(joint) = parent_joint.get(link) else {
-                return Err(Error::NotSerialChain {
-                    base: base.into(),
-                    tip: tip.into(),
-                });
-            };
-            if path.len() > robot.joints.len() {
-                return Err(Error::Urdf {
-                    reason: format!("the joints above link `{tip}` form a loop"),
-                });
-            }
-            path.push(*joint);
-            link = &joint.parent.link;
-        }
-        path.reverse();
-
-        let shapes_of = |name: &str, skipped: &mut usize| -> Vec<Solid> {
-            let Some(link) = robot.links.iter().find(|l| l.name == name) else {
-                return Vec::new();
-            };
-            link.collision
-                .iter()
-                .filter_map(|c| {
-                    let shape = shape(&c.geometry);
-                    if shape.is_none() {
-                        *skipped += 1;
-                    }
-                    Some(Solid {
-                        shape: shape?,
-                        pose: origin(&c.origin),
-                    })
-                })
-                .collect()
-        };
+        let path = serial_path(&robot, base, tip)?;
         let mut meshes_skipped = 0;
         let mut links = vec![ChainLink {
             name: base.into(),
             after: 0,
             offset: Isometry3::identity(),
-            shapes: shapes_of(base, &mut meshes_skipped),
+            shapes: link_shapes(&robot, base, &mut meshes_skipped),
         }];
         let mut joints = Vec::new();
         let mut pending = Isometry3::identity();
         for joint in path {
             pending *= origin(&joint.origin);
-            let kind = match joint.joint_type {
-                urdf_rs::JointType::Fixed => {
-                    links.push(ChainLink {
-                        name: joint.child.link.clone(),
-                        after: joints.len(),
-                        offset: pending,
-                        shapes: shapes_of(&joint.child.link, &mut meshes_skipped),
-                    });
-                    continue;
-                }
-                urdf_rs::JointType::Revolute => JointKind::Revolute,
-                urdf_rs::JointType::Continuous => JointKind::Continuous,
-                urdf_rs::JointType::Prismatic => JointKind::Prismatic,
-                ref other => {
-                    return Err(Error::UnsupportedJoint {
-                        joint: joint.name.clone(),
-                        kind: format!("{other:?}").to_lowercase(),
-                    });
-                }
-            };
-            let axis = Vector3::from(joint.axis.xyz.0);
-            let axis = Unit::try_new(axis, 1e-12).ok_or_else(|| Error::JointLimits {
-                joint: joint.name.clone(),
-                reason: "the axis has zero length".into(),
-            })?;
-            let (lower, upper) = match kind {
-                JointKind::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
-                _ => limits(joint)?,
-            };
-            joints.push(ChainJoint {
-                name: joint.name.clone(),
-                kind,
-                origin: pending,
-                axis,
-                lower,
-                upper,
-                velocity: joint.limit.velocity,
-            });
-            pending = Isometry3::identity();
+            // A fixed joint's transform carries on into the next moving joint's origin.
+            if let Some(moving) = moving_joint(joint, pending)? {
+                joints.push(moving);
+                pending = Isometry3::identity();
+            }
             links.push(ChainLink {
                 name: joint.child.link.clone(),
                 after: joints.len(),
                 offset: pending,
-                shapes: shapes_of(&joint.child.link, &mut meshes_skipped),
+                shapes: link_shapes(&robot, &joint.child.link, &mut meshes_skipped),
             });
         }
         Ok(Self {
@@ -424,6 +336,110 @@ impl Chain {
         }
         pose
     }
+}
+
+/// The joints from `base` down to `tip`, in that order.
+fn serial_path<'a>(
+    robot: &'a urdf_rs::Robot,
+    base: &str,
+    tip: &str,
+) -> Result<Vec<&'a urdf_rs::Joint>, Error> {
+    for link in [base, tip] {
+        if !robot.links.iter().any(|l| l.name == link) {
+            return Err(Error::UnknownLink { link: link.into() });
+        }
+    }
+    let mut parent_joint: HashMap<&str, &urdf_rs::Joint> = HashMap::new();
+    for joint in &robot.joints {
+        if parent_joint.insert(&joint.child.link, joint).is_some() {
+            return Err(Error::Urdf {
+                reason: format!(
+                    "link `{}` is the child of more than one joint",
+                    joint.child.link
+                ),
+            });
+        }
+    }
+    // Walk up from the tip: in a tree every link has one parent, so the base is on this
+    // path if and only if the two are joined by a serial chain with the base above.
+    let mut path = Vec::new();
+    let mut link = tip;
+    while link != base {
+        let Some(joint) = parent_joint.get(link) else {
+            return Err(Error::NotSerialChain {
+                base: base.into(),
+                tip: tip.into(),
+            });
+        };
+        if path.len() > robot.joints.len() {
+            return Err(Error::Urdf {
+                reason: format!("the joints above link `{tip}` form a loop"),
+            });
+        }
+        path.push(*joint);
+        link = &joint.parent.link;
+    }
+    path.reverse();
+    Ok(path)
+}
+
+/// The chain's joint for a URDF joint whose origin, with the fixed joints before it, is
+/// `origin`; `None` for a fixed joint.
+fn moving_joint(
+    joint: &urdf_rs::Joint,
+    origin: Isometry3<f64>,
+) -> Result<Option<ChainJoint>, Error> {
+    let kind = match joint.joint_type {
+        urdf_rs::JointType::Fixed => return Ok(None),
+        urdf_rs::JointType::Revolute => JointKind::Revolute,
+        urdf_rs::JointType::Continuous => JointKind::Continuous,
+        urdf_rs::JointType::Prismatic => JointKind::Prismatic,
+        ref other => {
+            return Err(Error::UnsupportedJoint {
+                joint: joint.name.clone(),
+                kind: format!("{other:?}").to_lowercase(),
+            });
+        }
+    };
+    let axis = Vector3::from(joint.axis.xyz.0);
+    let axis = Unit::try_new(axis, 1e-12).ok_or_else(|| Error::JointLimits {
+        joint: joint.name.clone(),
+        reason: "the axis has zero length".into(),
+    })?;
+    let (lower, upper) = match kind {
+        JointKind::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
+        _ => limits(joint)?,
+    };
+    Ok(Some(ChainJoint {
+        name: joint.name.clone(),
+        kind,
+        origin,
+        axis,
+        lower,
+        upper,
+        velocity: joint.limit.velocity,
+    }))
+}
+
+/// The collision solids of link `name`; a mesh, which the chain cannot test, is counted in
+/// `skipped`.
+fn link_shapes(robot: &urdf_rs::Robot, name: &str, skipped: &mut usize) -> Vec<Solid> {
+    let Some(link) = robot.links.iter().find(|l| l.name == name) else {
+        return Vec::new();
+    };
+    link.collision
+        .iter()
+        .filter_map(|c| {
+            let shape = shape(&c.geometry);
+            if shape.is_none() {
+                *skipped += 1;
+            }
+            Some(Solid {
+                shape: shape?,
+                pose: origin(&c.origin),
+            })
+        })
+        .collect()
 }
 
 fn origin(pose: &urdf_rs::Pose) -> Isometry3<f64> {

@@ -187,21 +187,7 @@ impl Solver {
         seed: &[f64],
     ) -> Result<Outcome, Error> {
         let started = Instant::now();
-        let n = self.chain.dof();
-        if seed.len() != n {
-            return Err(Error::JointCount {
-                expected: n,
-                got: seed.len(),
-            });
-        }
-        if seed.iter().any(|v| !v.is_finite()) {
-            return Err(Error::NonFinite { what: "IK seed" });
-        }
-        if !target.translation.vector.iter().all(|v| v.is_finite())
-            || !target.rotation.coords.iter().all(|v| v.is_finite())
-        {
-            return Err(Error::NonFinite { what: "IK target" });
-        }
+        self.check(target, seed)?;
         let tolerance = self.options.tolerance;
         let rotation_weight = match goal {
             Goal::Pose => 1.0,
@@ -277,36 +263,81 @@ impl Solver {
                 stalled = 0;
                 previous_cost = f64::INFINITY;
                 restarts += 1;
-                for i in 0..n {
-                    self.q[i] = self
-                        .rng
-                        .random_range(self.sample_lower[i]..=self.sample_upper[i]);
-                }
+                self.restart();
                 continue;
             }
             if rotation_weight == 0.0 {
                 self.jacobian.fixed_rows_mut::<3>(3).fill(0.0);
             }
-            // Damping grows with the squared error (Sugihara 2011): far from the target the
-            // step is short and safe, near it the method turns Gauss–Newton.
-            let damping = 0.5 * cost + DAMPING_FLOOR;
-            let mut normal = Matrix6::from_diagonal_element(damping);
-            for c in 0..n {
-                let column = self.jacobian.fixed_view::<6, 1>(0, c);
-                normal.ger(1.0, &column, &column, 1.0);
-            }
-            let Some(cholesky) = Cholesky::new(normal) else {
+            if !self.step(cost, &error) {
                 // Only non-finite entries break a positive-definite matrix; start over.
                 attempt_iterations = self.options.attempt_iterations;
-                continue;
-            };
-            let step = cholesky.solve(&error);
-            for i in 0..n {
-                let dq = self.jacobian.fixed_view::<6, 1>(0, i).dot(&step);
-                self.q[i] = (self.q[i] + dq).clamp(self.lower[i], self.upper[i]);
             }
         }
     }
+
+    /// A seed of the chain's joint count and a target, all finite.
+    fn check(&self, target: &Isometry3<f64>, seed: &[f64]) -> Result<(), Error> {
+        let n = self.chain.dof();
+        if seed.len() != n {
+            return Err(Error::JointCount {
+                expected: n,
+                got: seed.len(),
+            });
+        }
+        if seed.iter().any(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: "IK seed" });
+        }
+        if !target.translation.vector.iter().all(|v| v.is_finite())
+            || !target.rotation.coords.iter().all(|v| v.is_finite())
+        {
+            return Err(Error::NonFinite { what: "IK target" });
+        }
+        Ok(())
+    }
+
+    /// A fresh start, drawn within the sampling limits.
+    fn restart(&mut self) {
+        for i in 0..self.q.len() {
+            self.q[i] = self
+                .rng
+                .random_range(self.sample_lower[i]..=self.sample_upper[i]);
+        }
+    }
+
+    /// One damped least-squares step from the Jacobian in place towards `error`, whose
+    /// squared norm is `cost`; false if the normal matrix was not positive definite.
+    #[inline]
+    fn step(&mut self, cost: f64, error: &Vector6<f64>) -> bool {
+        // Damping grows with the squared error (Sugihara 2011): far from the target the
+        // step is short and safe, near it the method turns Gauss–Newton.
+        let damping = 0.5 * cost + DAMPING_FLOOR;
+        let Some(step) = damped_step(&self.jacobian, damping, error) else {
+            return false;
+        };
+        for i in 0..self.q.len() {
+            let dq = self.jacobian.fixed_view::<6, 1>(0, i).dot(&step);
+            self.q[i] = (self.q[i] + dq).clamp(self.lower[i], self.upper[i]);
+        }
+        true
+    }
+}
+
+/// The damped least-squares step in task space, `(J Jᵀ + λI)⁻¹ e`: the joint step is `Jᵀ`
+/// times it. `None` if the normal matrix is not positive definite, which only non-finite
+/// entries cause.
+#[inline]
+pub(crate) fn damped_step(
+    jacobian: &Matrix6xX<f64>,
+    damping: f64,
+    error: &Vector6<f64>,
+) -> Option<Vector6<f64>> {
+    let mut normal = Matrix6::from_diagonal_element(damping);
+    for c in 0..jacobian.ncols() {
+        let column = jacobian.fixed_view::<6, 1>(0, c);
+        normal.ger(1.0, &column, &column, 1.0);
+    }
+    Some(Cholesky::new(normal)?.solve(error))
 }
 
 /// The twist that moves `pose` onto `target`: position difference and the rotation vector of
