@@ -80,8 +80,9 @@ pub(crate) async fn run(what: Study) -> anyhow::Result<()> {
             let rows = study.trials()?;
             let report = Report::new(&study.info()?, &rows)?;
             let out = out.unwrap_or_else(|| dir.join("report"));
-            report.write(&rows, &out)?;
-            print!("{}", report.markdown());
+            let figures = atmas_study::draw_all(&study, &report, &rows, &out)?;
+            report.write(&rows, &figures, &out)?;
+            print!("{}", report.markdown(&figures));
             println!("\nwritten to {}", out.display());
             Ok(())
         }

@@ -55,6 +55,14 @@ pub enum Error {
     /// The bus failed.
     #[error(transparent)]
     Proto(#[from] atmas_proto::Error),
+    /// A figure could not be drawn.
+    #[error("{figure}: {reason}")]
+    Figure {
+        /// Which figure.
+        figure: String,
+        /// Why not.
+        reason: String,
+    },
     /// The participants did not finish in time.
     #[error("{done} of {wanted} trials finished within {within:?}")]
     Unfinished {

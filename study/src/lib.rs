@@ -39,12 +39,14 @@
 
 mod dir;
 mod error;
+mod figure;
 mod population;
 mod report;
 mod simulate;
 
 pub use dir::{ParticipantInfo, StudyDir, StudyInfo, StudyKind, TrialRow};
 pub use error::Error;
+pub use figure::{Figure, draw_all};
 pub use population::Population;
 pub use report::{EFFECTS, Measure, MeasureTests, MethodSummary, Report, trials_csv};
 pub use simulate::{Simulation, participant_id};

@@ -18,6 +18,7 @@ use serde_json::{Value, json};
 
 use crate::Error;
 use crate::dir::{StudyInfo, StudyKind, TrialRow};
+use crate::figure::Figure;
 
 /// A measure the tests run on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -267,8 +268,8 @@ impl Report {
         t
     }
 
-    /// The report's text: Table I and the tests, in words.
-    pub fn markdown(&self) -> String {
+    /// The report's text: Table I, the tests in words, and `figures` (drawn beside it).
+    pub fn markdown(&self, figures: &[Figure]) -> String {
         let mut md = format!(
             "# Study report: {}\n\n## Table I\n\n{}\n## Tests\n\n",
             self.label,
@@ -338,11 +339,18 @@ impl Report {
                 d.subjects, d.conditions, d.alpha, d.correlation
             );
         }
+        if !figures.is_empty() {
+            md.push_str("\n## Figures\n");
+            for f in figures {
+                let _ = write!(md, "\n{}\n\n![{}]({}.png)\n", f.caption, f.stem, f.stem);
+            }
+        }
         md
     }
 
-    /// Writes `trials.csv`, `report.json`, `table1.md` and `report.md` into `out`.
-    pub fn write(&self, rows: &[TrialRow], out: &Path) -> Result<(), Error> {
+    /// Writes `trials.csv`, `report.json`, `table1.md` and `report.md` into `out`, the last
+    /// with `figures` (already drawn there).
+    pub fn write(&self, rows: &[TrialRow], figures: &[Figure], out: &Path) -> Result<(), Error> {
         std::fs::create_dir_all(out).map_err(|source| Error::Io {
             path: out.to_owned(),
             source,
@@ -354,7 +362,7 @@ impl Report {
         put("trials.csv", trials_csv(rows))?;
         put("report.json", format!("{:#}\n", self.to_json()))?;
         put("table1.md", self.table())?;
-        put("report.md", self.markdown())
+        put("report.md", self.markdown(figures))
     }
 }
 
@@ -673,7 +681,7 @@ mod tests {
         assert_eq!(design.subjects, 7, "P08 is not in the time test either");
         close(medium, 0.2304091549059364);
         close(large, 0.5215781980885767);
-        let md = report.markdown();
+        let md = report.markdown(&[]);
         assert!(
             md.contains("medium effect (Cohen's f = 0.25) with probability 0.23"),
             "{md}"

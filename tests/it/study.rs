@@ -141,6 +141,30 @@ async fn a_simulated_study_runs_resumes_and_is_reported() {
     let report = Report::new(&dir.info().expect("info"), &rows).expect("a report");
     assert_eq!(report.label, "2 simulated participants");
     assert_eq!(report.summaries.iter().map(|s| s.trials).sum::<usize>(), 6);
+    // The figures of the cloud's own traces: one per item reached under FTM, the replay and
+    // the times; no Likert figure, since simulated participants do not answer.
+    let figures_dir = out.join("report");
+    let figures = atmas_study::draw_all(&dir, &report, &rows, &figures_dir).expect("the figures");
+    let mut ftm_items: Vec<u32> = rows
+        .iter()
+        .filter(|r| r.method == Method::Ftm)
+        .map(|r| r.target)
+        .collect();
+    ftm_items.sort_unstable();
+    ftm_items.dedup();
+    let stems: Vec<&str> = figures.iter().map(|f| f.stem.as_str()).collect();
+    assert_eq!(stems.len(), ftm_items.len() + 2, "{stems:?}");
+    assert_eq!(&stems[stems.len() - 2..], ["fig7", "fig8"]);
+    for f in &figures {
+        for ext in ["svg", "png"] {
+            let file = figures_dir.join(format!("{}.{ext}", f.stem));
+            assert!(
+                std::fs::metadata(&file).is_ok_and(|m| m.len() > 1000),
+                "{} is drawn",
+                file.display()
+            );
+        }
+    }
 
     // Cut short: P02's last two trials are lost; the rerun draws the same ones again.
     let file = out.join("trials.jsonl");
