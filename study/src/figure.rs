@@ -37,9 +37,11 @@ pub struct Figure {
 
 type Drawn = Result<(), Box<dyn std::error::Error + Send + Sync>>;
 
-/// A figure's drawing, the same on any backend.
+/// A figure's drawing, the same on any backend, on a white page.
 trait Plot {
     fn size(&self) -> (u32, u32);
+    /// The heading above the drawing, if it has one.
+    fn title(&self) -> Option<String>;
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Drawn
     where
         DB::ErrorType: 'static;
@@ -107,17 +109,17 @@ fn render(plot: &impl Plot, out: &Path, stem: &str, caption: String) -> Result<F
     })?;
     let (width, height) = plot.size();
     let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (width, height)).into_drawing_area();
-        plot.draw(&root).map_err(|e| failed(e.to_string()))?;
-        root.present().map_err(|e| failed(e.to_string()))?;
-    }
+    paint(
+        plot,
+        SVGBackend::with_string(&mut svg, (width, height)).into_drawing_area(),
+    )
+    .map_err(|e| failed(e.to_string()))?;
     let mut rgb = vec![0; 3 * width as usize * height as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
-        plot.draw(&root).map_err(|e| failed(e.to_string()))?;
-        root.present().map_err(|e| failed(e.to_string()))?;
-    }
+    paint(
+        plot,
+        BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area(),
+    )
+    .map_err(|e| failed(e.to_string()))?;
     let png = atmas_operator::Image { width, height, rgb }
         .encode_png()
         .map_err(|e| failed(e.to_string()))?;
@@ -129,6 +131,21 @@ fn render(plot: &impl Plot, out: &Path, stem: &str, caption: String) -> Result<F
         stem: stem.to_owned(),
         caption,
     })
+}
+
+/// Draws `plot` on a white page under its title, and finishes the page.
+fn paint<DB: DrawingBackend>(plot: &impl Plot, root: DrawingArea<DB, Shift>) -> Drawn
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let page = match plot.title() {
+        Some(title) => root.titled(&title, (FAMILY, 22))?,
+        None => root.clone(),
+    };
+    plot.draw(&page)?;
+    root.present()?;
+    Ok(())
 }
 
 /// The compiled-in font, registered once for every figure.
@@ -177,6 +194,32 @@ fn method_name(m: Method) -> &'static str {
 struct Series {
     t: Vec<f64>,
     lines: Vec<(String, Vec<f64>)>,
+}
+
+impl Series {
+    /// One line per goal of `goals`, named as the study names its item, goal `i`'s value at
+    /// each time the `i`-th of `values(row)`.
+    fn per_goal<R>(
+        t: Vec<f64>,
+        goals: &[GoalId],
+        names: &BTreeMap<GoalId, String>,
+        rows: &[R],
+        values: impl Fn(&R) -> &[f64],
+    ) -> Self {
+        let lines = goals
+            .iter()
+            .enumerate()
+            .map(|(i, g)| {
+                let name = names.get(g).cloned().unwrap_or_else(|| format!("goal {g}"));
+                let line = rows
+                    .iter()
+                    .map(|r| values(r).get(i).copied().unwrap_or(f64::NAN))
+                    .collect();
+                (name, line)
+            })
+            .collect();
+        Self { t, lines }
+    }
 }
 
 /// Draws `series` into `area` with `y` as its value axis; `marks` are times drawn as
@@ -252,30 +295,15 @@ impl Belief {
     ) -> Self {
         let t0 = trace.steps.first().map_or(0.0, |s| s.t_s);
         let t: Vec<f64> = trace.steps.iter().map(|s| s.t_s - t0).collect();
-        let per_goal = |value: fn(&atmas_proto::msg::TraceStep) -> &Vec<f64>| Series {
-            t: t.clone(),
-            lines: trace
-                .goals
-                .iter()
-                .enumerate()
-                .map(|(i, g)| {
-                    let name = names.get(g).cloned().unwrap_or_else(|| format!("goal {g}"));
-                    let values = trace
-                        .steps
-                        .iter()
-                        .map(|s| value(s).get(i).copied().unwrap_or(f64::NAN))
-                        .collect();
-                    (name, values)
-                })
-                .collect(),
-        };
         Self {
             title: format!(
                 "reach to the {item}: {} trial {} (FTM)",
                 row.participant, row.trial
             ),
-            probability: per_goal(|s| &s.probability),
-            cost: per_goal(|s| &s.cumulative_cost),
+            probability: Series::per_goal(t.clone(), &trace.goals, names, &trace.steps, |s| {
+                &s.probability
+            }),
+            cost: Series::per_goal(t, &trace.goals, names, &trace.steps, |s| &s.cumulative_cost),
         }
     }
 
@@ -293,12 +321,14 @@ impl Plot for Belief {
         (900, 760)
     }
 
+    fn title(&self) -> Option<String> {
+        Some(self.title.clone())
+    }
+
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Drawn
     where
         DB::ErrorType: 'static,
     {
-        root.fill(&WHITE)?;
-        let root = root.titled(&self.title, (FAMILY, 22))?;
         let (top, bottom) = root.split_vertically(370);
         lines(
             &top,
@@ -404,23 +434,8 @@ impl Switch {
 
 /// A replay's posterior, one line per goal.
 fn series_of(replay: &Replay, names: &BTreeMap<GoalId, String>) -> Series {
-    Series {
-        t: replay.rows.iter().map(|r| r.t).collect(),
-        lines: replay
-            .goals
-            .iter()
-            .enumerate()
-            .map(|(i, g)| {
-                let name = names.get(g).cloned().unwrap_or_else(|| format!("goal {g}"));
-                let values = replay
-                    .rows
-                    .iter()
-                    .map(|r| r.posterior.get(i).copied().unwrap_or(f64::NAN))
-                    .collect();
-                (name, values)
-            })
-            .collect(),
-    }
+    let t = replay.rows.iter().map(|r| r.t).collect();
+    Series::per_goal(t, &replay.goals, names, &replay.rows, |r| &r.posterior)
 }
 
 impl Plot for Switch {
@@ -428,15 +443,14 @@ impl Plot for Switch {
         (1200, 480)
     }
 
+    fn title(&self) -> Option<String> {
+        Some(format!("a change of mind, {} → {}", self.from, self.to))
+    }
+
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Drawn
     where
         DB::ErrorType: 'static,
     {
-        root.fill(&WHITE)?;
-        let root = root.titled(
-            &format!("a change of mind, {} → {}", self.from, self.to),
-            (FAMILY, 22),
-        )?;
         let (left, right) = root.split_horizontally(600);
         let marks = [self.turn_s];
         lines(
@@ -505,11 +519,14 @@ impl Plot for Times {
         (700, 520)
     }
 
+    fn title(&self) -> Option<String> {
+        None
+    }
+
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Drawn
     where
         DB::ErrorType: 'static,
     {
-        root.fill(&WHITE)?;
         let methods: Vec<Method> = self.summaries.iter().map(|s| s.method).collect();
         let sd = |s: &MethodSummary| {
             if s.time_sd.is_finite() {
@@ -616,18 +633,17 @@ impl Plot for Likert {
         (1200, 480)
     }
 
+    fn title(&self) -> Option<String> {
+        Some(format!(
+            "Likert answers, 1 strongly disagree … 7 strongly agree ({})",
+            self.label
+        ))
+    }
+
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Drawn
     where
         DB::ErrorType: 'static,
     {
-        root.fill(&WHITE)?;
-        let root = root.titled(
-            &format!(
-                "Likert answers, 1 strongly disagree … 7 strongly agree ({})",
-                self.label
-            ),
-            (FAMILY, 22),
-        )?;
         for (area, (item, spreads)) in root
             .split_evenly((1, 3))
             .iter()
