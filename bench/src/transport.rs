@@ -147,14 +147,14 @@ impl Path {
     /// The reverse direction matches later than the forward one; a first round trip proves
     /// both.
     async fn first_round_trip(&mut self) -> Result<(), Error> {
-        for seq in 0.. {
-            let answered =
-                tokio::time::timeout(Duration::from_millis(200), self.round_trip(seq)).await;
-            if let Ok(answer) = answered {
-                return answer;
+        let mut seq = 0;
+        loop {
+            let answer = self.round_trip(seq);
+            if let Ok(answered) = tokio::time::timeout(Duration::from_millis(200), answer).await {
+                return answered;
             }
+            seq += 1;
         }
-        Ok(())
     }
 
     async fn round_trip(&mut self, seq: u64) -> Result<(), Error> {

@@ -57,20 +57,18 @@ pub fn draw_all(
 ) -> Result<Vec<Figure>, Error> {
     let names: BTreeMap<GoalId, String> = rows.iter().map(|r| (r.target, r.item.clone())).collect();
     let mut figures = Vec::new();
-    for (number, (&goal, item)) in (4..).zip(&names) {
-        let trial = rows
-            .iter()
-            .filter(|r| r.method == Method::Ftm && r.target == goal)
-            .find_map(|r| Some((r, study.trace(&r.participant, r.trial).ok()??)));
-        if let Some((row, trace)) = trial {
-            let plot = Belief::of(&trace, &names, row, item);
-            figures.push(render(
-                &plot,
-                out,
-                &format!("fig{number}"),
-                plot.caption(number),
-            )?);
-        }
+    for (i, (&goal, item)) in names.iter().enumerate() {
+        let Some((row, trace)) = ftm_trace(study, rows, goal)? else {
+            continue;
+        };
+        let plot = Belief::of(&trace, &names, row, item);
+        // The paper's Figs. 4–6 are one per item of three; a bigger shelf's further items get
+        // figures of the same kind under names of their own.
+        let (stem, label) = match i {
+            0..=2 => (format!("fig{}", i + 4), format!("Fig. {}", i + 4)),
+            _ => (format!("belief-goal{goal}"), "As Figs. 4–6".to_owned()),
+        };
+        figures.push(render(&plot, out, &stem, plot.caption(&label))?);
     }
     let switch = Switch::replay(names.keys().copied().collect(), &names)?;
     figures.push(render(&switch, out, "fig7", switch.caption())?);
@@ -94,6 +92,24 @@ pub fn draw_all(
         )?);
     }
     Ok(figures)
+}
+
+/// The first FTM trial to `goal` that has a trace, and the trace; a trace file that is there
+/// but unreadable is an error, not a figure quietly left out.
+fn ftm_trace<'a>(
+    study: &StudyDir,
+    rows: &'a [TrialRow],
+    goal: GoalId,
+) -> Result<Option<(&'a TrialRow, TrialTrace)>, Error> {
+    for row in rows
+        .iter()
+        .filter(|r| r.method == Method::Ftm && r.target == goal)
+    {
+        if let Some(trace) = study.trace(&row.participant, row.trial)? {
+            return Ok(Some((row, trace)));
+        }
+    }
+    Ok(None)
 }
 
 /// Draws `plot` into `out/<stem>.svg` and `out/<stem>.png`.
@@ -307,9 +323,9 @@ impl Belief {
         }
     }
 
-    fn caption(&self, number: u32) -> String {
+    fn caption(&self, label: &str) -> String {
         format!(
-            "Fig. {number}: each goal's probability and cumulative user cost over a {} \
+            "{label}: each goal's probability and cumulative user cost over a {} \
              (the whole trial: the reach, the grasp and the carry to the bin)",
             self.title
         )
@@ -823,6 +839,47 @@ mod tests {
         let md = report.markdown(&figures);
         assert!(md.contains("![fig8](fig8.png)"), "{md}");
         assert!(md.contains("Fig. 9: Likert answers"), "{md}");
+    }
+
+    #[test]
+    fn a_trace_file_that_is_not_a_trace_stops_the_figures_with_its_name() {
+        let tmp = tempfile::tempdir().expect("a temporary directory");
+        let info = StudyInfo {
+            kind: StudyKind::People,
+            seed: 1,
+            trials_per_method: 1,
+            methods: Method::ALL.to_vec(),
+            participants: vec![ParticipantInfo {
+                id: "P01".into(),
+                seed: 1,
+                model: None,
+            }],
+        };
+        let study = StudyDir::create(&tmp.path().join("study"), &info).expect("created");
+        let rows: Vec<TrialRow> = Method::ALL
+            .into_iter()
+            .zip(1..)
+            .map(|(m, trial)| row("P01", trial, m, 2, 4))
+            .collect();
+        let ftm = rows
+            .iter()
+            .find(|r| r.method == Method::Ftm)
+            .expect("an FTM trial");
+        let mut bad = trace("P01", ftm.trial, 2);
+        bad.steps[0].probability.pop();
+        study.write_trace("P01", &bad).expect("written as it is");
+        let report = Report::new(&info, &rows).expect("a report");
+        let drawn = draw_all(&study, &report, &rows, &tmp.path().join("report"));
+        match drawn {
+            Err(Error::Format { path, .. }) => {
+                assert!(
+                    path.ends_with(format!("P01-{:03}.json", ftm.trial)),
+                    "{}",
+                    path.display()
+                )
+            }
+            other => panic!("expected the trace's format error, got {other:?}"),
+        }
     }
 
     #[test]

@@ -147,7 +147,7 @@ pub(crate) async fn page_session(
     let mut status_tick = tokio::time::interval(Duration::from_millis(100));
     let mut ping = tokio::time::interval(idle / 4);
     let mut heard = Instant::now();
-    let mut limiter = Limiter::new(hub.config.max_inputs_per_s);
+    let mut limiter = Limiter::new(hub.config.max_inputs_per_s, authenticated);
     let mut page = Page::default();
     let mut writer_done = false;
     let end = loop {
@@ -311,19 +311,22 @@ enum Admission {
     },
 }
 
-/// A page's rate limit. The excess is dropped, except an e-stop: a stop always goes through,
-/// however many messages came before it.
+/// A page's rate limit. The excess is dropped, except an e-stop from a page that may stop:
+/// its stop always goes through, however many messages came before it. A watch-only page's
+/// stop would only be refused, so past the limit it is dropped like the rest.
 #[derive(Debug)]
 struct Limiter {
     bucket: Bucket,
+    may_stop: bool,
     dropped: u64,
     noticed: Option<Instant>,
 }
 
 impl Limiter {
-    fn new(per_s: u32) -> Self {
+    fn new(per_s: u32, may_stop: bool) -> Self {
         Self {
             bucket: Bucket::new(per_s),
+            may_stop,
             dropped: 0,
             noticed: None,
         }
@@ -331,7 +334,7 @@ impl Limiter {
 
     /// Whether to act on a message (`None`: not text).
     fn admit(&mut self, text: Option<&str>) -> Admission {
-        if self.bucket.take() || text.is_some_and(is_stop) {
+        if self.bucket.take() || (self.may_stop && text.is_some_and(is_stop)) {
             return Admission::Act;
         }
         self.dropped += 1;
@@ -712,8 +715,16 @@ mod tests {
     const WAIT: Duration = Duration::from_secs(2);
 
     #[test]
+    fn past_its_rate_a_watch_only_page_has_its_stop_dropped_too() {
+        let mut limiter = Limiter::new(1, false);
+        let stop = json!({"type": "autonomy", "action": "estop"}).to_string();
+        assert_eq!(limiter.admit(Some(&stop)), Admission::Act);
+        assert_eq!(limiter.admit(Some(&stop)), Admission::Drop { notice: true });
+    }
+
+    #[test]
     fn past_its_rate_a_page_is_dropped_and_told_once_a_second_but_its_stop_goes_through() {
-        let mut limiter = Limiter::new(3);
+        let mut limiter = Limiter::new(3, true);
         let hand = json!({"type": "hand", "position": [0.0, 0.0, 0.0],
             "orientation": [0.0, 0.0, 0.0, 1.0], "clutch": true, "grip": false})
         .to_string();
