@@ -1,10 +1,15 @@
 //! `atmas study`: a study with simulated participants, and the paper's report of any study
 //! ([`atmas_study`] does the work).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use atmas_study::{Report, Simulation, StudyDir};
+use anyhow::Context;
+use atmas_operator::InputConfig;
+use atmas_proto::bus;
+use atmas_proto::msg::NodeKind;
+use atmas_study::{PeopleSession, Report, Simulation, StudyDir};
+use tokio_util::sync::CancellationToken;
 
 #[derive(Debug, clap::Subcommand)]
 pub(crate) enum Study {
@@ -25,6 +30,30 @@ pub(crate) enum Study {
         time_limit: f64,
         /// The study directory.
         #[arg(long)]
+        out: PathBuf,
+    },
+    /// Run one participant's session at the console: all three nodes on this machine (as
+    /// `atmas up --operator console`), the seeded schedule printed and shown on the console,
+    /// each trial started from the page and answered there; an interrupted session resumes.
+    Session {
+        /// The participant's id, also their station's.
+        #[arg(long)]
+        participant: String,
+        /// TOML config file (`[zenoh]`, `[edge]`, `[cloud]`, `[operator]` tables), as for
+        /// `atmas up`; defaults without one.
+        #[arg(long, short)]
+        config: Option<PathBuf>,
+        /// The study's seed: with the participant's id it gives their schedule.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Trials of each method.
+        #[arg(long, default_value_t = 5)]
+        trials_per_method: u32,
+        /// A trial not done by then fails, s.
+        #[arg(long, default_value_t = 60.0)]
+        time_limit: f64,
+        /// The study directory, shared by all its participants.
+        #[arg(long, default_value = "study-people")]
         out: PathBuf,
     },
     /// Analyse a study (simulated or with people): trials.csv, report.json, table1.md and
@@ -75,6 +104,22 @@ pub(crate) async fn run(what: Study) -> anyhow::Result<()> {
             );
             Ok(())
         }
+        Study::Session {
+            participant,
+            config,
+            seed,
+            trials_per_method,
+            time_limit,
+            out,
+        } => {
+            let people = PeopleSession {
+                participant,
+                seed,
+                trials_per_method,
+                time_limit_s: time_limit,
+            };
+            session(&people, config.as_deref(), &out).await
+        }
         Study::Report { dir, out } => {
             let study = StudyDir::open(&dir)?;
             let rows = study.trials()?;
@@ -87,4 +132,97 @@ pub(crate) async fn run(what: Study) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// One participant's session: the nodes started, the schedule printed, every trial kept as
+/// it ends and as it is answered, until the last is answered or the session is stopped.
+async fn session(people: &PeopleSession, config: Option<&Path>, out: &Path) -> anyhow::Result<()> {
+    let (dir, station) = people.open(out)?;
+    let who = &people.participant;
+    if station.resume_after == station.trials() {
+        println!(
+            "{who} has answered all {} trials in {}",
+            station.trials(),
+            out.display()
+        );
+        return Ok(());
+    }
+    let mut file = atmas_deploy::ConfigFile::load(config)?;
+    anyhow::ensure!(
+        file.operator.console.enabled,
+        "a study session is run from the console: the config disables it"
+    );
+    anyhow::ensure!(
+        file.cloud.site == file.edge.site && file.operator.site == file.edge.site,
+        "a session runs one site, but the config names sites {:?}, {:?} and {:?}",
+        file.edge.site,
+        file.cloud.site,
+        file.operator.site
+    );
+    file.operator.id = who.clone();
+    file.operator.input = InputConfig::Session(station.clone());
+    let console = &mut file.operator.console;
+    let token = console.resolve_token()?;
+    println!(
+        "console: {}  (the participant opens it and takes control)",
+        console.listen_url(&token)?
+    );
+    console.token = Some(token);
+    let (site, robot) = (file.edge.site.clone(), file.operator.robot.clone());
+    let session = bus::open(&file.zenoh(NodeKind::Cloud))
+        .await
+        .context("opening the zenoh session")?;
+    let mut listening = people.listen(&session, &site).await?;
+    let stop = CancellationToken::new();
+    let mut nodes = crate::up::spawn_nodes(&session, file, &stop);
+    let outcome = async {
+        let plan = atmas_study::schedule(&session, &site, &robot, &station).await?;
+        println!(
+            "participant {who} seed {} ({} trials):",
+            station.seed,
+            plan.len()
+        );
+        for p in &plan {
+            let done = if p.trial <= station.resume_after {
+                "  (answered)"
+            } else {
+                ""
+            };
+            println!(
+                "trial {:2}  {:3}  {}{done}",
+                p.trial,
+                p.method.as_str(),
+                p.item
+            );
+        }
+        let ran = listening
+            .record(&dir, &station, |row| {
+                if let Ok(line) = serde_json::to_string(row) {
+                    println!("{line}");
+                }
+            })
+            .await?;
+        anyhow::Ok(ran)
+    };
+    let mut failure = None;
+    tokio::select! {
+        () = crate::stop_signal() => println!("stopped; the same command resumes the session"),
+        r = outcome => match r {
+            Ok(ran) => println!(
+                "{ran} trials of {who} answered into {}; `atmas study report {}` analyses the study",
+                out.display(),
+                out.display()
+            ),
+            Err(e) => failure = Some(e),
+        },
+        Some(r) = nodes.join_next() => failure = crate::up::flatten(r).err(),
+    }
+    stop.cancel();
+    while let Some(r) = nodes.join_next().await {
+        if let Err(e) = crate::up::flatten(r) {
+            failure.get_or_insert(e);
+        }
+    }
+    bus::close(&session, crate::CLOSE_TIMEOUT).await;
+    failure.map_or(Ok(()), Err)
 }

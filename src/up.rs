@@ -164,7 +164,7 @@ fn apply(args: &UpArgs, file: &mut ConfigFile) -> anyhow::Result<Option<u32>> {
 }
 
 /// The three nodes on `session`, each until `stop`.
-fn spawn_nodes(
+pub(crate) fn spawn_nodes(
     session: &zenoh::Session,
     file: ConfigFile,
     stop: &CancellationToken,
@@ -207,6 +207,6 @@ async fn print_trials(
     Ok(())
 }
 
-fn flatten(r: Result<anyhow::Result<()>, tokio::task::JoinError>) -> anyhow::Result<()> {
+pub(crate) fn flatten(r: Result<anyhow::Result<()>, tokio::task::JoinError>) -> anyhow::Result<()> {
     r.context("node task")?
 }

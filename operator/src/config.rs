@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::Error;
 use crate::console::access::ConsoleToken;
 use crate::script::{HandScript, SHIPPED_HAND};
-use crate::study::StudyConfig;
+use crate::study::{SessionConfig, StudyConfig};
 
 /// How the operator node runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -227,6 +227,8 @@ pub enum InputConfig {
     Participant(StudyConfig),
     /// A person at the operator console.
     Console,
+    /// A person at the operator console, running a study session's trials.
+    Session(SessionConfig),
 }
 
 fn yes() -> bool {
@@ -243,7 +245,10 @@ impl InputConfig {
     /// Loads the hand script, if the input is one.
     pub fn script(&self) -> Result<Option<(HandScript, bool)>, Error> {
         match self {
-            InputConfig::None | InputConfig::Participant(_) | InputConfig::Console => Ok(None),
+            InputConfig::None
+            | InputConfig::Participant(_)
+            | InputConfig::Console
+            | InputConfig::Session(_) => Ok(None),
             InputConfig::Script { file, looped } => {
                 let (path, text) = match file {
                     None => (
@@ -271,8 +276,18 @@ impl OperatorConfig {
     pub fn validate(&self) -> Result<(), Error> {
         atmas_proto::health::validate_node(&self.site, "id", &self.id, self.health_period_s)?;
         atmas_proto::validate::id("robot", &self.robot)?;
-        if let InputConfig::Participant(study) = &self.input {
-            study.validate()?;
+        match &self.input {
+            InputConfig::Participant(study) => study.validate()?,
+            InputConfig::Session(session) => {
+                session.validate()?;
+                if !self.console.enabled {
+                    return Err(Error::Config {
+                        field: "console.enabled",
+                        reason: "a study session is run from the console".into(),
+                    });
+                }
+            }
+            InputConfig::None | InputConfig::Script { .. } | InputConfig::Console => {}
         }
         self.console.validate()?;
         Ok(())

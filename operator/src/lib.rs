@@ -44,4 +44,4 @@ pub use node::run;
 pub use participant::{HumanModel, Participant};
 pub use script::{HandSample, HandScript, SHIPPED_HAND};
 pub use snapshot::{Snapshot, SnapshotOptions, snapshot};
-pub use study::StudyConfig;
+pub use study::{Planned, SessionConfig, StudyConfig};

@@ -27,7 +27,8 @@ use crate::console::{Console, Driver};
 use crate::markers::MarkerStyle;
 use crate::script::HandScript;
 use crate::seen::{Seen, SeenRx, SeenTx};
-use crate::study;
+use crate::study::person::{self, Desk, DeskTx};
+use crate::study::simulated;
 
 /// The left and right camera streams.
 type Eyes = (Subscription<CameraFrame>, Subscription<CameraFrame>);
@@ -158,8 +159,24 @@ pub async fn run(
         method: Some(config.method),
         ..Seen::default()
     });
-    let console = start_console(&config, &seen_rx, &commands).await?;
-    let input = start_input(&session, &keys, &config, &commands, &seen_rx, &seen_tx)?;
+    // A study session's console and its trials share a desk.
+    let (desk, desk_tx) = match &config.input {
+        InputConfig::Session(s) => {
+            let (desk, tx) = person::desk(&config.id, s);
+            (Some(desk), Some(tx))
+        }
+        _ => (None, None),
+    };
+    let console = start_console(&config, &seen_rx, &commands, desk).await?;
+    let wiring = Wiring {
+        session: &session,
+        keys: &keys,
+        config: &config,
+        commands: &commands,
+        seen_rx: &seen_rx,
+        seen_tx: &seen_tx,
+    };
+    let input = start_input(&wiring, desk_tx)?;
     ask_scene(&session, &keys, robot, &seen_tx);
     tracing::info!(id = %config.id, %robot, "operator running");
     let mut pump = Pump {
@@ -188,12 +205,13 @@ async fn start_console(
     config: &OperatorConfig,
     seen: &SeenRx,
     commands: &Commands,
+    desk: Option<Desk>,
 ) -> Result<Option<Console>, Error> {
     if !config.console.enabled {
         return Ok(None);
     }
     let driver = match config.input {
-        InputConfig::Console => Driver::Person,
+        InputConfig::Console | InputConfig::Session(_) => Driver::Person,
         _ => Driver::Simulated,
     };
     let console = Console::start(
@@ -202,6 +220,7 @@ async fn start_console(
         seen.clone(),
         commands.clone(),
         MarkerStyle::default(),
+        desk,
     )
     .await?;
     // As Jupyter does: whoever starts the node opens this address, token and all.
@@ -293,41 +312,57 @@ impl Pump {
 
 type InputTask = JoinHandle<Result<(), Error>>;
 
+/// What an input task is started with.
+struct Wiring<'a> {
+    session: &'a Session,
+    keys: &'a Keys,
+    config: &'a OperatorConfig,
+    commands: &'a Commands,
+    seen_rx: &'a SeenRx,
+    seen_tx: &'a SeenTx,
+}
+
 /// Starts the configured input device as a task. A scripted or simulated operator is there
 /// for as long as its input runs, so the task sends heartbeats throughout; a person's
-/// heartbeats are the console's.
-fn start_input(
-    session: &Session,
-    keys: &Keys,
-    config: &OperatorConfig,
-    commands: &Commands,
-    seen_rx: &SeenRx,
-    seen_tx: &SeenTx,
-) -> Result<Option<InputTask>, Error> {
-    Ok(match &config.input {
+/// heartbeats are the console's, in a study session too.
+fn start_input(w: &Wiring<'_>, desk: Option<DeskTx>) -> Result<Option<InputTask>, Error> {
+    let (session, keys, id, commands, mut seen, tx) = (
+        w.session.clone(),
+        w.keys.clone(),
+        w.config.id.clone(),
+        w.commands.clone(),
+        w.seen_rx.clone(),
+        w.seen_tx.clone(),
+    );
+    Ok(match &w.config.input {
         InputConfig::None | InputConfig::Console => None,
         InputConfig::Script { .. } => {
-            let Some((script, looped)) = config.input.script()? else {
+            let Some((script, looped)) = w.config.input.script()? else {
                 return Ok(None);
             };
             Some(tokio::spawn(with_heartbeats(
                 commands.clone(),
-                play(script, looped, commands.clone()),
+                play(script, looped, commands),
             )))
         }
         InputConfig::Participant(study) => {
-            let (session, keys, id, study, commands, mut seen, tx) = (
-                session.clone(),
-                keys.clone(),
-                config.id.clone(),
-                study.clone(),
-                commands.clone(),
-                seen_rx.clone(),
-                seen_tx.clone(),
-            );
+            let study = study.clone();
             Some(tokio::spawn(async move {
-                let trials = study::run(&session, &keys, &id, &study, &commands, &mut seen, &tx);
+                let trials =
+                    simulated::run(&session, &keys, &id, &study, &commands, &mut seen, &tx);
                 with_heartbeats(commands.clone(), trials).await
+            }))
+        }
+        InputConfig::Session(config) => {
+            let Some(desk) = desk else {
+                return Err(Error::Stopped("its study session has no desk"));
+            };
+            let config = config.clone();
+            Some(tokio::spawn(async move {
+                person::run(
+                    &session, &keys, &id, &config, &commands, &mut seen, &tx, desk,
+                )
+                .await
             }))
         }
     })

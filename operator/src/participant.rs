@@ -613,30 +613,12 @@ impl Participant {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use atmas_proto::layout::{READY, shelf_goals};
+    use atmas_proto::layout::READY;
     use atmas_proto::minjerk::MinJerk;
-    use atmas_proto::msg::{ControlMode, Cuboid, Gripper, StereoCamera};
+    use atmas_proto::msg::{ControlMode, Gripper};
 
     fn scene() -> Scene {
-        Scene {
-            robot: "r".into(),
-            goals: shelf_goals(),
-            shelf: vec![],
-            bin: Cuboid {
-                center: [0.42, -0.55, 0.1],
-                half_extents: [0.1, 0.1, 0.1],
-            },
-            camera: StereoCamera {
-                width: 640,
-                height: 480,
-                fx: 500.0,
-                fy: 500.0,
-                cx: 320.0,
-                cy: 240.0,
-                baseline_m: 0.06,
-                pose: Pose::at([0.0; 3]),
-            },
-        }
+        atmas_testkit::shelf_scene("r")
     }
 
     fn state(ee: V3) -> RobotState {

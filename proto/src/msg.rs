@@ -1301,17 +1301,53 @@ pub struct TrialResult {
     pub changed_mind: bool,
     /// The robot finished the pick on its own (VA).
     pub autonomous: bool,
+    /// The participant's answers to the trial's questions; `None` until they are given (a
+    /// person's trial is published again once they are) or when none are asked.
+    pub answers: Option<Likert>,
 }
 
 impl Message for TrialResult {
     const KIND: u8 = 23;
     const NAME: &'static str = "TrialResult";
-    const MAX_BYTES: usize = HEADER + 2 * ID + 2 * U32 + TAG + TEXT + F64 + U64 + 5 * TAG;
+    const MAX_BYTES: usize =
+        HEADER + 2 * ID + 2 * U32 + TAG + TEXT + F64 + U64 + 5 * TAG + TAG + Likert::BYTES;
     fn validate(&self) -> Result<(), Error> {
         id("operator", &self.operator)?;
         id("robot", &self.robot)?;
         text("target_name", &self.target_name)?;
-        finite("duration_s", self.duration_s)
+        finite("duration_s", self.duration_s)?;
+        self.answers.as_ref().map_or(Ok(()), Likert::validate)
+    }
+}
+
+/// A participant's answers after a trial, each on the 7-point scale from 1 (strongly disagree)
+/// to 7 (strongly agree); the statements are the README's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Likert {
+    /// "I thought the system was easy to use" (usability).
+    pub q1: u8,
+    /// "I felt in control of the robot while using the system" (feeling of control).
+    pub q2: u8,
+    /// "The system was responsive to my commands" (responsiveness).
+    pub q3: u8,
+}
+
+impl Likert {
+    /// The scale's points.
+    pub const SCALE: std::ops::RangeInclusive<u8> = 1..=7;
+    const BYTES: usize = 3;
+
+    /// Checks that every answer is a point of the scale, naming the first that is not.
+    pub fn validate(&self) -> Result<(), Error> {
+        for (field, value) in [("q1", self.q1), ("q2", self.q2), ("q3", self.q3)] {
+            if !Self::SCALE.contains(&value) {
+                return Err(Error::Invalid {
+                    field,
+                    reason: format!("{value} is not a point of the 7-point scale"),
+                });
+            }
+        }
+        Ok(())
     }
 }
 

@@ -385,7 +385,10 @@ const TRIAL_SCHEMA: &str = r#"{
     "success": {"type": "boolean"},
     "predicted_at_half": {"type": "boolean", "description": "absent when no prediction had arrived by half the reach"},
     "changed_mind": {"type": "boolean"},
-    "autonomous": {"type": "boolean"}
+    "autonomous": {"type": "boolean"},
+    "answers": {"type": "object", "description": "the participant's 7-point Likert answers; absent until given", "properties": {
+      "q1": {"type": "integer"}, "q2": {"type": "integer"}, "q3": {"type": "integer"}
+    }}
   }
 }"#;
 
@@ -718,6 +721,7 @@ mod tests {
             predicted_at_half: None,
             changed_mind: false,
             autonomous: true,
+            answers: None,
         };
         let (c, stats) = translate(&mut t, &trial, AT_5S);
         assert_eq!(stats["trial"], 1);

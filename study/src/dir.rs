@@ -2,6 +2,8 @@
 //! appended and synced as each trial ends, so an interrupted study loses nothing and resumes
 //! at its next trial), and each trial's belief over time (`traces/<participant>-<trial>.json`).
 
+use std::collections::HashMap;
+use std::collections::hash_map::Entry;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -92,7 +94,7 @@ pub struct TrialRow {
 }
 
 impl TrialRow {
-    /// The row of a trial result, with no answers (yet).
+    /// The row of a trial result, with its answers if it has them.
     pub fn from_result(result: &TrialResult) -> Self {
         Self {
             participant: result.operator.clone(),
@@ -103,9 +105,9 @@ impl TrialRow {
             time_s: result.duration_s,
             collisions: result.collisions,
             success: result.success,
-            q1: None,
-            q2: None,
-            q3: None,
+            q1: result.answers.map(|a| a.q1),
+            q2: result.answers.map(|a| a.q2),
+            q3: result.answers.map(|a| a.q3),
             predicted_at_half: result.predicted_at_half,
             changed_mind: result.changed_mind,
             autonomous: result.autonomous,
@@ -154,6 +156,66 @@ impl StudyDir {
         Ok(dir)
     }
 
+    /// Opens `path` for a study with people that `participant` joins: a new directory is
+    /// made; one that holds a study of the same design takes them in (they are added to
+    /// `study.json` if they are new); one that holds another study, or the participant with
+    /// another seed, is refused.
+    pub fn join(
+        path: &Path,
+        design: &StudyInfo,
+        participant: &ParticipantInfo,
+    ) -> Result<Self, Error> {
+        let file = path.join(STUDY);
+        if !file.exists() {
+            let info = StudyInfo {
+                participants: vec![participant.clone()],
+                ..design.clone()
+            };
+            return Self::create(path, &info);
+        }
+        let dir = Self {
+            path: path.to_owned(),
+        };
+        let mut held = dir.info()?;
+        let same = (held.kind, held.seed, held.trials_per_method, &held.methods)
+            == (
+                design.kind,
+                design.seed,
+                design.trials_per_method,
+                &design.methods,
+            );
+        if !same {
+            return Err(Error::Mismatch {
+                path: dir.path,
+                reason: format!(
+                    "{:?} seed {} with {} trials per method, not {:?} seed {} with {}",
+                    held.kind,
+                    held.seed,
+                    held.trials_per_method,
+                    design.kind,
+                    design.seed,
+                    design.trials_per_method
+                ),
+            });
+        }
+        match held.participants.iter().find(|p| p.id == participant.id) {
+            Some(p) if p == participant => return Ok(dir),
+            Some(p) => {
+                return Err(Error::Mismatch {
+                    path: dir.path,
+                    reason: format!("{} with seed {}, not {}", p.id, p.seed, participant.seed),
+                });
+            }
+            None => held.participants.push(participant.clone()),
+        }
+        // Written aside and renamed over: an interrupted write leaves the study as it was.
+        let text = serde_json::to_string_pretty(&held).map_err(|e| format(&file, None, e))?;
+        let aside = path.join(format!("{STUDY}.new"));
+        std::fs::write(&aside, text + "\n").map_err(|e| io(&aside, e))?;
+        std::fs::rename(&aside, &file).map_err(|e| io(&file, e))?;
+        Ok(dir)
+    }
+
     /// The study at `path`, to read.
     pub fn open(path: &Path) -> Result<Self, Error> {
         let dir = Self {
@@ -188,7 +250,9 @@ impl StudyDir {
         out.sync_data().map_err(|e| io(&file, e))
     }
 
-    /// Every finished trial, in the order they finished.
+    /// Every finished trial, in the order they finished. A trial kept twice (a person's,
+    /// once as it ended and again with the answers; or one run again after a session was
+    /// interrupted before its answers) is the last row kept of it.
     pub fn trials(&self) -> Result<Vec<TrialRow>, Error> {
         let file = self.path.join(TRIALS);
         let text = match std::fs::read_to_string(&file) {
@@ -196,7 +260,8 @@ impl StudyDir {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
             Err(e) => return Err(io(&file, e)),
         };
-        let mut rows = Vec::new();
+        let mut rows: Vec<TrialRow> = Vec::new();
+        let mut at: HashMap<(String, u32), usize> = HashMap::new();
         for (i, line) in text.lines().enumerate() {
             if line.trim().is_empty() {
                 continue;
@@ -217,7 +282,13 @@ impl StudyDir {
                     format!("answer {q} is not 1 to 7"),
                 ));
             }
-            rows.push(row);
+            match at.entry((row.participant.clone(), row.trial)) {
+                Entry::Occupied(kept) => rows[*kept.get()] = row,
+                Entry::Vacant(new) => {
+                    new.insert(rows.len());
+                    rows.push(row);
+                }
+            }
         }
         Ok(rows)
     }
@@ -313,6 +384,53 @@ mod tests {
         assert_eq!(again.trials().expect("read"), [row(1), row(2)]);
         let err = StudyDir::create(&path, &info(StudyKind::Simulated)).expect_err("another study");
         assert!(matches!(err, Error::Mismatch { .. }), "{err}");
+    }
+
+    #[test]
+    fn people_join_a_study_one_by_one_and_a_trial_kept_again_is_its_last_row() {
+        let tmp = tempfile::tempdir().expect("a directory");
+        let path = tmp.path().join("people");
+        let design = StudyInfo {
+            participants: Vec::new(),
+            ..info(StudyKind::People)
+        };
+        let p = |id: &str, seed| ParticipantInfo {
+            id: id.into(),
+            seed,
+            model: None,
+        };
+        let dir = StudyDir::join(&path, &design, &p("P01", 70)).expect("made");
+        StudyDir::join(&path, &design, &p("P02", 71)).expect("a second joins");
+        StudyDir::join(&path, &design, &p("P01", 70)).expect("the first comes back");
+        let ids: Vec<String> = dir
+            .info()
+            .expect("read")
+            .participants
+            .into_iter()
+            .map(|p| p.id)
+            .collect();
+        assert_eq!(ids, ["P01", "P02"]);
+        let reseeded = StudyDir::join(&path, &design, &p("P01", 1)).expect_err("another seed");
+        assert!(
+            reseeded.to_string().contains("P01 with seed 70"),
+            "{reseeded}"
+        );
+        let longer = StudyInfo {
+            trials_per_method: 5,
+            ..design.clone()
+        };
+        assert!(StudyDir::join(&path, &longer, &p("P03", 72)).is_err());
+
+        let unanswered = TrialRow {
+            q1: None,
+            q2: None,
+            q3: None,
+            ..row(1)
+        };
+        dir.append(&unanswered).expect("kept as it ended");
+        dir.append(&row(2)).expect("kept");
+        dir.append(&row(1)).expect("kept with the answers");
+        assert_eq!(dir.trials().expect("read"), [row(1), row(2)]);
     }
 
     #[test]

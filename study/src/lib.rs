@@ -40,6 +40,7 @@
 mod dir;
 mod error;
 mod figure;
+mod people;
 mod population;
 mod report;
 mod simulate;
@@ -47,6 +48,7 @@ mod simulate;
 pub use dir::{ParticipantInfo, StudyDir, StudyInfo, StudyKind, TrialRow};
 pub use error::Error;
 pub use figure::{Figure, draw_all};
+pub use people::{Listening, PeopleSession, schedule};
 pub use population::Population;
 pub use report::{EFFECTS, Measure, MeasureTests, MethodSummary, Report, trials_csv};
 pub use simulate::{Simulation, participant_id};

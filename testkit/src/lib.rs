@@ -4,12 +4,14 @@
 mod error;
 mod port;
 mod process;
+mod scene;
 mod session;
 mod state;
 
 pub use error::Error;
 pub use port::free_port;
 pub use process::{Process, Signal};
+pub use scene::shelf_scene;
 
 pub use session::session_pair;
 pub use state::{StateBuilder, robot_state, trial_result};

@@ -100,6 +100,7 @@ pub fn trial_result(operator: &str, robot: &str, trial: u32) -> TrialResult {
         predicted_at_half: None,
         changed_mind: false,
         autonomous: false,
+        answers: None,
     }
 }
 

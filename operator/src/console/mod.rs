@@ -47,6 +47,7 @@ use crate::command::Commands;
 use crate::config::ConsoleConfig;
 use crate::markers::{self, MarkerStyle, PathShown};
 use crate::seen::SeenRx;
+use crate::study::person::Desk;
 use access::{Access, token_param};
 use session::{Challenge, Page, Slot, page_session};
 
@@ -178,6 +179,8 @@ struct Hub {
     open: AtomicUsize,
     /// The e-stop clear waiting for its page's confirmation.
     clear: Mutex<Option<Challenge>>,
+    /// The study session run from this console, if one is.
+    desk: Option<Desk>,
 }
 
 /// Locks `m`, recovering the data if a handler panicked while holding it: every value kept
@@ -193,6 +196,7 @@ impl Hub {
         driver: Driver,
         seen: SeenRx,
         commands: Commands,
+        desk: Option<Desk>,
     ) -> Self {
         let (frames, _) = broadcast::channel(8);
         Self {
@@ -211,6 +215,7 @@ impl Hub {
             refusals: Mutex::new(BTreeMap::new()),
             open: AtomicUsize::new(0),
             clear: Mutex::new(None),
+            desk,
         }
     }
 
@@ -265,6 +270,7 @@ impl Console {
         seen: SeenRx,
         commands: Commands,
         style: MarkerStyle,
+        desk: Option<Desk>,
     ) -> Result<Self, Error> {
         let token = config.resolve_token()?;
         let tls = match (&config.tls_cert, &config.tls_key) {
@@ -283,7 +289,7 @@ impl Console {
         })?;
         let url = config.url(addr, &token);
         let access = Access::new(&config, addr, token);
-        let hub = Arc::new(Hub::new(config, access, driver, seen, commands));
+        let hub = Arc::new(Hub::new(config, access, driver, seen, commands, desk));
         let app = Router::new()
             .route("/", get(page))
             .route("/ws", get(socket))
@@ -613,6 +619,7 @@ fn status(
         "view_age_ms": view_age,
         "stale_view_ms": hub.config.stale_view_ms,
         "stale": view_age.is_some_and(|a| a > u64::from(hub.config.stale_view_ms)),
+        "study": hub.desk.as_ref().map(Desk::json),
     })
 }
 

@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use atmas_proto::msg::{AutonomyAction, Eye, Method, Pose};
+use atmas_proto::msg::{AutonomyAction, Eye, Likert, Method, Pose};
 use atmas_proto::time::now_ns;
 use axum::body::Bytes;
 use axum::extract::ws::{CloseFrame, Message, WebSocket};
@@ -22,6 +22,7 @@ use serde_json::json;
 use tokio::sync::{broadcast, mpsc};
 
 use super::{Driver, HAND_RANGE_M, Hub, lock, status};
+use crate::study::person::{Desk, DeskRefusal};
 
 /// How long a page has to confirm an e-stop clear it asked for.
 pub(crate) const CLEAR_CONFIRM_WITHIN: Duration = Duration::from_secs(5);
@@ -433,6 +434,12 @@ pub(crate) enum Refusal {
     UnknownFrame { eye: Eye, seq: u64 },
     #[error("the command could not be sent: {0}")]
     Send(String),
+    #[error("this console runs no study session")]
+    NoStudy,
+    #[error("no trial is running: start the next trial first")]
+    BetweenTrials,
+    #[error("{0}")]
+    Study(#[from] DeskRefusal),
 }
 
 impl Refusal {
@@ -452,6 +459,9 @@ impl Refusal {
             Refusal::NotVa(_) => "not_va",
             Refusal::UnknownFrame { .. } => "unknown_frame",
             Refusal::Send(_) => "send_failed",
+            Refusal::NoStudy => "no_study",
+            Refusal::BetweenTrials => "between_trials",
+            Refusal::Study(_) => "study_not_now",
         }
     }
 }
@@ -477,6 +487,10 @@ enum Input {
     Shown { eye: EyeName, seq: u64 },
     /// The page is alive: it sends this ten times a second, whatever its operator does.
     Heartbeat,
+    /// The participant starts the study session's trial `trial`.
+    StudyStart { trial: u32 },
+    /// The participant's answers to trial `trial`'s questions, each 1 to 7.
+    StudyAnswers { trial: u32, q1: u8, q2: u8, q3: u8 },
 }
 
 #[derive(Debug, Clone, Copy, Deserialize)]
@@ -572,11 +586,37 @@ async fn input(
                 position,
                 orientation,
             };
+            if !hub.desk.as_ref().is_none_or(Desk::trial_running) {
+                return Err(Refusal::BetweenTrials);
+            }
             hand(hub, page, pose, clutch, grip).await
         }
         Input::ConfirmClearEstop { challenge } => confirm_clear(hub, id, &challenge).await,
         Input::Autonomy { action } => switch(hub, id, action, has_control()).await,
+        Input::StudyStart { trial } => {
+            let desk = study_desk(hub, has_control())?;
+            desk.start(trial)?;
+            Ok(None)
+        }
+        Input::StudyAnswers { trial, q1, q2, q3 } => {
+            let desk = study_desk(hub, has_control())?;
+            let answers = Likert { q1, q2, q3 };
+            answers
+                .validate()
+                .map_err(|e| Refusal::OutOfRange(e.to_string()))?;
+            desk.answer(trial, answers)?;
+            Ok(None)
+        }
     }
+}
+
+/// The study session's desk, for the page in control: the participant's.
+fn study_desk(hub: &Hub, has_control: bool) -> Result<&Desk, Refusal> {
+    let desk = hub.desk.as_ref().ok_or(Refusal::NoStudy)?;
+    if !has_control {
+        return Err(Refusal::NoControl);
+    }
+    Ok(desk)
 }
 
 /// The page in control sends a hand pose: within reach of the mapping, and a valid pose.
@@ -619,6 +659,9 @@ async fn switch(
         Switch::Estop => AutonomyAction::EStop,
         Switch::ClearEstop => return ask_clear(hub, id),
         Switch::Grant | Switch::Revoke if !has_control => return Err(Refusal::NoControl),
+        Switch::Grant if !hub.desk.as_ref().is_none_or(Desk::trial_running) => {
+            return Err(Refusal::BetweenTrials);
+        }
         Switch::Grant => {
             let method = hub.seen.borrow().method;
             if !method.is_some_and(Method::may_switch) {
@@ -764,6 +807,10 @@ mod tests {
 
     impl Rig {
         async fn new(driver: Driver, method: Method) -> Self {
+            Self::with_desk(driver, method, None).await
+        }
+
+        async fn with_desk(driver: Driver, method: Method, desk: Option<Desk>) -> Self {
             let session = bus::open(&ZenohSettings::default())
                 .await
                 .expect("a lone peer");
@@ -796,7 +843,7 @@ mod tests {
                 ..Seen::default()
             });
             Self {
-                hub: Hub::new(config, access, driver, seen_rx, commands),
+                hub: Hub::new(config, access, driver, seen_rx, commands, desk),
                 teleop,
                 autonomy,
                 seen,
@@ -1036,5 +1083,55 @@ mod tests {
         let confirm = json!({"type": "confirm_clear_estop", "challenge": nonce});
         assert_eq!(code(rig.send(1, confirm).await), "accepted");
         assert_eq!(rig.next_request().await, AutonomyAction::ClearEStop);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+    async fn in_a_study_session_the_page_in_control_starts_trials_answers_and_drives_only_in_one() {
+        use crate::study::person::{Phase, desk};
+        let (desk, tx) = desk("P07", &crate::SessionConfig::default());
+        let mut rig = Rig::with_desk(Driver::Person, Method::Va, Some(desk)).await;
+        let start = json!({"type": "study_start", "trial": 1});
+        let answers =
+            |q1: u8| json!({"type": "study_answers", "trial": 1, "q1": q1, "q2": 4, "q3": 7});
+        assert_eq!(code(rig.send(1, start.clone()).await), "no_control");
+        rig.send(1, json!({"type": "control", "take": true}))
+            .await
+            .expect("control");
+        assert_eq!(code(rig.send(1, start.clone()).await), "study_not_now");
+        tx.phase(Phase::Waiting { trial: 1 });
+        assert_eq!(code(rig.send(1, hand(0.3)).await), "between_trials");
+        let grant = json!({"type": "autonomy", "action": "grant"});
+        assert_eq!(code(rig.send(1, grant.clone()).await), "between_trials");
+        assert_eq!(code(rig.send(2, start.clone()).await), "no_control");
+        assert_eq!(code(rig.send(1, start).await), "accepted");
+        tx.phase(Phase::Running {
+            trial: 1,
+            since: Instant::now(),
+        });
+        assert_eq!(code(rig.send(1, hand(0.3)).await), "accepted");
+        assert!(tokio::time::timeout(WAIT, rig.teleop.recv()).await.is_ok());
+        assert_eq!(code(rig.send(1, grant).await), "accepted");
+        assert_eq!(rig.next_request().await, AutonomyAction::Grant);
+        assert_eq!(code(rig.send(1, answers(5)).await), "study_not_now");
+        tx.phase(Phase::Questions { trial: 1 });
+        assert_eq!(code(rig.send(1, answers(8)).await), "out_of_range");
+        assert_eq!(code(rig.send(1, answers(0)).await), "out_of_range");
+        assert_eq!(code(rig.send(1, answers(5)).await), "accepted");
+        let estop = json!({"type": "autonomy", "action": "estop"});
+        assert_eq!(code(rig.send(2, estop).await), "accepted", "a stop always");
+        assert_eq!(rig.next_request().await, AutonomyAction::EStop);
+        let shown = status(&rig.hub, Some(1), None, true);
+        assert_eq!(shown["study"]["phase"], "questions");
+        assert_eq!(shown["study"]["participant"], "P07");
+
+        let plain = Rig::new(Driver::Person, Method::Va).await;
+        plain
+            .send(1, json!({"type": "control", "take": true}))
+            .await
+            .expect("control");
+        let start = json!({"type": "study_start", "trial": 1});
+        assert_eq!(code(plain.send(1, start).await), "no_study");
+        assert_eq!(code(plain.send(1, hand(0.3)).await), "accepted");
+        assert!(status(&plain.hub, Some(1), None, true)["study"].is_null());
     }
 }

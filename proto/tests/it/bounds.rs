@@ -230,6 +230,11 @@ fn state_kinds() {
         predicted_at_half: Some(true),
         changed_mind: true,
         autonomous: true,
+        answers: Some(atmas_proto::msg::Likert {
+            q1: 7,
+            q2: 7,
+            q3: 7,
+        }),
     });
 }
 
