@@ -178,8 +178,8 @@ async fn session(people: &PeopleSession, config: Option<&Path>, out: &Path) -> a
     let outcome = async {
         let plan = atmas_study::schedule(&session, &site, &robot, &station).await?;
         println!(
-            "participant {who} seed {} ({} trials):",
-            station.seed,
+            "participant {who}, study seed {} ({} trials; the same command gives the same ones):",
+            people.seed,
             plan.len()
         );
         for p in &plan {

@@ -141,9 +141,11 @@ impl Report {
             ids.dedup();
             ids
         };
+        let n = participants.len();
+        let plural = if n == 1 { "" } else { "s" };
         let label = match info.kind {
-            StudyKind::Simulated => format!("{} simulated participants", participants.len()),
-            StudyKind::People => format!("{} participants", participants.len()),
+            StudyKind::Simulated => format!("{n} simulated participant{plural}"),
+            StudyKind::People => format!("{n} participant{plural}"),
         };
         let summaries = info.methods.iter().map(|&m| summary(m, rows)).collect();
         let tests: Vec<MeasureTests> = Measure::ALL

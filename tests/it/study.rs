@@ -1,6 +1,8 @@
 //! The study harness end to end in one process: the simulated participant completes a trial
 //! with each method, through the same teleop and autonomy path a person uses.
 
+mod session;
+
 use std::time::Duration;
 
 use atmas_operator::{InputConfig, StudyConfig};

@@ -140,6 +140,8 @@ impl Phase {
 #[derive(Debug, Clone)]
 struct Row {
     planned: Planned,
+    /// Run and answered in an earlier sitting of the session.
+    earlier: bool,
     time_s: Option<f64>,
     success: Option<bool>,
     answers: Option<Likert>,
@@ -271,6 +273,7 @@ impl Desk {
                     "trial": r.planned.trial,
                     "method": r.planned.method.as_str(),
                     "item": r.planned.item,
+                    "earlier": r.earlier,
                     "time_s": r.time_s,
                     "success": r.success,
                     "answers": r.answers.map(|a| [a.q1, a.q2, a.q3]),
@@ -279,7 +282,8 @@ impl Desk {
             .collect();
         json!({
             "participant": s.participant,
-            "seed": s.seed,
+            // As text: a page's numbers are doubles, which do not hold every u64.
+            "seed": s.seed.to_string(),
             "time_limit_s": s.time_limit_s,
             "phase": s.phase.name(),
             "trial": s.phase.trial(),
@@ -358,6 +362,7 @@ pub(crate) async fn run(
             .iter()
             .map(|p| Row {
                 planned: p.clone(),
+                earlier: p.trial <= config.resume_after,
                 time_s: None,
                 success: None,
                 answers: None,
@@ -599,6 +604,7 @@ mod tests {
         tx.status.send_modify(|s| {
             s.rows = vec![Row {
                 planned: planned(1),
+                earlier: false,
                 time_s: Some(4.5),
                 success: Some(false),
                 answers: Some(answers),
