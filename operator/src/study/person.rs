@@ -621,6 +621,113 @@ mod tests {
         assert!(tx.started(2).await.is_err(), "no console, no start");
     }
 
+    #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+    async fn a_trial_ends_when_its_item_is_in_the_bin_and_notes_the_robots_pick() {
+        use atmas_proto::bus::{self, ZenohSettings};
+        use atmas_proto::msg::{IntentUpdate, PickPhase, WorldReport};
+        let session = bus::open(&ZenohSettings::default())
+            .await
+            .expect("a lone peer");
+        let keys = Keys::new("unit").expect("a site");
+        let commands = Commands::new(
+            "r1".into(),
+            "P07",
+            Publisher::declare(&session, keys.port("r1", port::TELEOP))
+                .await
+                .expect("teleop"),
+            Publisher::declare(&session, keys.port("r1", port::AUTONOMY))
+                .await
+                .expect("autonomy"),
+            Publisher::declare(&session, keys.port("r1", port::HEARTBEAT))
+                .await
+                .expect("heartbeat"),
+        );
+        let scene = atmas_testkit::shelf_scene("r1");
+        let goal = &scene.goals[1];
+        let target = goal.pose.position;
+        let planned = Planned {
+            trial: 4,
+            method: Method::Va,
+            target: goal.id,
+            item: goal.name.clone(),
+        };
+        let (seen_tx, mut seen) = watch::channel(crate::seen::Seen::default());
+        let (_desk, tx) = desk("P07", &SessionConfig::default());
+        let state = |seq, at: [f64; 3]| atmas_testkit::robot_state("r1").seq(seq).ee_at(at).build();
+        let far = [target[0] - 0.4, target[1], target[2]];
+        let near = [target[0] - 0.1, target[1], target[2]];
+        let feed = async {
+            let put = |s: RobotState| seen_tx.send_modify(|x| x.state = Some(s));
+            put(state(1, far));
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            put(state(2, far));
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            seen_tx.send_modify(|x| {
+                x.intent = Some((
+                    Instant::now(),
+                    IntentUpdate {
+                        robot: "r1".into(),
+                        seq: 1,
+                        state_seq: 2,
+                        state_stamp_ns: 0,
+                        library_version: 1,
+                        beliefs: Vec::new(),
+                        predicted: Some(planned.target),
+                        confidence: 0.9,
+                    },
+                ))
+            });
+            let mut picking = state(3, near);
+            picking.autonomy = Autonomy::Executing {
+                goal: planned.target,
+                phase: PickPhase::Retreat,
+            };
+            put(picking);
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            let mut binned = state(4, near);
+            binned.world = Some(WorldReport {
+                collisions: 2,
+                in_bin: vec![planned.target],
+            });
+            put(binned);
+        };
+        let config = SessionConfig {
+            time_limit_s: 20.0,
+            ..SessionConfig::default()
+        };
+        let (result, ()) = tokio::join!(
+            one(
+                &commands, &mut seen, &config, &planned, 1, &scene, "P07", &tx
+            ),
+            feed
+        );
+        let result = result.expect("the trial ends");
+        assert!(result.success, "{result:?}");
+        assert!(result.autonomous, "the robot picked it");
+        assert_eq!(result.predicted_at_half, Some(true));
+        assert_eq!(result.collisions, 2);
+        assert_eq!((result.trial, result.method), (4, Method::Va));
+        assert!(result.duration_s < 10.0, "{result:?}");
+        assert_eq!(result.answers, None, "asked after");
+
+        let (seen_tx, mut seen) = watch::channel(crate::seen::Seen::default());
+        seen_tx.send_modify(|x| x.state = Some(state(9, far)));
+        let short = SessionConfig {
+            time_limit_s: 0.3,
+            ..SessionConfig::default()
+        };
+        let timed_out = one(
+            &commands, &mut seen, &short, &planned, 1, &scene, "P07", &tx,
+        )
+        .await
+        .expect("the trial ends");
+        assert!(!timed_out.success && !timed_out.autonomous, "{timed_out:?}");
+        assert!(timed_out.duration_s >= 0.3, "{timed_out:?}");
+        assert_eq!(timed_out.predicted_at_half, None, "never half-way");
+        drop(seen_tx);
+        bus::close(&session, Duration::from_secs(1)).await;
+    }
+
     #[test]
     fn a_session_resumed_past_its_end_is_refused() {
         let config = SessionConfig {
