@@ -1,0 +1,199 @@
+//! A node on one Zenoh session as a second session sees it, the way a ROS 2 node on rmw_zenoh
+//! would: its liveliness tokens, and its samples with their attachments.
+
+use std::collections::BTreeSet;
+use std::time::Duration;
+
+use atmas_ros2::attachment::{Attachment, gid};
+use atmas_ros2::msg::{Float64MultiArray, JointState};
+use atmas_ros2::qos::Qos;
+use atmas_ros2::{Node, cdr};
+use zenoh::Session;
+
+const PATIENCE: Duration = Duration::from_secs(10);
+
+/// Two peers on loopback that find each other only through the port given.
+async fn pair() -> (Session, Session) {
+    let port = {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").expect("a free port");
+        l.local_addr().expect("an address").port()
+    };
+    let open = |listen: bool| {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .expect("config");
+        let endpoints = format!("[\"tcp/127.0.0.1:{port}\"]");
+        let key = if listen {
+            "listen/endpoints"
+        } else {
+            "connect/endpoints"
+        };
+        c.insert_json5(key, &endpoints).expect("config");
+        zenoh::open(c)
+    };
+    let a = open(true).await.expect("the first session");
+    let b = open(false).await.expect("the second session");
+    (a, b)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_node_shows_in_the_graph_and_its_samples_carry_rmw_zenohs_attachment() {
+    let (ours, ros) = pair().await;
+    let graph = ros
+        .liveliness()
+        .declare_subscriber("@ros2_lv/0/**")
+        .history(true)
+        .await
+        .expect("graph subscriber");
+    let node = Node::new(&ours, 0, "/", "atmas_edge")
+        .await
+        .expect("a node");
+    let joints = node
+        .publisher::<JointState>("/joint_states", Qos::reliable(10))
+        .await
+        .expect("a publisher");
+    let (tx, mut commands) = tokio::sync::mpsc::channel(8);
+    let subscription = node
+        .subscription::<Float64MultiArray>(
+            "/forward_position_controller/commands",
+            Qos::reliable(10),
+            move |r| {
+                let _ = tx.try_send(r);
+            },
+        )
+        .await
+        .expect("a subscription");
+
+    let zid = ours.zid().to_string();
+    let mut tokens = BTreeSet::new();
+    while tokens.len() < 3 {
+        let sample = tokio::time::timeout(PATIENCE, graph.recv_async())
+            .await
+            .expect("the node's tokens in time")
+            .expect("open");
+        tokens.insert(sample.key_expr().as_str().to_owned());
+    }
+    let prefix = format!("@ros2_lv/0/{zid}/");
+    let ends: Vec<String> = tokens
+        .iter()
+        .map(|t| {
+            let rest = t.strip_prefix(&prefix).expect("our zid");
+            // Past the node and entity ids.
+            rest.splitn(3, '/').nth(2).expect("a kind").to_owned()
+        })
+        .collect();
+    assert!(ends.contains(&"NN/%/%/atmas_edge".to_owned()), "{tokens:?}");
+    let mp = "MP/%/%/atmas_edge/%joint_states/sensor_msgs::msg::dds_::JointState_/\
+              RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e/::,10:,:,:,,";
+    let ms = "MS/%/%/atmas_edge/%forward_position_controller%commands/\
+              std_msgs::msg::dds_::Float64MultiArray_/\
+              RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f/::,10:,:,:,,";
+    assert!(ends.contains(&mp.to_owned()), "{tokens:?}");
+    assert!(ends.contains(&ms.to_owned()), "{tokens:?}");
+    let node_ids: BTreeSet<&str> = tokens
+        .iter()
+        .map(|t| t[prefix.len()..].split('/').next().expect("a node id"))
+        .collect();
+    assert_eq!(node_ids.len(), 1, "one node: {tokens:?}");
+    let mp_token = tokens.iter().find(|t| t.contains("/MP/")).expect("MP");
+
+    // Its samples, as a ROS 2 subscription takes them.
+    let samples = ros
+        .declare_subscriber(joints.key())
+        .await
+        .expect("a raw subscriber");
+    assert_eq!(
+        joints.key(),
+        "0/joint_states/sensor_msgs::msg::dds_::JointState_/\
+         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
+    );
+    let state = JointState {
+        name: vec!["panda_joint1".into(), "panda_joint2".into()],
+        position: vec![0.1, -0.2],
+        ..JointState::default()
+    };
+    let mut seen = Vec::new();
+    while seen.len() < 2 {
+        joints.put(&state).expect("published");
+        if let Ok(Ok(sample)) =
+            tokio::time::timeout(Duration::from_millis(200), samples.recv_async()).await
+        {
+            seen.push(sample);
+        }
+    }
+    for (sample, _) in seen.iter().zip(1i64..) {
+        let a = Attachment::decode(&sample.attachment().expect("attached").to_bytes())
+            .expect("rmw_zenoh's");
+        assert_eq!(a.source_gid, gid(mp_token));
+        assert_eq!(a.source_gid, joints.gid());
+        assert!(a.source_timestamp > 1_700_000_000_000_000_000);
+        let got: JointState = cdr::decode(&sample.payload().to_bytes()).expect("CDR");
+        assert_eq!(got, state);
+    }
+    let sequence: Vec<i64> = seen
+        .iter()
+        .map(|s| {
+            Attachment::decode(&s.attachment().expect("attached").to_bytes())
+                .expect("ok")
+                .sequence_number
+        })
+        .collect();
+    assert!(
+        sequence.windows(2).all(|w| w[1] > w[0]) && sequence[0] >= 1,
+        "one count per publisher from 1: {sequence:?}"
+    );
+
+    // What a ROS 2 publisher sends it, and what it does not take.
+    let command = Float64MultiArray {
+        data: vec![0.5; 7],
+        ..Float64MultiArray::default()
+    };
+    let attachment = Attachment {
+        sequence_number: 1,
+        source_timestamp: 5,
+        source_gid: [3; 16],
+    }
+    .encode()
+    .to_vec();
+    let key = subscription.key().to_owned();
+    let good = cdr::encode(&command).expect("encodes");
+    let got = loop {
+        ros.put(&key, good.clone())
+            .attachment(attachment.clone())
+            .await
+            .expect("put");
+        if let Ok(Some(r)) = tokio::time::timeout(Duration::from_millis(200), commands.recv()).await
+        {
+            break r;
+        }
+    };
+    assert_eq!(got.msg, command);
+    assert_eq!(got.attachment.source_gid, [3; 16]);
+    let before = subscription.counts();
+    ros.put(&key, good.clone()).await.expect("no attachment");
+    ros.put(&key, vec![0, 1, 0, 0, 9])
+        .attachment(attachment.clone())
+        .await
+        .expect("garbage");
+    ros.put(&key, vec![0u8; 70_000])
+        .attachment(attachment.clone())
+        .await
+        .expect("too big");
+    let deadline = std::time::Instant::now() + PATIENCE;
+    loop {
+        let c = subscription.counts();
+        if c.no_attachment > before.no_attachment
+            && c.malformed > before.malformed
+            && c.too_big > before.too_big
+        {
+            assert_eq!(c.taken, before.taken, "none of them delivered");
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "counted: {c:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(commands.try_recv().is_err(), "nothing bad was delivered");
+    drop((joints, subscription, node));
+    ours.close().await.expect("closed");
+    ros.close().await.expect("closed");
+}
