@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use atmas_proto::msg::{MAX_FRAME_SIDE, StereoCamera};
 use serde::{Deserialize, Serialize};
+use zenoh::Session;
 
 use crate::Error;
 use crate::control::controller::ControlConfig;
@@ -11,6 +12,7 @@ use crate::control::executor::grasp_orientation;
 use crate::driver::Driver;
 use crate::kinematics::chain::{Chain, PANDA_BASE, SHIPPED_PANDA};
 use crate::kinematics::ik::{Goal, Solver, SolverOptions};
+use crate::ros2::{Ros2Arm, Ros2Config};
 use crate::sim::replay::{Replay, SHIPPED_REACH};
 use crate::sim::simulator::Simulator;
 use crate::sim::world::{World, default_camera};
@@ -153,6 +155,8 @@ pub enum DriverConfig {
         #[serde(default)]
         start: Option<Vec<f64>>,
     },
+    /// A real arm under ros2_control, over rmw_zenoh ([`Ros2Config`]).
+    Ros2(Ros2Config),
     /// Replay a recorded end-effector trajectory.
     Replay {
         /// A `t,x,y,z` CSV file; the shipped reach when absent.
@@ -234,16 +238,7 @@ impl DriverConfig {
                 tip,
                 start,
             } => {
-                let chain = match urdf {
-                    Some(path) => Chain::from_urdf_file(path, base, tip)?,
-                    None => Chain::from_urdf(SHIPPED_PANDA, base, tip)?,
-                };
-                if chain.meshes_skipped() > 0 {
-                    tracing::warn!(
-                        meshes = chain.meshes_skipped(),
-                        "collision meshes are not checked; only primitive shapes count"
-                    );
-                }
+                let chain = chain(urdf.as_deref(), base, tip)?;
                 let q = match start {
                     Some(q) => q.clone(),
                     None => ready_joints(&chain, tool_pitch)?,
@@ -254,6 +249,12 @@ impl DriverConfig {
                     World::shelf(robot).with_camera(camera),
                 )?))
             }
+            DriverConfig::Ros2(_) => Err(Error::Config {
+                field: "driver.kind",
+                reason: "the ros2 driver talks to the robot over the bus; build it with \
+                         EdgeConfig::build_driver_on"
+                    .into(),
+            }),
             DriverConfig::Replay { file: None, looped } => Ok(Box::new(
                 Replay::from_csv(SHIPPED_REACH, *looped).map_err(|source| Error::Trajectory {
                     path: "<shipped reach>".into(),
@@ -279,14 +280,46 @@ impl DriverConfig {
     }
 }
 
+/// The chain from `base` to `tip` of a URDF file, or of the shipped Panda.
+fn chain(urdf: Option<&std::path::Path>, base: &str, tip: &str) -> Result<Chain, Error> {
+    let chain = match urdf {
+        Some(path) => Chain::from_urdf_file(path, base, tip)?,
+        None => Chain::from_urdf(SHIPPED_PANDA, base, tip)?,
+    };
+    if chain.meshes_skipped() > 0 {
+        tracing::warn!(
+            meshes = chain.meshes_skipped(),
+            "collision meshes are not checked; only primitive shapes count"
+        );
+    }
+    Ok(chain)
+}
+
 impl EdgeConfig {
-    /// Builds the configured robot driver.
+    /// Builds the configured robot driver, one that needs no bus (the simulator, a replay).
     pub fn build_driver(&self) -> Result<Box<dyn Driver>, Error> {
         self.driver.build(
             &self.robot,
             self.control.pick.tool_pitch,
             self.camera.calibration(),
         )
+    }
+
+    /// Builds the configured robot driver, any of them: a ROS 2 robot is reached on
+    /// `session`. Blocks until it is connected, so it is called off the async threads (in
+    /// `spawn_blocking`), where the runtime's handle runs the connection.
+    pub fn build_driver_on(&self, session: &Session) -> Result<Box<dyn Driver>, Error> {
+        let DriverConfig::Ros2(ros) = &self.driver else {
+            return self.build_driver();
+        };
+        let chain = chain(ros.urdf.as_deref(), &ros.base, &ros.tip)?;
+        let world = World::shelf(&self.robot).with_camera(self.camera.calibration());
+        let handle = tokio::runtime::Handle::try_current().map_err(|_| Error::Config {
+            field: "driver.kind",
+            reason: "the ros2 driver is built within the edge's runtime".into(),
+        })?;
+        let arm = handle.block_on(Ros2Arm::connect(session, &self.robot, chain, world, ros))?;
+        Ok(Box::new(arm))
     }
 
     /// Checks every setting, naming the first bad one.
@@ -306,6 +339,9 @@ impl EdgeConfig {
                     self.realtime_priority
                 ),
             });
+        }
+        if let DriverConfig::Ros2(ros) = &self.driver {
+            ros.validate()?;
         }
         self.control.validate()?;
         self.camera.validate()

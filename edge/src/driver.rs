@@ -45,6 +45,27 @@ impl HoldSwitch {
     }
 }
 
+/// Why a driver cannot vouch for what it measured: the loop holds the arm while it lasts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Fault {
+    /// The arm has not been measured yet.
+    #[error("no measurement from the robot yet")]
+    NoMeasurement,
+    /// The newest measurement is this old, over the driver's limit.
+    #[error("the robot's newest measurement is {age_ms} ms old")]
+    Stale {
+        /// Its age.
+        age_ms: u64,
+    },
+    /// The arm is this far from where it was commanded, over the driver's limit: it does not
+    /// follow (blocked, or its controller is not running).
+    #[error("the robot is {error_mrad} mrad from its command: it does not follow")]
+    Tracking {
+        /// The largest joint's error.
+        error_mrad: u64,
+    },
+}
+
 /// A robot the control loop drives.
 pub trait Driver: Send + std::fmt::Debug {
     /// The mode the arm is in while this driver runs it undisturbed.
@@ -60,6 +81,12 @@ pub trait Driver: Send + std::fmt::Debug {
     /// The switch that holds the arm from another thread, for a driver whose arm could move
     /// on its own while the loop is stalled; `None` when nothing moves between steps.
     fn hold_switch(&self) -> Option<HoldSwitch> {
+        None
+    }
+
+    /// Why the last measurement is not to be trusted, if it is not: the loop holds the arm and
+    /// reports a driver fault until it is again.
+    fn fault(&self) -> Option<Fault> {
         None
     }
 }
@@ -78,4 +105,11 @@ pub trait Arm: Send + std::fmt::Debug {
 
     /// The known world around the arm: what autonomous paths are checked against.
     fn world(&self) -> &World;
+
+    /// Stops commanding the arm while it is emergency-stopped, for an arm whose own
+    /// controller must then be left alone (a real robot's, which holds its last target);
+    /// `false` for one held by commanding it where it is, as the simulator is.
+    fn halt(&mut self) -> bool {
+        false
+    }
 }

@@ -7,6 +7,19 @@ pub enum Error {
     /// A protocol or bus operation failed.
     #[error(transparent)]
     Proto(#[from] atmas_proto::Error),
+    /// The ROS 2 side failed: a name ROS would refuse, or the bus.
+    #[error("ROS 2: {0}")]
+    Ros2(#[from] atmas_ros2::Error),
+    /// The robot said nothing on its joint-state topic in time.
+    #[error(
+        "no joint states on {topic} within {within_s} s: is the robot's driver running, on this Zenoh network and ROS domain?"
+    )]
+    NoJointStates {
+        /// The topic.
+        topic: String,
+        /// How long it waited.
+        within_s: u64,
+    },
     /// The configuration is unusable.
     #[error("edge config `{field}`: {reason}")]
     Config {

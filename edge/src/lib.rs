@@ -62,6 +62,7 @@ mod driver;
 mod error;
 mod kinematics;
 mod node;
+mod ros2;
 mod sim;
 
 pub use config::{CameraConfig, DriverConfig, EdgeConfig};
@@ -74,7 +75,7 @@ pub use control::latch::Latch;
 pub use control::refusal::GrantRefusal;
 pub use control::servo::{Servo, ServoOptions, Tracking};
 pub use control::teleop::{Teleop, TeleopConfig};
-pub use driver::{Arm, Driver, HoldSwitch, Measurement};
+pub use driver::{Arm, Driver, Fault, HoldSwitch, Measurement};
 pub use error::Error;
 pub use kinematics::chain::{
     Chain, ChainJoint, ChainLink, JointKind, PANDA_BASE, PANDA_HAND, SHIPPED_PANDA,
@@ -82,6 +83,7 @@ pub use kinematics::chain::{
 pub use kinematics::geometry::{Aabb, Shape, Solid};
 pub use kinematics::ik::{Goal, Outcome, Residual, Solver, SolverOptions, Tolerance};
 pub use node::run;
+pub use ros2::{Ros2Arm, Ros2Command, Ros2Config};
 pub use sim::camera::{Camera, SimCamera, View};
 pub use sim::replay::{Replay, SHIPPED_REACH};
 pub use sim::simulator::Simulator;

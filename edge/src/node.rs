@@ -318,7 +318,16 @@ pub async fn run(
     let robot = config.robot.as_str();
     let latch = config.estop_latch.clone().map(Latch::new);
     let latched = latch.as_ref().is_some_and(Latch::engaged);
-    let mut controller = controller(&config, latch.is_some(), latched)?;
+    let driver = {
+        let (config, session) = (config.clone(), session.clone());
+        tokio::task::spawn_blocking(move || config.build_driver_on(&session))
+            .await
+            .map_err(|_| Error::Config {
+                field: "driver",
+                reason: "building the driver panicked".into(),
+            })??
+    };
+    let mut controller = controller(&config, driver, latch.is_some(), latched);
     let inbox = Arc::new(Inbox::new());
     let (outbox, bell) = Outbox::new().map_err(|source| Error::Io {
         path: "<edge control loop bell>".into(),
@@ -365,6 +374,7 @@ pub async fn run(
         },
         ports,
         config: config.clone(),
+        session: session.clone(),
         latch,
         inbox,
         outbox,
@@ -381,18 +391,23 @@ pub async fn run(
 
 /// The controller, still stopped if the latch file says the robot was emergency-stopped
 /// before this start.
-fn controller(config: &EdgeConfig, on_disk: bool, latched: bool) -> Result<Controller, Error> {
+fn controller(
+    config: &EdgeConfig,
+    driver: Box<dyn Driver>,
+    on_disk: bool,
+    latched: bool,
+) -> Controller {
     let robot = config.robot.as_str();
     if !on_disk {
         tracing::info!(%robot, "the e-stop latch is kept in memory only: a restarted edge forgets a stop; set [edge] estop_latch to keep it on disk");
     }
-    let controller = Controller::new(robot.to_owned(), config.build_driver()?, config.control);
-    Ok(if latched {
+    let controller = Controller::new(robot.to_owned(), driver, config.control);
+    if latched {
         tracing::warn!(%robot, "the robot was emergency-stopped before this start: it stays stopped until the stop is cleared");
         controller.latched()
     } else {
         controller
-    })
+    }
 }
 
 /// Stops the control loop (which holds the arm) and then the camera.
@@ -414,6 +429,8 @@ struct Pump {
     edge: Edge,
     ports: Ports,
     config: EdgeConfig,
+    /// What a ROS 2 driver rebuilt on a reset connects on.
+    session: Session,
     latch: Option<Latch>,
     inbox: Arc<Inbox>,
     outbox: Arc<Outbox>,
@@ -541,10 +558,12 @@ impl Pump {
         {
             Some(reason) => self.answer_reset(request, Err(reason)).await,
             None => {
-                let config = self.config.clone();
+                let (config, session) = (self.config.clone(), self.session.clone());
                 self.reset = Some(PendingReset {
                     request,
-                    build: Some(tokio::task::spawn_blocking(move || config.build_driver())),
+                    build: Some(tokio::task::spawn_blocking(move || {
+                        config.build_driver_on(&session)
+                    })),
                 });
             }
         }

@@ -45,6 +45,15 @@ pub enum Error {
     /// A sample's attachment is not rmw_zenoh's.
     #[error("attachment: {0}")]
     Attachment(&'static str),
+    /// The operating system refused.
+    #[error("{what}: {source}")]
+    Io {
+        /// What was being done.
+        what: &'static str,
+        /// Why not.
+        #[source]
+        source: std::io::Error,
+    },
     /// The Zenoh session failed.
     #[error("zenoh: {0}")]
     Zenoh(#[from] zenoh::Error),

@@ -32,6 +32,7 @@
 pub mod attachment;
 pub mod cdr;
 mod error;
+pub mod fake;
 pub mod msg;
 pub mod name;
 mod node;

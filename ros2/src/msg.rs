@@ -42,11 +42,23 @@ impl Time {
         }
     }
 
+    /// Now, by the system clock.
+    pub fn now() -> Self {
+        Self::from_ns(unix_ns())
+    }
+
     /// Nanoseconds after the Unix epoch; `None` before it.
     pub fn to_ns(self) -> Option<u64> {
         let sec = u64::try_from(self.sec).ok()?;
         Some(sec * 1_000_000_000 + u64::from(self.nanosec))
     }
+}
+
+/// Nanoseconds since the Unix epoch by the system clock (0 before it).
+pub fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 /// `builtin_interfaces/msg/Duration`.

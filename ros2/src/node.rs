@@ -227,7 +227,7 @@ impl<M: Message> Publisher<M> {
         let payload = cdr::encode(msg)?;
         let attachment = Attachment {
             sequence_number: self.sequence.fetch_add(1, Ordering::Relaxed),
-            source_timestamp: now_ns(),
+            source_timestamp: i64::try_from(crate::msg::unix_ns()).unwrap_or(i64::MAX),
             source_gid: self.gid,
         };
         self.publisher
@@ -306,10 +306,4 @@ impl Counts {
         counter.fetch_add(1, Ordering::Relaxed);
         tracing::debug!("ROS 2 sample dropped: {e}");
     }
-}
-
-fn now_ns() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
 }

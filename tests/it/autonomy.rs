@@ -38,7 +38,7 @@ async fn state_where(
 }
 
 /// Reaches towards the bottle until the cloud predicts it, then grants autonomy.
-async fn reach_and_grant(
+pub(crate) async fn reach_and_grant(
     operator: &Station,
     intents: &mut Subscription<IntentUpdate>,
     states: &mut Subscription<RobotState>,

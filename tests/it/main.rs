@@ -14,6 +14,7 @@ mod one_process;
 mod play;
 mod processes;
 mod record;
+mod ros2;
 mod routing;
 mod safety;
 mod station;

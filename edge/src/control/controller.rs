@@ -25,7 +25,7 @@ use crate::control::executor::{Pick, PickConfig};
 use crate::control::refusal::GrantRefusal;
 use crate::control::servo::{Servo, ServoOptions};
 use crate::control::teleop::{Rejected, Teleop, TeleopConfig, isometry};
-use crate::driver::{Driver, Measurement};
+use crate::driver::{Driver, Fault, Measurement};
 use crate::kinematics::ik::Goal;
 use crate::sim::world::World;
 
@@ -840,7 +840,8 @@ impl Controller {
             self.hold_still();
         }
         let m = self.driver.step(step);
-        let m = if finite(&m) {
+        let fault = self.driver.fault();
+        let m = if fault.is_none() && finite(&m) {
             if self.per_trial.hold == Some(HoldReason::DriverFault)
                 && self.per_trial.measured.is_none()
             {
@@ -858,7 +859,7 @@ impl Controller {
             }
             m
         } else {
-            self.driver_fault();
+            self.driver_fault(fault);
             match &self.per_trial.measured {
                 Some(last) => last.clone(),
                 None => Measurement {
@@ -891,11 +892,18 @@ impl Controller {
         state
     }
 
-    fn driver_fault(&mut self) {
+    /// The driver cannot be trusted this tick (`fault`, or it measured a non-finite value).
+    fn driver_fault(&mut self, fault: Option<Fault>) {
         self.counts.driver_faults += 1;
         if self.per_trial.hold != Some(HoldReason::DriverFault) || self.per_trial.measured.is_some()
         {
-            tracing::error!(robot = %self.robot, "the driver measured a non-finite value: holding");
+            match fault {
+                Some(f) => tracing::error!(robot = %self.robot, "driver fault: {f}; holding"),
+                None => tracing::error!(
+                    robot = %self.robot,
+                    "the driver measured a non-finite value: holding"
+                ),
+            }
         }
         self.per_trial.measured = None;
         self.per_trial.hold = Some(HoldReason::DriverFault);
@@ -962,7 +970,11 @@ impl Controller {
             Some(pick) => pick.closed(),
             None => self.per_trial.grip,
         };
+        let estopped = self.estopped;
         if let Some(arm) = self.driver.arm() {
+            if estopped && arm.halt() {
+                return;
+            }
             self.per_trial.joints_out.copy_from_slice(arm.joints());
             arm.command(&self.per_trial.joints_out, close);
         }

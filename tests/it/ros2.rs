@@ -1,0 +1,243 @@
+//! The edge driving a ros2_control robot over rmw_zenoh's wire: a fake one on its own Zenoh
+//! session that publishes joint states at 500 Hz and follows position commands with a
+//! first-order lag. Teleop moves it, a VA pick runs on it, stale joint states hold it and an
+//! e-stop stops the command stream; with a joint trajectory controller, teleop moves it too.
+
+use std::time::{Duration, Instant};
+
+use atmas_edge::{DriverConfig, Ros2Command, Ros2Config};
+use atmas_proto::bus::Subscription;
+use atmas_proto::keys::{Keys, port};
+use atmas_proto::msg::{
+    Autonomy, AutonomyAction, ControlMode, HoldReason, IntentUpdate, PickPhase, RobotState,
+};
+use atmas_ros2::fake::{Controller, FakeRobot, Running as FakeArm};
+
+use crate::harness::*;
+use crate::station::Station;
+
+const ROBOT: &str = "panda-1";
+
+/// A cloud, an edge with the ROS 2 driver, and the fake robot, each on a session of its own,
+/// and a fourth that watches.
+struct Rig {
+    keys: Keys,
+    sessions: Vec<zenoh::Session>,
+    states: Subscription<RobotState>,
+    intents: Subscription<IntentUpdate>,
+    arm: FakeArm,
+    nodes: Vec<Running>,
+    _dir: tempfile::TempDir,
+}
+
+impl Rig {
+    async fn start(prefix: &str, command: Ros2Command) -> Self {
+        let site = unique_site(prefix);
+        let keys = Keys::new(&site).expect("valid site");
+        let dir = tempfile::tempdir().expect("temp dir");
+        let sessions = mesh(4).await;
+        let (mut edge, cloud, _) = configs(&site, dir.path());
+        // Where the simulator would start: the tool at the layout's start point.
+        let ready = edge
+            .build_driver()
+            .expect("a simulator")
+            .arm()
+            .expect("an arm")
+            .joints()
+            .to_vec();
+        let controller = match &command {
+            Ros2Command::Position { topic } => Controller::Position(topic.clone()),
+            Ros2Command::Trajectory { topic, .. } => Controller::Trajectory(topic.clone()),
+        };
+        let arm = FakeRobot {
+            domain: 0,
+            joints: (1..=7).map(|i| format!("panda_joint{i}")).collect(),
+            start: ready,
+            rate_hz: 500.0,
+            tau_s: 0.03,
+            controller,
+        }
+        .start(&sessions[2])
+        .await
+        .expect("the fake robot");
+        edge.driver = DriverConfig::Ros2(Ros2Config {
+            command,
+            // A loaded two-core machine runs the fake robot's thread late now and then.
+            stale_after_ms: 250,
+            ..Ros2Config::default()
+        });
+        let observer = &sessions[3];
+        let states = Subscription::declare(observer, keys.port(ROBOT, port::STATE), 4096)
+            .await
+            .expect("subscribe");
+        let intents = Subscription::declare(observer, keys.port(ROBOT, port::INTENT), 4096)
+            .await
+            .expect("subscribe");
+        let cloud = spawn(&sessions[0], |s, stop| atmas_cloud::run(s, cloud, stop));
+        let edge = spawn(&sessions[1], |s, stop| atmas_edge::run(s, edge, stop));
+        Self {
+            keys,
+            sessions,
+            states,
+            intents,
+            arm,
+            nodes: vec![edge, cloud],
+            _dir: dir,
+        }
+    }
+
+    async fn station(&self) -> Station {
+        Station::start(&self.sessions[3], &self.keys, ROBOT, "s1").await
+    }
+
+    async fn until(&mut self, what: &str, wanted: impl Fn(&RobotState) -> bool) -> RobotState {
+        let mut last = None;
+        let found = tokio::time::timeout(PATIENCE, async {
+            loop {
+                let s = self.states.recv().await.expect("state stream").msg;
+                if wanted(&s) {
+                    return s;
+                }
+                last = Some(s);
+            }
+        })
+        .await;
+        found.unwrap_or_else(|_| {
+            let last = last.map(|s| (s.mode, s.ee.position, s.autonomy, s.refusals.count));
+            panic!("timed out waiting for {what}; last (mode, tool, autonomy, refusals): {last:?}")
+        })
+    }
+
+    /// Commands the fake robot takes in `window`.
+    async fn commands_in(&self, window: Duration) -> u64 {
+        let before = self.arm.commands();
+        tokio::time::sleep(window).await;
+        self.arm.commands() - before
+    }
+
+    async fn stop(self) {
+        for node in self.nodes {
+            node.stop().await;
+        }
+    }
+}
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt()
+}
+
+async fn teleop_moves_it(rig: &mut Rig) {
+    let first = rig.until("a state from the fake robot", |_| true).await;
+    let joints_before = rig.arm.joints();
+    let station = rig.station().await;
+    station.reach([0.1, 0.0, 0.0], 1.5).await;
+    let moved = rig
+        .until("the tool 5 cm further on", |s| {
+            distance(s.ee.position, first.ee.position) > 0.05
+        })
+        .await;
+    assert!(moved.joints.iter().all(|q| q.is_finite()));
+    let turned: f64 = rig
+        .arm
+        .joints()
+        .iter()
+        .zip(&joints_before)
+        .map(|(a, b)| (a - b).abs())
+        .sum();
+    assert!(
+        turned > 0.05,
+        "the fake arm's joints turned {turned} rad in all"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn teleop_moves_a_ros2_control_arm_and_stale_joint_states_hold_it() {
+    let mut rig = Rig::start("ros2-teleop", Ros2Command::default()).await;
+    teleop_moves_it(&mut rig).await;
+    assert!(
+        rig.commands_in(Duration::from_millis(300)).await > 50,
+        "a position command every tick"
+    );
+    rig.arm.pause_states(true);
+    rig.until("a hold for stale joint states", |s| {
+        s.mode == ControlMode::Hold(HoldReason::DriverFault)
+    })
+    .await;
+    // Settled into the hold, nothing more is sent: the controller keeps its last target.
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(rig.commands_in(Duration::from_millis(300)).await, 0);
+    rig.arm.pause_states(false);
+    rig.until("the driver measuring again", |s| {
+        s.mode != ControlMode::Hold(HoldReason::DriverFault)
+    })
+    .await;
+    rig.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estop_stops_the_command_stream_to_a_ros2_control_arm() {
+    let mut rig = Rig::start("ros2-estop", Ros2Command::default()).await;
+    rig.until("a state from the fake robot", |_| true).await;
+    let station = rig.station().await;
+    assert!(rig.commands_in(Duration::from_millis(300)).await > 50);
+    station.request(AutonomyAction::EStop).await;
+    rig.until("the e-stop", |s| s.mode == ControlMode::EStop)
+        .await;
+    let stopped_at = Instant::now();
+    assert_eq!(
+        rig.commands_in(Duration::from_millis(300)).await,
+        0,
+        "no command after the stop"
+    );
+    assert!(
+        rig.arm.last_command().is_some_and(|at| at <= stopped_at),
+        "the last command came before the stop was seen"
+    );
+    rig.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_va_pick_runs_on_a_ros2_control_arm() {
+    let mut rig = Rig::start("ros2-pick", Ros2Command::default()).await;
+    rig.until("a state from the fake robot", |_| true).await;
+    let station = rig.station().await;
+    let (intents, states) = (&mut rig.intents, &mut rig.states);
+    crate::autonomy::reach_and_grant(&station, intents, states).await;
+    let before = rig.arm.joints();
+    let carrying = rig
+        .until("the pick carrying its item to the bin", |s| {
+            matches!(
+                s.autonomy,
+                Autonomy::Executing {
+                    phase: PickPhase::ToBin,
+                    ..
+                }
+            )
+        })
+        .await;
+    let turned: f64 = rig
+        .arm
+        .joints()
+        .iter()
+        .zip(&before)
+        .map(|(a, b)| (a - b).abs())
+        .sum();
+    assert!(turned > 0.2, "the fake arm followed the pick: {turned} rad");
+    assert!(carrying.joints.iter().all(|q| q.is_finite()));
+    rig.until("the pick done, control back", |s| {
+        s.autonomy == Autonomy::Off && s.mode != ControlMode::Autonomous
+    })
+    .await;
+    rig.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn teleop_moves_an_arm_under_a_joint_trajectory_controller() {
+    let command = Ros2Command::Trajectory {
+        topic: "/joint_trajectory_controller/joint_trajectory".into(),
+        horizon_s: 0.05,
+    };
+    let mut rig = Rig::start("ros2-trajectory", command).await;
+    teleop_moves_it(&mut rig).await;
+    rig.stop().await;
+}
