@@ -9,6 +9,7 @@ use crate::Error;
 use crate::console::access::ConsoleToken;
 use crate::script::{HandScript, SHIPPED_HAND};
 use crate::study::{SessionConfig, StudyConfig};
+use crate::tracker::TrackerConfig;
 
 /// How the operator node runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -229,6 +230,8 @@ pub enum InputConfig {
     Console,
     /// A person at the operator console, running a study session's trials.
     Session(SessionConfig),
+    /// A hand tracked through ROS 2: a pose topic and a Joy topic's buttons.
+    Tracker(TrackerConfig),
 }
 
 fn yes() -> bool {
@@ -248,7 +251,8 @@ impl InputConfig {
             InputConfig::None
             | InputConfig::Participant(_)
             | InputConfig::Console
-            | InputConfig::Session(_) => Ok(None),
+            | InputConfig::Session(_)
+            | InputConfig::Tracker(_) => Ok(None),
             InputConfig::Script { file, looped } => {
                 let (path, text) = match file {
                     None => (
@@ -287,6 +291,7 @@ impl OperatorConfig {
                     });
                 }
             }
+            InputConfig::Tracker(tracker) => tracker.validate()?,
             InputConfig::None | InputConfig::Script { .. } | InputConfig::Console => {}
         }
         self.console.validate()?;

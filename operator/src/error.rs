@@ -9,6 +9,9 @@ pub enum Error {
     /// A protocol or bus operation failed.
     #[error(transparent)]
     Proto(#[from] atmas_proto::Error),
+    /// The ROS 2 side failed.
+    #[error("ROS 2: {0}")]
+    Ros2(#[from] atmas_ros2::Error),
     /// The configuration is unusable.
     #[error("operator config `{field}`: {reason}")]
     Config {

@@ -35,6 +35,7 @@ mod script;
 mod seen;
 mod snapshot;
 mod study;
+mod tracker;
 
 pub use config::{ConsoleConfig, InputConfig, OperatorConfig};
 pub use console::access::{BadToken, ConsoleToken};
@@ -45,3 +46,4 @@ pub use participant::{HumanModel, Participant};
 pub use script::{HandSample, HandScript, SHIPPED_HAND};
 pub use snapshot::{Snapshot, SnapshotOptions, snapshot};
 pub use study::{Planned, SessionConfig, StudyConfig};
+pub use tracker::TrackerConfig;

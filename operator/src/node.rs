@@ -353,6 +353,13 @@ fn start_input(w: &Wiring<'_>, desk: Option<DeskTx>) -> Result<Option<InputTask>
                 with_heartbeats(commands.clone(), trials).await
             }))
         }
+        InputConfig::Tracker(tracker) => {
+            let tracker = tracker.clone();
+            let node_name = format!("atmas_station_{}", id.replace('-', "_"));
+            Some(tokio::spawn(async move {
+                crate::tracker::run(&session, &node_name, &tracker, &commands).await
+            }))
+        }
         InputConfig::Session(config) => {
             let Some(desk) = desk else {
                 return Err(Error::Stopped("its study session has no desk"));

@@ -241,3 +241,81 @@ async fn teleop_moves_an_arm_under_a_joint_trajectory_controller() {
     teleop_moves_it(&mut rig).await;
     rig.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_hand_tracked_through_ros2_drives_the_robot_and_losing_it_holds_the_arm() {
+    use atmas_operator::{InputConfig, TrackerConfig};
+    use atmas_ros2::Node;
+    use atmas_ros2::msg::{Joy, Point, Pose, PoseStamped};
+    use atmas_ros2::qos::Qos;
+
+    let site = unique_site("ros2-tracker");
+    let keys = Keys::new(&site).expect("valid site");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let sessions = mesh(3).await;
+    let (edge, _, mut operator) = configs(&site, dir.path());
+    operator.console.enabled = false;
+    operator.input = InputConfig::Tracker(TrackerConfig::default());
+    let mut states = Subscription::declare(&sessions[2], keys.port(ROBOT, port::STATE), 4096)
+        .await
+        .expect("subscribe");
+    let edge = spawn(&sessions[0], |s, stop| atmas_edge::run(s, edge, stop));
+    let operator = spawn(&sessions[1], |s, stop| {
+        atmas_operator::run(s, operator, stop)
+    });
+    // The mocap bridge and the controller's joy node, as ROS 2 publishes them.
+    let bridge = Node::new(&sessions[2], 0, "/", "mocap_bridge")
+        .await
+        .expect("a node");
+    let poses = bridge
+        .publisher::<PoseStamped>("/hand/pose", Qos::sensor_data())
+        .await
+        .expect("pose publisher");
+    let joy = bridge
+        .publisher::<Joy>("/joy", Qos::sensor_data())
+        .await
+        .expect("joy publisher");
+    let first = tokio::time::timeout(PATIENCE, states.recv())
+        .await
+        .expect("a state")
+        .expect("open")
+        .msg;
+    for k in 0..=150 {
+        let x = 0.1 * f64::from(k) / 150.0;
+        let pose = PoseStamped {
+            pose: Pose {
+                position: Point { x, y: 0.0, z: 1.0 },
+                ..Pose::default()
+            },
+            ..PoseStamped::default()
+        };
+        poses.put(&pose).expect("pose");
+        joy.put(&Joy {
+            buttons: vec![1, 0],
+            ..Joy::default()
+        })
+        .expect("joy");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let deadline = Instant::now() + PATIENCE;
+    let mut moved = 0.0;
+    while moved < 0.05 {
+        assert!(Instant::now() < deadline, "the tool moved only {moved} m");
+        let s = states.recv().await.expect("open").msg;
+        moved = distance(s.ee.position, first.ee.position);
+    }
+    // The tracker goes quiet: no hand, no heartbeat, and the edge holds the arm.
+    tokio::time::timeout(PATIENCE, async {
+        loop {
+            let s = states.recv().await.expect("open").msg;
+            if s.mode == ControlMode::Hold(HoldReason::Deadman) {
+                return;
+            }
+        }
+    })
+    .await
+    .expect("a hold once the tracker is lost");
+    drop((poses, joy, bridge));
+    operator.stop().await;
+    edge.stop().await;
+}
