@@ -12,7 +12,7 @@ use crate::control::executor::grasp_orientation;
 use crate::driver::Driver;
 use crate::kinematics::chain::{Chain, PANDA_BASE, SHIPPED_PANDA};
 use crate::kinematics::ik::{Goal, Solver, SolverOptions};
-use crate::ros2::{Ros2Arm, Ros2Config};
+use crate::ros2::{JointStatesOut, Ros2Arm, Ros2Config};
 use crate::sim::replay::{Replay, SHIPPED_REACH};
 use crate::sim::simulator::Simulator;
 use crate::sim::world::{World, default_camera};
@@ -41,6 +41,9 @@ pub struct EdgeConfig {
     pub control: ControlConfig,
     /// The stereo camera.
     pub camera: CameraConfig,
+    /// The robot's joints as a ROS 2 `JointState` topic, for RViz and Foxglove's ROS 2 views;
+    /// none by default. A ROS 2 robot publishes its own.
+    pub ros2_joint_states: Option<JointStatesOut>,
 }
 
 impl Default for EdgeConfig {
@@ -55,6 +58,7 @@ impl Default for EdgeConfig {
             driver: DriverConfig::default(),
             control: ControlConfig::default(),
             camera: CameraConfig::default(),
+            ros2_joint_states: None,
         }
     }
 }
@@ -342,6 +346,9 @@ impl EdgeConfig {
         }
         if let DriverConfig::Ros2(ros) = &self.driver {
             ros.validate()?;
+        }
+        if let Some(out) = &self.ros2_joint_states {
+            out.validate()?;
         }
         self.control.validate()?;
         self.camera.validate()

@@ -25,13 +25,14 @@ use tokio::task::JoinHandle;
 use zenoh::Session;
 
 use crate::Error;
-use crate::config::EdgeConfig;
+use crate::config::{DriverConfig, EdgeConfig};
 use crate::control::control_loop::{
     self, Bell, Control, Inbox, LoopSettings, Outbox, Output, Snapshot,
 };
 use crate::control::controller::{CheckedPick, Controller};
 use crate::control::latch::Latch;
 use crate::driver::Driver;
+use crate::ros2::JointStates;
 use crate::sim::camera::{Camera, SimCamera, View};
 use crate::sim::world::World;
 
@@ -328,6 +329,18 @@ pub async fn run(
             })??
     };
     let mut controller = controller(&config, driver, latch.is_some(), latched);
+    let joint_states = match (&config.ros2_joint_states, controller.driver().arm()) {
+        (Some(out), Some(arm)) if !matches!(config.driver, DriverConfig::Ros2(_)) => {
+            let names = arm
+                .chain()
+                .joints()
+                .iter()
+                .map(|j| j.name().to_owned())
+                .collect();
+            Some(out.declare(&session, robot, names, config.rate_hz).await?)
+        }
+        _ => None,
+    };
     let inbox = Arc::new(Inbox::new());
     let (outbox, bell) = Outbox::new().map_err(|source| Error::Io {
         path: "<edge control loop bell>".into(),
@@ -375,6 +388,7 @@ pub async fn run(
         ports,
         config: config.clone(),
         session: session.clone(),
+        joint_states,
         latch,
         inbox,
         outbox,
@@ -431,6 +445,8 @@ struct Pump {
     config: EdgeConfig,
     /// What a ROS 2 driver rebuilt on a reset connects on.
     session: Session,
+    /// The robot's joints for ROS 2 tools, if they are shown.
+    joint_states: Option<JointStates>,
     latch: Option<Latch>,
     inbox: Arc<Inbox>,
     outbox: Arc<Outbox>,
@@ -538,6 +554,9 @@ impl Pump {
                 Ok(()) => self.edge.latched = stopped,
                 Err(e) => self.failed.latch.note(&e),
             }
+        }
+        if let Some(out) = self.joint_states.as_mut() {
+            out.state(&s);
         }
         match self.ports.state.put(&s).await {
             Ok(()) => self.edge.published += 1,

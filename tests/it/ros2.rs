@@ -319,3 +319,56 @@ async fn a_hand_tracked_through_ros2_drives_the_robot_and_losing_it_holds_the_ar
     operator.stop().await;
     edge.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_simulated_arm_shows_in_ros2_as_joint_states() {
+    use atmas_edge::JointStatesOut;
+    use atmas_ros2::Node;
+    use atmas_ros2::msg::JointState;
+    use atmas_ros2::qos::Qos;
+
+    let site = unique_site("ros2-joint-states");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let sessions = mesh(2).await;
+    let (mut edge, _, _) = configs(&site, dir.path());
+    edge.ros2_joint_states = Some(JointStatesOut::default());
+    let keys = Keys::new(&site).expect("valid site");
+    let mut states = Subscription::declare(&sessions[1], keys.port(ROBOT, port::STATE), 4096)
+        .await
+        .expect("subscribe");
+    let (tx, mut rx) = tokio::sync::mpsc::channel(1024);
+    // RViz's side: a ROS 2 node subscribing to /joint_states.
+    let rviz = Node::new(&sessions[1], 0, "/", "rviz")
+        .await
+        .expect("a node");
+    let _sub = rviz
+        .subscription::<JointState>("/joint_states", Qos::reliable(10), move |r| {
+            let _ = tx.try_send(r.msg);
+        })
+        .await
+        .expect("subscription");
+    let edge = spawn(&sessions[0], |s, stop| atmas_edge::run(s, edge, stop));
+    let state = tokio::time::timeout(PATIENCE, states.recv())
+        .await
+        .expect("a state")
+        .expect("open")
+        .msg;
+    let shown = tokio::time::timeout(PATIENCE, rx.recv())
+        .await
+        .expect("a joint state in ROS 2")
+        .expect("open");
+    let names: Vec<String> = (1..=7).map(|i| format!("panda_joint{i}")).collect();
+    assert_eq!(shown.name, names);
+    assert_eq!(shown.position.len(), 7);
+    // The arm is still: what ROS 2 sees is where the edge says it is.
+    for (a, b) in shown.position.iter().zip(&state.joints) {
+        assert!(
+            (a - b).abs() < 1e-6,
+            "{:?} vs {:?}",
+            shown.position,
+            state.joints
+        );
+    }
+    assert!(shown.header.stamp.to_ns().is_some_and(|ns| ns > 0));
+    edge.stop().await;
+}
