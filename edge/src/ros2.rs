@@ -554,7 +554,7 @@ impl JointStates {
     /// Publishes `state`, if it is one of the states due.
     pub(crate) fn state(&mut self, state: &atmas_proto::msg::RobotState) {
         self.seen += 1;
-        if (self.seen - 1) % self.every != 0 || state.joints.len() != self.names.len() {
+        if !(self.seen - 1).is_multiple_of(self.every) || state.joints.len() != self.names.len() {
             return;
         }
         let msg = JointState {
