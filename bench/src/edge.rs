@@ -130,28 +130,142 @@ fn percentile(sorted: &[u64], q: f64) -> u64 {
     atmas_proto::stats::percentile(sorted, q).unwrap_or(0)
 }
 
+/// The robot the edge drives in the benchmark.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BenchDriver {
+    /// The kinematic simulator.
+    Sim,
+    /// A fake ros2_control robot on the operator's session: joint states at 500 Hz, position
+    /// commands followed with a first-order lag.
+    Ros2,
+}
+
 /// Runs the edge on `edge_session` and a scripted operator on `operator_session` for
-/// `seconds` after a second of warm-up, then the Tokio-timer loop for as long, and prints both.
+/// `seconds` after a second of warm-up, and prints the loop's figures. With the simulator the
+/// same controller on a Tokio timer runs after it for as long; with the ROS 2 driver the
+/// simulator does, and the command stream's rate and state age are printed.
 pub(crate) async fn run(
     edge_session: Session,
     operator_session: Session,
     seconds: f64,
     rate_hz: f64,
+    driver: BenchDriver,
 ) -> Result<(), Error> {
     let config = EdgeConfig {
         site: "bench-edge".into(),
         rate_hz,
         ..EdgeConfig::default()
     };
+    let reports = drive(&edge_session, &operator_session, &config, seconds).await?;
+    let node = Figures::of_reports(&reports)?;
+    println!(
+        "edge control loop, {rate_hz} Hz, kinematic simulator, Panda servo, teleop at 100 Hz over TCP loopback, {:.1} s each",
+        node.window_s
+    );
+    node.print("edge node (own thread, absolute deadlines)", rate_hz);
+    print_work(&reports);
+    match driver {
+        BenchDriver::Sim => {
+            let timer =
+                tokio_timer_loop(&edge_session, &operator_session, &config, seconds).await?;
+            timer.print("Tokio interval timer, same controller", rate_hz);
+        }
+        BenchDriver::Ros2 => {
+            ros2(&edge_session, &operator_session, config, seconds, &node).await?;
+        }
+    }
+    Ok(())
+}
+
+/// The same teleop on a fake ros2_control robot: the loop's figures, and the command stream
+/// the robot took beside the simulator's (one command a tick, measured in the tick).
+async fn ros2(
+    edge_session: &Session,
+    operator_session: &Session,
+    sim: EdgeConfig,
+    seconds: f64,
+    simulated: &Figures,
+) -> Result<(), Error> {
+    use atmas_ros2::fake::{Controller, FakeRobot};
+    let ready = sim
+        .build_driver()?
+        .arm()
+        .map(|a| a.joints().to_vec())
+        .unwrap_or_default();
+    let topic = "/forward_position_controller/commands".to_owned();
+    let commands = atmas_edge::Ros2Command::Position {
+        topic: topic.clone(),
+    };
+    let arm = FakeRobot {
+        domain: 0,
+        joints: (1..=7).map(|i| format!("panda_joint{i}")).collect(),
+        start: ready,
+        rate_hz: 500.0,
+        tau_s: 0.03,
+        controller: Controller::Position(topic),
+    }
+    .start(operator_session)
+    .await?;
+    let config = EdgeConfig {
+        driver: atmas_edge::DriverConfig::Ros2(atmas_edge::Ros2Config {
+            command: commands,
+            stale_after_ms: 100,
+            ..atmas_edge::Ros2Config::default()
+        }),
+        ..sim
+    };
+    let taken_before = arm.commands();
+    let reports = drive(edge_session, operator_session, &config, seconds).await?;
+    let taken = arm.commands() - taken_before;
+    let node = Figures::of_reports(&reports)?;
+    let rate = config.rate_hz;
+    node.print("edge node, ROS 2 driver, fake ros2_control robot", rate);
+    print_work(&reports);
+    let (Some(first), Some(last)) = (reports.first(), reports.last()) else {
+        return Err(Error::NoReport("edge"));
+    };
+    let delta = |name: &str| last.counter(name) - first.counter(name);
+    let sent = delta("driver.ros2.commands_sent");
+    println!(
+        "    command stream: {:.1} commands/s sent ({} failed), the robot took {taken} in the run; joint states taken {:.1}/s, dropped {} (missing joint {}, non-finite {}, malformed {}); simulator beside it: {:.1} commands/s, state measured in the tick",
+        sent as f64 / node.window_s,
+        delta("driver.ros2.commands_failed"),
+        delta("driver.ros2.states_taken") as f64 / node.window_s,
+        delta("driver.ros2.states_missing_joint")
+            + delta("driver.ros2.states_non_finite")
+            + delta("driver.ros2.states_malformed"),
+        delta("driver.ros2.states_missing_joint"),
+        delta("driver.ros2.states_non_finite"),
+        delta("driver.ros2.states_malformed"),
+        simulated.ticks as f64 / simulated.window_s,
+    );
+    println!(
+        "    state-to-command latency (a joint state's arrival to the command computed from it leaving): p50 {} µs, p99 {} µs (median window); driver faults {}",
+        median_window(&reports, "driver.ros2.state_age_us.p50"),
+        median_window(&reports, "driver.ros2.state_age_us.p99"),
+        delta("control.driver_faults"),
+    );
+    drop(arm);
+    Ok(())
+}
+
+/// Runs the edge as `config` says with the hand streaming, and returns its health reports
+/// after the warm-up.
+async fn drive(
+    edge_session: &Session,
+    operator_session: &Session,
+    config: &EdgeConfig,
+    seconds: f64,
+) -> Result<Vec<NodeHealth>, Error> {
     let keys = Keys::new(&config.site)?;
     let robot = config.robot.clone();
     let mut health = Subscription::declare(
-        &operator_session,
+        operator_session,
         keys.health_port(NodeKind::Edge, &robot),
         64,
     )
     .await?;
-    let teleop = Publisher::declare(&operator_session, keys.port(&robot, port::TELEOP)).await?;
+    let teleop = Publisher::declare(operator_session, keys.port(&robot, port::TELEOP)).await?;
     let stop = CancellationToken::new();
     let edge = tokio::spawn({
         let (stop, config) = (stop.clone(), config.clone());
@@ -175,17 +289,7 @@ pub(crate) async fn run(
     driving.await.map_err(|e| Error::Task("hand", e))??;
     stop.cancel();
     edge.await.map_err(|e| Error::Task("edge", e))??;
-    let node = Figures::of_reports(&reports)?;
-    println!(
-        "edge control loop, {rate_hz} Hz, kinematic simulator, Panda servo, teleop at 100 Hz over TCP loopback, {:.1} s each",
-        node.window_s
-    );
-    node.print("edge node (own thread, absolute deadlines)", rate_hz);
-    print_work(&reports);
-
-    let timer = tokio_timer_loop(&edge_session, &operator_session, &config, seconds).await?;
-    timer.print("Tokio interval timer, same controller", rate_hz);
-    Ok(())
+    Ok(reports)
 }
 
 /// The same controller, subscriptions and state publishing on a `tokio::time::interval`, the

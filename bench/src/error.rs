@@ -19,6 +19,9 @@ pub enum Error {
     /// The edge node under measurement failed.
     #[error(transparent)]
     Edge(#[from] atmas_edge::Error),
+    /// The ROS 2 side failed.
+    #[error("ROS 2: {0}")]
+    Ros2(#[from] atmas_ros2::Error),
     /// The cloud node under measurement failed.
     #[error(transparent)]
     Cloud(#[from] atmas_cloud::Error),

@@ -81,6 +81,10 @@ pub enum Bench {
         /// Control rate, Hz.
         #[arg(long = "rate", alias = "rate-hz", default_value_t = 500.0)]
         rate_hz: f64,
+        /// The robot: the simulator (beside the same controller on a Tokio timer), or a fake
+        /// ros2_control robot over rmw_zenoh's wire (beside the simulator).
+        #[arg(long, value_enum, default_value = "sim")]
+        driver: edge::BenchDriver,
     },
 }
 
@@ -106,9 +110,13 @@ pub async fn run(what: Bench) -> Result<(), Error> {
             let (a, b) = atmas_testkit::session_pair().await?;
             console::run(a, b, seconds, &chromium).await
         }
-        Bench::Edge { seconds, rate_hz } => {
+        Bench::Edge {
+            seconds,
+            rate_hz,
+            driver,
+        } => {
             let (a, b) = atmas_testkit::session_pair().await?;
-            edge::run(a, b, seconds, rate_hz).await
+            edge::run(a, b, seconds, rate_hz, driver).await
         }
     }
 }

@@ -89,6 +89,11 @@ pub trait Driver: Send + std::fmt::Debug {
     fn fault(&self) -> Option<Fault> {
         None
     }
+
+    /// The driver's own counts, for the edge's health report.
+    fn counters(&self) -> Vec<atmas_proto::msg::Counter> {
+        Vec::new()
+    }
 }
 
 /// An arm that follows joint targets.

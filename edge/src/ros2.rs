@@ -28,6 +28,9 @@ use crate::error::Error;
 use crate::kinematics::chain::Chain;
 use crate::sim::world::World;
 
+/// Commands whose state age the latency figures are taken over.
+const AGES: usize = 1000;
+
 /// How long the driver waits for the robot's first joint state.
 const FIRST_STATE_WITHIN: Duration = Duration::from_secs(5);
 
@@ -212,9 +215,13 @@ pub struct Ros2Arm {
     /// The gripper command last sent, if any was.
     gripper_sent: Option<bool>,
     halted: bool,
-    /// Commands that could not be published.
+    /// Commands published, and those that could not be.
+    sent: u64,
     send_failures: u64,
-    _subscription: Subscription,
+    /// How old the joint state was when each of the last commands went out, µs: the
+    /// state-to-command latency on the edge's side.
+    ages_us: std::collections::VecDeque<u64>,
+    subscription: Subscription,
     _node: Node,
 }
 
@@ -286,8 +293,10 @@ impl Ros2Arm {
             close: false,
             gripper_sent: None,
             halted: false,
+            sent: 0,
             send_failures: 0,
-            _subscription: subscription,
+            ages_us: std::collections::VecDeque::with_capacity(AGES),
+            subscription,
             _node: node,
         })
     }
@@ -312,6 +321,15 @@ impl Ros2Arm {
                 }],
             }),
         };
+        if sent.is_ok() {
+            self.sent += 1;
+            if let Some((_, at)) = &lock(&self.latest).q {
+                if self.ages_us.len() == AGES {
+                    self.ages_us.pop_front();
+                }
+                self.ages_us.push_back(at.elapsed().as_micros() as u64);
+            }
+        }
         if let Err(e) = sent {
             self.send_failures += 1;
             if self.send_failures % 500 == 1 {
@@ -426,6 +444,30 @@ impl Driver for Ros2Arm {
 
     fn fault(&self) -> Option<Fault> {
         self.fault
+    }
+
+    fn counters(&self) -> Vec<atmas_proto::msg::Counter> {
+        use atmas_proto::health::counter;
+        let taken = self.subscription.counts();
+        let (missing, non_finite) = self.dropped();
+        let mut out = vec![
+            counter("driver.ros2.commands_sent", self.sent),
+            counter("driver.ros2.commands_failed", self.send_failures),
+            counter("driver.ros2.states_taken", taken.taken),
+            counter("driver.ros2.states_malformed", taken.malformed),
+            counter("driver.ros2.states_too_big", taken.too_big),
+            counter("driver.ros2.states_unattached", taken.no_attachment),
+            counter("driver.ros2.states_missing_joint", missing),
+            counter("driver.ros2.states_non_finite", non_finite),
+        ];
+        let mut ages: Vec<u64> = self.ages_us.iter().copied().collect();
+        ages.sort_unstable();
+        for (name, q) in [("p50", 0.5), ("p99", 0.99)] {
+            if let Some(v) = atmas_proto::stats::percentile(&ages, q) {
+                out.push(counter(format!("driver.ros2.state_age_us.{name}"), v));
+            }
+        }
+        out
     }
 }
 

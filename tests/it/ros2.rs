@@ -153,7 +153,35 @@ async fn teleop_moves_it(rig: &mut Rig) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn teleop_moves_a_ros2_control_arm_and_stale_joint_states_hold_it() {
     let mut rig = Rig::start("ros2-teleop", Ros2Command::default()).await;
+    let mut health = Subscription::declare(
+        &rig.sessions[3],
+        rig.keys
+            .health_port(atmas_proto::msg::NodeKind::Edge, ROBOT),
+        64,
+    )
+    .await
+    .expect("health");
     teleop_moves_it(&mut rig).await;
+    // The driver's counts are in the edge's health report.
+    let report = tokio::time::timeout(PATIENCE, async {
+        loop {
+            let r = health.recv().await.expect("open").msg;
+            if r.counter("driver.ros2.commands_sent") > 0 {
+                return r;
+            }
+        }
+    })
+    .await
+    .expect("a report with the driver's counts");
+    assert!(report.counter("driver.ros2.states_taken") > 0);
+    assert_eq!(report.counter("driver.ros2.states_missing_joint"), 0);
+    assert!(
+        report
+            .counters
+            .iter()
+            .any(|c| c.name == "driver.ros2.state_age_us.p99"),
+        "the state-to-command latency"
+    );
     assert!(
         rig.commands_in(Duration::from_millis(300)).await > 50,
         "a position command every tick"

@@ -589,6 +589,7 @@ impl Ticker {
         counters.extend(gate_counters("autonomy", c.request_counts()));
         counters.extend(gate_counters("heartbeat", c.heartbeat_counts()));
         counters.extend(c.counts().counters());
+        counters.extend(c.driver_counters());
         counters.push(counter(
             "control.outputs_dropped",
             self.outbox.dropped.load(Ordering::Relaxed),

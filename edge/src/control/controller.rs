@@ -1125,6 +1125,11 @@ impl Controller {
     pub fn driver(&mut self) -> &mut dyn Driver {
         self.driver.as_mut()
     }
+
+    /// The driver's own counts.
+    pub fn driver_counters(&self) -> Vec<atmas_proto::msg::Counter> {
+        self.driver.counters()
+    }
 }
 
 #[cfg(test)]
