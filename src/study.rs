@@ -11,6 +11,21 @@ use atmas_proto::msg::NodeKind;
 use atmas_study::{PeopleSession, Report, Simulation, StudyDir};
 use tokio_util::sync::CancellationToken;
 
+/// What every study's trials are.
+#[derive(Debug, clap::Args)]
+pub(crate) struct Protocol {
+    /// The study's seed: the same seed gives the same participants and schedules (with a
+    /// person's id, their schedule).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Trials of each method per participant.
+    #[arg(long, default_value_t = 5)]
+    trials_per_method: u32,
+    /// A trial not done by then fails, s.
+    #[arg(long, default_value_t = 60.0)]
+    time_limit: f64,
+}
+
 #[derive(Debug, clap::Subcommand)]
 pub(crate) enum Study {
     /// Run simulated participants through the study's schedule, all at once on one bus of
@@ -19,15 +34,8 @@ pub(crate) enum Study {
         /// How many participants.
         #[arg(long, default_value_t = 7)]
         participants: u32,
-        /// The study's seed: the same seed gives the same participants and schedules.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Trials of each method per participant.
-        #[arg(long, default_value_t = 5)]
-        trials_per_method: u32,
-        /// A trial not done by then fails, s.
-        #[arg(long, default_value_t = 60.0)]
-        time_limit: f64,
+        #[command(flatten)]
+        protocol: Protocol,
         /// The study directory.
         #[arg(long)]
         out: PathBuf,
@@ -43,15 +51,8 @@ pub(crate) enum Study {
         /// `atmas up`; defaults without one.
         #[arg(long, short)]
         config: Option<PathBuf>,
-        /// The study's seed: with the participant's id it gives their schedule.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Trials of each method.
-        #[arg(long, default_value_t = 5)]
-        trials_per_method: u32,
-        /// A trial not done by then fails, s.
-        #[arg(long, default_value_t = 60.0)]
-        time_limit: f64,
+        #[command(flatten)]
+        protocol: Protocol,
         /// The study directory, shared by all its participants.
         #[arg(long, default_value = "study-people")]
         out: PathBuf,
@@ -71,16 +72,14 @@ pub(crate) async fn run(what: Study) -> anyhow::Result<()> {
     match what {
         Study::Simulate {
             participants,
-            seed,
-            trials_per_method,
-            time_limit,
+            protocol,
             out,
         } => {
             let simulation = Simulation {
                 participants,
-                trials_per_method,
-                time_limit_s: time_limit,
-                ..Simulation::paper(seed)
+                trials_per_method: protocol.trials_per_method,
+                time_limit_s: protocol.time_limit,
+                ..Simulation::paper(protocol.seed)
             };
             simulation.validate()?;
             let info = simulation.info();
@@ -107,16 +106,14 @@ pub(crate) async fn run(what: Study) -> anyhow::Result<()> {
         Study::Session {
             participant,
             config,
-            seed,
-            trials_per_method,
-            time_limit,
+            protocol,
             out,
         } => {
             let people = PeopleSession {
                 participant,
-                seed,
-                trials_per_method,
-                time_limit_s: time_limit,
+                seed: protocol.seed,
+                trials_per_method: protocol.trials_per_method,
+                time_limit_s: protocol.time_limit,
             };
             session(&people, config.as_deref(), &out).await
         }

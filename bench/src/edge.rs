@@ -196,16 +196,9 @@ async fn ros2(
     let commands = atmas_edge::Ros2Command::Position {
         topic: topic.clone(),
     };
-    let arm = FakeRobot {
-        domain: 0,
-        joints: (1..=7).map(|i| format!("panda_joint{i}")).collect(),
-        start: ready,
-        rate_hz: 500.0,
-        tau_s: 0.03,
-        controller: Controller::Position(topic),
-    }
-    .start(operator_session)
-    .await?;
+    let arm = FakeRobot::panda(ready, Controller::Position(topic))
+        .start(operator_session)
+        .await?;
     let config = EdgeConfig {
         driver: atmas_edge::DriverConfig::Ros2(atmas_edge::Ros2Config {
             command: commands,

@@ -60,6 +60,19 @@ pub struct Running {
 }
 
 impl FakeRobot {
+    /// A Panda (`panda_joint1` … `panda_joint7`) at `start` on ROS domain 0: joint states at
+    /// 500 Hz, a 30 ms lag, commanded by `controller`.
+    pub fn panda(start: Vec<f64>, controller: Controller) -> Self {
+        Self {
+            domain: 0,
+            joints: (1..=7).map(|i| format!("panda_joint{i}")).collect(),
+            start,
+            rate_hz: 500.0,
+            tau_s: 0.03,
+            controller,
+        }
+    }
+
     /// Starts it on `session`.
     pub async fn start(self, session: &Session) -> Result<Running, Error> {
         let node = Node::new(session, self.domain, "/", "fake_ros2_control").await?;

@@ -49,17 +49,10 @@ impl Rig {
             Ros2Command::Position { topic } => Controller::Position(topic.clone()),
             Ros2Command::Trajectory { topic, .. } => Controller::Trajectory(topic.clone()),
         };
-        let arm = FakeRobot {
-            domain: 0,
-            joints: (1..=7).map(|i| format!("panda_joint{i}")).collect(),
-            start: ready,
-            rate_hz: 500.0,
-            tau_s: 0.03,
-            controller,
-        }
-        .start(&sessions[2])
-        .await
-        .expect("the fake robot");
+        let arm = FakeRobot::panda(ready, controller)
+            .start(&sessions[2])
+            .await
+            .expect("the fake robot");
         edge.driver = DriverConfig::Ros2(Ros2Config {
             command,
             // A loaded two-core machine runs the fake robot's thread late now and then.
