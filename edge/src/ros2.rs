@@ -203,8 +203,9 @@ pub struct Ros2Arm {
     dropped: Arc<Dropped>,
     stale_after: Duration,
     max_tracking_error: f64,
-    /// The joints as the robot last reported them.
+    /// The joints as the robot last reported them, and when that report arrived.
     measured: Vec<f64>,
+    measured_at: Instant,
     /// The joints last commanded: what the servo steps from, so that the robot's lag behind
     /// its command does not slow every step down to it.
     target: Vec<f64>,
@@ -252,8 +253,8 @@ impl Ros2Arm {
                     Ok(q) => lock(&into).q = Some((q, r.at)),
                     Err(counter) => {
                         let c = match counter {
-                            Drop::Missing => &seen_drop.missing,
-                            Drop::NonFinite => &seen_drop.non_finite,
+                            Rejected::Missing => &seen_drop.missing,
+                            Rejected::NonFinite => &seen_drop.non_finite,
                         };
                         if c.fetch_add(1, Ordering::Relaxed) % 500 == 0 {
                             tracing::warn!(
@@ -287,6 +288,7 @@ impl Ros2Arm {
             max_tracking_error: config.max_tracking_error_rad,
             target: q.clone(),
             measured: q,
+            measured_at: Instant::now(),
             fault: None,
             commander,
             gripper,
@@ -301,10 +303,11 @@ impl Ros2Arm {
         })
     }
 
-    fn send(&mut self, joints: &[f64]) {
+    /// Sends the joint targets (and the gripper, if it changed).
+    fn send(&mut self) {
         let sent = match &self.commander {
             Commander::Position(p) => p.put(&Float64MultiArray {
-                data: joints.to_vec(),
+                data: self.target.clone(),
                 ..Float64MultiArray::default()
             }),
             Commander::Trajectory(p, horizon) => p.put(&JointTrajectory {
@@ -312,7 +315,7 @@ impl Ros2Arm {
                 header: Header::default(),
                 joint_names: self.names.clone(),
                 points: vec![JointTrajectoryPoint {
-                    positions: joints.to_vec(),
+                    positions: self.target.clone(),
                     time_from_start: RosDuration {
                         sec: 0,
                         nanosec: (horizon * 1e9) as u32,
@@ -321,19 +324,21 @@ impl Ros2Arm {
                 }],
             }),
         };
-        if sent.is_ok() {
-            self.sent += 1;
-            if let Some((_, at)) = &lock(&self.latest).q {
+        match sent {
+            Ok(()) => {
+                self.sent += 1;
+                // The measurement this command was computed from is the last step's.
                 if self.ages_us.len() == AGES {
                     self.ages_us.pop_front();
                 }
-                self.ages_us.push_back(at.elapsed().as_micros() as u64);
+                self.ages_us
+                    .push_back(self.measured_at.elapsed().as_micros() as u64);
             }
-        }
-        if let Err(e) = sent {
-            self.send_failures += 1;
-            if self.send_failures % 500 == 1 {
-                tracing::warn!(failures = self.send_failures, "joint command not sent: {e}");
+            Err(e) => {
+                self.send_failures += 1;
+                if self.send_failures % 500 == 1 {
+                    tracing::warn!(failures = self.send_failures, "joint command not sent: {e}");
+                }
             }
         }
         if let Some(g) = &self.gripper
@@ -353,22 +358,26 @@ impl Ros2Arm {
 
 /// Why a joint state was not taken.
 #[derive(Debug, Clone, Copy)]
-enum Drop {
+enum Rejected {
     Missing,
     NonFinite,
 }
 
 /// `msg`'s positions in the order of `names`.
-fn ordered(names: &[String], msg: &JointState) -> Result<Vec<f64>, Drop> {
+fn ordered(names: &[String], msg: &JointState) -> Result<Vec<f64>, Rejected> {
     names
         .iter()
         .map(|n| {
-            let i = msg.name.iter().position(|m| m == n).ok_or(Drop::Missing)?;
-            let v = *msg.position.get(i).ok_or(Drop::Missing)?;
+            let i = msg
+                .name
+                .iter()
+                .position(|m| m == n)
+                .ok_or(Rejected::Missing)?;
+            let v = *msg.position.get(i).ok_or(Rejected::Missing)?;
             if v.is_finite() {
                 Ok(v)
             } else {
-                Err(Drop::NonFinite)
+                Err(Rejected::NonFinite)
             }
         })
         .collect()
@@ -399,6 +408,7 @@ impl Driver for Ros2Arm {
         self.fault = match &lock(&self.latest).q {
             Some((q, at)) => {
                 self.measured.clone_from(q);
+                self.measured_at = *at;
                 let age = at.elapsed();
                 (age > self.stale_after).then_some(Fault::Stale {
                     age_ms: age.as_millis() as u64,
@@ -449,7 +459,10 @@ impl Driver for Ros2Arm {
     fn counters(&self) -> Vec<atmas_proto::msg::Counter> {
         use atmas_proto::health::counter;
         let taken = self.subscription.counts();
-        let (missing, non_finite) = self.dropped();
+        let (missing, non_finite) = (
+            self.dropped.missing.load(Ordering::Relaxed),
+            self.dropped.non_finite.load(Ordering::Relaxed),
+        );
         let mut out = vec![
             counter("driver.ros2.commands_sent", self.sent),
             counter("driver.ros2.commands_failed", self.send_failures),
@@ -494,9 +507,7 @@ impl Arm for Ros2Arm {
         for ((t, &j), joint) in self.target.iter_mut().zip(joints).zip(self.chain.joints()) {
             *t = j.clamp(joint.lower(), joint.upper());
         }
-        let target = std::mem::take(&mut self.target);
-        self.send(&target);
-        self.target = target;
+        self.send();
     }
 
     fn world(&self) -> &World {
@@ -509,16 +520,6 @@ impl Arm for Ros2Arm {
             self.halted = true;
         }
         true
-    }
-}
-
-impl Ros2Arm {
-    /// Joint states not taken, by why: missing a joint, a non-finite position.
-    pub fn dropped(&self) -> (u64, u64) {
-        (
-            self.dropped.missing.load(Ordering::Relaxed),
-            self.dropped.non_finite.load(Ordering::Relaxed),
-        )
     }
 }
 
@@ -629,11 +630,14 @@ mod tests {
         let shuffled = state(&["finger", "j3", "j1", "j2"], &[0.04, 3.0, 1.0, 2.0]);
         assert_eq!(ordered(&names, &shuffled).ok(), Some(vec![1.0, 2.0, 3.0]));
         let missing = state(&["j1", "j2"], &[1.0, 2.0]);
-        assert!(matches!(ordered(&names, &missing), Err(Drop::Missing)));
+        assert!(matches!(ordered(&names, &missing), Err(Rejected::Missing)));
         let nan = state(&["j1", "j2", "j3"], &[1.0, f64::NAN, 3.0]);
-        assert!(matches!(ordered(&names, &nan), Err(Drop::NonFinite)));
+        assert!(matches!(ordered(&names, &nan), Err(Rejected::NonFinite)));
         let no_positions = state(&["j1", "j2", "j3"], &[]);
-        assert!(matches!(ordered(&names, &no_positions), Err(Drop::Missing)));
+        assert!(matches!(
+            ordered(&names, &no_positions),
+            Err(Rejected::Missing)
+        ));
     }
 
     #[test]

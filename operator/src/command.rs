@@ -7,6 +7,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use atmas_proto::bus::Publisher;
+use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::{AutonomyAction, AutonomyRequest, Heartbeat, Origin, Pose, TeleopCommand};
 use atmas_proto::time::now_ns;
 use tokio::time::MissedTickBehavior;
@@ -61,16 +62,20 @@ pub(crate) struct Commands {
 }
 
 impl Commands {
-    /// Commands for `robot` from station `station` on these publishers.
-    pub(crate) fn new(
-        robot: String,
+    /// Commands for `robot` from station `station`, on publishers declared on `session`:
+    /// autonomy requests (the e-stop among them) and heartbeats at the urgent priority.
+    pub(crate) async fn declare(
+        session: &zenoh::Session,
+        keys: &Keys,
+        robot: &str,
         station: &str,
-        teleop: Publisher<TeleopCommand>,
-        autonomy: Publisher<AutonomyRequest>,
-        heartbeat: Publisher<Heartbeat>,
-    ) -> Self {
-        Self {
-            robot,
+    ) -> Result<Self, Error> {
+        let teleop = Publisher::declare(session, keys.port(robot, port::TELEOP)).await?;
+        let autonomy = Publisher::declare_urgent(session, keys.port(robot, port::AUTONOMY)).await?;
+        let heartbeat =
+            Publisher::declare_urgent(session, keys.port(robot, port::HEARTBEAT)).await?;
+        Ok(Self {
+            robot: robot.to_owned(),
             // A new session starts a new sequence at the edge: a restarted station needs no
             // memory of its last run's numbers.
             origin: Origin::new(station),
@@ -80,7 +85,7 @@ impl Commands {
             seq: Arc::new(AtomicU64::new(0)),
             heartbeat_seq: Arc::new(AtomicU64::new(0)),
             sent: Arc::new(Sent::default()),
-        }
+        })
     }
 
     /// The robot commanded.

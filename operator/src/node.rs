@@ -9,7 +9,7 @@ use std::collections::BTreeSet;
 use std::future::Future;
 use std::time::Duration;
 
-use atmas_proto::bus::{self, Delivery, Publisher, Subscription};
+use atmas_proto::bus::{self, Delivery, Subscription};
 use atmas_proto::health::{self, HealthReporter, counter};
 use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::{
@@ -148,13 +148,7 @@ pub async fn run(
     let robot = config.robot.as_str();
     let health = HealthReporter::declare(&session, &keys, NodeKind::Operator, &config.id).await?;
     let ports = Ports::declare(&session, &keys, &config, health).await?;
-    let commands = Commands::new(
-        robot.to_owned(),
-        &config.id,
-        Publisher::declare(&session, keys.port(robot, port::TELEOP)).await?,
-        Publisher::declare_urgent(&session, keys.port(robot, port::AUTONOMY)).await?,
-        Publisher::declare_urgent(&session, keys.port(robot, port::HEARTBEAT)).await?,
-    );
+    let commands = Commands::declare(&session, &keys, robot, &config.id).await?;
     let (seen_tx, seen_rx) = watch::channel(Seen {
         method: Some(config.method),
         ..Seen::default()

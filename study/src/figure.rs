@@ -841,20 +841,25 @@ mod tests {
         assert!(md.contains("Fig. 9: Likert answers"), "{md}");
     }
 
-    #[test]
-    fn a_trace_file_that_is_not_a_trace_stops_the_figures_with_its_name() {
-        let tmp = tempfile::tempdir().expect("a temporary directory");
-        let info = StudyInfo {
-            kind: StudyKind::People,
+    /// A study of one participant `id` with one trial of each method.
+    fn one_trial_each(kind: StudyKind, id: &str) -> StudyInfo {
+        StudyInfo {
+            kind,
             seed: 1,
             trials_per_method: 1,
             methods: Method::ALL.to_vec(),
             participants: vec![ParticipantInfo {
-                id: "P01".into(),
+                id: id.into(),
                 seed: 1,
                 model: None,
             }],
-        };
+        }
+    }
+
+    #[test]
+    fn a_trace_file_that_is_not_a_trace_stops_the_figures_with_its_name() {
+        let tmp = tempfile::tempdir().expect("a temporary directory");
+        let info = one_trial_each(StudyKind::People, "P01");
         let study = StudyDir::create(&tmp.path().join("study"), &info).expect("created");
         let rows: Vec<TrialRow> = Method::ALL
             .into_iter()
@@ -885,17 +890,7 @@ mod tests {
     #[test]
     fn without_answers_or_ftm_traces_only_the_replay_and_the_times_are_drawn() {
         let tmp = tempfile::tempdir().expect("a temporary directory");
-        let info = StudyInfo {
-            kind: StudyKind::Simulated,
-            seed: 1,
-            trials_per_method: 1,
-            methods: Method::ALL.to_vec(),
-            participants: vec![ParticipantInfo {
-                id: "S01".into(),
-                seed: 1,
-                model: None,
-            }],
-        };
+        let info = one_trial_each(StudyKind::Simulated, "S01");
         let study = StudyDir::create(&tmp.path().join("study"), &info).expect("created");
         let rows: Vec<TrialRow> = Method::ALL
             .into_iter()

@@ -229,6 +229,12 @@ impl Hub {
             .is_some_and(|at| at.elapsed() < PAGE_HEARTBEAT_WITHIN)
     }
 
+    /// Whether the page in control may move the arm: always, but in a study session only
+    /// while a trial runs.
+    fn trial_runs(&self) -> bool {
+        self.desk.as_ref().is_none_or(Desk::trial_running)
+    }
+
     /// Counts a refused message.
     fn refused(&self, code: &'static str) {
         self.counts.inputs_rejected.fetch_add(1, Ordering::Relaxed);

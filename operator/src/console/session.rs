@@ -586,7 +586,7 @@ async fn input(
                 position,
                 orientation,
             };
-            if !hub.desk.as_ref().is_none_or(Desk::trial_running) {
+            if !hub.trial_runs() {
                 return Err(Refusal::BetweenTrials);
             }
             hand(hub, page, pose, clutch, grip).await
@@ -659,7 +659,7 @@ async fn switch(
         Switch::Estop => AutonomyAction::EStop,
         Switch::ClearEstop => return ask_clear(hub, id),
         Switch::Grant | Switch::Revoke if !has_control => return Err(Refusal::NoControl),
-        Switch::Grant if !hub.desk.as_ref().is_none_or(Desk::trial_running) => {
+        Switch::Grant if !hub.trial_runs() => {
             return Err(Refusal::BetweenTrials);
         }
         Switch::Grant => {
@@ -748,7 +748,7 @@ mod tests {
     use crate::console::Driver;
     use crate::console::access::{Access, ConsoleToken};
     use crate::seen::{Seen, SeenTx};
-    use atmas_proto::bus::{self, Publisher, Subscription, ZenohSettings};
+    use atmas_proto::bus::{self, Subscription, ZenohSettings};
     use atmas_proto::keys::{Keys, port};
     use atmas_proto::msg::{AutonomyRequest, TeleopCommand};
     use serde_json::Value;
@@ -821,19 +821,9 @@ mod tests {
             let autonomy = Subscription::declare(&session, keys.port("r1", port::AUTONOMY), 16)
                 .await
                 .expect("autonomy subscription");
-            let commands = Commands::new(
-                "r1".into(),
-                "s1",
-                Publisher::declare(&session, keys.port("r1", port::TELEOP))
-                    .await
-                    .expect("teleop"),
-                Publisher::declare(&session, keys.port("r1", port::AUTONOMY))
-                    .await
-                    .expect("autonomy"),
-                Publisher::declare(&session, keys.port("r1", port::HEARTBEAT))
-                    .await
-                    .expect("heartbeat"),
-            );
+            let commands = Commands::declare(&session, &keys, "r1", "s1")
+                .await
+                .expect("publishers");
             let config = ConsoleConfig::default();
             let token = ConsoleToken::generate().expect("a token");
             let bound = "127.0.0.1:8080".parse().expect("an address");

@@ -629,19 +629,9 @@ mod tests {
             .await
             .expect("a lone peer");
         let keys = Keys::new("unit").expect("a site");
-        let commands = Commands::new(
-            "r1".into(),
-            "P07",
-            Publisher::declare(&session, keys.port("r1", port::TELEOP))
-                .await
-                .expect("teleop"),
-            Publisher::declare(&session, keys.port("r1", port::AUTONOMY))
-                .await
-                .expect("autonomy"),
-            Publisher::declare(&session, keys.port("r1", port::HEARTBEAT))
-                .await
-                .expect("heartbeat"),
-        );
+        let commands = Commands::declare(&session, &keys, "r1", "P07")
+            .await
+            .expect("publishers");
         let scene = atmas_testkit::shelf_scene("r1");
         let goal = &scene.goals[1];
         let target = goal.pose.position;
