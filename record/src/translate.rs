@@ -1,12 +1,13 @@
 //! Wire messages into Foxglove's well-known schemas: the tool's transform and markers from a
-//! state, images from JPEG frames, the shelf and the camera frames from a scene, the planned
-//! line from a plan, and JSON for the goal probabilities and trial results.
+//! state, images from JPEG frames with each eye's calibration, the shelf and the camera frames
+//! from a scene, the planned line from a plan, and JSON for the goal probabilities and trial
+//! results.
 
 use std::collections::HashMap;
 
 use atmas_proto::msg::{
     AutonomyRequest, CameraFrame, Encoding, Eye, IntentUpdate, NodeHealth, Plan, RobotState, Scene,
-    TeleopCommand, TrialResult,
+    StereoCamera, TeleopCommand, TrialResult,
 };
 use atmas_proto::wire::{self, Message, WIRE_VERSION};
 use foxglove::messages as fg;
@@ -58,11 +59,13 @@ pub(crate) struct Converted {
     pub(crate) out: Vec<Out>,
 }
 
-/// The state the translation keeps per robot: the latest plan, when markers were last drawn.
+/// The state the translation keeps per robot: the latest plan, when markers were last drawn,
+/// the camera of the latest scene.
 #[derive(Debug, Default)]
 pub(crate) struct Translate {
     plans: HashMap<String, Plan>,
     markers_ns: HashMap<String, u64>,
+    cameras: HashMap<String, StereoCamera>,
 }
 
 impl Translate {
@@ -81,16 +84,17 @@ impl Translate {
                 bump(&stats.state);
                 self.state(&m)
             }),
-            CameraFrame::KIND => decode(bytes).map(|m| {
+            CameraFrame::KIND => decode::<CameraFrame>(bytes).map(|m| {
                 bump(&stats.camera);
-                camera(&m)
+                camera(&m, self.cameras.get(&m.robot))
             }),
             IntentUpdate::KIND => decode(bytes).map(|m| {
                 bump(&stats.intent);
                 intent(&m, raw.log_ns)
             }),
-            Scene::KIND => decode(bytes).map(|m| {
+            Scene::KIND => decode::<Scene>(bytes).map(|m| {
                 bump(&stats.scene);
+                self.cameras.insert(m.robot.clone(), m.camera);
                 scene(&m, raw.log_ns)
             }),
             Plan::KIND => decode(bytes).map(|m| {
@@ -173,28 +177,71 @@ fn stamped(stamp_ns: u64) -> Converted {
     }
 }
 
-fn camera(f: &CameraFrame) -> Converted {
+/// A JPEG frame as a Foxglove image, and beside it the eye's calibration when the robot's
+/// scene gave one of the frame's size: every image carries its own, as a ROS camera sends a
+/// `camera_info` with each frame, so a 3-D panel can project any frame it seeks to.
+fn camera(f: &CameraFrame, calibrated: Option<&StereoCamera>) -> Converted {
     let eye = match f.eye {
         Eye::Left => "left",
         Eye::Right => "right",
     };
+    let topic = format!("/{}/camera/{eye}", f.robot);
+    let frame_id = format!("{}/camera_{eye}", f.robot);
     // Foxglove shows compressed images only; raw RGB frames stay on the raw channel.
-    let out = match f.encoding {
-        Encoding::Jpeg => protobuf(
-            format!("/{}/camera/{eye}", f.robot),
-            &fg::CompressedImage {
-                timestamp: Some(timestamp(f.stamp_ns)),
-                frame_id: format!("{}/camera_{eye}", f.robot),
-                data: f.data.clone().into(),
-                format: "jpeg".into(),
-            },
+    if f.encoding != Encoding::Jpeg {
+        return stamped(f.stamp_ns);
+    }
+    let mut out: Vec<Out> = protobuf(
+        topic.clone(),
+        &fg::CompressedImage {
+            timestamp: Some(timestamp(f.stamp_ns)),
+            frame_id: frame_id.clone(),
+            data: f.data.clone().into(),
+            format: "jpeg".into(),
+        },
+        f.stamp_ns,
+    )
+    .into_iter()
+    .collect();
+    if let Some(cam) = calibrated.filter(|c| (c.width, c.height) == (f.width, f.height)) {
+        out.extend(protobuf(
+            format!("{topic}/calibration"),
+            &calibration(cam, f.eye, f.stamp_ns, frame_id),
             f.stamp_ns,
-        ),
-        Encoding::Rgb8 => None,
-    };
+        ));
+    }
     Converted {
         stamp_ns: Some(f.stamp_ns),
-        out: out.into_iter().collect(),
+        out,
+    }
+}
+
+/// `eye`'s calibration in its own optical frame. The images are rectified pinhole images
+/// (what the markers are drawn through), so there is no distortion and no rectifying
+/// rotation. The right eye's `P` has Tx = −fx·baseline, the stereo convention of ROS and of
+/// the schema; Foxglove ignores it and places each eye by its frame, which `/tf` gives.
+fn calibration(
+    cam: &StereoCamera,
+    eye: Eye,
+    stamp_ns: u64,
+    frame_id: String,
+) -> fg::CameraCalibration {
+    let tx = match eye {
+        Eye::Left => 0.0,
+        Eye::Right => -cam.fx * cam.baseline_m,
+    };
+    fg::CameraCalibration {
+        timestamp: Some(timestamp(stamp_ns)),
+        frame_id,
+        width: cam.width,
+        height: cam.height,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: vec![cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0],
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![
+            cam.fx, 0.0, cam.cx, tx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
     }
 }
 
@@ -644,6 +691,64 @@ mod tests {
         assert_eq!(stats["camera"], 1);
         assert!(c.out.is_empty(), "Foxglove shows compressed images only");
         assert_eq!(c.stamp_ns, Some(AT_5S + 1));
+    }
+
+    #[test]
+    fn a_frame_after_a_scene_of_its_size_carries_its_eye_s_calibration() {
+        let mut t = Translate::default();
+        let scene = atmas_testkit::shelf_scene("panda-1");
+        let camera = scene.camera;
+        let frame = |eye, width| CameraFrame {
+            robot: "panda-1".into(),
+            eye,
+            seq: 4,
+            stamp_ns: AT_5S + 1,
+            encoding: Encoding::Jpeg,
+            width,
+            height: camera.height,
+            data: vec![0xff, 0xd8, 0xff, 0xd9],
+        };
+        let (c, _) = translate(&mut t, &frame(Eye::Left, camera.width), 3);
+        assert_eq!(
+            topics(&c),
+            ["/panda-1/camera/left"],
+            "no scene, no calibration"
+        );
+        translate(&mut t, &scene, 2);
+        let (c, _) = translate(&mut t, &frame(Eye::Left, camera.width), 3);
+        assert_eq!(
+            topics(&c),
+            ["/panda-1/camera/left", "/panda-1/camera/left/calibration"]
+        );
+        assert_eq!(c.out[1].schema.name, "foxglove.CameraCalibration");
+        let left = fg::CameraCalibration::decode(&c.out[1].data[..]).expect("a calibration");
+        assert_eq!(left.timestamp, Some(fg::Timestamp::new(5, 1)));
+        assert_eq!(left.frame_id, "panda-1/camera_left", "the image's frame");
+        assert_eq!((left.width, left.height), (camera.width, camera.height));
+        assert_eq!(
+            left.k,
+            [
+                camera.fx, 0.0, camera.cx, 0.0, camera.fy, camera.cy, 0.0, 0.0, 1.0
+            ]
+        );
+        assert_eq!(
+            (left.p[0], left.p[2], left.p[3]),
+            (camera.fx, camera.cx, 0.0)
+        );
+        assert_eq!(
+            (left.p[5], left.p[6], left.p[10]),
+            (camera.fy, camera.cy, 1.0)
+        );
+        let (c, _) = translate(&mut t, &frame(Eye::Right, camera.width), 3);
+        let right = fg::CameraCalibration::decode(&c.out[1].data[..]).expect("a calibration");
+        assert_eq!(right.frame_id, "panda-1/camera_right");
+        assert!((right.p[3] + camera.fx * camera.baseline_m).abs() < 1e-12);
+        let (c, _) = translate(&mut t, &frame(Eye::Right, camera.width / 2), 3);
+        assert_eq!(
+            topics(&c),
+            ["/panda-1/camera/right"],
+            "a frame of another size than the scene's camera has no calibration"
+        );
     }
 
     #[test]

@@ -37,6 +37,7 @@ const PROBABILITY_TOLERANCE = 1e-6;
 /** Which schema a topic must carry, so that a panel configured for it finds what it expects. */
 const TOPIC_SCHEMAS = [
   [/^\/[^/]+\/camera\/(left|right)$/, "foxglove.CompressedImage"],
+  [/^\/[^/]+\/camera\/(left|right)\/calibration$/, "foxglove.CameraCalibration"],
   [/^\/tf$/, "foxglove.FrameTransform"],
   [/^\/[^/]+\/(scene|markers)$/, "foxglove.SceneUpdate"],
   [/^\/[^/]+\/intent$/, "atmas.IntentUpdate"],
@@ -146,6 +147,53 @@ function checkImage(m, ctx) {
   ctx.stats.imageFrames.add(m.frame_id);
 }
 
+/** The distortion models the 3D panel's camera model knows, with their parameter counts. */
+const DISTORTION_PARAMETERS = { plumb_bob: [5], rational_polynomial: [8], kannala_brandt: [4], fisheye62: [6, 7] };
+
+/**
+ * A camera's calibration, as the 3D panel reads it to project an image: Foxglove takes K[0] == 0
+ * for "uncalibrated" and ignores the message, projects through P's 3×3 part and places the
+ * camera by `frame_id`. Which image it belongs to is checked at the end (`uncalibrated`).
+ */
+function checkCalibration(m, ctx) {
+  const where = ctx.where;
+  checkStamp(m.timestamp, ctx, `${where}.timestamp`);
+  if (!nonEmpty(m.frame_id)) fail(`${where}: no frame_id`);
+  if (!(m.width > 0 && m.height > 0)) fail(`${where}: a ${m.width}×${m.height} camera`);
+  const counts = DISTORTION_PARAMETERS[m.distortion_model];
+  if (counts == undefined) fail(`${where}: distortion model '${m.distortion_model}' is not one Foxglove knows`);
+  if (!counts.includes(m.D.length)) fail(`${where}: ${m.D.length} ${m.distortion_model} parameters`);
+  // The schema spells the matrices in capitals, as ROS does.
+  for (const [name, length] of [["K", 9], ["R", 9], ["P", 12]]) {
+    const v = m[name];
+    if (v.length !== length) fail(`${where}.${name}: ${v.length} numbers, expected ${length}`);
+    if (!v.every(isFiniteNumber)) fail(`${where}.${name}: ${v}`);
+  }
+  if (!m.D.every(isFiniteNumber)) fail(`${where}.D: ${m.D}`);
+  const [fx, , cx, , , fy, cy] = m.P;
+  if (!(m.K[0] > 0)) fail(`${where}: K[0] is ${m.K[0]}: Foxglove would take the camera for uncalibrated`);
+  if (!(fx > 0 && fy > 0)) fail(`${where}: P's focal lengths ${fx}, ${fy}`);
+  if (m.P[8] !== 0 || m.P[9] !== 0 || m.P[10] !== 1 || m.P[11] !== 0) fail(`${where}: P's last row ${m.P.slice(8)}`);
+  const seen = (ctx.stats.calibrations[ctx.topic] ??= {
+    messages: 0, frame_id: m.frame_id, width: m.width, height: m.height, fx, fy, cx, cy, tx: m.P[3],
+  });
+  if (seen.frame_id !== m.frame_id) fail(`${where}: frame_id ${m.frame_id}, earlier ${seen.frame_id}`);
+  seen.messages += 1;
+}
+
+/** Calibration topics that no image of their size and frame sits beside (`X/calibration` for `X`). */
+function uncalibrated(stats) {
+  const wrong = [];
+  for (const [topic, c] of Object.entries(stats.calibrations)) {
+    const image = stats.images[topic.replace(/\/calibration$/, "")];
+    if (image == undefined) wrong.push(`${topic}: no image beside it`);
+    else if (image.width !== c.width || image.height !== c.height) {
+      wrong.push(`${topic}: ${c.width}×${c.height}, its images are ${image.width}×${image.height}`);
+    } else if (image.frame_id !== c.frame_id) wrong.push(`${topic}: frame ${c.frame_id}, its images' is ${image.frame_id}`);
+  }
+  return wrong.sort();
+}
+
 function checkTransform(m, ctx) {
   const where = ctx.where;
   checkStamp(m.timestamp, ctx, `${where}.timestamp`);
@@ -241,6 +289,7 @@ function checkTrial(m, ctx) {
 
 const SCHEMAS = {
   "foxglove.CompressedImage": { encoding: "protobuf", check: checkImage },
+  "foxglove.CameraCalibration": { encoding: "protobuf", check: checkCalibration },
   "foxglove.FrameTransform": { encoding: "protobuf", check: checkTransform },
   "foxglove.SceneUpdate": { encoding: "protobuf", check: checkSceneUpdate },
   "atmas.IntentUpdate": { encoding: "json", check: checkIntent },
@@ -407,6 +456,7 @@ function newStats() {
   return {
     skew: {},
     images: {},
+    calibrations: {},
     imageFrames: new Set(),
     entityFrames: new Set(),
     parents: new Map(),
@@ -533,6 +583,8 @@ async function checkFile(path) {
 
     const missing = unplaced(stats);
     if (missing.length > 0) fail(`no transform places frame(s) ${missing.join(", ")}: a 3D panel cannot show them`);
+    const astray = uncalibrated(stats);
+    if (astray.length > 0) fail(`calibrations that fit no image: ${astray.join("; ")}`);
 
     const all = [...states.values()];
     return {
@@ -556,6 +608,7 @@ async function checkFile(path) {
         messages: all.filter((s) => s.parsed == undefined).reduce((a, s) => a + s.read, 0),
       },
       images: stats.images,
+      calibrations: stats.calibrations,
       frames: frameTree(stats),
       max_stamp_skew_s: stats.skew,
     };
@@ -719,6 +772,8 @@ async function checkLive(url, seconds, until) {
     })),
     schemas: counts,
     images: stats.images,
+    calibrations: stats.calibrations,
+    uncalibrated: uncalibrated(stats),
     frames: frameTree(stats),
     unplaced_frames: unplaced(stats),
     statuses,

@@ -86,11 +86,12 @@ async fn foxglove_check(args: Vec<String>) -> serde_json::Value {
 }
 
 /// What a Foxglove client needs from any recording or live view of the default system: both
-/// eyes' images, the tool's frame, and scene updates.
+/// eyes' images with their calibrations, the tool's frame, and scene updates.
 fn assert_foxglove_view(summary: &serde_json::Value) {
     let count = |schema: &str| summary["schemas"][schema].as_u64().unwrap_or(0);
     for schema in [
         "foxglove.CompressedImage",
+        "foxglove.CameraCalibration",
         "foxglove.FrameTransform",
         "foxglove.SceneUpdate",
     ] {
@@ -104,6 +105,31 @@ fn assert_foxglove_view(summary: &serde_json::Value) {
         );
         assert_eq!(image["frame_id"], format!("panda-1/camera_{eye}"));
         assert!(image["width"].as_u64() > Some(0) && image["height"].as_u64() > Some(0));
+        // The 3-D panel projects each image through the calibration beside it: the default
+        // camera's, at the image's size, in the image's frame.
+        let calibration = &summary["calibrations"][format!("/panda-1/camera/{eye}/calibration")];
+        let camera = atmas_proto::layout::default_camera();
+        assert!(
+            calibration["messages"].as_u64() > Some(0),
+            "no {eye} calibration: {summary:#}"
+        );
+        assert_eq!(calibration["frame_id"], image["frame_id"]);
+        assert_eq!(
+            (&calibration["width"], &calibration["height"]),
+            (&image["width"], &image["height"])
+        );
+        assert_eq!(calibration["fx"].as_f64(), Some(camera.fx));
+        assert_eq!(calibration["cy"].as_f64(), Some(camera.cy));
+        let tx = calibration["tx"].as_f64().expect("P's Tx");
+        let expected = if eye == "right" {
+            -camera.fx * camera.baseline_m
+        } else {
+            0.0
+        };
+        assert!((tx - expected).abs() < 1e-9, "{eye} Tx {tx}");
+    }
+    if let Some(astray) = summary.get("uncalibrated") {
+        assert_eq!(astray, &serde_json::json!([]), "{summary:#}");
     }
     assert_eq!(
         summary["frames"]["panda-1/tool"], "panda-1/base",
@@ -416,7 +442,9 @@ async fn up_serves_foxglove_live_and_finishes_its_recording_on_sigint() {
         url.clone(),
         RECORD_PATIENCE.as_secs().to_string(),
         "--until".into(),
-        "/panda-1/camera/left,/panda-1/camera/right,/panda-1/markers,/tf".into(),
+        "/panda-1/camera/left,/panda-1/camera/right,/panda-1/camera/left/calibration,\
+         /panda-1/camera/right/calibration,/panda-1/markers,/tf"
+            .into(),
     ])
     .await;
     assert_eq!(live["subprotocol"], "foxglove.sdk.v1", "{live:#}");
