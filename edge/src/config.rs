@@ -12,7 +12,7 @@ use crate::control::executor::grasp_orientation;
 use crate::driver::Driver;
 use crate::kinematics::chain::{Chain, PANDA_BASE, SHIPPED_PANDA};
 use crate::kinematics::ik::{Goal, Solver, SolverOptions};
-use crate::ros2::{JointStatesOut, Ros2Arm, Ros2Config};
+use crate::ros2::{JointStatesOut, Ros2Arm, Ros2CameraConfig, Ros2Config};
 use crate::sim::replay::{Replay, SHIPPED_REACH};
 use crate::sim::simulator::Simulator;
 use crate::sim::world::{World, default_camera};
@@ -63,20 +63,24 @@ impl Default for EdgeConfig {
     }
 }
 
-/// The edge's stereo camera (the simulated one, for now).
+/// The edge's stereo camera: the simulated one, which renders what the robot's world looks
+/// like, or a ROS 2 one.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraConfig {
     /// Whether to capture and publish frames at all.
     pub enabled: bool,
-    /// Image width, pixels.
+    /// Rendered image width, pixels.
     pub width: u32,
-    /// Image height, pixels.
+    /// Rendered image height, pixels.
     pub height: u32,
-    /// Stereo pairs per second.
+    /// Stereo pairs per second: rendered, or at most passed on from a ROS 2 camera.
     pub rate_hz: f64,
-    /// JPEG quality, 1 to 100.
+    /// Rendered JPEG quality, 1 to 100.
     pub jpeg_quality: u8,
+    /// A ROS 2 stereo camera to take the frames from instead of rendering them; its images
+    /// have their own size and quality.
+    pub ros2: Option<Ros2CameraConfig>,
 }
 
 impl Default for CameraConfig {
@@ -88,6 +92,7 @@ impl Default for CameraConfig {
             height: camera.height,
             rate_hz: 30.0,
             jpeg_quality: 80,
+            ros2: None,
         }
     }
 }
@@ -135,7 +140,10 @@ impl CameraConfig {
                 reason: format!("{} is outside 1..=100", self.jpeg_quality),
             });
         }
-        Ok(())
+        match &self.ros2 {
+            Some(ros) => ros.validate(),
+            None => Ok(()),
+        }
     }
 }
 

@@ -83,7 +83,7 @@ pub use kinematics::chain::{
 pub use kinematics::geometry::{Aabb, Shape, Solid};
 pub use kinematics::ik::{Goal, Outcome, Residual, Solver, SolverOptions, Tolerance};
 pub use node::run;
-pub use ros2::{JointStatesOut, Ros2Arm, Ros2Command, Ros2Config};
+pub use ros2::{JointStatesOut, Ros2Arm, Ros2CameraConfig, Ros2Command, Ros2Config};
 pub use sim::camera::{Camera, SimCamera, View};
 pub use sim::replay::{Replay, SHIPPED_REACH};
 pub use sim::simulator::Simulator;

@@ -32,7 +32,7 @@ use crate::control::control_loop::{
 use crate::control::controller::{CheckedPick, Controller};
 use crate::control::latch::Latch;
 use crate::driver::Driver;
-use crate::ros2::JointStates;
+use crate::ros2::{JointStates, Ros2Stereo};
 use crate::sim::camera::{Camera, SimCamera, View};
 use crate::sim::world::World;
 
@@ -125,6 +125,31 @@ impl CameraTask {
     }
 }
 
+/// Where the edge's frames come from.
+#[derive(Debug)]
+enum Eyes {
+    /// Rendered from the loop's snapshots.
+    Rendered(CameraTask),
+    /// Taken from a ROS 2 stereo camera, whose calibration the scene then carries.
+    Ros2(Ros2Stereo),
+}
+
+impl Eyes {
+    fn counters(&self) -> Vec<Counter> {
+        match self {
+            Eyes::Rendered(c) => c.counters().to_vec(),
+            Eyes::Ros2(c) => c.counters(),
+        }
+    }
+
+    async fn stop(self) {
+        match self {
+            Eyes::Rendered(c) => c.stop().await,
+            Eyes::Ros2(c) => c.stop().await,
+        }
+    }
+}
+
 /// Failures on this side of the node, by what failed.
 #[derive(Debug)]
 struct Failed {
@@ -164,7 +189,7 @@ struct Ports {
     _heartbeats: Listener<Heartbeat>,
     _intents: Listener<IntentUpdate>,
     health: HealthReporter,
-    camera: Option<CameraTask>,
+    camera: Option<Eyes>,
 }
 
 impl Ports {
@@ -214,8 +239,16 @@ impl Ports {
                 Publisher::declare(session, keys.port(robot, port::CAMERA_LEFT)).await?,
                 Publisher::declare(session, keys.port(robot, port::CAMERA_RIGHT)).await?,
             ];
-            let cam = SimCamera::new(config.camera.calibration(), config.camera.jpeg_quality);
-            Some(CameraTask::start(Box::new(cam), eyes))
+            Some(match &config.camera.ros2 {
+                Some(ros) => Eyes::Ros2(
+                    Ros2Stereo::start(session, robot, ros, config.camera.rate_hz, eyes).await?,
+                ),
+                None => {
+                    let cam =
+                        SimCamera::new(config.camera.calibration(), config.camera.jpeg_quality);
+                    Eyes::Rendered(CameraTask::start(Box::new(cam), eyes))
+                }
+            })
         } else {
             None
         };
@@ -359,7 +392,8 @@ pub async fn run(
     };
     let settings = LoopSettings {
         rate_hz: config.rate_hz,
-        camera_hz: ports.camera.as_ref().map(|_| config.camera.rate_hz),
+        // Only a rendering camera needs the loop's snapshots.
+        camera_hz: matches!(ports.camera, Some(Eyes::Rendered(_))).then_some(config.camera.rate_hz),
         health_period_s: config.health_period_s,
         priority: config.realtime_priority,
     };
@@ -425,7 +459,7 @@ fn controller(
 }
 
 /// Stops the control loop (which holds the arm) and then the camera.
-async fn stop(control: control_loop::LoopHandle, camera: Option<CameraTask>) -> Result<(), Error> {
+async fn stop(control: control_loop::LoopHandle, camera: Option<Eyes>) -> Result<(), Error> {
     tokio::task::spawn_blocking(move || control.stop())
         .await
         .map_err(|_| Error::Io {
@@ -483,6 +517,17 @@ impl Pump {
                     }
                 }
                 Some(request) = self.ports.resets.recv() => self.reset_asked(request).await,
+                calibrated = async {
+                    match self.ports.camera.as_mut() {
+                        Some(Eyes::Ros2(camera)) => camera.changed().await,
+                        _ => std::future::pending().await,
+                    }
+                } => {
+                    if let Some(camera) = calibrated {
+                        let scene = Scene { camera, ..self.edge.scene.clone() };
+                        self.scene(scene).await;
+                    }
+                }
                 built = async {
                     match self.reset.as_mut().and_then(|r| r.build.as_mut()) {
                         Some(build) => build.await,
@@ -501,16 +546,9 @@ impl Pump {
                     self.failed.publish.note(&format_args!("path publish: {e}"));
                 }
             }
-            Output::Scene(s) => {
-                if let Err(e) = self.ports.scenes.put(&s).await {
-                    self.failed
-                        .publish
-                        .note(&format_args!("scene publish: {e}"));
-                }
-                self.edge.scene = s;
-            }
+            Output::Scene(s) => self.scene(s).await,
             Output::Snapshot(snap) => {
-                if let Some(camera) = &self.ports.camera {
+                if let Some(Eyes::Rendered(camera)) = &self.ports.camera {
                     camera.offer(snap);
                 }
             }
@@ -536,6 +574,30 @@ impl Pump {
                 self.ports.health.report(counters).await;
             }
         }
+    }
+
+    /// Publishes `scene`, seen through the ROS 2 camera once it is calibrated, and keeps it
+    /// for queries. A camera's frames follow the first scene that carries its calibration.
+    async fn scene(&mut self, mut scene: Scene) {
+        let ros2 = match &self.ports.camera {
+            Some(Eyes::Ros2(camera)) => Some(camera),
+            _ => None,
+        };
+        if let Some(calibrated) = ros2.and_then(Ros2Stereo::calibration) {
+            scene.camera = calibrated;
+        }
+        match self.ports.scenes.put(&scene).await {
+            Ok(()) => {
+                if let Some(camera) = ros2 {
+                    camera.announced(scene.camera);
+                }
+            }
+            Err(e) => self
+                .failed
+                .publish
+                .note(&format_args!("scene publish: {e}")),
+        }
+        self.edge.scene = scene;
     }
 
     async fn state(&mut self, s: RobotState) {

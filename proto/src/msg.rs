@@ -652,6 +652,21 @@ pub struct StereoCamera {
     pub pose: Pose,
 }
 
+impl StereoCamera {
+    /// Checks it is a camera the receivers take: a frame size within bounds, positive focal
+    /// lengths and baseline, a finite principal point, a valid pose; errors name the field
+    /// (`camera.*`).
+    pub fn validate(&self) -> Result<(), Error> {
+        check_frame_size("camera.width", self.width, self.height)?;
+        positive("camera.fx", self.fx)?;
+        positive("camera.fy", self.fy)?;
+        finite("camera.cx", self.cx)?;
+        finite("camera.cy", self.cy)?;
+        positive("camera.baseline_m", self.baseline_m)?;
+        self.pose.validate("camera.pose")
+    }
+}
+
 /// The world the robot works in.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Scene {
@@ -689,14 +704,7 @@ impl Message for Scene {
         max_len("shelf", self.shelf.len(), MAX_OBSTACLES)?;
         self.shelf.iter().try_for_each(|c| c.validate("shelf"))?;
         self.bin.validate("bin")?;
-        let cam = &self.camera;
-        check_frame_size("camera.width", cam.width, cam.height)?;
-        positive("camera.fx", cam.fx)?;
-        positive("camera.fy", cam.fy)?;
-        finite("camera.cx", cam.cx)?;
-        finite("camera.cy", cam.cy)?;
-        positive("camera.baseline_m", cam.baseline_m)?;
-        cam.pose.validate("camera.pose")
+        self.camera.validate()
     }
 }
 

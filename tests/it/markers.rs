@@ -18,10 +18,10 @@ use crate::harness::*;
 /// A channel differing by more than this is drawn over, not JPEG noise from re-encoding.
 const DRAWN: u8 = 90;
 /// A marker disc covers at least ~30 pixels; five of them, far more than any noise.
-const MARKED: usize = 60;
+pub(crate) const MARKED: usize = 60;
 
 /// Pixels of `composited` that differ strongly from `raw`.
-fn drawn_pixels(raw: &Image, composited: &Image) -> usize {
+pub(crate) fn drawn_pixels(raw: &Image, composited: &Image) -> usize {
     raw.rgb
         .chunks_exact(3)
         .zip(composited.rgb.chunks_exact(3))

@@ -10,7 +10,7 @@
 //! target); nothing is called that could not be undone.
 
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use atmas_proto::msg::{ControlMode, Gripper, Pose};
@@ -27,6 +27,8 @@ use crate::driver::{Arm, Driver, Fault, Measurement};
 use crate::error::Error;
 use crate::kinematics::chain::Chain;
 use crate::sim::world::World;
+
+use super::lock;
 
 /// Commands whose state age the latency figures are taken over.
 const AGES: usize = 1000;
@@ -224,10 +226,6 @@ pub struct Ros2Arm {
     ages_us: std::collections::VecDeque<u64>,
     subscription: Subscription,
     _node: Node,
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 impl Ros2Arm {
@@ -520,98 +518,6 @@ impl Arm for Ros2Arm {
             self.halted = true;
         }
         true
-    }
-}
-
-/// Where the edge shows its robot's joints to ROS 2 tools.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct JointStatesOut {
-    /// ROS domain.
-    pub domain: u32,
-    /// The namespace a relative topic is in.
-    pub namespace: String,
-    /// The topic.
-    pub topic: String,
-    /// States per second, at most the loop's rate.
-    pub rate_hz: f64,
-}
-
-impl Default for JointStatesOut {
-    fn default() -> Self {
-        Self {
-            domain: 0,
-            namespace: "/".into(),
-            topic: "/joint_states".into(),
-            rate_hz: 100.0,
-        }
-    }
-}
-
-impl JointStatesOut {
-    /// Checks every setting, naming the first bad one.
-    pub fn validate(&self) -> Result<(), Error> {
-        if !(self.rate_hz.is_finite() && (1.0..=1000.0).contains(&self.rate_hz)) {
-            return Err(Error::Config {
-                field: "ros2_joint_states.rate_hz",
-                reason: format!("{} is outside 1..=1000 Hz", self.rate_hz),
-            });
-        }
-        atmas_ros2::name::qualified(&self.namespace, &self.topic)?;
-        Ok(())
-    }
-
-    /// Starts publishing for `robot`, whose chain has joints `names`, from a loop at
-    /// `loop_hz`.
-    pub(crate) async fn declare(
-        &self,
-        session: &Session,
-        robot: &str,
-        names: Vec<String>,
-        loop_hz: f64,
-    ) -> Result<JointStates, Error> {
-        let node_name = format!("atmas_edge_{}", robot.replace('-', "_"));
-        let node = Node::new(session, self.domain, &self.namespace, &node_name).await?;
-        let publisher = node.publisher(&self.topic, Qos::reliable(10)).await?;
-        Ok(JointStates {
-            publisher,
-            names,
-            every: (loop_hz / self.rate_hz).round().max(1.0) as u64,
-            seen: 0,
-            _node: node,
-        })
-    }
-}
-
-/// The robot's states going out as `JointState`s.
-#[derive(Debug)]
-pub(crate) struct JointStates {
-    publisher: Publisher<JointState>,
-    names: Vec<String>,
-    every: u64,
-    seen: u64,
-    _node: Node,
-}
-
-impl JointStates {
-    /// Publishes `state`, if it is one of the states due.
-    pub(crate) fn state(&mut self, state: &atmas_proto::msg::RobotState) {
-        self.seen += 1;
-        if !(self.seen - 1).is_multiple_of(self.every) || state.joints.len() != self.names.len() {
-            return;
-        }
-        let msg = JointState {
-            header: Header {
-                stamp: atmas_ros2::msg::Time::from_ns(state.stamp_ns),
-                frame_id: String::new(),
-            },
-            name: self.names.clone(),
-            position: state.joints.clone(),
-            ..JointState::default()
-        };
-        if let Err(e) = self.publisher.put(&msg) {
-            tracing::debug!("joint state not published: {e}");
-        }
     }
 }
 

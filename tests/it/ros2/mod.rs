@@ -1,7 +1,11 @@
-//! The edge driving a ros2_control robot over rmw_zenoh's wire: a fake one on its own Zenoh
-//! session that publishes joint states at 500 Hz and follows position commands with a
-//! first-order lag. Teleop moves it, a VA pick runs on it, stale joint states hold it and an
-//! e-stop stops the command stream; with a joint trajectory controller, teleop moves it too.
+//! ROS 2 robots, cameras and tools over rmw_zenoh's wire. Here the edge drives a fake
+//! ros2_control robot on its own Zenoh session that publishes joint states at 500 Hz and follows
+//! position commands with a first-order lag: teleop moves it, a VA pick runs on it, stale joint
+//! states hold it and an e-stop stops the command stream; with a joint trajectory controller,
+//! teleop moves it too. The operator tracks a hand through ROS 2, and `camera` gives the edge a
+//! ROS 2 stereo camera.
+
+mod camera;
 
 use std::time::{Duration, Instant};
 
