@@ -21,12 +21,34 @@ const DRAWN: u8 = 90;
 pub(crate) const MARKED: usize = 60;
 
 /// Pixels of `composited` that differ strongly from `raw`.
-pub(crate) fn drawn_pixels(raw: &Image, composited: &Image) -> usize {
+fn drawn_pixels(raw: &Image, composited: &Image) -> usize {
     raw.rgb
         .chunks_exact(3)
         .zip(composited.rgb.chunks_exact(3))
         .filter(|(a, b)| a.iter().zip(b.iter()).any(|(x, y)| x.abs_diff(*y) > DRAWN))
         .count()
+}
+
+/// A frame the console sent (`bytes`: the eye, the pair's number, the JPEG), with the edge's
+/// raw frame it was drawn over and how many pixels were drawn; `None` for a frame whose raw one
+/// was not seen.
+pub(crate) fn composited<'a>(
+    raw: &'a HashMap<(Eye, u64), CameraFrame>,
+    bytes: &[u8],
+) -> Option<(Eye, &'a CameraFrame, usize)> {
+    let eye = if bytes[0] == 0 { Eye::Left } else { Eye::Right };
+    let seq = u64::from_le_bytes(bytes[1..9].try_into().expect("a pair number"));
+    let original = raw.get(&(eye, seq))?;
+    let composited = CameraFrame {
+        data: bytes[9..].to_vec(),
+        encoding: Encoding::Jpeg,
+        ..original.clone()
+    };
+    let drawn = drawn_pixels(
+        &Image::decode(original).expect("the edge's frame decodes"),
+        &Image::decode(&composited).expect("the console's frame decodes"),
+    );
+    Some((eye, original, drawn))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -93,18 +115,7 @@ async fn markers_appear_in_both_eyes_with_the_first_plan() {
                     // a page it hears nothing from for a second: this one says it is alive.
                     let _ = page.send(Message::Text(r#"{"type":"heartbeat"}"#.into())).await;
                     let Ok(Message::Binary(bytes)) = message else { continue };
-                    let eye = if bytes[0] == 0 { Eye::Left } else { Eye::Right };
-                    let seq = u64::from_le_bytes(bytes[1..9].try_into().expect("a pair number"));
-                    let Some(original) = raw.get(&(eye, seq)) else { continue };
-                    let composited = CameraFrame {
-                        data: bytes[9..].to_vec(),
-                        encoding: Encoding::Jpeg,
-                        ..original.clone()
-                    };
-                    let drawn = drawn_pixels(
-                        &Image::decode(original).expect("the edge's frame decodes"),
-                        &Image::decode(&composited).expect("the console's frame decodes"),
-                    );
+                    let Some((eye, original, drawn)) = composited(&raw, &bytes) else { continue };
                     match first_plan_ns {
                         None => {
                             assert!(drawn < MARKED, "{drawn} pixels drawn before any plan");

@@ -880,22 +880,11 @@ mod tests {
             "each eye keeps its stamp"
         );
         // The next pair waits in the queue; the one after finds it full.
-        s.image(
-            Eye::Left,
-            compressed(t + 40_000_000, "jpeg", jpeg(320, 240)),
-        );
-        s.image(
-            Eye::Right,
-            compressed(t + 40_000_000, "jpeg", jpeg(320, 240)),
-        );
-        s.image(
-            Eye::Left,
-            compressed(t + 80_000_000, "jpeg", jpeg(320, 240)),
-        );
-        s.image(
-            Eye::Right,
-            compressed(t + 80_000_000, "jpeg", jpeg(320, 240)),
-        );
+        for ms in [40, 80] {
+            for eye in [Eye::Left, Eye::Right] {
+                s.image(eye, compressed(t + ms * 1_000_000, "jpeg", jpeg(320, 240)));
+            }
+        }
         assert_eq!((skipped(&s, Skip::Busy), skipped(&s, Skip::Rate)), (1, 0));
 
         // A calibration the eyes no longer agree on stops the images.

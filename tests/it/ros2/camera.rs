@@ -9,7 +9,6 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use atmas_edge::{Camera, Chain, PANDA_HAND, Ros2CameraConfig, SimCamera, View, World};
-use atmas_operator::markers::Image;
 use atmas_operator::{InputConfig, StudyConfig};
 use atmas_proto::bus::{self, Subscription};
 use atmas_proto::keys::{Keys, port};
@@ -23,7 +22,7 @@ use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message;
 
 use crate::harness::*;
-use crate::markers::{MARKED, drawn_pixels};
+use crate::markers::{MARKED, composited};
 
 const ROBOT: &str = "panda-1";
 const BASELINE_M: f64 = 0.07;
@@ -393,17 +392,7 @@ async fn the_console_draws_the_markers_over_a_ros2_camera_s_frames() {
                 Some(message) = page.next() => {
                     let _ = page.send(Message::Text(r#"{"type":"heartbeat"}"#.into())).await;
                     let Ok(Message::Binary(bytes)) = message else { continue };
-                    let eye = if bytes[0] == 0 { Eye::Left } else { Eye::Right };
-                    let seq = u64::from_le_bytes(bytes[1..9].try_into().expect("a pair number"));
-                    let Some(original) = raw.get(&(eye, seq)) else { continue };
-                    let composited = CameraFrame {
-                        data: bytes[9..].to_vec(),
-                        ..original.clone()
-                    };
-                    let drawn = drawn_pixels(
-                        &Image::decode(original).expect("the camera's frame decodes"),
-                        &Image::decode(&composited).expect("the console's frame decodes"),
-                    );
+                    let Some((eye, _, drawn)) = composited(&raw, &bytes) else { continue };
                     if drawn >= MARKED {
                         *marked.entry(eye).or_default() += 1;
                     }
