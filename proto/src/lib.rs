@@ -35,6 +35,7 @@ pub mod keys;
 pub mod layout;
 pub mod minjerk;
 pub mod msg;
+pub mod rate;
 mod size;
 pub mod stats;
 pub mod table;

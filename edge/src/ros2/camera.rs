@@ -20,6 +20,7 @@ use std::time::Instant;
 use atmas_proto::bus::Publisher;
 use atmas_proto::health::counter;
 use atmas_proto::msg::{CameraFrame, Counter, Encoding, Eye, MAX_FRAME_BYTES, Pose, StereoCamera};
+use atmas_proto::rate::Bucket;
 use atmas_ros2::msg::{CameraInfo, CompressedImage};
 use atmas_ros2::qos::Qos;
 use atmas_ros2::{Node, Received, Subscription};
@@ -34,6 +35,10 @@ use super::lock;
 /// The two eyes differ by more than this in a focal length or the principal point, px: they
 /// are not one rectified pair.
 const SAME_INTRINSICS_PX: f64 = 0.5;
+
+/// Pairs let through at once after a pause: a camera at the rate passes whole despite its
+/// jitter, a faster one is thinned to it.
+const PAIRS_AT_ONCE: f64 = 2.0;
 
 /// Where a ROS 2 stereo camera publishes, and where it sits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -318,41 +323,6 @@ impl Pairer {
     }
 }
 
-/// Lets through at most `rate` a second on average, two at once after a pause: a camera at
-/// the rate passes whole despite its jitter, a faster one is thinned to it.
-#[derive(Debug)]
-struct Bucket {
-    rate: f64,
-    tokens: f64,
-    at: Option<Instant>,
-}
-
-impl Bucket {
-    const DEPTH: f64 = 2.0;
-
-    fn new(rate: f64) -> Self {
-        Self {
-            rate,
-            tokens: Self::DEPTH,
-            at: None,
-        }
-    }
-
-    fn take(&mut self, now: Instant) -> bool {
-        if let Some(at) = self.at {
-            let refill = now.saturating_duration_since(at).as_secs_f64() * self.rate;
-            self.tokens = (self.tokens + refill).min(Self::DEPTH);
-        }
-        self.at = Some(now);
-        if self.tokens >= 1.0 {
-            self.tokens -= 1.0;
-            true
-        } else {
-            false
-        }
-    }
-}
-
 /// The eyes' calibrations as they came, the one they make and the one the scene carries.
 #[derive(Debug, Default)]
 struct Calibration {
@@ -530,7 +500,10 @@ impl Ros2Stereo {
             config: config.clone(),
             calibration: Mutex::new(Calibration::default()),
             changed: changed_tx,
-            pairing: Mutex::new((Pairer::new(config.max_skew_ms), Bucket::new(rate_hz))),
+            pairing: Mutex::new((
+                Pairer::new(config.max_skew_ms),
+                Bucket::new(rate_hz, PAIRS_AT_ONCE),
+            )),
             pairs,
             counts: Counts::default(),
         });
@@ -774,13 +747,13 @@ mod tests {
     fn the_bucket_passes_a_camera_at_the_rate_despite_jitter_and_thins_a_faster_one() {
         let start = Instant::now();
         let at = |ms: f64| start + std::time::Duration::from_secs_f64(ms / 1e3);
-        let mut b = Bucket::new(30.0);
+        let mut b = Bucket::new(30.0, PAIRS_AT_ONCE);
         let jittery = (0..300).filter(|i| {
             let jitter = if i % 2 == 0 { 4.0 } else { -4.0 };
             b.take(at(f64::from(*i) * 1e3 / 30.0 + jitter))
         });
         assert_eq!(jittery.count(), 300);
-        let mut b = Bucket::new(30.0);
+        let mut b = Bucket::new(30.0, PAIRS_AT_ONCE);
         let fast = (0..600)
             .filter(|i| b.take(at(f64::from(*i) * 1e3 / 60.0)))
             .count();
@@ -791,7 +764,10 @@ mod tests {
     fn shared(config: Ros2CameraConfig, rate_hz: f64) -> (Shared, mpsc::Receiver<Pair>) {
         let (pairs, rx) = mpsc::channel(1);
         let shared = Shared {
-            pairing: Mutex::new((Pairer::new(config.max_skew_ms), Bucket::new(rate_hz))),
+            pairing: Mutex::new((
+                Pairer::new(config.max_skew_ms),
+                Bucket::new(rate_hz, PAIRS_AT_ONCE),
+            )),
             config,
             calibration: Mutex::new(Calibration::default()),
             changed: watch::channel(None).0,

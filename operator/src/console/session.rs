@@ -12,6 +12,7 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use atmas_proto::msg::{AutonomyAction, Eye, Likert, Method, Pose};
+use atmas_proto::rate::Bucket;
 use atmas_proto::time::now_ns;
 use axum::body::Bytes;
 use axum::extract::ws::{CloseFrame, Message, WebSocket};
@@ -59,37 +60,6 @@ impl Slot {
 impl Drop for Slot {
     fn drop(&mut self) {
         self.0.open.fetch_sub(1, Ordering::AcqRel);
-    }
-}
-
-/// A page's messages per second, as a token bucket holding one second's worth.
-#[derive(Debug)]
-struct Bucket {
-    per_s: f64,
-    tokens: f64,
-    at: Instant,
-}
-
-impl Bucket {
-    fn new(per_s: u32) -> Self {
-        Self {
-            per_s: f64::from(per_s),
-            tokens: f64::from(per_s),
-            at: Instant::now(),
-        }
-    }
-
-    fn take(&mut self) -> bool {
-        let now = Instant::now();
-        let refill = now.duration_since(self.at).as_secs_f64() * self.per_s;
-        self.tokens = (self.tokens + refill).min(self.per_s);
-        self.at = now;
-        if self.tokens >= 1.0 {
-            self.tokens -= 1.0;
-            true
-        } else {
-            false
-        }
     }
 }
 
@@ -326,7 +296,8 @@ struct Limiter {
 impl Limiter {
     fn new(per_s: u32, may_stop: bool) -> Self {
         Self {
-            bucket: Bucket::new(per_s),
+            // A second's worth at once.
+            bucket: Bucket::new(f64::from(per_s), f64::from(per_s)),
             may_stop,
             dropped: 0,
             noticed: None,
@@ -335,7 +306,7 @@ impl Limiter {
 
     /// Whether to act on a message (`None`: not text).
     fn admit(&mut self, text: Option<&str>) -> Admission {
-        if self.bucket.take() || (self.may_stop && text.is_some_and(is_stop)) {
+        if self.bucket.take(Instant::now()) || (self.may_stop && text.is_some_and(is_stop)) {
             return Admission::Act;
         }
         self.dropped += 1;
