@@ -576,15 +576,16 @@ impl Pump {
         }
     }
 
-    /// Publishes `scene`, seen through the ROS 2 camera once it is calibrated, and keeps it
-    /// for queries. A camera's frames follow the first scene that carries its calibration.
+    /// Publishes `scene`, seen through the ROS 2 camera (while it is not calibrated, the
+    /// camera the last scene had), and keeps it for queries. A ROS 2 camera's frames go out
+    /// only while the last scene published carries their calibration.
     async fn scene(&mut self, mut scene: Scene) {
         let ros2 = match &self.ports.camera {
             Some(Eyes::Ros2(camera)) => Some(camera),
             _ => None,
         };
-        if let Some(calibrated) = ros2.and_then(Ros2Stereo::calibration) {
-            scene.camera = calibrated;
+        if let Some(camera) = ros2 {
+            scene.camera = camera.calibration().unwrap_or(self.edge.scene.camera);
         }
         match self.ports.scenes.put(&scene).await {
             Ok(()) => {

@@ -13,6 +13,7 @@
 //! operator's markers never project through another camera's intrinsics. Every image not
 //! passed on is counted by why.
 
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -36,9 +37,15 @@ use super::lock;
 /// are not one rectified pair.
 const SAME_INTRINSICS_PX: f64 = 0.5;
 
+/// A longer baseline than this is a mistake in a calibration or a setting, m.
+const MAX_BASELINE_M: f64 = 10.0;
+
 /// Pairs let through at once after a pause: a camera at the rate passes whole despite its
 /// jitter, a faster one is thinned to it.
 const PAIRS_AT_ONCE: f64 = 2.0;
+
+/// Images of one eye kept waiting for the other's.
+const WAITING: usize = 4;
 
 /// Where a ROS 2 stereo camera publishes, and where it sits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -123,11 +130,11 @@ impl Ros2CameraConfig {
             );
         }
         if let Some(b) = self.baseline_m
-            && !(b.is_finite() && b > 0.0 && b <= 10.0)
+            && !(b > 0.0 && b <= MAX_BASELINE_M)
         {
             return bad(
                 "camera.ros2.baseline_m",
-                format!("{b} is outside (0, 10] m"),
+                format!("{b} is outside (0, {MAX_BASELINE_M}] m"),
             );
         }
         if let Err(e) = self.pose.validate("camera.ros2.pose") {
@@ -168,6 +175,13 @@ impl Ros2CameraConfig {
                 left.width, left.height, right.width, right.height
             ));
         }
+        if (left.p[0] > 0.0) != (right.p[0] > 0.0) {
+            return Err(
+                "one eye's camera_info has a projection P and the other's only K: subscribe to \
+                 a rectified pair"
+                    .into(),
+            );
+        }
         let (l, r) = (intrinsics(left), intrinsics(right));
         if !(l[0] > 0.0 && l[1] > 0.0) {
             return Err(format!(
@@ -175,9 +189,11 @@ impl Ros2CameraConfig {
                 l[0], l[1]
             ));
         }
-        if l.iter()
+        // Written so that a NaN differs too.
+        if !l
+            .iter()
             .zip(&r)
-            .any(|(a, b)| (a - b).abs() > SAME_INTRINSICS_PX)
+            .all(|(a, b)| (a - b).abs() <= SAME_INTRINSICS_PX)
         {
             return Err(format!(
                 "the eyes' intrinsics differ (fx, fy, cx, cy: {l:?} and {r:?}): subscribe to a \
@@ -187,8 +203,17 @@ impl Ros2CameraConfig {
         let baseline_m = match self.baseline_m {
             Some(b) => b,
             // ROS's stereo convention: the right projection's Tx = −fx'·baseline.
-            None if right.p[0] > 0.0 => -right.p[3] / right.p[0],
-            None => 0.0,
+            None => {
+                let b = -right.p[3] / right.p[0];
+                if !(b > 0.0 && b <= MAX_BASELINE_M) {
+                    return Err(format!(
+                        "no baseline: the right camera_info's P has Tx {} and fx {}, which make \
+                         {b} m (set camera.ros2.baseline_m)",
+                        right.p[3], right.p[0]
+                    ));
+                }
+                b
+            }
         };
         let camera = StereoCamera {
             width: left.width,
@@ -200,16 +225,7 @@ impl Ros2CameraConfig {
             baseline_m,
             pose: self.pose,
         };
-        camera.validate().map_err(|e| match e {
-            atmas_proto::Error::Invalid {
-                field: "camera.baseline_m",
-                ..
-            } => format!(
-                "no baseline: the right camera_info's P has Tx = {} (set camera.ros2.baseline_m)",
-                right.p[3]
-            ),
-            other => other.to_string(),
-        })?;
+        camera.validate().map_err(|e| e.to_string())?;
         Ok(camera)
     }
 }
@@ -281,45 +297,63 @@ fn eye_index(eye: Eye) -> usize {
     }
 }
 
-/// Pairs the eyes' images by capture stamp. Stamps only grow, so an image the other eye has
-/// passed by more than the skew can never pair: it is dropped.
+/// Pairs the eyes' images by capture stamp, keeping up to [`WAITING`] of each eye for the
+/// other's, so that one eye a few frames behind the other still pairs. Stamps only grow, and no
+/// two waiting images pair (the later of them would have taken the other), so an image older
+/// than the other eye's newest by more than the skew can never pair: it is dropped.
 #[derive(Debug)]
 struct Pairer {
     skew_ns: u64,
-    waiting: [Option<Image>; 2],
+    waiting: [VecDeque<Image>; 2],
 }
 
 impl Pairer {
     fn new(skew_ms: f64) -> Self {
         Self {
             skew_ns: (skew_ms * 1e6) as u64,
-            waiting: [None, None],
+            waiting: [VecDeque::new(), VecDeque::new()],
         }
     }
 
-    /// The pair, left first, that `image` of `eye` completes; each image that can no longer
-    /// pair adds one to `unpaired`.
-    fn offer(&mut self, eye: Eye, image: Image, unpaired: &mut u64) -> Option<[Image; 2]> {
+    /// The pair, left first, that `image` of `eye` completes; each image dropped because it
+    /// can no longer pair adds one to `unpaired`, by its eye.
+    fn offer(&mut self, eye: Eye, image: Image, unpaired: &mut [u64; 2]) -> Option<[Image; 2]> {
         let (me, other) = (eye_index(eye), 1 - eye_index(eye));
-        if let Some(waiting) = self.waiting[other].take() {
-            if waiting.stamp_ns.abs_diff(image.stamp_ns) <= self.skew_ns {
-                let mut pair = [waiting, image];
-                if eye == Eye::Left {
-                    pair.swap(0, 1);
-                }
-                return Some(pair);
-            }
-            if waiting.stamp_ns > image.stamp_ns {
-                self.waiting[other] = Some(waiting);
-                *unpaired += 1;
-                return None;
-            }
-            *unpaired += 1;
+        let usable = image.stamp_ns.saturating_sub(self.skew_ns);
+        while self.waiting[other]
+            .front()
+            .is_some_and(|w| w.stamp_ns < usable)
+        {
+            self.waiting[other].pop_front();
+            unpaired[other] += 1;
         }
-        if self.waiting[me].replace(image).is_some() {
-            *unpaired += 1;
+        let nearest = self.waiting[other]
+            .iter()
+            .map(|w| w.stamp_ns.abs_diff(image.stamp_ns))
+            .enumerate()
+            .filter(|&(_, gap)| gap <= self.skew_ns)
+            .min_by_key(|&(_, gap)| gap)
+            .map(|(i, _)| i);
+        if let Some(i) = nearest {
+            // Those before the match are older than it: no later image of `eye` takes them.
+            unpaired[other] += i as u64;
+            self.waiting[other].drain(..i);
+            let matched = self.waiting[other].pop_front()?;
+            return Some(match eye {
+                Eye::Left => [image, matched],
+                Eye::Right => [matched, image],
+            });
         }
+        if self.waiting[me].len() == WAITING {
+            self.waiting[me].pop_front();
+            unpaired[me] += 1;
+        }
+        self.waiting[me].push_back(image);
         None
+    }
+
+    fn clear(&mut self) {
+        self.waiting.iter_mut().for_each(VecDeque::clear);
     }
 }
 
@@ -348,16 +382,27 @@ struct Counts {
 }
 
 impl Counts {
-    fn skip(&self, why: Skip, eye: Eye) {
-        let n = self.dropped[why as usize].fetch_add(1, Ordering::Relaxed);
-        if n.is_power_of_two() || n == 0 {
+    /// `n` images of `eye` not passed on for `why`; logged as the count passes each power of
+    /// two.
+    fn skip(&self, why: Skip, eye: Eye, n: u64) {
+        if n == 0 {
+            return;
+        }
+        let before = self.dropped[why as usize].fetch_add(n, Ordering::Relaxed);
+        let after = before + n;
+        if before == 0 || before.ilog2() != after.ilog2() {
             tracing::warn!(
                 ?eye,
-                "ROS 2 camera image not passed on: {} ({} so far)",
+                "ROS 2 camera image not passed on: {} ({after} so far)",
                 why.as_str(),
-                n + 1
             );
         }
+    }
+
+    /// Both images of a pair not passed on for `why`.
+    fn skip_pair(&self, why: Skip) {
+        self.skip(why, Eye::Left, 1);
+        self.skip(why, Eye::Right, 1);
     }
 }
 
@@ -381,10 +426,18 @@ impl Shared {
         };
         let made = self.config.calibration(left, right);
         match made {
-            Ok(camera) if c.current == Some(camera) => {}
+            Ok(camera) if c.current == Some(camera) => {
+                // No scene with it went out yet (one failed, or came before it): ask again,
+                // as often as the calibrations come.
+                if c.announced != Some(camera) {
+                    self.changed.send_replace(Some(camera));
+                }
+            }
             Ok(camera) => {
                 tracing::info!(?camera, "ROS 2 stereo camera calibrated");
                 c.current = Some(camera);
+                // Images checked against another calibration do not pair with these.
+                lock(&self.pairing).0.clear();
                 self.changed.send_replace(Some(camera));
             }
             Err(reason) => {
@@ -409,18 +462,17 @@ impl Shared {
                     stamp_ns,
                     data: msg.data,
                 };
-                let mut unpaired = 0;
+                let mut unpaired = [0; 2];
                 let mut pairing = lock(&self.pairing);
                 let (pairer, bucket) = &mut *pairing;
                 let pair = pairer.offer(eye, image, &mut unpaired);
-                for _ in 0..unpaired {
-                    self.counts.skip(Skip::Unpaired, eye);
-                }
+                self.counts.skip(Skip::Unpaired, Eye::Left, unpaired[0]);
+                self.counts.skip(Skip::Unpaired, Eye::Right, unpaired[1]);
                 let Some(images) = pair else {
                     return;
                 };
                 if !bucket.take(Instant::now()) {
-                    return self.counts.skip(Skip::Rate, eye);
+                    return self.counts.skip_pair(Skip::Rate);
                 }
                 let pair = Pair {
                     images,
@@ -428,10 +480,10 @@ impl Shared {
                     height,
                 };
                 if self.pairs.try_send(pair).is_err() {
-                    self.counts.skip(Skip::Busy, eye);
+                    self.counts.skip_pair(Skip::Busy);
                 }
             }
-            Err(why) => self.counts.skip(why, eye),
+            Err(why) => self.counts.skip(why, eye, 1),
         }
     }
 
@@ -555,7 +607,7 @@ impl Ros2Stereo {
         *self.changed.borrow_and_update()
     }
 
-    /// The scene with `camera` went out: pairs checked against it may follow.
+    /// A scene with `camera` went out: pairs checked against it may follow, and no others.
     pub(crate) fn announced(&self, camera: StereoCamera) {
         lock(&self.shared.calibration).announced = Some(camera);
     }
@@ -723,24 +775,44 @@ mod tests {
     #[test]
     fn images_pair_by_stamp_and_those_that_cannot_pair_are_counted() {
         let mut p = Pairer::new(5.0);
-        let mut unpaired = 0;
+        let mut unpaired = [0; 2];
         let ms = 1_000_000;
-        assert_eq!(p.offer(Eye::Right, image(100 * ms), &mut unpaired), None);
-        let pair = p.offer(Eye::Left, image(103 * ms), &mut unpaired);
+        let mut offer = |eye, at: u64| p.offer(eye, image(at * ms), &mut unpaired);
+        assert_eq!(offer(Eye::Right, 100), None);
+        let pair = offer(Eye::Left, 103);
         assert_eq!(pair, Some([image(103 * ms), image(100 * ms)]), "left first");
-        // Left at 200 waits; right at 190 is older than it by more than the skew.
-        assert_eq!(p.offer(Eye::Left, image(200 * ms), &mut unpaired), None);
-        assert_eq!(p.offer(Eye::Right, image(190 * ms), &mut unpaired), None);
-        assert_eq!(unpaired, 1);
-        // Right at 233 passes the waiting left by more than the skew: the left is dropped.
-        assert_eq!(p.offer(Eye::Right, image(233 * ms), &mut unpaired), None);
-        assert_eq!(unpaired, 2);
-        // A second right before any left replaces the first.
-        assert_eq!(p.offer(Eye::Right, image(266 * ms), &mut unpaired), None);
-        assert_eq!(unpaired, 3);
-        let pair = p.offer(Eye::Left, image(266 * ms), &mut unpaired);
-        assert_eq!(pair, Some([image(266 * ms), image(266 * ms)]));
-        assert_eq!(unpaired, 3);
+        // Right at 190 is no partner for the waiting left at 200, and the next left passes it.
+        assert_eq!(offer(Eye::Left, 200), None);
+        assert_eq!(offer(Eye::Right, 190), None);
+        assert_eq!(offer(Eye::Left, 233), None);
+        // The right eye a frame behind: it still pairs with the lefts that waited.
+        assert_eq!(
+            offer(Eye::Right, 200),
+            Some([image(200 * ms), image(200 * ms)])
+        );
+        assert_eq!(
+            offer(Eye::Right, 234),
+            Some([image(233 * ms), image(234 * ms)])
+        );
+        // Four lefts wait at most: a fifth drops the oldest.
+        for at in [300, 333, 366, 400, 433] {
+            assert_eq!(offer(Eye::Left, at), None);
+        }
+        assert_eq!(
+            offer(Eye::Right, 333),
+            Some([image(333 * ms), image(333 * ms)])
+        );
+        // A right far ahead leaves the waiting lefts nothing to pair with.
+        assert_eq!(offer(Eye::Right, 500), None);
+        // Of two lefts within the skew the nearest pairs; the one before it cannot any more.
+        assert_eq!(offer(Eye::Left, 606), None);
+        assert_eq!(offer(Eye::Left, 610), None);
+        assert_eq!(
+            offer(Eye::Right, 611),
+            Some([image(610 * ms), image(611 * ms)])
+        );
+        // Right 190 and 500; left 300 (the fifth), 366, 400, 433 (right 500) and 606.
+        assert_eq!(unpaired, [5, 2]);
     }
 
     #[test]
@@ -861,7 +933,11 @@ mod tests {
                 s.image(eye, compressed(t + ms * 1_000_000, "jpeg", jpeg(320, 240)));
             }
         }
-        assert_eq!((skipped(&s, Skip::Busy), skipped(&s, Skip::Rate)), (1, 0));
+        assert_eq!(
+            (skipped(&s, Skip::Busy), skipped(&s, Skip::Rate)),
+            (2, 0),
+            "both images of the pair"
+        );
 
         // A calibration the eyes no longer agree on stops the images.
         s.info(Eye::Right, info(270.0, -17.5));

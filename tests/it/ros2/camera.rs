@@ -323,14 +323,20 @@ async fn a_ros2_stereo_camera_is_the_edge_s_view_and_its_calibration_the_scene_s
     eyes.images[0]
         .put(&image(long_ago, "jpeg", l_jpeg))
         .expect("sent");
+    // Until the edge reports them counted, no frame made of them comes out.
+    let counted = |r: &NodeHealth| {
+        ["format", "size", "unpaired"]
+            .iter()
+            .all(|why| r.counter(&format!("camera.ros2.dropped.{why}")) > 0)
+    };
     let report = tokio::time::timeout(PATIENCE, async {
         loop {
-            let r = health.recv().await.expect("open").msg;
-            if ["format", "size", "unpaired"]
-                .iter()
-                .all(|why| r.counter(&format!("camera.ros2.dropped.{why}")) > 0)
-            {
-                return r;
+            tokio::select! {
+                Some(r) = health.recv() => if counted(&r.msg) { return r.msg },
+                Some(f) = left.recv() => {
+                    assert_ne!(f.msg.stamp_ns, long_ago, "a bad or lone image went out");
+                    assert_eq!((f.msg.width, f.msg.height), (320, 240));
+                }
             }
         }
     })
@@ -340,9 +346,6 @@ async fn a_ros2_stereo_camera_is_the_edge_s_view_and_its_calibration_the_scene_s
     assert!(report.counter("camera.ros2.left_image.taken") >= 3);
     assert_eq!(report.counter("camera.ros2.infos_rejected"), 0);
     assert_eq!(report.counter("camera.ros2.dropped.stamp"), 0);
-    // None of them went out.
-    let later = next_frame(&mut left).await;
-    assert!(later.stamp_ns > long_ago);
     drop(camera);
     edge.stop().await;
 }
