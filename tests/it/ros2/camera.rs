@@ -158,6 +158,10 @@ impl FakeStereo {
                 let infos = infos(&calibration());
                 while !stop.load(Ordering::SeqCst) {
                     let stamp = atmas_ros2::msg::unix_ns();
+                    // Noted first: the edge may pass the pair on before this thread runs again.
+                    sent.lock()
+                        .unwrap_or_else(PoisonError::into_inner)
+                        .push(stamp);
                     for (i, info) in infos.iter().enumerate() {
                         let info = CameraInfo {
                             header: image(stamp, "", vec![]).header,
@@ -168,9 +172,6 @@ impl FakeStereo {
                             .put(&image(stamp, "jpeg", jpegs[i].clone()))
                             .expect("sent");
                     }
-                    sent.lock()
-                        .unwrap_or_else(PoisonError::into_inner)
-                        .push(stamp);
                     std::thread::sleep(Duration::from_millis(66));
                 }
             }
