@@ -523,9 +523,9 @@ impl Pump {
                         _ => std::future::pending().await,
                     }
                 } => {
-                    if let Some(camera) = calibrated {
-                        let scene = Scene { camera, ..self.edge.scene.clone() };
-                        self.scene(scene).await;
+                    // The scene again, which `scene` gives the new calibration.
+                    if calibrated.is_some() {
+                        self.scene(self.edge.scene.clone()).await;
                     }
                 }
                 built = async {

@@ -717,6 +717,16 @@ pub enum Eye {
     Right,
 }
 
+impl Eye {
+    /// 0 for the left eye, 1 for the right: where it goes in a pair.
+    pub const fn index(self) -> usize {
+        match self {
+            Eye::Left => 0,
+            Eye::Right => 1,
+        }
+    }
+}
+
 /// How a frame's bytes are encoded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Encoding {

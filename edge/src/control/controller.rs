@@ -24,9 +24,10 @@ use crate::control::admission::{CommandLimits, Sequences};
 use crate::control::executor::{Pick, PickConfig};
 use crate::control::refusal::GrantRefusal;
 use crate::control::servo::{Servo, ServoOptions};
-use crate::control::teleop::{Rejected, Teleop, TeleopConfig, isometry};
+use crate::control::teleop::{Rejected, Teleop, TeleopConfig};
 use crate::driver::{Driver, Fault, Measurement};
 use crate::kinematics::ik::Goal;
+use crate::kinematics::pose::isometry;
 use crate::sim::world::World;
 
 /// Counts of accepted and refused commands of one kind.

@@ -1,10 +1,12 @@
 //! The operator's hand becomes an end-effector target: relative motion while the clutch is
 //! held, bounded to the workspace, and rate-limited so the target never outruns the arm.
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use atmas_proto::msg::Pose;
+
+use crate::kinematics::pose::isometry;
 
 /// How hand motion maps to the arm.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -191,15 +193,6 @@ impl Teleop {
         self.wanted = None;
         self.target = None;
     }
-}
-
-/// The pose as an isometry.
-pub(crate) fn isometry(pose: &Pose) -> Isometry3<f64> {
-    let [x, y, z, w] = pose.orientation;
-    Isometry3::from_parts(
-        Translation3::from(Vector3::from(pose.position)),
-        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)),
-    )
 }
 
 #[cfg(test)]

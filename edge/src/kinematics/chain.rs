@@ -252,6 +252,20 @@ impl Chain {
             .collect()
     }
 
+    /// `q` within each joint's limits, written into `out`. False, with `out` as it was, for a
+    /// `q` or an `out` of another length than the chain's or with a non-finite value: what
+    /// every driver checks a command with before it moves the arm.
+    pub fn clamp_into(&self, q: &[f64], out: &mut [f64]) -> bool {
+        let n = self.joints.len();
+        if q.len() != n || out.len() != n || !q.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        for ((o, &v), joint) in out.iter_mut().zip(q).zip(&self.joints) {
+            *o = v.clamp(joint.lower, joint.upper);
+        }
+        true
+    }
+
     /// The pose of the tip in the base frame at joint positions `q`.
     pub fn forward(&self, q: &[f64]) -> Result<Isometry3<f64>, Error> {
         self.check(q)?;

@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use atmas_proto::msg::{ControlMode, Gripper, Pose};
+use atmas_proto::msg::{ControlMode, Gripper};
 use atmas_ros2::msg::{
     Duration as RosDuration, Float64MultiArray, Header, JointState, JointTrajectory,
     JointTrajectoryPoint,
@@ -26,6 +26,7 @@ use zenoh::Session;
 use crate::driver::{Arm, Driver, Fault, Measurement};
 use crate::error::Error;
 use crate::kinematics::chain::Chain;
+use crate::kinematics::pose::pose;
 use crate::sim::world::World;
 
 use super::lock;
@@ -429,14 +430,9 @@ impl Driver for Ros2Arm {
         if self.fault.is_some() || self.halted {
             self.target.clone_from(&self.measured);
         }
-        let tool = self.chain.forward_unchecked(&self.measured);
-        let r = tool.rotation.coords;
         Measurement {
             joints: self.measured.clone(),
-            ee: Pose {
-                position: tool.translation.vector.into(),
-                orientation: [r.x, r.y, r.z, r.w],
-            },
+            ee: pose(&self.chain.forward_unchecked(&self.measured)),
             // What was commanded: a ros2_control arm reports no grasp.
             gripper: Gripper {
                 opening: if self.close { 0.0 } else { 1.0 },
@@ -494,17 +490,11 @@ impl Arm for Ros2Arm {
     fn command(&mut self, joints: &[f64], close_gripper: bool) {
         // With joint states stale, nothing is sent: the robot's controller holds its last
         // target rather than being sent back to where the arm was last seen.
-        if self.fault.is_some()
-            || joints.len() != self.target.len()
-            || !joints.iter().all(|v| v.is_finite())
-        {
+        if self.fault.is_some() || !self.chain.clamp_into(joints, &mut self.target) {
             return;
         }
         self.halted = false;
         self.close = close_gripper;
-        for ((t, &j), joint) in self.target.iter_mut().zip(joints).zip(self.chain.joints()) {
-            *t = j.clamp(joint.lower(), joint.upper());
-        }
         self.send();
     }
 

@@ -290,13 +290,6 @@ struct Image {
     data: Vec<u8>,
 }
 
-fn eye_index(eye: Eye) -> usize {
-    match eye {
-        Eye::Left => 0,
-        Eye::Right => 1,
-    }
-}
-
 /// Pairs the eyes' images by capture stamp, keeping up to [`WAITING`] of each eye for the
 /// other's, so that one eye a few frames behind the other still pairs. Stamps only grow, and no
 /// two waiting images pair (the later of them would have taken the other), so an image older
@@ -318,7 +311,7 @@ impl Pairer {
     /// The pair, left first, that `image` of `eye` completes; each image dropped because it
     /// can no longer pair adds one to `unpaired`, by its eye.
     fn offer(&mut self, eye: Eye, image: Image, unpaired: &mut [u64; 2]) -> Option<[Image; 2]> {
-        let (me, other) = (eye_index(eye), 1 - eye_index(eye));
+        let (me, other) = (eye.index(), 1 - eye.index());
         let usable = image.stamp_ns.saturating_sub(self.skew_ns);
         while self.waiting[other]
             .front()
@@ -420,7 +413,7 @@ struct Shared {
 impl Shared {
     fn info(&self, eye: Eye, info: CameraInfo) {
         let mut c = lock(&self.calibration);
-        c.infos[eye_index(eye)] = Some(info);
+        c.infos[eye.index()] = Some(info);
         let [Some(left), Some(right)] = &c.infos else {
             return;
         };
@@ -761,6 +754,24 @@ mod tests {
             ..info(250.0, -17.0)
         };
         assert!(refused(&left, &binned).contains("bins"));
+        let cropped = CameraInfo {
+            roi: atmas_ros2::msg::RegionOfInterest {
+                width: 100,
+                height: 80,
+                ..Default::default()
+            },
+            ..info(250.0, -17.0)
+        };
+        assert!(refused(&left, &cropped).contains("region of interest"));
+        let raw_only = CameraInfo {
+            p: [0.0; 12],
+            ..info(250.0, -17.0)
+        };
+        assert!(refused(&left, &raw_only).contains("only K"));
+        let mut nan = info(250.0, -17.0);
+        nan.p[2] = f64::NAN;
+        assert!(refused(&left, &nan).contains("intrinsics differ"));
+        assert!(refused(&left, &info(250.0, -250.0 * 11.0)).contains("baseline"));
         let uncalibrated = CameraInfo::default();
         assert!(refused(&uncalibrated, &uncalibrated).contains("fx"));
     }

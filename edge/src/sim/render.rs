@@ -11,10 +11,11 @@
 
 use std::ops::Range;
 
-use atmas_proto::msg::{Cuboid, Eye, GoalId, Pose, Scene, StereoCamera};
-use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use atmas_proto::msg::{Cuboid, Eye, GoalId, Scene, StereoCamera};
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 
 use crate::kinematics::geometry::{Shape, Solid};
+use crate::kinematics::pose::isometry;
 
 /// The arm's bodies.
 pub(crate) const ARM: [u8; 3] = [208, 208, 212];
@@ -528,17 +529,6 @@ fn paint(pixel: &mut [u8], colour: &[f32; 3], shade: f32) {
         // Saturates, so rounding past 255 or below 0 stays in range.
         *p = (c * shade) as u8;
     }
-}
-
-/// A wire pose as an isometry; the quaternion is normalised, as a wire pose's is only
-/// checked to be near unit length.
-fn isometry(pose: &Pose) -> Isometry3<f64> {
-    let [x, y, z, w] = pose.orientation;
-    let [px, py, pz] = pose.position;
-    Isometry3::from_parts(
-        Translation3::new(px, py, pz),
-        UnitQuaternion::new_normalize(Quaternion::new(w, x, y, z)),
-    )
 }
 
 #[cfg(test)]

@@ -2,13 +2,14 @@
 //! within the URDF's velocity limits, the gripper opens and closes in a set time, and the
 //! shelf world counts contacts and moves the item held.
 
-use atmas_proto::msg::{ControlMode, Gripper, Pose, WorldReport};
+use atmas_proto::msg::{ControlMode, Gripper, WorldReport};
 use nalgebra::Isometry3;
 
 use crate::driver::{Arm, Driver, HoldSwitch, Measurement};
 use crate::error::Error;
 use crate::kinematics::chain::Chain;
 use crate::kinematics::geometry::Solid;
+use crate::kinematics::pose::pose;
 use crate::sim::world::World;
 
 /// Seconds for the gripper to go from fully open to closed.
@@ -87,13 +88,9 @@ impl Driver for Simulator {
                 tracing::info!(link, obstacle = ?contact.obstacle, "collision");
             }
         }
-        let r = tcp.rotation.coords;
         Measurement {
             joints: self.q.clone(),
-            ee: Pose {
-                position: tcp.translation.vector.into(),
-                orientation: [r.x, r.y, r.z, r.w],
-            },
+            ee: pose(&tcp),
             gripper: Gripper {
                 opening: self.opening,
                 holding: self.world.holding(),
@@ -124,11 +121,8 @@ impl Arm for Simulator {
     }
 
     fn command(&mut self, joints: &[f64], close_gripper: bool) {
-        if joints.len() == self.target.len() && joints.iter().all(|v| v.is_finite()) {
-            for ((t, &j), joint) in self.target.iter_mut().zip(joints).zip(self.chain.joints()) {
-                *t = j.clamp(joint.lower(), joint.upper());
-            }
-        }
+        // A command the chain cannot take leaves the target as it was.
+        self.chain.clamp_into(joints, &mut self.target);
         self.close = close_gripper;
     }
 

@@ -334,3 +334,23 @@ fn bad_robot_descriptions_are_clear_errors() {
         .expect_err("no file");
     assert!(matches!(err, Error::Io { .. }), "{err}");
 }
+
+#[test]
+fn a_command_is_clamped_to_the_joint_limits_and_a_malformed_one_changes_nothing() {
+    let panda = Chain::panda(PANDA_HAND).expect("the shipped Panda");
+    let mut out = panda.mid_range();
+    let mut far = panda.mid_range();
+    far[0] = 10.0;
+    far[3] = -10.0;
+    assert!(panda.clamp_into(&far, &mut out));
+    let joints = panda.joints();
+    assert_eq!((out[0], out[3]), (joints[0].upper(), joints[3].lower()));
+    assert_eq!(out[1], far[1], "within the limits, as given");
+    let before = out.clone();
+    let mut nan = panda.mid_range();
+    nan[2] = f64::NAN;
+    assert!(!panda.clamp_into(&nan, &mut out));
+    assert!(!panda.clamp_into(&[0.0; 3], &mut out));
+    assert!(!panda.clamp_into(&panda.mid_range(), &mut [0.0; 3]));
+    assert_eq!(out, before);
+}

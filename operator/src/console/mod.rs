@@ -120,7 +120,7 @@ impl Latency {
             self.samples_ms.pop_front();
         }
         self.samples_ms.push_back(ms);
-        let shown = &mut self.shown[eye_index(eye)];
+        let shown = &mut self.shown[eye.index()];
         let now = Instant::now();
         shown.push_back(now);
         while shown
@@ -145,13 +145,6 @@ impl Latency {
                 .filter(|t| now.duration_since(**t) <= Duration::from_secs(1))
                 .count()
         })
-    }
-}
-
-fn eye_index(eye: Eye) -> usize {
-    match eye {
-        Eye::Left => 0,
-        Eye::Right => 1,
     }
 }
 
@@ -476,7 +469,7 @@ async fn composite(hub: Arc<Hub>, mut rx: mpsc::Receiver<CameraFrame>, style: Ma
             recent.push_back((frame.eye, frame.seq, frame.stamp_ns));
         }
         let mut bytes = Vec::with_capacity(frame.data.len() + 9);
-        bytes.push(eye_index(frame.eye) as u8);
+        bytes.push(frame.eye.index() as u8);
         bytes.extend_from_slice(&frame.seq.to_le_bytes());
         bytes.extend_from_slice(&frame.data);
         // No page open is not an error.
