@@ -263,6 +263,15 @@ impl ArmModel {
         }
     }
 
+    /// What its commands and stops keep to, rad/s³: half of Franka's datasheet joint jerk
+    /// limits (Panda 7,500, 3,750, 5,000, 6,250, 7,500, 10,000, 10,000; FR3 5,000 each).
+    pub fn max_jerk(self) -> [f64; 7] {
+        match self {
+            ArmModel::Panda => [3750.0, 1875.0, 2500.0, 3125.0, 3750.0, 5000.0, 5000.0],
+            ArmModel::Fr3 => [2500.0; 7],
+        }
+    }
+
     /// The chain from `base` to `tip` (this description's own when none) of the URDF file
     /// `urdf`, or of this shipped description.
     pub fn chain(

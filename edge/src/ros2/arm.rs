@@ -9,7 +9,7 @@
 //! the commanded joints are checked against the chain and the first joint state against
 //! both, and what is wrong is named. Joint states older than the limit, or an arm that does
 //! not follow, make a driver fault. On a fault and on an e-stop the arm comes to a controlled
-//! stop from its measured joints and velocities within its acceleration limits
+//! stop from its measured joints and velocities within its acceleration and jerk limits
 //! ([`crate::Stop`]), and the stop pose is commanded for as long as it is stopped; every
 //! command's change of velocity stays within those limits too. The commands go out from a
 //! thread of their own ([`super::link`]), which also stops and holds the arm if the loop is
@@ -158,6 +158,9 @@ pub struct Ros2Config {
     /// Each joint's acceleration limit, rad/s² (m/s²): what every command and every stop
     /// keeps to. The shipped arm's by default; a URDF of another arm needs its own.
     pub max_acceleration: Option<Vec<f64>>,
+    /// Each joint's jerk limit, rad/s³ (m/s³): what every stop keeps to. The shipped arm's by
+    /// default; a URDF of another arm needs its own.
+    pub max_jerk: Option<Vec<f64>>,
 }
 
 impl Default for Ros2Config {
@@ -173,6 +176,7 @@ impl Default for Ros2Config {
             stale_after_ms: 50,
             max_tracking_error_rad: 0.3,
             max_acceleration: None,
+            max_jerk: None,
         }
     }
 }
@@ -225,17 +229,43 @@ impl Ros2Config {
     /// The acceleration limit of each of the `n` joints: the configured ones, or the shipped
     /// arm's.
     pub fn acceleration_limits(&self, n: usize) -> Result<Vec<f64>, Error> {
-        let bad = |reason: String| Error::Config {
-            field: "driver.max_acceleration",
-            reason,
-        };
-        let limits = match (&self.max_acceleration, &self.urdf) {
-            (Some(given), _) => given.clone(),
-            (None, None) => self.arm.max_acceleration().to_vec(),
+        self.limits(
+            "driver.max_acceleration",
+            "acceleration",
+            self.max_acceleration.as_deref(),
+            &self.arm.max_acceleration(),
+            n,
+        )
+    }
+
+    /// The jerk limit of each of the `n` joints: the configured ones, or the shipped arm's.
+    pub fn jerk_limits(&self, n: usize) -> Result<Vec<f64>, Error> {
+        self.limits(
+            "driver.max_jerk",
+            "jerk",
+            self.max_jerk.as_deref(),
+            &self.arm.max_jerk(),
+            n,
+        )
+    }
+
+    /// `given`, or `shipped` for the shipped arm's description; one positive limit per joint.
+    fn limits(
+        &self,
+        field: &'static str,
+        what: &str,
+        given: Option<&[f64]>,
+        shipped: &[f64],
+        n: usize,
+    ) -> Result<Vec<f64>, Error> {
+        let bad = |reason: String| Error::Config { field, reason };
+        let limits = match (given, &self.urdf) {
+            (Some(given), _) => given.to_vec(),
+            (None, None) => shipped.to_vec(),
             (None, Some(_)) => {
-                return Err(bad(
-                    "a URDF of its own needs the arm's acceleration limits, one per joint".into(),
-                ));
+                return Err(bad(format!(
+                    "a URDF of its own needs the arm's {what} limits, one per joint"
+                )));
             }
         };
         if limits.len() != n {
@@ -334,6 +364,7 @@ pub struct Ros2Arm {
     stale_after: Duration,
     max_tracking_error: f64,
     a_max: Vec<f64>,
+    j_max: Vec<f64>,
     n: usize,
     /// The joints as the robot last reported them, and how fast they moved.
     measured: Vec<f64>,
@@ -378,6 +409,7 @@ impl Ros2Arm {
             });
         }
         let a_max = config.acceleration_limits(names.len())?;
+        let j_max = config.jerk_limits(names.len())?;
         let order = command_order(&names, config.command.joints())?;
         let node_name = format!("atmas_edge_{}", robot.replace('-', "_"));
         let node = Node::new(context, &node_name).await?;
@@ -442,6 +474,7 @@ impl Ros2Arm {
                 gripper,
                 order,
                 a_max: a_max.clone(),
+                j_max: j_max.clone(),
             },
             Arc::clone(&sample),
             &hold,
@@ -458,6 +491,7 @@ impl Ros2Arm {
             stale_after: Duration::from_millis(u64::from(config.stale_after_ms)),
             max_tracking_error: config.max_tracking_error_rad,
             a_max,
+            j_max,
             n,
             target: q.clone(),
             rest: q.clone(),
@@ -513,7 +547,12 @@ impl Ros2Arm {
         // one and the lag a position-controlled arm follows its command with (within
         // LAG_BOUND_RAD). Planned from the measured position alone, the command would fall
         // behind the moving arm at once, and it would brake at its own limits, not these.
-        let stop = Stop::plan(&self.target, &self.velocity[..self.n], &self.a_max);
+        let stop = Stop::plan(
+            &self.target,
+            &self.velocity[..self.n],
+            &self.a_max,
+            &self.j_max,
+        );
         let mut end = [0.0; MAX_JOINTS];
         stop.at(f64::INFINITY, &mut end[..self.n]);
         let travel = end[..self.n]
@@ -871,6 +910,32 @@ impl Arm for Ros2Arm {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn limits_are_the_shipped_arms_or_the_configured_ones_one_positive_per_joint() {
+        let shipped = Ros2Config::default();
+        assert_eq!(
+            shipped.jerk_limits(7).ok(),
+            Some(ArmModel::Panda.max_jerk().to_vec())
+        );
+        let own_arm = Ros2Config {
+            urdf: Some("other.urdf".into()),
+            max_acceleration: Some(vec![1.0; 6]),
+            ..Ros2Config::default()
+        };
+        assert_eq!(own_arm.acceleration_limits(6).ok(), Some(vec![1.0; 6]));
+        let Err(Error::Config { field, reason }) = own_arm.jerk_limits(6) else {
+            panic!("a URDF of its own without jerk limits")
+        };
+        assert_eq!(field, "driver.max_jerk");
+        assert!(reason.contains("jerk limits"), "{reason}");
+        let bad = Ros2Config {
+            max_jerk: Some(vec![100.0, f64::NAN]),
+            ..Ros2Config::default()
+        };
+        assert!(bad.jerk_limits(2).is_err());
+        assert!(shipped.jerk_limits(6).is_err(), "7 limits for 6 joints");
+    }
 
     #[test]
     fn joint_states_are_taken_by_name_in_any_order_with_extra_joints_ignored() {

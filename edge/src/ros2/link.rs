@@ -113,8 +113,9 @@ pub(crate) struct Outlet {
     pub(crate) gripper: Option<Publisher<Float64MultiArray>>,
     /// The chain index of each commanded joint, in the controller's order.
     pub(crate) order: Vec<usize>,
-    /// Each joint's acceleration limit, for a stop the thread makes itself.
+    /// Each joint's acceleration and jerk limits, for a stop the thread makes itself.
     pub(crate) a_max: Vec<f64>,
+    pub(crate) j_max: Vec<f64>,
 }
 
 impl Link {
@@ -262,7 +263,8 @@ fn run(shared: &Shared, mut outlet: Outlet) {
                 tracing::warn!(
                     "the control loop is held or silent: the arm is stopped from its command thread"
                 );
-                (Stop::plan(&last.q[..n], &s.v[..n], &outlet.a_max), now)
+                let stop = Stop::plan(&last.q[..n], &s.v[..n], &outlet.a_max, &outlet.j_max);
+                (stop, now)
             });
             let mut command = shared.next.load();
             stop.at(
@@ -388,6 +390,7 @@ mod tests {
             gripper: None,
             order: vec![0],
             a_max: vec![2.0],
+            j_max: vec![100.0],
         };
         let link = Link::start(outlet, Arc::clone(&sample), &first).expect("a link");
         (link, sample, rx, node)
@@ -411,7 +414,8 @@ mod tests {
             link.post(&command);
             tokio::time::sleep(Duration::from_millis(2)).await;
         }
-        // The loop falls silent: 1 rad/s at 2 rad/s² stops in 0.5 s, 0.25 rad on.
+        // The loop falls silent: 1 rad/s at 2 rad/s² and 100 rad/s³ stops in 0.5 + 0.02 s,
+        // 0.26 rad on.
         tokio::time::sleep(Duration::from_millis(800)).await;
         let values: Vec<f64> = published.try_iter().collect();
         let took_over = values
@@ -424,25 +428,25 @@ mod tests {
             "a stop only slows down"
         );
         let last = *stop.last().expect("the stop");
-        assert!((last - 0.25).abs() < 1e-9, "held at {last}");
+        assert!((last - 0.26).abs() < 1e-9, "held at {last}");
         assert_eq!(link.counts().takeovers, 1);
         assert!(
             link.took_over()
-                .is_some_and(|end| (end[0] - 0.25).abs() < 1e-9)
+                .is_some_and(|end| (end[0] - 0.26).abs() < 1e-9)
         );
         // The arm at rest there, and the loop back: its commands are published again.
         let mut rest = Sample {
             at: Some(Instant::now()),
             ..Sample::default()
         };
-        rest.q[0] = 0.25;
+        rest.q[0] = 0.26;
         sample.store(rest);
         let mut back = Command {
             q: [0.0; MAX_JOINTS],
             close: false,
             measured_at: None,
         };
-        back.q[0] = 0.26;
+        back.q[0] = 0.27;
         for _ in 0..25 {
             link.post(&back);
             tokio::time::sleep(Duration::from_millis(2)).await;
@@ -451,10 +455,10 @@ mod tests {
         tokio::time::sleep(Duration::from_millis(50)).await;
         let after: Vec<f64> = published.try_iter().collect();
         assert!(
-            after.iter().filter(|&&v| v == 0.26).count() >= 40,
+            after.iter().filter(|&&v| v == 0.27).count() >= 40,
             "{after:?}"
         );
-        assert_eq!(after.last(), Some(&0.26), "{after:?}");
+        assert_eq!(after.last(), Some(&0.27), "{after:?}");
         assert_eq!(link.counts().takeovers, 2);
         drop(link);
         session.close().await.expect("closed");
