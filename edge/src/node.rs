@@ -6,7 +6,8 @@
 //! latch's state, with no I/O) and a [`Pump`]: it publishes what the loop produces, answers
 //! scene and reset queries, builds drivers and checks picks off the loop, and keeps the
 //! e-stop latch file. A failed publish or reply is counted and logged at a bounded rate; it
-//! never ends the node, and a state that does not go out holds the arm.
+//! never ends the node, and a state that does not go out holds the arm. The robot's
+//! liveliness token ([`Presence`]) is held only while the loop ticks.
 
 use std::future::Future;
 use std::sync::Arc;
@@ -23,6 +24,7 @@ use atmas_proto::msg::{
 use atmas_ros2::Context;
 use tokio::task::JoinHandle;
 use zenoh::Session;
+use zenoh::liveliness::LivelinessToken;
 
 use crate::Error;
 use crate::config::{DriverConfig, EdgeConfig};
@@ -339,6 +341,85 @@ impl Edge {
     }
 }
 
+/// A loop that has finished no tick for this long is dead to the site. A debug build under
+/// load stalls for a good part of it, and a robot whose presence came and went would have its
+/// stations see it leave.
+const LOOP_DEAD_AFTER: std::time::Duration =
+    std::time::Duration::from_millis(crate::control::controller::LOOP_LOST_MS);
+
+/// How often the node looks at the loop's ticks.
+const PRESENCE_CHECK: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// The robot's liveliness token, held while its control loop ticks: a robot whose loop has
+/// stalled or died is not there for the site, although its node still answers (and its
+/// driver's command thread holds a real arm).
+struct Presence {
+    session: Session,
+    key: String,
+    token: Option<LivelinessToken>,
+    ticks: u64,
+    since: tokio::time::Instant,
+}
+
+impl Presence {
+    async fn declare(session: &Session, key: String) -> Result<Self, Error> {
+        let token = session
+            .liveliness()
+            .declare_token(key.clone())
+            .await
+            .map_err(atmas_proto::Error::from)?;
+        Ok(Self {
+            session: session.clone(),
+            key,
+            token: Some(token),
+            ticks: 0,
+            since: tokio::time::Instant::now(),
+        })
+    }
+
+    /// Withdraws the token when `ticks` has not moved for [`LOOP_DEAD_AFTER`], and declares
+    /// it again once it does.
+    async fn check(&mut self, ticks: u64) {
+        let now = tokio::time::Instant::now();
+        if ticks != self.ticks {
+            (self.ticks, self.since) = (ticks, now);
+            if self.token.is_none() {
+                match self
+                    .session
+                    .liveliness()
+                    .declare_token(self.key.clone())
+                    .await
+                {
+                    Ok(token) => {
+                        self.token = Some(token);
+                        tracing::warn!("the control loop ticks again: the robot is present again");
+                    }
+                    Err(e) => tracing::warn!("the robot's presence is not declared again yet: {e}"),
+                }
+            }
+            return;
+        }
+        if now.duration_since(self.since) >= LOOP_DEAD_AFTER
+            && let Some(token) = self.token.take()
+        {
+            tracing::error!(
+                stalled_ms = now.duration_since(self.since).as_millis(),
+                "the control loop has stopped ticking: the robot's presence is withdrawn"
+            );
+            if let Err(e) = token.undeclare().await {
+                tracing::warn!("the robot's presence was not withdrawn cleanly: {e}");
+            }
+        }
+    }
+
+    async fn withdraw(&mut self) -> Result<(), Error> {
+        if let Some(token) = self.token.take() {
+            token.undeclare().await.map_err(atmas_proto::Error::from)?;
+        }
+        Ok(())
+    }
+}
+
 /// Runs the edge node on `session` until `shutdown` resolves.
 ///
 /// The control loop runs on its own thread at `rate_hz`; the robot's liveliness token lives
@@ -399,11 +480,7 @@ pub async fn run(
     })?;
     let outbox = Arc::new(outbox);
     let ports = Ports::declare(&session, ros2.as_ref(), &keys, &config, &inbox).await?;
-    let token = session
-        .liveliness()
-        .declare_token(keys.robot(robot, Topic::Alive))
-        .await
-        .map_err(atmas_proto::Error::from)?;
+    let presence = Presence::declare(&session, keys.robot(robot, Topic::Alive)).await?;
     let scene = match controller.driver().arm() {
         Some(arm) => arm.world().scene(),
         None => World::shelf(robot).scene(),
@@ -448,11 +525,12 @@ pub async fn run(
         failed: Failed::default(),
         checked_tx,
         reset: None,
+        presence,
     };
-    pump.run(shutdown, bell, checked).await;
+    pump.run(shutdown, bell, checked, &control).await;
     stop(control, pump.ports.camera.take()).await?;
     pump.outbox.log.write_out();
-    token.undeclare().await.map_err(atmas_proto::Error::from)?;
+    pump.presence.withdraw().await?;
     drop(pump);
     if let Some(context) = ros2 {
         context.close().await;
@@ -510,6 +588,7 @@ struct Pump {
     failed: Failed,
     checked_tx: tokio::sync::mpsc::Sender<CheckedPick>,
     reset: Option<PendingReset>,
+    presence: Presence,
 }
 
 impl Pump {
@@ -518,11 +597,15 @@ impl Pump {
         shutdown: impl Future<Output = ()>,
         mut bell: Bell,
         mut checked: tokio::sync::mpsc::Receiver<CheckedPick>,
+        control: &control_loop::LoopHandle,
     ) {
         tokio::pin!(shutdown);
+        let mut presence = tokio::time::interval(PRESENCE_CHECK);
+        presence.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         loop {
             tokio::select! {
                 () = &mut shutdown => break,
+                _ = presence.tick() => self.presence.check(control.ticks()).await,
                 () = bell.rung() => {
                     while let Some(out) = self.outbox.pop() {
                         self.output(out).await;

@@ -2,6 +2,7 @@
 //! temporary directories and `atmas` child processes stopped the way a user stops them.
 
 mod error;
+mod freeze;
 mod port;
 mod process;
 mod scene;
@@ -9,6 +10,7 @@ mod session;
 mod state;
 
 pub use error::Error;
+pub use freeze::FrozenThread;
 pub use port::free_port;
 pub use process::{Process, Signal};
 pub use scene::shelf_scene;

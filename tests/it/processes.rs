@@ -386,3 +386,134 @@ async fn atmas_stop_and_atmas_clear_work_from_a_stations_config() {
     assert!(again.contains("stale_clear"), "{again}");
     bus::close(&observer, Duration::from_secs(1)).await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_ros2_edge_whose_control_thread_hangs_has_its_arm_stopped_held_and_gone_from_the_site() {
+    use atmas_edge::EdgeConfig;
+    use atmas_proto::bus::Subscription;
+    use atmas_proto::keys::{Topic, port};
+    use atmas_proto::msg::ControlMode;
+    use atmas_ros2::fake::{Controller, FakeRobot};
+    use atmas_testkit::FrozenThread;
+    use zenoh::sample::SampleKind;
+
+    let site = unique_site("hung-loop");
+    let keys = Keys::new(&site).expect("valid site");
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let ros = crate::ros2::RosMachine::start().await;
+    let topic = "/forward_position_controller/commands";
+    let ready = EdgeConfig::default()
+        .build_driver()
+        .expect("a simulator")
+        .arm()
+        .expect("an arm")
+        .joints()
+        .to_vec();
+    let arm = FakeRobot::panda(ready, Controller::Position(topic.into()))
+        .start(&ros.node)
+        .await
+        .expect("the fake robot");
+    let port = free_port();
+    let mut text = config(&site, port, &[], "edge");
+    text += &format!(
+        "estop_latch = {:?}\n\n[edge.ros2]\nconnect = {:?}\n\n[edge.driver]\nkind = \"ros2\"\narm = \"panda\"\nstale_after_ms = 250\n\n[edge.driver.command]\ncontroller = \"position\"\ntopic = {topic:?}\n",
+        tmp.path().join("estop").display().to_string(),
+        ros.machine.client().connect,
+    );
+    let edge = node("edge", tmp.path(), &text);
+    let observer = bus::open(&ZenohSettings::peer(vec![], vec![endpoint(port)]))
+        .await
+        .expect("observer session");
+    let mut states = Subscription::declare(&observer, keys.port("panda-1", port::STATE), 8192)
+        .await
+        .expect("subscribe");
+    let presence = observer
+        .liveliness()
+        .declare_subscriber(keys.robot("panda-1", Topic::Alive))
+        .history(true)
+        .await
+        .expect("a liveliness subscriber");
+    let present = |kind: SampleKind, what: &'static str| {
+        let presence = &presence;
+        async move {
+            tokio::time::timeout(PATIENCE, async {
+                while let Ok(s) = presence.recv_async().await {
+                    if s.kind() == kind {
+                        return;
+                    }
+                }
+            })
+            .await
+            .unwrap_or_else(|_| panic!("timed out waiting for the robot's presence {what}"));
+        }
+    };
+    present(SampleKind::Put, "declared").await;
+    let station = crate::station::Station::start(&observer, &keys, "panda-1", "station-1").await;
+    station.hand([0.0, 0.0, 0.0], true);
+    until_mode(&mut states, ControlMode::Teleop).await;
+    station.hand([0.3, 0.0, 0.0], true);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let fastest = |v: Vec<f64>| v.iter().map(|v| v.abs()).fold(0.0, f64::max);
+    let furthest = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    };
+    assert!(fastest(arm.velocities()) > 0.1, "the arm moves fast");
+
+    // The loop's thread hangs, the rest of the process running on.
+    let frozen = FrozenThread::freeze(edge.id(), "edge-control").expect("the loop thread stopped");
+    // The driver's command thread brings the arm to rest and keeps commanding it there.
+    eventually("the arm at rest", || async {
+        (fastest(arm.velocities()) < 0.01).then_some(())
+    })
+    .await;
+    let rest = arm.joints();
+    let before = arm.commands();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(arm.commands() - before > 50, "the stop pose is commanded");
+    assert!(furthest(&arm.joints(), &rest) < 1e-3, "held still");
+    // With no loop, the robot is not there for the site.
+    present(SampleKind::Delete, "withdrawn").await;
+    assert!(
+        arm.velocities().iter().all(|v| v.abs() < 0.01),
+        "still at rest"
+    );
+
+    // The loop runs again: the robot is back, and the arm follows the held clutch only once it
+    // is pressed anew.
+    drop(frozen);
+    present(SampleKind::Put, "declared again").await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(
+        furthest(&arm.joints(), &rest) < 1e-3,
+        "the old press moved the arm"
+    );
+    station.hand([0.3, 0.0, 0.0], false);
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    station.hand([0.3, 0.0, 0.0], true);
+    until_mode(&mut states, ControlMode::Teleop).await;
+    drop(station);
+    drop(edge);
+    drop(arm);
+    bus::close(&observer, Duration::from_secs(1)).await;
+    ros.stop().await;
+}
+
+/// The first state in `states` in `mode`.
+async fn until_mode(
+    states: &mut atmas_proto::bus::Subscription<atmas_proto::msg::RobotState>,
+    mode: atmas_proto::msg::ControlMode,
+) -> atmas_proto::msg::RobotState {
+    tokio::time::timeout(PATIENCE, async {
+        loop {
+            let s = states.recv().await.expect("state stream").msg;
+            if s.mode == mode {
+                return s;
+            }
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("timed out waiting for {mode:?}"))
+}

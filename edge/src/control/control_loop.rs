@@ -311,11 +311,17 @@ pub(crate) struct LoopHandle {
     /// latency would come on top of every wake-up.
     _latency: Option<std::fs::File>,
     inbox: Arc<Inbox>,
+    pulse: Arc<Pulse>,
     control: Option<JoinHandle<()>>,
     watchdog: Option<JoinHandle<()>>,
 }
 
 impl LoopHandle {
+    /// Ticks the loop has finished: they stop going up when its thread stalls or dies.
+    pub(crate) fn ticks(&self) -> u64 {
+        self.pulse.ticks.load(Ordering::Relaxed)
+    }
+
     /// Stops both threads and waits for them.
     pub(crate) fn stop(mut self) {
         self.inbox.stop.store(true, Ordering::SeqCst);
@@ -398,7 +404,7 @@ pub(crate) fn spawn(
     let watchdog = std::thread::Builder::new()
         .name("edge-watchdog".into())
         .spawn({
-            let inbox = Arc::clone(&inbox);
+            let (inbox, pulse) = (Arc::clone(&inbox), Arc::clone(&pulse));
             // Above the loop, so it runs even if the loop spins.
             let priority = if settings.priority > 0 {
                 (settings.priority + 1).min(99)
@@ -413,6 +419,7 @@ pub(crate) fn spawn(
     Ok(LoopHandle {
         _latency: (settings.priority > 0).then(low_latency).flatten(),
         inbox,
+        pulse,
         control: Some(control),
         watchdog: Some(watchdog),
     })

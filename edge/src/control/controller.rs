@@ -272,6 +272,11 @@ fn bounded(mut text: String) -> String {
 /// target moves off as fast as the arm can follow); an unreachable one gives none for good.
 const STALL_HOLD_S: f64 = 0.1;
 
+/// A loop stalled this long, ms, is dead to the site: the node withdraws the robot's presence,
+/// and once it ticks again whoever steers presses the clutch anew. Shorter stalls are the
+/// machine's hiccups, which the hand rides through from where the arm held.
+pub(crate) const LOOP_LOST_MS: u64 = 500;
+
 /// What moves the arm next, as the edge publishes it: its source and min-jerk segments.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlannedPath {
@@ -841,7 +846,7 @@ impl Controller {
 
     /// Notes that the loop's external watchdog held the arm: this tick holds too. Like an
     /// overrun it is the machine's stall, not the operator's: the hand goes on steering from
-    /// where the arm held, without a fresh press.
+    /// where the arm held, without a fresh press, unless the stall lasted [`LOOP_LOST_MS`].
     pub fn watchdog_tripped(&mut self) {
         self.counts.watchdog_trips += 1;
         self.tick_hold = Some(HoldReason::Watchdog);
@@ -863,6 +868,10 @@ impl Controller {
         if dt > 2.0 * self.period {
             self.counts.overruns += 1;
             self.tick_hold.get_or_insert(HoldReason::Overrun);
+        }
+        if dt * 1e3 > LOOP_LOST_MS as f64 {
+            tracing::warn!(robot = %self.robot, stalled_ms = (dt * 1e3).round(), "the control loop was stalled: the arm follows the clutch again only once it is pressed anew");
+            self.authority.require_press();
         }
         let step = if self.estop.stopped() || self.tick_hold.is_some() {
             0.0

@@ -423,3 +423,33 @@ fn one_station_drives_and_another_s_clutch_moves_nothing_until_control_is_given_
         Err(RefusalReason::NotInControl)
     );
 }
+
+#[test]
+fn a_loop_stalled_long_enough_to_leave_the_site_wants_a_fresh_press_and_a_short_stall_does_not() {
+    let mut c = controller(sim());
+    let mut op = Station { seq: 0, beats: 0 };
+    op.hand(&mut c, 0.0, true).expect("engaged");
+    assert_eq!(c.tick(DT, 0).mode, ControlMode::Teleop);
+    // A 0.2 s hiccup: one tick holds, and the held clutch steers on.
+    assert_eq!(
+        c.tick(0.2, 0).mode,
+        ControlMode::Hold(atmas_proto::msg::HoldReason::Overrun)
+    );
+    op.hand(&mut c, 0.01, true).expect("admitted");
+    assert_eq!(c.tick(DT, 0).mode, ControlMode::Teleop);
+    // Stalled 0.6 s, as long as the site saw the robot gone: the arm stays put however the
+    // held hand moves, until the clutch is pressed anew. (The hand's commands queued over the
+    // stall are taken before the tick: no deadman.)
+    op.hand(&mut c, 0.01, true).expect("admitted");
+    c.tick(0.6, 0);
+    let held = x(&mut c);
+    for _ in 0..100 {
+        op.hand(&mut c, 0.1, true).expect("admitted");
+        assert!((x(&mut c) - held).abs() < 1e-9, "followed the old press");
+    }
+    assert_eq!(c.tick(DT, 0).mode, ControlMode::Idle);
+    op.hand(&mut c, 0.1, false).expect("admitted");
+    op.hand(&mut c, 0.1, true).expect("admitted");
+    op.hand(&mut c, 0.12, true).expect("admitted");
+    assert_eq!(c.tick(DT, 0).mode, ControlMode::Teleop);
+}
