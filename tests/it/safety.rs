@@ -6,8 +6,8 @@ use std::time::Duration;
 use atmas_proto::bus::Subscription;
 use atmas_proto::keys::{Keys, port};
 use atmas_proto::msg::{
-    AutonomyAction, AutonomyRequest, CommandKind, ControlMode, LatchState, Origin, RefusalReason,
-    RobotState,
+    AutonomyAction, AutonomyRequest, CommandKind, ControlMode, LatchState, NodeKind, Origin,
+    RefusalReason, RobotState,
 };
 use atmas_proto::time::now_ns;
 
@@ -248,6 +248,51 @@ async fn after_a_clear_nothing_moves_until_the_clutch_is_pressed_again_and_the_l
         })
         .await;
     assert!(driven.ee.position[0] > cleared.ee.position[0]);
+    drop(op);
+    rig.stop_edge().await;
+    drop(rig.dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stop_whose_latch_cannot_be_written_says_so_and_is_not_cleared_until_it_is() {
+    let mut rig = Rig::start("unlatched").await;
+    let mut health = HealthWatch::new(rig.observer(), &rig.keys).await;
+    let latch = rig.config.estop_latch.clone().expect("a latch file");
+    let dir = latch.parent().expect("the latch's directory").to_owned();
+    rig.until("the edge's first state", |_| true).await;
+    // The latch's directory becomes a file: no one, root included, can write the latch.
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::write(&dir, "in the way").expect("a file where the directory was");
+    let op = rig.station("station-1").await;
+    op.request(AutonomyAction::EStop).await;
+    let stopped = rig
+        .until("the stop, not written", |s| {
+            s.estop.is_some_and(|e| e.latch == LatchState::NotWritten)
+        })
+        .await;
+    let stop = stopped.estop.expect("the stop").id;
+    op.request(AutonomyAction::ClearEStop { stop }).await;
+    health
+        .until(NodeKind::Edge, ROBOT, "the clear refused", |h| {
+            h.counter("autonomy.rejected.not_latched") == 1
+        })
+        .await;
+    for s in rig.watch(0.2).await {
+        assert_eq!(s.mode, ControlMode::EStop, "cleared before it was written");
+    }
+    // Writable again: the next state's latch is on disk, and a clear sent as soon as a state
+    // says so is taken.
+    std::fs::remove_file(&dir).expect("the file out of the way");
+    std::fs::create_dir(&dir).expect("the directory back");
+    rig.until("the stop written", |s| {
+        s.estop
+            .is_some_and(|e| e.id == stop && e.latch == LatchState::Written)
+    })
+    .await;
+    assert!(latch.exists());
+    op.request(AutonomyAction::ClearEStop { stop }).await;
+    rig.until("the clear", |s| s.mode != ControlMode::EStop)
+        .await;
     drop(op);
     rig.stop_edge().await;
     drop(rig.dir);

@@ -550,7 +550,31 @@ impl Ticker {
             c.estop(now);
         }
         // Each queue is drained at most its capacity a tick: a sender that refills it as fast
-        // as it is read cannot hold the tick.
+        // as it is read cannot hold the tick. The node's word comes before the stations': a
+        // clear that arrives with the news that its stop is written is taken, and a command
+        // that arrives with a reset is for the new trial.
+        let mut reset = false;
+        for control in drain(&self.inbox.control) {
+            match control {
+                Control::Checked(outcome) => c.checked(outcome),
+                Control::Latched(id) => c.latch_written(id),
+                Control::Reset(driver) => {
+                    let hold = driver.hold_switch();
+                    let (done, retired) = c.reset(driver);
+                    self.retiring.push(retired);
+                    let done = done.map(|()| c.seq());
+                    if done.is_ok() {
+                        *self
+                            .pulse
+                            .hold
+                            .lock()
+                            .unwrap_or_else(PoisonError::into_inner) = hold;
+                        reset = true;
+                    }
+                    self.outbox.push(Output::ResetDone(done));
+                }
+            }
+        }
         for cmd in drain(&self.inbox.teleop) {
             if let Err(why) = c.teleop(&cmd, now) {
                 tracing::debug!(seq = cmd.seq, station = %cmd.origin.station, "teleop refused: {}", why.as_str());
@@ -577,28 +601,6 @@ impl Ticker {
         }
         for update in drain(&self.inbox.intents) {
             c.intent(update);
-        }
-        let mut reset = false;
-        for control in drain(&self.inbox.control) {
-            match control {
-                Control::Checked(outcome) => c.checked(outcome),
-                Control::Latched(id) => c.latch_written(id),
-                Control::Reset(driver) => {
-                    let hold = driver.hold_switch();
-                    let (done, retired) = c.reset(driver);
-                    self.retiring.push(retired);
-                    let done = done.map(|()| c.seq());
-                    if done.is_ok() {
-                        *self
-                            .pulse
-                            .hold
-                            .lock()
-                            .unwrap_or_else(PoisonError::into_inner) = hold;
-                        reset = true;
-                    }
-                    self.outbox.push(Output::ResetDone(done));
-                }
-            }
         }
         // Handed off once there is room. The pump asks for one reset at a time and is what a
         // full queue waits on, so one waits here at the most.
