@@ -33,12 +33,9 @@ fn start_up(args: &[&str], config: &std::path::Path) -> Process {
     start(&args, "warn", config.with_file_name("up.log"))
 }
 
-#[test]
-fn up_headless_prints_one_json_line_per_trial_and_exits() {
-    let site = unique_site("up");
-    let dir = tempfile::tempdir().expect("temp dir");
-    let zenoh = format!("listen = [{:?}]", endpoint(free_port()));
-    let config = config_file(dir.path(), &site, &zenoh);
+/// Runs `atmas up --headless --method va --trials 2 --seed 5` with `config` and returns its
+/// trials, each checked for the fields a study reads.
+fn va_trials(config: &std::path::Path) -> Vec<serde_json::Value> {
     let mut child = start_up(
         &[
             "--headless",
@@ -49,7 +46,7 @@ fn up_headless_prints_one_json_line_per_trial_and_exits() {
             "--seed",
             "5",
         ],
-        &config,
+        config,
     );
     let status = child.wait(Duration::from_secs(240), "finish its trials");
     let out = child.stdout();
@@ -71,6 +68,56 @@ fn up_headless_prints_one_json_line_per_trial_and_exits() {
         ] {
             assert!(line.get(field).is_some(), "{field} in {line}");
         }
+    }
+    lines
+}
+
+#[test]
+fn up_headless_runs_va_trials_alike_on_the_simulator_and_on_a_ros2_control_arm() {
+    let site = unique_site("up");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let zenoh = format!("listen = [{:?}]", endpoint(free_port()));
+    let simulated = va_trials(&config_file(dir.path(), &site, &zenoh));
+
+    // The same trials on the fake ros2_control robot, run as a new user runs it: its router
+    // and the robot as processes of their own, the edge told to drive it.
+    let ros = tempfile::tempdir().expect("temp dir");
+    let router = endpoint(free_port());
+    let _router = start(
+        &["ros2", "router", "--listen", &router],
+        "warn",
+        ros.path().join("router.log"),
+    );
+    let _robot = start(
+        &["ros2", "fake-robot", "--connect", &router],
+        "warn",
+        ros.path().join("robot.log"),
+    );
+    let site = unique_site("up-ros2");
+    let zenoh = format!("listen = [{:?}]", endpoint(free_port()));
+    let config = config_file(ros.path(), &site, &zenoh);
+    let mut text = std::fs::read_to_string(&config).expect("the config");
+    text = text.replace(
+        "[edge]\n",
+        &format!(
+            "[edge]\nestop_latch = {:?}\n",
+            ros.path().join("estop").display().to_string()
+        ),
+    );
+    text += &format!(
+        "[edge.ros2]\nconnect = [{router:?}]\n[edge.driver]\nkind = \"ros2\"\n[edge.driver.command]\ncontroller = \"position\"\ntopic = \"/forward_position_controller/commands\"\n"
+    );
+    std::fs::write(&config, text).expect("write the config");
+    let on_ros2 = va_trials(&config);
+    for (sim, ros2) in simulated.iter().zip(&on_ros2) {
+        assert_eq!(sim["target"], ros2["target"], "the same schedule");
+        let (s, r) = (
+            sim["duration_s"].as_f64().expect("a duration"),
+            ros2["duration_s"].as_f64().expect("a duration"),
+        );
+        // An arm with inertia and lag takes a little longer, not a retry or a time-out more.
+        assert!(r <= 1.5 * s, "{r} s on the ROS 2 arm, {s} s simulated");
+        assert_eq!(ros2["autonomous"], true, "{ros2}");
     }
 }
 

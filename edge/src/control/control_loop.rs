@@ -626,6 +626,9 @@ impl Ticker {
             }
         }
         let state = c.tick(dt, now);
+        if let Some(check) = c.take_check() {
+            self.outbox.push(Output::Check(Box::new(check)));
+        }
         let hands = (
             state.gripper.holding,
             state.world.as_ref().map_or(0, |w| w.in_bin.len()),

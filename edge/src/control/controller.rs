@@ -272,6 +272,13 @@ fn bounded(mut text: String) -> String {
 /// target moves off as fast as the arm can follow); an unreachable one gives none for good.
 const STALL_HOLD_S: f64 = 0.1;
 
+/// How long a grant waits for an arm with inertia to come to rest before it is refused, s: a
+/// held arm decelerates from full speed in a fraction of it.
+const SETTLE_TIMEOUT_S: f64 = 1.0;
+
+/// How far an arm's rest pose may be from its command for it to count as at rest, rad.
+const AT_REST_RAD: f64 = 1e-6;
+
 /// A loop stalled this long, ms, is dead to the site: the node withdraws the robot's presence,
 /// and once it ticks again whoever steers presses the clutch anew. Shorter stalls are the
 /// machine's hiccups, which the hand rides through from where the arm held.
@@ -309,6 +316,10 @@ struct TrialState {
     pick: Option<Pick>,
     /// A grant's pick is being checked off the loop, for this station.
     checking: Option<Origin>,
+    /// A grant from this station waits, since this clock, for the arm to come to rest.
+    settling: Option<(Origin, f64)>,
+    /// The check of a pick planned at a tick, for the loop to run off it.
+    check_due: Option<PickCheck>,
     supervisor: Option<Supervisor>,
     /// Since when the servo has stalled short of its target, tick after tick.
     stalled: Option<f64>,
@@ -358,6 +369,8 @@ impl TrialState {
             grip: false,
             pick: None,
             checking: None,
+            settling: None,
+            check_due: None,
             supervisor: None,
             last_input: None,
             input_since_tick: false,
@@ -675,8 +688,10 @@ impl Controller {
     ///
     /// A grant that passes the quick checks returns the collision check of its pick, which
     /// takes milliseconds, too long for a control tick: run it off the loop
-    /// ([`PickCheck::run`]) and hand the outcome to [`Controller::checked`]. The arm stays
-    /// where it is meanwhile.
+    /// ([`PickCheck::run`]) and hand the outcome to [`Controller::checked`]. The arm holds
+    /// meanwhile. An arm still moving (with inertia) is first brought to rest: its grant
+    /// returns no check, and the check comes from [`Controller::take_check`] after the tick at
+    /// which it stands still.
     pub fn autonomy(
         &mut self,
         req: &AutonomyRequest,
@@ -724,7 +739,15 @@ impl Controller {
                 self.stop_pick();
             }
             AutonomyAction::Grant => {
-                if self.per_trial.pick.is_some() || self.per_trial.checking.is_some() {
+                if self.per_trial.pick.is_some()
+                    || self.per_trial.checking.is_some()
+                    || self.per_trial.settling.is_some()
+                {
+                    return Ok(None);
+                }
+                if !self.arm_at_rest() {
+                    // Planned from a moving arm, the pick would start from where the arm was.
+                    self.per_trial.settling = Some((req.origin.clone(), self.clock));
                     return Ok(None);
                 }
                 match self.plan_pick() {
@@ -795,9 +818,49 @@ impl Controller {
     }
 
     fn stop_pick(&mut self) {
+        self.per_trial.settling = None;
         self.per_trial.pick = None;
         self.per_trial.supervisor = None;
         self.per_trial.autonomy = Autonomy::Off;
+    }
+
+    /// Whether the arm stands where it is commanded: true of one without inertia, and of an
+    /// arm without joints (whose grant is refused for that).
+    fn arm_at_rest(&mut self) -> bool {
+        self.driver
+            .arm()
+            .is_none_or(|arm| max_difference(arm.rest(), arm.joints()) <= AT_REST_RAD)
+    }
+
+    /// Plans the pick of a grant that waited for the arm once it is at rest, or refuses the
+    /// grant once it has waited [`SETTLE_TIMEOUT_S`].
+    fn grant_when_at_rest(&mut self) {
+        let Some(since) = self.per_trial.settling.as_ref().map(|(_, since)| *since) else {
+            return;
+        };
+        if self.arm_at_rest() {
+            let Some((origin, _)) = self.per_trial.settling.take() else {
+                return;
+            };
+            match self.plan_pick() {
+                Ok(check) => {
+                    self.per_trial.checking = Some(origin);
+                    self.per_trial.check_due = Some(check);
+                }
+                Err(reason) => self.refuse_grant(reason),
+            }
+        } else if self.clock - since > SETTLE_TIMEOUT_S {
+            self.per_trial.settling = None;
+            self.refuse_grant(GrantRefusal::StillMoving {
+                timeout_s: SETTLE_TIMEOUT_S,
+            });
+        }
+    }
+
+    /// The collision check of a pick planned at the last tick (a grant that waited for the arm
+    /// to come to rest), to run off the loop as [`Controller::autonomy`]'s.
+    pub fn take_check(&mut self) -> Option<PickCheck> {
+        self.per_trial.check_due.take()
     }
 
     /// The pick a grant would start now, still to be checked, or the reason there is none.
@@ -887,6 +950,7 @@ impl Controller {
             self.hold_still();
         }
         let m = self.driver.step(step);
+        self.grant_when_at_rest();
         let fault = self.driver.fault();
         let m = if fault.is_none() && finite(&m) {
             if self.per_trial.hold == Some(HoldReason::DriverFault)
@@ -1061,6 +1125,10 @@ impl Controller {
             self.per_trial.hold,
             Some(HoldReason::Deadman | HoldReason::SupervisorLost | HoldReason::DriverFault)
         ) || self.authority.awaiting_press()
+            // Granted: the arm stops following the hand, comes to rest (an arm with inertia
+            // decelerates), and its pick is planned and checked from there.
+            || self.per_trial.settling.is_some()
+            || self.per_trial.checking.is_some()
         {
             (None, self.per_trial.grip)
         } else {

@@ -78,6 +78,12 @@ pub enum GrantRefusal {
     /// An emergency stop came while the path was checked off the loop.
     #[error("the robot was emergency-stopped while its path was checked")]
     EStoppedWhileChecked,
+    /// The arm, stopped for the pick, was still moving when the grant had waited this long.
+    #[error("the arm did not come to rest within {timeout_s} s of the grant")]
+    StillMoving {
+        /// How long the grant waited, s.
+        timeout_s: f64,
+    },
     /// The arm moved while the path was checked off the loop.
     #[error("the arm moved while its path was checked")]
     MovedWhileChecked,

@@ -453,3 +453,143 @@ fn a_loop_stalled_long_enough_to_leave_the_site_wants_a_fresh_press_and_a_short_
     op.hand(&mut c, 0.12, true).expect("admitted");
     assert_eq!(c.tick(DT, 0).mode, ControlMode::Teleop);
 }
+
+/// The simulator, but its arm coasts for `ticks` steps after each command that moves it, as
+/// one with inertia does: its rest pose is off its joints until then.
+#[derive(Debug)]
+struct Coasting {
+    sim: atmas_edge::Simulator,
+    ticks: u32,
+    left: u32,
+    rest: Vec<f64>,
+}
+
+impl Coasting {
+    fn new(ticks: u32) -> Self {
+        let mut template = sim();
+        let arm = template.arm().expect("an arm");
+        let sim = atmas_edge::Simulator::new(
+            arm.chain().clone(),
+            arm.joints().to_vec(),
+            arm.world().clone(),
+        )
+        .expect("a simulator");
+        let rest = arm.joints().to_vec();
+        Self {
+            sim,
+            ticks,
+            left: 0,
+            rest,
+        }
+    }
+}
+
+impl Driver for Coasting {
+    fn mode(&self) -> ControlMode {
+        self.sim.mode()
+    }
+    fn step(&mut self, dt: f64) -> Measurement {
+        let m = self.sim.step(dt);
+        self.left = self.left.saturating_sub(1);
+        self.rest.copy_from_slice(&m.joints);
+        if self.left > 0 {
+            self.rest[0] += 1e-3;
+        }
+        m
+    }
+    fn arm(&mut self) -> Option<&mut dyn Arm> {
+        Some(self)
+    }
+}
+
+impl Arm for Coasting {
+    fn chain(&self) -> &atmas_edge::Chain {
+        self.sim.chain()
+    }
+    fn joints(&self) -> &[f64] {
+        self.sim.joints()
+    }
+    fn rest(&self) -> &[f64] {
+        &self.rest
+    }
+    fn command(&mut self, joints: &[f64], close_gripper: bool) {
+        let moves = joints
+            .iter()
+            .zip(self.sim.joints())
+            .any(|(a, b)| (a - b).abs() > 1e-12);
+        if moves {
+            self.left = self.ticks;
+        }
+        self.sim.command(joints, close_gripper);
+    }
+    fn world(&self) -> &atmas_edge::World {
+        self.sim.world()
+    }
+}
+
+/// Drives the hand out with the clutch held for a while, then lets go of the clutch.
+fn drive_then_let_go(c: &mut Controller, op: &mut Station) {
+    op.take_control(c);
+    op.hand(c, 0.0, true).expect("pressed");
+    for k in 0..100 {
+        op.hand(c, 0.001 * f64::from(k), true).expect("admitted");
+        c.tick(DT, 0);
+    }
+    op.hand(c, 0.1, false).expect("admitted");
+}
+
+#[test]
+fn a_grant_on_a_moving_arm_holds_it_and_plans_the_pick_once_it_is_at_rest() {
+    let mut c = controller(Box::new(Coasting::new(50)));
+    let mut op = Station { seq: 0, beats: 0 };
+    drive_then_let_go(&mut c, &mut op);
+    predict(&mut c, 2);
+    op.beat(&mut c);
+    // Still coasting: no check yet, and the arm holds meanwhile.
+    op.request(&mut c, AutonomyAction::Grant);
+    let held = c.tick(DT, 0);
+    let mut waited = 0;
+    let check = loop {
+        let s = c.tick(DT, 0);
+        assert_eq!(s.ee.position, held.ee.position, "the arm holds");
+        assert_eq!(s.autonomy, Autonomy::Off);
+        if let Some(check) = c.take_check() {
+            break check;
+        }
+        waited += 1;
+        assert!(waited < 100, "no check once the arm was at rest");
+    };
+    assert!(
+        waited >= 45,
+        "planned after {waited} ticks, before the arm was at rest"
+    );
+    c.checked(check.run());
+    assert!(matches!(
+        c.tick(DT, 0).autonomy,
+        Autonomy::Executing { goal: 2, .. }
+    ));
+}
+
+#[test]
+fn a_grant_on_an_arm_that_never_comes_to_rest_is_refused_with_the_reason() {
+    let mut c = controller(Box::new(Coasting::new(u32::MAX)));
+    let mut op = Station { seq: 0, beats: 0 };
+    drive_then_let_go(&mut c, &mut op);
+    predict(&mut c, 2);
+    op.request(&mut c, AutonomyAction::Grant);
+    for _ in 0..600 {
+        op.beat(&mut c);
+        c.tick(DT, 0);
+        assert!(c.take_check().is_none());
+    }
+    match c.tick(DT, 0).autonomy {
+        Autonomy::Refused { reason } => {
+            assert!(reason.contains("did not come to rest"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(
+        c.grant_refusal(),
+        Some(atmas_edge::GrantRefusal::StillMoving { .. })
+    ));
+}

@@ -3,10 +3,12 @@
 //!
 //! Either way a trial resets the robot's world (a query to the edge), takes its method and
 //! target item from a seeded schedule, announces its start on the bus (the cloud starts the
-//! robot's predictor afresh), and ends when the target is in the bin or the time limit passes.
+//! robot's predictor afresh), and ends when the target is in the bin ([`placed`]: the
+//! simulator's word, or a real arm's for its own picks) or the time limit passes.
 //! Its result is published for whoever records the study.
 
 pub(crate) mod person;
+mod placed;
 pub(crate) mod simulated;
 
 use std::time::Duration;

@@ -19,6 +19,7 @@ use serde_json::json;
 use tokio::sync::{mpsc, watch};
 use zenoh::Session;
 
+use super::placed::Placed;
 use super::{
     Planned, Schedule, announce, check_protocol, closed, first_state, let_go, ready, reset, scene,
 };
@@ -439,9 +440,10 @@ async fn one(
     });
     let limit = started + Duration::from_secs_f64(config.time_limit_s);
     let mut reach = Reach::new(scene, planned, &first);
+    let mut placed = Placed::new(planned.target);
     let mut last = first;
     let success = loop {
-        if in_bin(&last, planned) {
+        if placed.saw(&last) {
             break true;
         }
         tokio::select! {
@@ -475,13 +477,6 @@ async fn one(
         autonomous: success && reach.handed_over,
         answers: None,
     })
-}
-
-fn in_bin(state: &RobotState, planned: &Planned) -> bool {
-    state
-        .world
-        .as_ref()
-        .is_some_and(|w| w.in_bin.contains(&planned.target))
 }
 
 /// How the person's reach for the target went: whether the cloud predicted it once the tool

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use tokio::time::MissedTickBehavior;
 use zenoh::Session;
 
+use super::placed::Placed;
 use super::{
     Planned, Schedule, announce, check_protocol, first_state, item_ids, item_name, let_go,
     no_items, ready, reset, scene,
@@ -174,6 +175,13 @@ async fn one(
         trial.planned.target,
         &first,
     )?;
+    let mut placed = Placed::new(trial.planned.target);
+    if first.world.is_none() {
+        tracing::info!(
+            trial = trial.planned.trial,
+            "the robot reports no world: the trial succeeds when its own pick of the target runs through the release"
+        );
+    }
     let started = Instant::now();
     let mut tick = tokio::time::interval(Duration::from_millis(10));
     tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
@@ -203,11 +211,7 @@ async fn one(
             };
             participant.step(&view)
         };
-        if last
-            .world
-            .as_ref()
-            .is_some_and(|w| w.in_bin.contains(&trial.planned.target))
-        {
+        if placed.saw(&last) {
             break true;
         }
         if t > config.time_limit_s {
