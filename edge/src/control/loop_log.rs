@@ -1,6 +1,8 @@
 //! The control loop's log: its tracing events, formatted on the loop into a bounded lock-free
 //! queue and written out by the node's Tokio side, so that the loop never waits on stderr (a
 //! terminal or a pipe nobody reads blocks a write). A full queue drops the event, counted.
+//! Each event is formatted into a fixed buffer in the queue's own slot: logging allocates
+//! nothing on the loop, and a text longer than the buffer is cut.
 
 use std::fmt::Write as _;
 use std::sync::Arc;
@@ -15,12 +17,81 @@ use tracing::{Event, Level, Metadata, Subscriber};
 /// Events that wait to be written, at most.
 const WAITING: usize = 256;
 
+/// Bytes of an event's text that are kept, the cut mark included.
+const LINE_BYTES: usize = 400;
+
+/// What ends a text that was cut.
+const CUT: &str = "…";
+
 /// One event, formatted.
 #[derive(Debug)]
 pub(crate) struct Line {
     pub(crate) level: Level,
     pub(crate) target: &'static str,
-    pub(crate) text: String,
+    pub(crate) text: Text,
+}
+
+/// Text in a buffer of [`LINE_BYTES`]: formatting into it allocates nothing, and what does
+/// not fit is cut at a character boundary and marked with [`CUT`].
+#[derive(Clone, Copy)]
+pub(crate) struct Text {
+    bytes: [u8; LINE_BYTES],
+    len: usize,
+    cut: bool,
+}
+
+impl Default for Text {
+    fn default() -> Self {
+        Self {
+            bytes: [0; LINE_BYTES],
+            len: 0,
+            cut: false,
+        }
+    }
+}
+
+impl Text {
+    pub(crate) fn as_str(&self) -> &str {
+        // Only whole characters are ever copied in.
+        std::str::from_utf8(&self.bytes[..self.len]).unwrap_or_default()
+    }
+
+    fn push_str(&mut self, s: &str) {
+        if self.cut {
+            return;
+        }
+        // Room is kept for the mark, so that a cut text still ends in it.
+        let room = LINE_BYTES - CUT.len() - self.len;
+        let (taken, cut) = if s.len() <= room {
+            (s, false)
+        } else {
+            let mut end = room;
+            while !s.is_char_boundary(end) {
+                end -= 1;
+            }
+            (&s[..end], true)
+        };
+        self.bytes[self.len..self.len + taken.len()].copy_from_slice(taken.as_bytes());
+        self.len += taken.len();
+        if cut {
+            self.bytes[self.len..self.len + CUT.len()].copy_from_slice(CUT.as_bytes());
+            self.len += CUT.len();
+            self.cut = true;
+        }
+    }
+}
+
+impl std::fmt::Write for Text {
+    fn write_str(&mut self, s: &str) -> std::fmt::Result {
+        self.push_str(s);
+        Ok(())
+    }
+}
+
+impl std::fmt::Debug for Text {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        std::fmt::Debug::fmt(self.as_str(), f)
+    }
 }
 
 /// The queue between the loop and its writer.
@@ -50,7 +121,7 @@ impl LoopLog {
     /// Writes what waits, through the process's own subscriber.
     pub(crate) fn write_out(&self) {
         while let Some(line) = self.queue.pop() {
-            let (from, text) = (line.target, line.text);
+            let (from, text) = (line.target, line.text.as_str());
             match line.level {
                 Level::ERROR => tracing::error!(target: "atmas_edge::loop", from, "{text}"),
                 Level::WARN => tracing::warn!(target: "atmas_edge::loop", from, "{text}"),
@@ -94,11 +165,12 @@ impl Subscriber for Collector {
     fn event(&self, event: &Event<'_>) {
         let mut fields = Fields::default();
         event.record(&mut fields);
-        fields.text.push_str(&fields.rest);
+        let Fields { mut text, rest } = fields;
+        text.push_str(rest.as_str());
         let line = Line {
             level: *event.metadata().level(),
             target: event.metadata().target(),
-            text: fields.text,
+            text,
         };
         if self.log.queue.push(line).is_err() {
             self.log.dropped.fetch_add(1, Ordering::Relaxed);
@@ -113,8 +185,8 @@ impl Subscriber for Collector {
 /// An event's message, and its other fields as ` name=value`.
 #[derive(Debug, Default)]
 struct Fields {
-    text: String,
-    rest: String,
+    text: Text,
+    rest: Text,
 }
 
 impl Visit for Fields {
@@ -150,8 +222,31 @@ mod tests {
         });
         let first = log.queue.pop().expect("a line");
         assert_eq!(first.level, Level::WARN);
-        assert_eq!(first.text, "driver fault: stale; holding robot=panda-1 i=0");
+        assert_eq!(
+            first.text.as_str(),
+            "driver fault: stale; holding robot=panda-1 i=0"
+        );
         assert_eq!(log.queue.len(), WAITING - 1);
         assert_eq!(log.dropped(), 10);
+    }
+
+    #[test]
+    fn a_text_too_long_for_its_buffer_is_cut_between_characters_and_marked() {
+        let mut text = Text::default();
+        for _ in 0..LINE_BYTES {
+            text.push_str("é");
+        }
+        let cut = text.as_str().to_owned();
+        assert!(
+            cut.ends_with(CUT) && cut.len() <= LINE_BYTES,
+            "{} bytes",
+            cut.len()
+        );
+        assert!(cut.trim_end_matches(CUT).chars().all(|c| c == 'é'));
+        text.push_str("more");
+        assert_eq!(text.as_str(), cut.as_str(), "nothing after the cut");
+        let mut short = Text::default();
+        short.push_str("ok");
+        assert_eq!(short.as_str(), "ok");
     }
 }
