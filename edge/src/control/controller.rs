@@ -8,6 +8,10 @@
 //! A stop always wins: an e-stop is taken whatever its sequence number, age or robot name, and
 //! while stopped every teleop command and grant is refused with the reason and the hand mapping
 //! stays released; after a clear the arm moves only once the clutch is pressed anew.
+//!
+//! Who is in control, the e-stop and the stop of an arm with inertia are modules of
+//! `control/` of their own; the controller's settings, its counts and a grant's way from the
+//! request to the pick are its submodules.
 
 use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{
@@ -16,226 +20,27 @@ use atmas_proto::msg::{
     TeleopCommand,
 };
 use nalgebra::Isometry3;
-use serde::{Deserialize, Serialize};
 
 use atmas_proto::validate::MAX_TEXT_LEN;
 
-use crate::control::admission::{CommandLimits, Sequences};
+use crate::control::admission::Sequences;
 use crate::control::authority::{Authority, Steer};
 use crate::control::estop::EStop;
-use crate::control::executor::{Pick, PickConfig};
+use crate::control::executor::Pick;
 use crate::control::refusal::GrantRefusal;
 use crate::control::servo::{Servo, ServoOptions};
 use crate::control::teleop::{Rejected, Teleop, TeleopConfig};
 use crate::driver::{Driver, Fault, Measurement};
 use crate::kinematics::ik::Goal;
 use crate::kinematics::pose::isometry;
-use crate::sim::world::World;
 
-/// Counts of accepted and refused commands of one kind.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct GateCounts {
-    /// Commands accepted.
-    pub accepted: u64,
-    /// Refused, per reason, in the order of [`RefusalReason::ALL`].
-    pub refused: [u64; RefusalReason::ALL.len()],
-}
+mod config;
+mod counts;
+mod grant;
 
-impl GateCounts {
-    /// Refusals for `why`.
-    pub fn refused_for(&self, why: RefusalReason) -> u64 {
-        RefusalReason::ALL
-            .iter()
-            .position(|&r| r == why)
-            .map_or(0, |i| self.refused[i])
-    }
-
-    fn refuse(&mut self, why: RefusalReason) {
-        if let Some(i) = RefusalReason::ALL.iter().position(|&r| r == why) {
-            self.refused[i] += 1;
-        }
-    }
-}
-
-/// How the controller behaves (part of the `[edge]` config table).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ControlConfig {
-    /// No operator input for this long stops the arm, s.
-    pub deadman_s: f64,
-    /// No heartbeat from the supervising station for this long during a pick holds the arm, s.
-    pub supervisor_timeout_s: f64,
-    /// How recent a command must be.
-    pub commands: CommandLimits,
-    /// The hand-to-tool mapping.
-    pub teleop: TeleopConfig,
-    /// The autonomous pick.
-    pub pick: PickConfig,
-}
-
-impl Default for ControlConfig {
-    fn default() -> Self {
-        Self {
-            deadman_s: 0.2,
-            supervisor_timeout_s: 0.2,
-            commands: CommandLimits::default(),
-            teleop: TeleopConfig::default(),
-            pick: PickConfig::default(),
-        }
-    }
-}
-
-impl ControlConfig {
-    /// Checks every setting, naming the first bad one: none may carry a non-finite or
-    /// senseless number into the mapping, the servo or the pick.
-    pub fn validate(&self) -> Result<(), crate::Error> {
-        let t = &self.teleop;
-        let p = &self.pick;
-        for (field, v) in [
-            ("control.deadman_s", self.deadman_s),
-            ("control.supervisor_timeout_s", self.supervisor_timeout_s),
-            ("control.teleop.scale", t.scale),
-            ("control.teleop.reach_radius", t.reach_radius),
-            ("control.teleop.max_speed", t.max_speed),
-            ("control.teleop.max_turn_rate", t.max_turn_rate),
-            ("control.pick.max_prediction_age_s", p.max_prediction_age_s),
-            ("control.pick.speed", p.speed),
-            ("control.pick.gripper_s", p.gripper_s),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(bad(field, format!("{v} is not a positive number")));
-            }
-        }
-        for (field, v) in [
-            ("control.teleop.workspace_slack", t.workspace_slack),
-            ("control.pick.pregrasp_distance", p.pregrasp_distance),
-            ("control.pick.lift", p.lift),
-            ("control.pick.drop_height", p.drop_height),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(bad(field, format!("{v} is not a length of 0 or more")));
-            }
-        }
-        if !(t.stale_view_speed.is_finite()
-            && t.stale_view_speed > 0.0
-            && t.stale_view_speed <= 1.0)
-        {
-            return Err(bad(
-                "control.teleop.stale_view_speed",
-                format!("{} is not a fraction in (0, 1]", t.stale_view_speed),
-            ));
-        }
-        for (field, v) in [
-            ("control.pick.grasp_depth", p.grasp_depth),
-            ("control.pick.retreat_x", p.retreat_x),
-        ] {
-            if !v.is_finite() {
-                return Err(bad(field, format!("{v} is not finite")));
-            }
-        }
-        if self.commands.max_age_ms == 0 {
-            return Err(bad(
-                "control.commands.max_age_ms",
-                "0 ms would refuse every command".into(),
-            ));
-        }
-        if !(0.0..=1.0).contains(&p.min_confidence) {
-            return Err(bad(
-                "control.pick.min_confidence",
-                format!("{} is outside 0..=1", p.min_confidence),
-            ));
-        }
-        if !(p.tool_pitch.is_finite() && p.tool_pitch.abs() <= std::f64::consts::FRAC_PI_2) {
-            return Err(bad(
-                "control.pick.tool_pitch",
-                format!("{} rad is not within ±π/2", p.tool_pitch),
-            ));
-        }
-        if !t.reach_center.iter().all(|v| v.is_finite()) {
-            return Err(bad("control.teleop.reach_center", "must be finite".into()));
-        }
-        let ordered = (0..3).all(|i| {
-            t.workspace_min[i].is_finite()
-                && t.workspace_max[i].is_finite()
-                && t.workspace_min[i] < t.workspace_max[i]
-        });
-        if !ordered {
-            return Err(bad(
-                "control.teleop.workspace_min",
-                "each corner must be finite and below workspace_max".into(),
-            ));
-        }
-        Ok(())
-    }
-}
-
-fn bad(field: &'static str, reason: String) -> crate::Error {
-    crate::Error::Config { field, reason }
-}
-
-atmas_proto::counts! {
-    /// Counts of what the controller did, for health reports.
-    pub struct ControlCounts {
-        /// Ticks the servo could not step towards the target.
-        ik_failures => "control.ik_failures",
-        /// Autonomy grants refused.
-        grants_refused => "autonomy.refused",
-        /// Picks started.
-        picks_started => "autonomy.picks_started",
-        /// Picks finished.
-        picks_done => "autonomy.picks_done",
-        /// Picks stopped by the operator.
-        takeovers => "autonomy.takeovers",
-        /// Watchdog holds (deadman, lost supervisor).
-        holds => "control.holds",
-        /// E-stops taken.
-        estops => "control.estops",
-        /// Ticks more than two periods late, held instead of stepped.
-        overruns => "control.overruns",
-        /// Measurements from the driver that were not finite.
-        driver_faults => "control.driver_faults",
-        /// Ticks after the loop's external watchdog held the arm.
-        watchdog_trips => "control.watchdog_trips",
-        /// Ticks held because a state could not be published.
-        publish_holds => "control.publish_holds",
-    }
-}
-
-/// A grant's pick, to be checked against the world off the control loop.
-#[derive(Debug)]
-pub struct PickCheck {
-    pick: Pick,
-    servo: Servo,
-    joints: Vec<f64>,
-    world: World,
-    dt: f64,
-    trial: u64,
-}
-
-impl PickCheck {
-    /// Runs the whole pick through the servo against the world.
-    pub fn run(mut self) -> CheckedPick {
-        let result = self
-            .pick
-            .validate(&mut self.servo, &self.joints, &self.world, self.dt)
-            .map(|()| self.pick);
-        CheckedPick {
-            result,
-            joints: self.joints,
-            trial: self.trial,
-        }
-    }
-}
-
-/// The outcome of a [`PickCheck`].
-#[derive(Debug)]
-pub struct CheckedPick {
-    result: Result<Pick, GrantRefusal>,
-    /// The joints the pick starts from.
-    joints: Vec<f64>,
-    /// The trial it was planned in.
-    trial: u64,
-}
+pub use config::ControlConfig;
+pub use counts::{ControlCounts, GateCounts};
+pub use grant::{CheckedPick, PickCheck};
 
 fn max_difference(a: &[f64], b: &[f64]) -> f64 {
     if a.len() != b.len() {
@@ -271,13 +76,6 @@ fn bounded(mut text: String) -> String {
 /// target in reach can give a tick or two without gain (a joint limit clips the step, or the
 /// target moves off as fast as the arm can follow); an unreachable one gives none for good.
 const STALL_HOLD_S: f64 = 0.1;
-
-/// How long a grant waits for an arm with inertia to come to rest before it is refused, s: a
-/// held arm decelerates from full speed in a fraction of it.
-const SETTLE_TIMEOUT_S: f64 = 1.0;
-
-/// How far an arm's rest pose may be from its command for it to count as at rest, rad.
-const AT_REST_RAD: f64 = 1e-6;
 
 /// A loop stalled this long, ms, is dead to the site: the node withdraws the robot's presence,
 /// and once it ticks again whoever steers presses the clutch anew. Shorter stalls are the
@@ -738,83 +536,9 @@ impl Controller {
                 }
                 self.stop_pick();
             }
-            AutonomyAction::Grant => {
-                if self.per_trial.pick.is_some()
-                    || self.per_trial.checking.is_some()
-                    || self.per_trial.settling.is_some()
-                {
-                    return Ok(None);
-                }
-                if !self.arm_at_rest() {
-                    // Planned from a moving arm, the pick would start from where the arm was.
-                    self.per_trial.settling = Some((req.origin.clone(), self.clock));
-                    return Ok(None);
-                }
-                match self.plan_pick() {
-                    Ok(check) => {
-                        self.per_trial.checking = Some(req.origin.clone());
-                        return Ok(Some(check));
-                    }
-                    Err(reason) => self.refuse_grant(reason),
-                }
-            }
+            AutonomyAction::Grant => return Ok(self.grant(&req.origin)),
         }
         Ok(None)
-    }
-
-    /// Starts the pick whose check came back clean, or refuses the grant with the reason.
-    pub fn checked(&mut self, outcome: CheckedPick) {
-        if outcome.trial != self.trial {
-            // Its world is gone; the reset already cleared the request.
-            return;
-        }
-        let Some(origin) = self.per_trial.checking.take() else {
-            // A stop or a takeover came first.
-            return;
-        };
-        let result = outcome.result.and_then(|pick| {
-            if self.estop.stopped() {
-                return Err(GrantRefusal::EStoppedWhileChecked);
-            }
-            let moved = self.driver.arm().map_or(f64::INFINITY, |arm| {
-                max_difference(arm.rest(), &outcome.joints)
-            });
-            if moved > 1e-3 {
-                return Err(GrantRefusal::MovedWhileChecked);
-            }
-            Ok(pick)
-        });
-        match result {
-            Ok(pick) => {
-                tracing::info!(
-                    robot = %self.robot, goal = pick.goal(), station = %origin.station,
-                    seconds = pick.duration(), "autonomous pick started"
-                );
-                self.counts.picks_started += 1;
-                self.per_trial.autonomy = Autonomy::Executing {
-                    goal: pick.goal(),
-                    phase: pick.phase(),
-                };
-                self.per_trial.hold = None;
-                self.per_trial.mapping.release();
-                self.per_trial.pick = Some(pick);
-                // The granting station supervises; the pick gets one timeout from its start.
-                self.per_trial.supervisor = Some(Supervisor {
-                    origin,
-                    heard: self.clock,
-                    heard_since_tick: true,
-                });
-            }
-            Err(reason) => self.refuse_grant(reason),
-        }
-    }
-
-    fn refuse_grant(&mut self, refusal: GrantRefusal) {
-        tracing::info!(robot = %self.robot, "autonomy refused: {refusal}");
-        let reason = bounded(refusal.to_string());
-        self.grant_refusal = Some(refusal);
-        self.counts.grants_refused += 1;
-        self.per_trial.autonomy = Autonomy::Refused { reason };
     }
 
     fn stop_pick(&mut self) {
@@ -822,83 +546,6 @@ impl Controller {
         self.per_trial.pick = None;
         self.per_trial.supervisor = None;
         self.per_trial.autonomy = Autonomy::Off;
-    }
-
-    /// Whether the arm stands where it is commanded: true of one without inertia, and of an
-    /// arm without joints (whose grant is refused for that).
-    fn arm_at_rest(&mut self) -> bool {
-        self.driver
-            .arm()
-            .is_none_or(|arm| max_difference(arm.rest(), arm.joints()) <= AT_REST_RAD)
-    }
-
-    /// Plans the pick of a grant that waited for the arm once it is at rest, or refuses the
-    /// grant once it has waited [`SETTLE_TIMEOUT_S`].
-    fn grant_when_at_rest(&mut self) {
-        let Some(since) = self.per_trial.settling.as_ref().map(|(_, since)| *since) else {
-            return;
-        };
-        if self.arm_at_rest() {
-            let Some((origin, _)) = self.per_trial.settling.take() else {
-                return;
-            };
-            match self.plan_pick() {
-                Ok(check) => {
-                    self.per_trial.checking = Some(origin);
-                    self.per_trial.check_due = Some(check);
-                }
-                Err(reason) => self.refuse_grant(reason),
-            }
-        } else if self.clock - since > SETTLE_TIMEOUT_S {
-            self.per_trial.settling = None;
-            self.refuse_grant(GrantRefusal::StillMoving {
-                timeout_s: SETTLE_TIMEOUT_S,
-            });
-        }
-    }
-
-    /// The collision check of a pick planned at the last tick (a grant that waited for the arm
-    /// to come to rest), to run off the loop as [`Controller::autonomy`]'s.
-    pub fn take_check(&mut self) -> Option<PickCheck> {
-        self.per_trial.check_due.take()
-    }
-
-    /// The pick a grant would start now, still to be checked, or the reason there is none.
-    fn plan_pick(&mut self) -> Result<PickCheck, GrantRefusal> {
-        let (Some(arm), Some(servo)) = (self.driver.arm(), self.per_trial.servo.as_mut()) else {
-            return Err(GrantRefusal::Replay);
-        };
-        let max_age = self.config.pick.max_prediction_age_s;
-        let Some((heard, intent)) = &self.per_trial.intent else {
-            return Err(GrantRefusal::NoPrediction);
-        };
-        let age = self.clock - heard;
-        if age > max_age {
-            return Err(GrantRefusal::StalePrediction { age_s: age });
-        }
-        let Some(goal) = intent.predicted else {
-            return Err(GrantRefusal::NoGoal);
-        };
-        if intent.confidence < self.config.pick.min_confidence {
-            return Err(GrantRefusal::NotConfident {
-                confidence: intent.confidence,
-                min_confidence: self.config.pick.min_confidence,
-            });
-        }
-        // A held arm may still be slowing down: the pick starts where it comes to rest.
-        let tool = arm
-            .chain()
-            .forward(arm.rest())
-            .map_err(GrantRefusal::Kinematics)?;
-        let pick = Pick::plan(arm.world(), goal, &tool, &self.config.pick)?;
-        Ok(PickCheck {
-            pick,
-            servo: servo.clone(),
-            joints: arm.rest().to_vec(),
-            world: arm.world().clone(),
-            dt: self.period,
-            trial: self.trial,
-        })
     }
 
     /// Notes that a state could not be published: this tick holds.
