@@ -271,6 +271,9 @@ impl Ports {
     }
 }
 
+/// How soon a latch write that failed is tried again, ns.
+const LATCH_RETRY_NS: u64 = 100_000_000;
+
 /// The bus side's state. No I/O: the pump asks it what to do and tells it what was done.
 #[derive(Debug)]
 struct Edge {
@@ -279,6 +282,9 @@ struct Edge {
     scene: Scene,
     /// The stop the latch file holds, if one.
     latched: Option<u64>,
+    /// After a failed write of the latch, not before this state stamp (Unix ns): a broken
+    /// disk is tried ten times a second, not at every state.
+    latch_retry_ns: Option<u64>,
     last_mode: Option<ControlMode>,
     published: u64,
     scene_replies: u64,
@@ -297,8 +303,16 @@ impl Edge {
     /// What the latch file must become before `state` goes out: `Some(Some(id))` stop `id`
     /// written before a state reports it, `Some(None)` removed once one reports it cleared.
     fn latch_change(&self, state: &RobotState) -> Option<Option<u64>> {
+        if self.latch_retry_ns.is_some_and(|at| state.stamp_ns < at) {
+            return None;
+        }
         let stop = state.estop.map(|e| e.id);
         (stop != self.latched).then_some(stop)
+    }
+
+    /// Notes how writing the latch for the state stamped `stamp_ns` went.
+    fn latch_written(&mut self, stamp_ns: u64, ok: bool) {
+        self.latch_retry_ns = (!ok).then(|| stamp_ns.saturating_add(LATCH_RETRY_NS));
     }
 
     /// Why a reset asked for `robot` is refused, if it is.
@@ -510,6 +524,7 @@ pub async fn run(
             robot: robot.to_owned(),
             scene,
             latched,
+            latch_retry_ns: None,
             last_mode: None,
             published: 0,
             scene_replies: 0,
@@ -727,6 +742,7 @@ impl Pump {
                 Some(id) => latch.engage(&s.robot, id),
                 None => latch.release(),
             };
+            self.edge.latch_written(s.stamp_ns, done.is_ok());
             match done {
                 Ok(()) => {
                     self.edge.latched = stop;
@@ -835,6 +851,7 @@ mod tests {
             robot: "r1".into(),
             scene: World::shelf("r1").scene(),
             latched: None,
+            latch_retry_ns: None,
             last_mode: None,
             published: 0,
             scene_replies: 0,
@@ -848,6 +865,27 @@ mod tests {
 
     fn stopped(id: u64) -> RobotState {
         atmas_testkit::robot_state("r1").seq(1).estop(id).build()
+    }
+
+    #[test]
+    fn a_latch_that_could_not_be_written_is_tried_again_ten_times_a_second() {
+        let mut e = edge();
+        let at = |stamp_ns| {
+            let mut s = stopped(7);
+            s.stamp_ns = stamp_ns;
+            s
+        };
+        assert_eq!(e.latch_change(&at(1_000)), Some(Some(7)));
+        e.latch_written(1_000, false);
+        assert_eq!(
+            e.latch_change(&at(2_000_000)),
+            None,
+            "not at the next state"
+        );
+        assert_eq!(e.latch_change(&at(1_000 + LATCH_RETRY_NS)), Some(Some(7)));
+        e.latch_written(1_000 + LATCH_RETRY_NS, true);
+        e.latched = Some(7);
+        assert_eq!(e.latch_change(&at(1_000 + LATCH_RETRY_NS + 1)), None);
     }
 
     #[test]
