@@ -32,10 +32,9 @@ pub struct EdgeConfig {
     /// FIFO real-time priority of the control loop's thread (1–98), 0 to leave it at normal
     /// priority. Without the permission for it the loop runs at normal priority and says so.
     pub realtime_priority: i32,
-    /// Lock the process's memory (`mlockall`, current and future) when the loop runs at
-    /// real-time priority, so that no page fault stalls a tick. For the robot's computer,
-    /// where the edge has the machine to itself; off by default, as it pins every page the
-    /// process ever maps (each thread's whole stack among them).
+    /// Lock the process's memory (`mlockall`, current and future, each page as it is first
+    /// touched) when the loop runs at real-time priority, so that no page is swapped out
+    /// from under a tick. On by default; it pins what the process uses, no more.
     pub lock_memory: bool,
     /// The e-stop latch: a file that exists while the robot is emergency-stopped, so that an
     /// edge restarted after a stop comes up stopped. None keeps the latch in memory only with
@@ -65,7 +64,7 @@ impl Default for EdgeConfig {
             robot: "panda-1".into(),
             rate_hz: 500.0,
             realtime_priority: 80,
-            lock_memory: false,
+            lock_memory: true,
             estop_latch: None,
             health_period_s: 1.0,
             driver: DriverConfig::default(),

@@ -364,7 +364,9 @@ pub(crate) fn spawn(
     controller.set_period(period_ns as f64 * 1e-9);
     if settings.lock_memory && settings.priority > 0 {
         match rt::lock_memory() {
-            Ok(()) => tracing::info!("the process's memory is locked: no page fault stalls a tick"),
+            Ok(()) => {
+                tracing::info!("the process's memory is locked: no page of it is swapped out")
+            }
             Err(e) => tracing::warn!(
                 "lock_memory: mlockall was refused ({e}); grant CAP_IPC_LOCK or a memlock limit"
             ),

@@ -62,8 +62,10 @@ pub(crate) fn make_realtime(priority: i32) -> std::io::Result<()> {
 /// Locks every page the process has mapped and will map into memory: a tick never waits on a
 /// page fault.
 pub(crate) fn lock_memory() -> std::io::Result<()> {
+    // Pages are locked as they are touched, not all faulted in at once: a thread's whole
+    // stack, most of it never used, would otherwise be pinned (660 MB for an edge).
     // SAFETY: mlockall takes flags only and touches no memory of this process.
-    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) } != 0 {
         return Err(std::io::Error::last_os_error());
     }
     Ok(())
