@@ -78,6 +78,10 @@ pub trait Driver: Send + std::fmt::Debug {
     /// replay), which can therefore neither be teleoperated nor run an autonomous pick.
     fn arm(&mut self) -> Option<&mut dyn Arm>;
 
+    /// The loop's period, s: how often it steps the driver when nothing is late. A driver
+    /// that watches for a silent loop measures silence in it.
+    fn set_period(&mut self, _period_s: f64) {}
+
     /// The switch that holds the arm from another thread, for a driver whose arm could move
     /// on its own while the loop is stalled; `None` when nothing moves between steps.
     fn hold_switch(&self) -> Option<HoldSwitch> {

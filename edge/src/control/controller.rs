@@ -274,6 +274,7 @@ impl Controller {
             return (Err(RefusalReason::EStopped), driver);
         }
         let old = std::mem::replace(&mut self.driver, driver);
+        self.driver.set_period(self.period);
         self.trial += 1;
         self.per_trial = TrialState::start(self.driver.as_mut(), self.config.teleop);
         tracing::info!(robot = %self.robot, trial = self.trial, "new trial");
@@ -456,6 +457,7 @@ impl Controller {
     pub fn set_period(&mut self, period: f64) {
         if period.is_finite() && period > 0.0 {
             self.period = period;
+            self.driver.set_period(period);
         }
     }
 

@@ -465,6 +465,7 @@ impl Ros2Arm {
         let q = first.q[..n].to_vec();
         let hold = Command {
             q: first.q,
+            v: [0.0; MAX_JOINTS],
             close: false,
             measured_at: first.at,
         };
@@ -476,7 +477,6 @@ impl Ros2Arm {
                 a_max: a_max.clone(),
                 j_max: j_max.clone(),
             },
-            Arc::clone(&sample),
             &hold,
         )
         .map_err(|source| Error::Io {
@@ -530,6 +530,7 @@ impl Ros2Arm {
     fn post(&self) {
         let mut command = Command {
             q: [0.0; MAX_JOINTS],
+            v: self.commanded_velocity,
             close: self.close,
             measured_at: Some(self.measured_at),
         };
@@ -753,10 +754,15 @@ impl Driver for Ros2Arm {
         ControlMode::Idle
     }
 
+    fn set_period(&mut self, period_s: f64) {
+        // The nominal period, not a tick's: a tick right after a late one is short, and
+        // silence measured in it would have the command thread stop a loop that runs.
+        self.link.set_period(period_s);
+    }
+
     fn step(&mut self, dt: f64) -> Measurement {
         if dt > 0.0 {
             self.dt = dt;
-            self.link.set_period(dt);
         }
         self.take_over_back();
         let s = self.sample.load();
@@ -793,12 +799,21 @@ impl Driver for Ros2Arm {
         } else {
             // A command far ahead of the arm, where it moves, is brought back to within a bound
             // of it, and the servo steps from there. One behind it (an arm overshooting a stop)
-            // is left: the arm comes back to it.
+            // is left: the arm comes back to it. The command then moves no faster than the
+            // arm does: a commanded velocity left to grow past the arm's would have a stop
+            // planned from it run on far beyond where the arm can stop.
             let joints = self.target.iter_mut().zip(&self.measured);
-            for ((t, m), v) in joints.zip(&self.commanded_velocity) {
+            let speeds = self.commanded_velocity.iter_mut().zip(&self.velocity);
+            for ((t, m), (v, measured)) in joints.zip(speeds) {
                 let lead = *t - m;
-                if lead * v > 0.0 && lead.abs() > LAG_BOUND_RAD {
+                if lead * *v > 0.0 && lead.abs() > LAG_BOUND_RAD {
                     *t = m + LAG_BOUND_RAD.copysign(lead);
+                    let arm = if measured.is_finite() {
+                        measured.abs()
+                    } else {
+                        0.0
+                    };
+                    *v = v.signum() * v.abs().min(arm);
                 }
             }
             self.settle();

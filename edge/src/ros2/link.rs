@@ -5,9 +5,10 @@
 //! callback or the publishing thread holds nor calls Zenoh, and allocates nothing per tick.
 //! The command thread publishes each command the loop posts, and is also the arm's watchdog:
 //! when the loop is held (its [`HoldSwitch`]) or stops posting for [`STALL_PERIODS`] periods,
-//! the thread brings the arm to a controlled stop on its own, from the latest measured
-//! velocities and the last command, and keeps commanding the stop pose until the loop posts
-//! again.
+//! the thread brings the arm to a controlled stop on its own, continuing the last command
+//! from its position and velocity (the loop's command keeps to the acceleration limits, and
+//! the arm follows it), and keeps commanding the stop pose until the loop posts again. A
+//! command at rest is held where it is: the arm settles on it.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -51,6 +52,8 @@ impl Default for Sample {
 pub(crate) struct Command {
     /// Joint targets, in the chain's order.
     pub(crate) q: [f64; MAX_JOINTS],
+    /// How fast the targets move, rad/s (m/s).
+    pub(crate) v: [f64; MAX_JOINTS],
     /// Close the gripper.
     pub(crate) close: bool,
     /// When the measurement it was computed from arrived.
@@ -81,7 +84,6 @@ const AGE_BUCKET_US: u64 = 100;
 /// What the thread shares with the loop.
 #[derive(Debug)]
 struct Shared {
-    sample: Arc<AtomicCell<Sample>>,
     next: AtomicCell<Command>,
     /// Commands posted by the loop.
     posted: AtomicU64,
@@ -119,15 +121,10 @@ pub(crate) struct Outlet {
 }
 
 impl Link {
-    /// Starts the thread, publishing through `outlet` what the loop posts; `sample` is the
-    /// newest joint state.
-    pub(crate) fn start(
-        outlet: Outlet,
-        sample: Arc<AtomicCell<Sample>>,
-        first: &Command,
-    ) -> std::io::Result<Self> {
+    /// Starts the thread, publishing through `outlet` what the loop posts, `first` until it
+    /// does.
+    pub(crate) fn start(outlet: Outlet, first: &Command) -> std::io::Result<Self> {
         let shared = Arc::new(Shared {
-            sample,
             next: AtomicCell::new(*first),
             posted: AtomicU64::new(0),
             period_ns: AtomicU64::new(2_000_000),
@@ -256,14 +253,14 @@ fn run(shared: &Shared, mut outlet: Outlet) {
         let stalled = now.duration_since(last_post) > period * STALL_PERIODS;
         if shared.hold.held() || stalled {
             let (stop, since) = own_stop.get_or_insert_with(|| {
-                // As the loop's own stop: the measured velocity from the commanded position,
-                // which a position-controlled arm follows with its lag.
-                let (s, last) = (shared.sample.load(), shared.next.load());
+                // The command carried on to rest: the arm follows it, with its lag, as it
+                // followed every command before.
+                let last = shared.next.load();
                 shared.takeovers.fetch_add(1, Ordering::Relaxed);
                 tracing::warn!(
                     "the control loop is held or silent: the arm is stopped from its command thread"
                 );
-                let stop = Stop::plan(&last.q[..n], &s.v[..n], &outlet.a_max, &outlet.j_max);
+                let stop = Stop::plan(&last.q[..n], &last.v[..n], &outlet.a_max, &outlet.j_max);
                 (stop, now)
             });
             let mut command = shared.next.load();
@@ -382,6 +379,7 @@ mod tests {
         let sample = Arc::new(AtomicCell::new(moving));
         let first = Command {
             q: [0.0; MAX_JOINTS],
+            v: [0.0; MAX_JOINTS],
             close: false,
             measured_at: None,
         };
@@ -392,7 +390,7 @@ mod tests {
             a_max: vec![2.0],
             j_max: vec![100.0],
         };
-        let link = Link::start(outlet, Arc::clone(&sample), &first).expect("a link");
+        let link = Link::start(outlet, &first).expect("a link");
         (link, sample, rx, node)
     }
 
@@ -407,10 +405,12 @@ mod tests {
         for k in 0..=25 {
             let mut command = Command {
                 q: [0.0; MAX_JOINTS],
+                v: [0.0; MAX_JOINTS],
                 close: false,
                 measured_at: Some(Instant::now()),
             };
             command.q[0] = -0.05 + 0.002 * f64::from(k);
+            command.v[0] = 1.0;
             link.post(&command);
             tokio::time::sleep(Duration::from_millis(2)).await;
         }
@@ -443,6 +443,7 @@ mod tests {
         sample.store(rest);
         let mut back = Command {
             q: [0.0; MAX_JOINTS],
+            v: [0.0; MAX_JOINTS],
             close: false,
             measured_at: None,
         };
