@@ -33,7 +33,7 @@ enum Command {
     /// Run the edge node (robot side).
     Edge(NodeArgs),
     /// Run the operator node.
-    Operator(NodeArgs),
+    Operator(OperatorArgs),
     /// Run the cloud node (motion library and inference).
     Cloud(NodeArgs),
     /// Run the whole system in one process: cloud, edge (simulator), operator with its
@@ -103,6 +103,16 @@ struct NodeArgs {
 }
 
 #[derive(Debug, clap::Args)]
+struct OperatorArgs {
+    #[command(flatten)]
+    node: NodeArgs,
+    /// Print the console's address with a watch token too: it shows the view and the status
+    /// and drives nothing.
+    #[arg(long)]
+    watch_token: bool,
+}
+
+#[derive(Debug, clap::Args)]
 struct StopArgs {
     /// A station's TOML config (its `[zenoh]` and `[operator]` tables).
     #[arg(long, short)]
@@ -133,7 +143,13 @@ async fn main() -> anyhow::Result<()> {
         .init();
     match Cli::parse().command {
         Command::Edge(args) => run_node(NodeKind::Edge, args).await,
-        Command::Operator(args) => run_node(NodeKind::Operator, args).await,
+        Command::Operator(args) => {
+            let watch = args.watch_token;
+            run_node_with(NodeKind::Operator, args.node, |file| {
+                file.operator.console.print_watch_url = watch;
+            })
+            .await
+        }
         Command::Cloud(args) => run_node(NodeKind::Cloud, args).await,
         Command::Up(args) => up::run(args).await,
         Command::Motion { what } => Ok(atmas_cloud::cli::motion(what, cloud_at).await?),
@@ -164,7 +180,17 @@ fn cloud_at(config: Option<&Path>) -> Result<atmas_cloud::cli::Remote, atmas_dep
 }
 
 async fn run_node(kind: NodeKind, args: NodeArgs) -> anyhow::Result<()> {
-    let file = ConfigFile::load(args.config.as_deref())?;
+    run_node_with(kind, args, |_| {}).await
+}
+
+/// Runs node `kind` from its config, as `adjust` changes it first.
+async fn run_node_with(
+    kind: NodeKind,
+    args: NodeArgs,
+    adjust: impl FnOnce(&mut ConfigFile),
+) -> anyhow::Result<()> {
+    let mut file = ConfigFile::load(args.config.as_deref())?;
+    adjust(&mut file);
     let session = bus::open(&file.zenoh(kind))
         .await
         .context("opening the zenoh session")?;

@@ -50,6 +50,10 @@ pub(crate) struct UpArgs {
     /// Serve the Foxglove channels live on this loopback port (0: any free port).
     #[arg(long, value_name = "PORT")]
     foxglove: Option<u16>,
+    /// Print the console's address with a watch token too: it shows the view and the status
+    /// and drives nothing.
+    #[arg(long)]
+    watch_token: bool,
 }
 
 pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
@@ -60,10 +64,15 @@ pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
         let console = &mut file.operator.console;
         let token = console.resolve_token()?;
         println!(
-            "console: {}  (open it in a browser; without the token it only watches)",
+            "console: {}  (open it in a browser)",
             console.listen_url(&token)?
         );
         console.token = Some(token);
+        if args.watch_token {
+            let watch = console.resolve_watch_token()?;
+            println!("watch: {}  (watches only)", console.listen_url(&watch)?);
+            console.watch_token = Some(watch);
+        }
     }
     let site = file.edge.site.clone();
     // One session serves all three nodes: Zenoh delivers a session's own publications to its own

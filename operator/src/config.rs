@@ -64,6 +64,16 @@ pub struct ConsoleConfig {
     /// console's address itself; never read from or written to a config file.
     #[serde(skip)]
     pub token: Option<ConsoleToken>,
+    /// The console's watch token, which lets a page watch and drive nothing; as `token`,
+    /// set by a program that prints its address. A new random one at every start otherwise.
+    #[serde(skip)]
+    pub watch_token: Option<ConsoleToken>,
+    /// Print the address with the watch token too (`--watch-token`); never from a file.
+    #[serde(skip)]
+    pub print_watch_url: bool,
+    /// Serve plain HTTP on an address other than loopback: the token, the session cookie
+    /// and the camera then cross the network readable. Off: such an address needs TLS.
+    pub allow_plain_http: bool,
     /// Serve HTTPS with this certificate chain (PEM); `tls_key` is then needed too.
     pub tls_cert: Option<PathBuf>,
     /// The private key of `tls_cert` (PEM).
@@ -92,6 +102,9 @@ impl Default for ConsoleConfig {
             allowed_hosts: Vec::new(),
             token_file: None,
             token: None,
+            watch_token: None,
+            print_watch_url: false,
+            allow_plain_http: false,
             tls_cert: None,
             tls_key: None,
             max_pages: 8,
@@ -109,6 +122,14 @@ impl ConsoleConfig {
             (Some(token), _) => Ok(token.clone()),
             (None, Some(path)) => ConsoleToken::read(path),
             (None, None) => ConsoleToken::generate(),
+        }
+    }
+
+    /// The watch token: the one set, else a new random one.
+    pub fn resolve_watch_token(&self) -> Result<ConsoleToken, Error> {
+        match &self.watch_token {
+            Some(token) => Ok(token.clone()),
+            None => ConsoleToken::generate(),
         }
     }
 
@@ -140,10 +161,18 @@ impl ConsoleConfig {
 
     fn validate(&self) -> Result<(), Error> {
         let bad = |field, reason: String| Err(Error::Config { field, reason });
-        if self.listen.parse::<std::net::SocketAddr>().is_err() {
+        let Ok(listen) = self.listen.parse::<std::net::SocketAddr>() else {
             return bad(
                 "console.listen",
                 format!("{:?} is not an address and port", self.listen),
+            );
+        };
+        if !listen.ip().is_loopback() && !self.tls() && !self.allow_plain_http {
+            return bad(
+                "console.listen",
+                format!(
+                    "{listen} is reachable from other machines: serve it over TLS (tls_cert, tls_key), or set allow_plain_http = true"
+                ),
             );
         }
         if !(1..=100).contains(&self.jpeg_quality) {

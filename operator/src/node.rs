@@ -233,8 +233,16 @@ async fn start_console(
         desk,
     )
     .await?;
-    // As Jupyter does: whoever starts the node opens this address, token and all.
-    tracing::info!(addr = %console.addr(), "console: {}", console.url());
+    // As Jupyter does: whoever starts the node opens this address, token and all. It goes to
+    // standard output once and never into the log; a program that made the token itself
+    // (`atmas up`) printed it already.
+    tracing::info!(addr = %console.addr(), "console serving");
+    if config.console.token.is_none() {
+        println!("console: {}  (open it in a browser)", console.url());
+    }
+    if config.console.print_watch_url && config.console.watch_token.is_none() {
+        println!("watch: {}  (watches only)", console.watch_url());
+    }
     Ok(Some(console))
 }
 

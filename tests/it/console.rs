@@ -108,6 +108,8 @@ pub(crate) struct Rig {
     pub(crate) port: u16,
     /// The station's console token.
     pub(crate) token: String,
+    /// The console's watch token.
+    pub(crate) watch: String,
     pub(crate) states: Subscription<RobotState>,
     pub(crate) health: HealthWatch,
     /// Operator, edge, cloud: the order they stop in.
@@ -143,6 +145,8 @@ impl Rig {
         operator.console.listen = format!("127.0.0.1:{port}");
         let token = ConsoleToken::generate().expect("a token");
         operator.console.token = Some(token.clone());
+        let watch = ConsoleToken::generate().expect("a token");
+        operator.console.watch_token = Some(watch.clone());
         tweak(&mut operator);
         let observer = &s[3];
         let health = HealthWatch::new(observer, &keys).await;
@@ -157,6 +161,7 @@ impl Rig {
             url: format!("http://127.0.0.1:{port}/?token={}", token.as_str()),
             port,
             token: token.as_str().to_owned(),
+            watch: watch.as_str().to_owned(),
             states,
             health,
             nodes: vec![operator, edge, cloud],

@@ -189,24 +189,60 @@ fn up_serves_the_console_and_stops_cleanly_on_ctrl_c() {
         + &format!("[operator.console]\nlisten = \"127.0.0.1:{console}\"\n");
     std::fs::write(&config, text).expect("config");
     let mut child = start_up(&[], &config);
-    // The console answers with its page.
+    // Printed as Jupyter does, with the station's token, on standard output.
+    let prefix = format!("console: http://127.0.0.1:{console}/?token=");
     let deadline = Instant::now() + PATIENCE;
-    let page = loop {
-        let got = std::net::TcpStream::connect(("127.0.0.1", console)).and_then(|mut s| {
+    let token = loop {
+        let out = child.stdout();
+        if let Some(token) = out
+            .lines()
+            .find_map(|l| l.strip_prefix(&prefix))
+            .and_then(|rest| rest.split_whitespace().next())
+        {
+            break token.to_owned();
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the console's address is printed with its token: {out}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert_eq!(token.len(), 64, "{token}");
+    assert!(token.chars().all(|c| c.is_ascii_hexdigit()), "{token}");
+    let ask = |request: String| {
+        std::net::TcpStream::connect(("127.0.0.1", console)).and_then(|mut s| {
             use std::io::Write;
-            let request =
-                format!("GET / HTTP/1.1\r\nHost: 127.0.0.1:{console}\r\nConnection: close\r\n\r\n");
             s.write_all(request.as_bytes())?;
             let mut body = String::new();
             s.read_to_string(&mut body)?;
             Ok(body)
+        })
+    };
+    let get = |path: &str, extra: &str| {
+        format!(
+            "GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{console}\r\n{extra}Connection: close\r\n\r\n"
+        )
+    };
+    // The printed address starts a session, whose cookie then opens the page.
+    let deadline = Instant::now() + PATIENCE;
+    let session = loop {
+        let got = ask(get(&format!("/?token={token}"), ""));
+        let cookie = got.as_ref().ok().and_then(|head| {
+            head.lines()
+                .find(|l| l.to_ascii_lowercase().starts_with("set-cookie: "))
+                .and_then(|l| l["set-cookie: ".len()..].split(';').next())
+                .map(str::to_owned)
         });
-        match got {
-            Ok(body) if body.contains("ATMAS operator console") => break body,
-            _ if Instant::now() > deadline => panic!("the console never answered"),
-            _ => std::thread::sleep(Duration::from_millis(100)),
+        match cookie {
+            Some(cookie) => break cookie,
+            None if Instant::now() > deadline => panic!("the console never answered: {got:?}"),
+            None => std::thread::sleep(Duration::from_millis(100)),
         }
     };
+    let page = ask(get("/", &format!("Cookie: {session}\r\n"))).expect("the page");
+    assert!(page.contains("ATMAS operator console"), "{page}");
+    let tokenless = ask(get("/", "")).expect("an answer");
+    assert!(tokenless.starts_with("HTTP/1.1 401"), "{tokenless}");
     assert!(page.starts_with("HTTP/1.1 200"), "{page}");
     // A name the console does not have is refused, though it reached the console's address.
     let mut refused = String::new();
@@ -219,14 +255,6 @@ fn up_serves_the_console_and_stops_cleanly_on_ctrl_c() {
         .expect("an answer");
     assert!(refused.starts_with("HTTP/1.1 403"), "{refused}");
     child.interrupt(PATIENCE);
-    let out = child.stdout();
-    // Printed as Jupyter does, with the station's token.
-    let prefix = format!("console: http://127.0.0.1:{console}/?token=");
-    let token = out
-        .lines()
-        .find_map(|l| l.strip_prefix(&prefix))
-        .and_then(|rest| rest.split_whitespace().next())
-        .unwrap_or_else(|| panic!("the console's address is printed with its token: {out}"));
-    assert_eq!(token.len(), 64, "{token}");
-    assert!(token.chars().all(|c| c.is_ascii_hexdigit()), "{token}");
+    // Said once, on standard output: the log has no token.
+    assert!(!child.log().contains(&token), "the token is in the log");
 }

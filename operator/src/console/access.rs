@@ -3,10 +3,19 @@
 //! Browsers let any page open a WebSocket to `127.0.0.1`, and a name the attacker controls can
 //! be made to resolve to it (DNS rebinding), so the console answers only requests whose `Host`
 //! is one of its own names, opens sockets only for pages of its own origin (or configured
-//! ones), and lets a socket drive only when it presents the station's secret token.
+//! ones), and serves nothing, not the page, its status or a socket, to a client that
+//! presents no token. Opening the printed address (`/?token=…`) starts a session: an
+//! `HttpOnly`, `SameSite=Strict` cookie, and a redirect to an address without the token, so
+//! that it is in no later URL, history or proxy log. The station's token drives; the watch
+//! token only watches. A client that is not a browser may present either token as
+//! `Authorization: Bearer …` instead.
 
+use std::collections::VecDeque;
 use std::net::IpAddr;
 use std::path::Path;
+use std::sync::Mutex;
+
+use axum::http::{HeaderMap, header};
 
 use subtle::ConstantTimeEq;
 
@@ -64,12 +73,24 @@ impl ConsoleToken {
         Ok(Self(hex(&bytes)))
     }
 
-    /// The token in `path` (surrounding whitespace ignored).
+    /// The token in `path` (surrounding whitespace ignored): refused if others than its
+    /// owner may read the file.
     pub fn read(path: &Path) -> Result<Self, Error> {
+        use std::os::unix::fs::PermissionsExt;
         let bad = |reason: String| Error::Token {
             path: Some(path.to_owned()),
             reason,
         };
+        let mode = std::fs::metadata(path)
+            .map_err(|e| bad(e.to_string()))?
+            .permissions()
+            .mode();
+        if mode & 0o077 != 0 {
+            return Err(bad(format!(
+                "others may read or write it (mode {:o}): chmod 600 it",
+                mode & 0o777
+            )));
+        }
         let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
         Self::new(text.trim()).map_err(|e| bad(e.to_string()))
     }
@@ -160,6 +181,21 @@ pub(crate) fn check_origin_entry(origin: &str) -> Result<(), BadOrigin> {
     Ok(())
 }
 
+/// What a page may do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Role {
+    /// The station's token: drive, switch autonomy, stop.
+    Drive,
+    /// The watch token: the view and the status, nothing that moves the arm.
+    Watch,
+}
+
+/// The cookie that carries a page's session.
+pub(crate) const SESSION_COOKIE: &str = "atmas_console";
+
+/// Sessions kept; opening the address once more starts another, and the oldest is forgotten.
+const SESSIONS: usize = 64;
+
 /// The console's access rules, built from its config and the address it is bound to.
 #[derive(Debug)]
 pub(crate) struct Access {
@@ -168,6 +204,9 @@ pub(crate) struct Access {
     hosts: Vec<(String, Option<u16>)>,
     origins: Vec<String>,
     token: ConsoleToken,
+    watch: ConsoleToken,
+    /// Sessions started by a token, newest last, each a random id and what it may do.
+    sessions: Mutex<VecDeque<(ConsoleToken, Role)>>,
 }
 
 impl Access {
@@ -175,6 +214,7 @@ impl Access {
         config: &ConsoleConfig,
         bound: std::net::SocketAddr,
         token: ConsoleToken,
+        watch: ConsoleToken,
     ) -> Self {
         Self {
             port: bound.port(),
@@ -190,6 +230,8 @@ impl Access {
                 .map(|o| o.trim_end_matches('/').to_ascii_lowercase())
                 .collect(),
             token,
+            watch,
+            sessions: Mutex::new(VecDeque::with_capacity(SESSIONS)),
         }
     }
 
@@ -239,10 +281,67 @@ impl Access {
             && split_host(authority) == split_host(host)
     }
 
-    /// Whether `given` is the station's token.
-    pub(crate) fn token_ok(&self, given: &str) -> bool {
-        self.token.matches(given)
+    /// What `given` lets a page do, if it is one of the console's tokens.
+    pub(crate) fn token_role(&self, given: &str) -> Option<Role> {
+        if self.token.matches(given) {
+            Some(Role::Drive)
+        } else if self.watch.matches(given) {
+            Some(Role::Watch)
+        } else {
+            None
+        }
     }
+
+    /// Starts a session that may do what `role` allows; its id, for the cookie.
+    pub(crate) fn open_session(&self, role: Role) -> Result<ConsoleToken, Error> {
+        let id = ConsoleToken::generate()?;
+        let mut sessions = self
+            .sessions
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if sessions.len() == SESSIONS {
+            sessions.pop_front();
+        }
+        sessions.push_back((id.clone(), role));
+        Ok(id)
+    }
+
+    /// What a request with `headers` may do: its session cookie's role, or its bearer
+    /// token's; `None` for a client that presents neither.
+    pub(crate) fn role(&self, headers: &HeaderMap) -> Option<Role> {
+        if let Some(id) = cookie(headers, SESSION_COOKIE) {
+            let sessions = self
+                .sessions
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            // Every entry is compared, in constant time each.
+            let found = sessions.iter().fold(
+                None,
+                |found, (s, role)| if s.matches(id) { Some(*role) } else { found },
+            );
+            if found.is_some() {
+                return found;
+            }
+        }
+        let bearer = headers
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "))?;
+        self.token_role(bearer.trim())
+    }
+}
+
+/// The value of cookie `name` in `headers`, if it has one.
+fn cookie<'h>(headers: &'h HeaderMap, name: &str) -> Option<&'h str> {
+    headers
+        .get_all(header::COOKIE)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(';'))
+        .find_map(|pair| {
+            let (k, v) = pair.trim().split_once('=')?;
+            (k == name).then_some(v)
+        })
 }
 
 /// The `token` parameter of a query string, if there is one.
@@ -263,7 +362,8 @@ mod tests {
             ..ConsoleConfig::default()
         };
         let token = ConsoleToken::new(&"a".repeat(40)).expect("a token");
-        Access::new(&config, listen.parse().expect("an address"), token)
+        let watch = ConsoleToken::new(&"w".repeat(40)).expect("a token");
+        Access::new(&config, listen.parse().expect("an address"), token, watch)
     }
 
     #[test]
@@ -376,12 +476,26 @@ mod tests {
         std::fs::create_dir_all(&dir).expect("a directory");
         let good = dir.join("good");
         std::fs::write(&good, format!("{}\n", "k".repeat(48))).expect("write");
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let shared = dir.join("shared");
+            std::fs::write(&shared, "k".repeat(48)).expect("write");
+            std::fs::set_permissions(&shared, std::fs::Permissions::from_mode(0o644))
+                .expect("chmod");
+            let refused = ConsoleToken::read(&shared).expect_err("readable by others");
+            assert!(refused.to_string().contains("chmod 600"), "{refused}");
+            std::fs::set_permissions(&good, std::fs::Permissions::from_mode(0o600)).expect("chmod");
+        }
         assert_eq!(
             ConsoleToken::read(&good).expect("read").as_str(),
             "k".repeat(48)
         );
         let bad = dir.join("bad");
         std::fs::write(&bad, "hunter2").expect("write");
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&bad, std::fs::Permissions::from_mode(0o600)).expect("chmod");
+        }
         // The file's error names the file and carries the token's refusal as its reason.
         match ConsoleToken::read(&bad) {
             Err(Error::Token {
@@ -395,5 +509,32 @@ mod tests {
         }
         assert!(ConsoleToken::read(&dir.join("missing")).is_err());
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_token_starts_a_session_its_cookie_carries_and_nothing_else_does() {
+        let a = access("127.0.0.1:8080", &[], &[]);
+        assert_eq!(a.token_role(&"a".repeat(40)), Some(Role::Drive));
+        assert_eq!(a.token_role(&"w".repeat(40)), Some(Role::Watch));
+        assert_eq!(a.token_role("nope"), None);
+        let headers = |pairs: &[(header::HeaderName, String)]| {
+            let mut h = HeaderMap::new();
+            for (k, v) in pairs {
+                h.append(k, v.parse().expect("a header value"));
+            }
+            h
+        };
+        assert_eq!(a.role(&HeaderMap::new()), None);
+        let id = a.open_session(Role::Watch).expect("a session");
+        let with = |id: &str| headers(&[(header::COOKIE, format!("x=1; {SESSION_COOKIE}={id}"))]);
+        assert_eq!(a.role(&with(id.as_str())), Some(Role::Watch));
+        assert_eq!(a.role(&with(&"0".repeat(64))), None, "a made-up session");
+        let bearer = headers(&[(header::AUTHORIZATION, format!("Bearer {}", "a".repeat(40)))]);
+        assert_eq!(a.role(&bearer), Some(Role::Drive));
+        // The oldest session goes once as many newer ones have started.
+        for _ in 0..SESSIONS {
+            a.open_session(Role::Drive).expect("a session");
+        }
+        assert_eq!(a.role(&with(id.as_str())), None);
     }
 }

@@ -9,8 +9,10 @@
 //! out-of-range message is answered with an error and dropped.
 //!
 //! Who may connect and drive is [`access`]'s: the console answers only its own host names,
-//! opens sockets only for its own origin (or configured ones), and lets only a page with the
-//! station's token drive, switch or stop; [`session`] bounds what each page may send.
+//! opens sockets only for its own origin (or configured ones), serves nothing to a client
+//! without a token (a session cookie, or a bearer token), lets only a page with the station's
+//! token drive, switch or stop, and one with the watch token watch; [`session`] bounds what
+//! each page may send.
 //!
 //! A person is only there while their page is: the station sends the edge heartbeats while a
 //! page holds control and has sent its own heartbeat within [`PAGE_HEARTBEAT_WITHIN`], so a
@@ -48,7 +50,7 @@ use crate::config::ConsoleConfig;
 use crate::markers::{self, MarkerStyle, PathShown};
 use crate::seen::{Seen, SeenRx};
 use crate::study::person::Desk;
-use access::{Access, token_param};
+use access::{Access, Role, SESSION_COOKIE, token_param};
 use session::{Challenge, Page, Slot, page_session};
 
 const PAGE: &str = include_str!("../../console/index.html");
@@ -90,8 +92,10 @@ struct Counts {
     foreign_origin: AtomicU64,
     /// Socket upgrades refused because `max_pages` were open.
     over_cap: AtomicU64,
-    /// Sockets opened with a token that is not the station's (they watch).
+    /// Addresses opened with a token that is not one of the console's.
     token_invalid: AtomicU64,
+    /// Requests for the page, its status or a socket without a session or token, refused.
+    unauthenticated: AtomicU64,
     /// Sockets closed for a message over `max_message_bytes`.
     oversized: AtomicU64,
     /// Sockets closed for breaking the WebSocket protocol.
@@ -253,6 +257,7 @@ impl Hub {
 pub(crate) struct Console {
     addr: SocketAddr,
     url: String,
+    watch_url: String,
     hub: Arc<Hub>,
     compose: mpsc::Sender<CameraFrame>,
     server: tokio::task::JoinHandle<()>,
@@ -272,6 +277,7 @@ impl Console {
         desk: Option<Desk>,
     ) -> Result<Self, Error> {
         let token = config.resolve_token()?;
+        let watch = config.resolve_watch_token()?;
         let tls = match (&config.tls_cert, &config.tls_key) {
             (Some(cert), Some(key)) => Some(tls::server_config(cert, key)?),
             _ => None,
@@ -287,7 +293,8 @@ impl Console {
             source,
         })?;
         let url = config.url(addr, &token);
-        let access = Access::new(&config, addr, token);
+        let watch_url = config.url(addr, &watch);
+        let access = Access::new(&config, addr, token, watch);
         let hub = Arc::new(Hub::new(config, access, driver, seen, commands, desk));
         let app = Router::new()
             .route("/", get(page))
@@ -324,6 +331,7 @@ impl Console {
         Ok(Self {
             addr,
             url,
+            watch_url,
             hub,
             compose,
             server,
@@ -335,6 +343,11 @@ impl Console {
     /// Where the console is served.
     pub(crate) fn addr(&self) -> SocketAddr {
         self.addr
+    }
+
+    /// The address to watch it at, with the watch token.
+    pub(crate) fn watch_url(&self) -> &str {
+        &self.watch_url
     }
 
     /// The address to open it at, with the station's token.
@@ -386,6 +399,7 @@ impl Console {
             ("console.ws.foreign_origin", &c.foreign_origin),
             ("console.ws.over_cap", &c.over_cap),
             ("console.ws.token_invalid", &c.token_invalid),
+            ("console.http.unauthenticated", &c.unauthenticated),
             ("console.ws.oversized", &c.oversized),
             ("console.ws.broken", &c.broken),
             ("console.ws.idle_closed", &c.idle_closed),
@@ -477,11 +491,69 @@ async fn composite(hub: Arc<Hub>, mut rx: mpsc::Receiver<CameraFrame>, style: Ma
     }
 }
 
-async fn page() -> Html<&'static str> {
-    Html(PAGE)
+/// The page, for a client with a session; opened with a token (the printed address), a new
+/// session's cookie and a redirect to the address without it.
+async fn page(
+    State(hub): State<Arc<Hub>>,
+    headers: HeaderMap,
+    RawQuery(query): RawQuery,
+) -> Response {
+    let Some(given) = token_param(query.as_deref()) else {
+        return match hub.access.role(&headers) {
+            Some(_) => ([(header::CACHE_CONTROL, "no-store")], Html(PAGE)).into_response(),
+            None => unauthenticated(&hub),
+        };
+    };
+    let Some(role) = hub.access.token_role(given) else {
+        hub.counts.token_invalid.fetch_add(1, Ordering::Relaxed);
+        return (
+            StatusCode::UNAUTHORIZED,
+            "that is not this console's token: open the address the operator node printed\n",
+        )
+            .into_response();
+    };
+    let id = match hub.access.open_session(role) {
+        Ok(id) => id,
+        Err(e) => {
+            tracing::warn!("console session: {e}");
+            return (
+                StatusCode::INTERNAL_SERVER_ERROR,
+                "no session could be made\n",
+            )
+                .into_response();
+        }
+    };
+    let secure = if hub.config.tls() { "; Secure" } else { "" };
+    let cookie = format!(
+        "{SESSION_COOKIE}={}; HttpOnly; SameSite=Strict; Path=/{secure}",
+        id.as_str()
+    );
+    (
+        StatusCode::SEE_OTHER,
+        [
+            (header::LOCATION, "/".to_owned()),
+            (header::SET_COOKIE, cookie),
+            (header::CACHE_CONTROL, "no-store".to_owned()),
+            (header::REFERRER_POLICY, "no-referrer".to_owned()),
+        ],
+    )
+        .into_response()
 }
 
-async fn status_json(State(hub): State<Arc<Hub>>) -> Response {
+/// The answer to a client that presented no session and no token.
+fn unauthenticated(hub: &Hub) -> Response {
+    hub.counts.unauthenticated.fetch_add(1, Ordering::Relaxed);
+    (
+        StatusCode::UNAUTHORIZED,
+        "open the console at the address the operator node printed, with its token\n",
+    )
+        .into_response()
+}
+
+async fn status_json(State(hub): State<Arc<Hub>>, headers: HeaderMap) -> Response {
+    if hub.access.role(&headers).is_none() {
+        return unauthenticated(&hub);
+    }
     axum::Json(status(&hub, None, None, false)).into_response()
 }
 
@@ -504,14 +576,10 @@ async fn check_host(State(hub): State<Arc<Hub>>, request: Request, next: Next) -
     next.run(request).await
 }
 
-/// Opens a page's socket: refused (403) for a foreign origin and (503) when `max_pages` are
-/// open, before the upgrade; a page without the station's token gets a socket that watches.
-async fn socket(
-    State(hub): State<Arc<Hub>>,
-    headers: HeaderMap,
-    RawQuery(query): RawQuery,
-    ws: WebSocketUpgrade,
-) -> Response {
+/// Opens a page's socket: refused (403) for a foreign origin, (401) without a session or
+/// token and (503) when `max_pages` are open, before the upgrade; a page with the watch
+/// token gets a socket that watches.
+async fn socket(State(hub): State<Arc<Hub>>, headers: HeaderMap, ws: WebSocketUpgrade) -> Response {
     // Browsers always send an Origin with a WebSocket; a client without one is no page
     // another site could have opened, and still needs the token to drive.
     if let Some(origin) = headers.get(header::ORIGIN) {
@@ -531,6 +599,10 @@ async fn socket(
                 .into_response();
         }
     }
+    // Before a slot is taken: a client without a token holds none, and gets no frame.
+    let Some(role) = hub.access.role(&headers) else {
+        return unauthenticated(&hub);
+    };
     let Some(slot) = Slot::take(&hub) else {
         hub.counts.over_cap.fetch_add(1, Ordering::Relaxed);
         return (
@@ -539,16 +611,7 @@ async fn socket(
         )
             .into_response();
     };
-    let authenticated = match token_param(query.as_deref()) {
-        None => false,
-        Some(given) => {
-            let ok = hub.access.token_ok(given);
-            if !ok {
-                hub.counts.token_invalid.fetch_add(1, Ordering::Relaxed);
-            }
-            ok
-        }
-    };
+    let authenticated = role == Role::Drive;
     let max = hub.config.max_message_bytes;
     ws.max_message_size(max)
         .max_frame_size(max)

@@ -823,7 +823,8 @@ mod tests {
             let config = ConsoleConfig::default();
             let token = ConsoleToken::generate().expect("a token");
             let bound = "127.0.0.1:8080".parse().expect("an address");
-            let access = Access::new(&config, bound, token);
+            let watch = ConsoleToken::generate().expect("a token");
+            let access = Access::new(&config, bound, token, watch);
             let (seen, seen_rx) = watch::channel(Seen {
                 method: Some(method),
                 ..Seen::default()

@@ -1,9 +1,10 @@
 //! HTTPS for the console itself, so that a headset on the network gets the secure origin
 //! WebXR needs without a proxy in front.
 
-use std::net::SocketAddr;
+use std::collections::HashMap;
+use std::net::{IpAddr, SocketAddr};
 use std::path::Path;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use rustls::ServerConfig;
@@ -18,9 +19,46 @@ use crate::Error;
 
 /// Handshakes under way at once: more connections wait for one to finish, so a crowd of
 /// silent clients holds a bounded number of tasks.
-const HANDSHAKES: usize = 16;
-/// A client that has not finished its handshake by then is dropped.
-const HANDSHAKE_WITHIN: Duration = Duration::from_secs(10);
+const HANDSHAKES: usize = 64;
+/// Handshakes under way from one address at once: a further connection from it is closed
+/// at once, so that one machine's silent connections cannot take every handshake.
+const HANDSHAKES_PER_ADDRESS: usize = 4;
+/// A client that has not finished its handshake by then is dropped: a browser on the
+/// station's network takes milliseconds.
+const HANDSHAKE_WITHIN: Duration = Duration::from_secs(3);
+
+/// Handshakes under way per client address.
+#[derive(Debug, Default)]
+struct Pending(Mutex<HashMap<IpAddr, usize>>);
+
+impl Pending {
+    /// Counts one more from `ip`, unless it has [`HANDSHAKES_PER_ADDRESS`] under way.
+    fn enter(&self, ip: IpAddr) -> bool {
+        let mut map = self
+            .0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let n = map.entry(ip).or_insert(0);
+        if *n >= HANDSHAKES_PER_ADDRESS {
+            return false;
+        }
+        *n += 1;
+        true
+    }
+
+    fn leave(&self, ip: IpAddr) {
+        let mut map = self
+            .0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some(n) = map.get_mut(&ip) {
+            *n -= 1;
+            if *n == 0 {
+                map.remove(&ip);
+            }
+        }
+    }
+}
 
 /// The server's TLS configuration from a PEM certificate chain and private key.
 pub(crate) fn server_config(cert: &Path, key: &Path) -> Result<Arc<ServerConfig>, Error> {
@@ -74,6 +112,7 @@ impl TlsListener {
         let (tx, ready) = mpsc::channel(HANDSHAKES);
         let acceptor = TlsAcceptor::from(config);
         let slots = Arc::new(Semaphore::new(HANDSHAKES));
+        let pending = Arc::new(Pending::default());
         let accepting = tokio::spawn(async move {
             loop {
                 let Ok(slot) = Arc::clone(&slots).acquire_owned().await else {
@@ -88,10 +127,16 @@ impl TlsListener {
                         continue;
                     }
                 };
-                let (acceptor, tx) = (acceptor.clone(), tx.clone());
+                if !pending.enter(peer.ip()) {
+                    tracing::debug!(%peer, "console TLS: too many handshakes from this address");
+                    continue;
+                }
+                let (acceptor, tx, pending) = (acceptor.clone(), tx.clone(), Arc::clone(&pending));
                 tokio::spawn(async move {
                     let _slot = slot;
-                    match tokio::time::timeout(HANDSHAKE_WITHIN, acceptor.accept(tcp)).await {
+                    let shaken = tokio::time::timeout(HANDSHAKE_WITHIN, acceptor.accept(tcp)).await;
+                    pending.leave(peer.ip());
+                    match shaken {
                         Ok(Ok(tls)) => {
                             let _ = tx.send((tls, peer)).await;
                         }
@@ -129,5 +174,26 @@ impl axum::serve::Listener for TlsListener {
 
     fn local_addr(&self) -> std::io::Result<Self::Addr> {
         Ok(self.local)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_address_holds_a_bounded_share_of_the_handshakes() {
+        let pending = Pending::default();
+        let (a, b): (IpAddr, IpAddr) = (
+            "10.0.0.1".parse().expect("ip"),
+            "10.0.0.2".parse().expect("ip"),
+        );
+        for _ in 0..HANDSHAKES_PER_ADDRESS {
+            assert!(pending.enter(a));
+        }
+        assert!(!pending.enter(a), "one too many from one address");
+        assert!(pending.enter(b), "another address still gets its own");
+        pending.leave(a);
+        assert!(pending.enter(a));
     }
 }

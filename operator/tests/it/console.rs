@@ -24,6 +24,9 @@ use zenoh::Session;
 const PATIENCE: Duration = Duration::from_secs(20);
 const STATION: &str = "operator-1";
 const TOKEN: &str = "console-tests-token-0123456789abcdefghijkl";
+const WATCH: &str = "console-tests-watch-0123456789abcdefghijkl";
+/// The station's token, as a client that is not a browser presents it.
+const BEARER: &str = "Authorization: Bearer console-tests-token-0123456789abcdefghijkl\r\n";
 
 fn unique_site(prefix: &str) -> String {
     static NEXT: AtomicU32 = AtomicU32::new(0);
@@ -70,6 +73,7 @@ impl Node {
             console: ConsoleConfig {
                 listen: format!("127.0.0.1:{port}"),
                 token: Some(ConsoleToken::new(TOKEN).expect("a token")),
+                watch_token: Some(ConsoleToken::new(WATCH).expect("a token")),
                 ..console
             },
             ..OperatorConfig::default()
@@ -162,11 +166,17 @@ async fn get(port: u16, path: &str, headers: &str) -> (String, String) {
 type Socket =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
-/// A socket to the console, with an `Origin` if given; the HTTP status of a refusal.
+/// A socket to the console, with an `Origin` if given; the HTTP status of a refusal. A
+/// `query` of `?token=T` presents `T` as a bearer token; none presents the watch token.
 async fn open(port: u16, query: &str, origin: Option<&str>) -> Result<Socket, u16> {
-    let mut request = format!("ws://127.0.0.1:{port}/ws{query}")
+    let mut request = format!("ws://127.0.0.1:{port}/ws")
         .into_client_request()
         .expect("a request");
+    let token = query.strip_prefix("?token=").unwrap_or(WATCH);
+    request.headers_mut().insert(
+        "authorization",
+        HeaderValue::from_str(&format!("Bearer {token}")).expect("a header"),
+    );
     if let Some(origin) = origin {
         request
             .headers_mut()
@@ -227,7 +237,7 @@ async fn requests_for_other_hosts_and_from_other_origins_are_refused_before_the_
         format!("localhost:{port}"),
         "station-1.local".into(),
     ] {
-        let (line, body) = get(port, "/", &format!("Host: {host}\r\n")).await;
+        let (line, body) = get(port, "/", &format!("Host: {host}\r\n{BEARER}")).await;
         assert!(line.starts_with("HTTP/1.1 200"), "{host}: {line}");
         assert!(body.contains("ATMAS operator console"));
     }
@@ -430,7 +440,7 @@ async fn the_console_serves_https_and_wss_with_its_own_certificate() {
     let (status_line, body) = http(
         tls(connector.clone(), name.clone()).await,
         "/",
-        &format!("Host: 127.0.0.1:{port}\r\n"),
+        &format!("Host: 127.0.0.1:{port}\r\n{BEARER}"),
     )
     .await;
     assert!(status_line.starts_with("HTTP/1.1 200"), "{status_line}");
@@ -440,9 +450,13 @@ async fn the_console_serves_https_and_wss_with_its_own_certificate() {
     assert!(!plain.starts_with("HTTP/1.1 200"), "{plain}");
 
     // WSS carries the socket, the page's own https origin let in, and the token honoured.
-    let mut request = format!("wss://127.0.0.1:{port}/ws?token={TOKEN}")
+    let mut request = format!("wss://127.0.0.1:{port}/ws")
         .into_client_request()
         .expect("a request");
+    request.headers_mut().insert(
+        "authorization",
+        HeaderValue::from_str(&format!("Bearer {TOKEN}")).expect("a header"),
+    );
     request.headers_mut().insert(
         "origin",
         HeaderValue::from_str(&format!("https://127.0.0.1:{port}")).expect("a header"),

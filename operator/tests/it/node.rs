@@ -285,10 +285,17 @@ struct Page {
 
 impl Page {
     async fn open(port: u16) -> Self {
-        let url = format!("ws://127.0.0.1:{port}/ws?token={TOKEN}");
+        use tokio_tungstenite::tungstenite::client::IntoClientRequest;
         let deadline = Instant::now() + PATIENCE;
         let socket = loop {
-            match tokio_tungstenite::connect_async(url.as_str()).await {
+            let mut request = format!("ws://127.0.0.1:{port}/ws")
+                .into_client_request()
+                .expect("a request");
+            request.headers_mut().insert(
+                "authorization",
+                format!("Bearer {TOKEN}").parse().expect("a header"),
+            );
+            match tokio_tungstenite::connect_async(request).await {
                 Ok((socket, _)) => break socket,
                 Err(e) => {
                     assert!(Instant::now() < deadline, "the console takes no page: {e}");

@@ -1,5 +1,6 @@
-//! Hostile clients against the real nodes: a socket without the station's token watches but
-//! moves and stops nothing; clearing an e-stop takes the controlling page and its confirmation;
+//! Hostile clients against the real nodes: without a token the console serves nothing, not
+//! its page, its status or a socket, and 32 idle tokenless connections do not keep the
+//! operator's page out; a socket with the watch token watches but moves and stops nothing; clearing an e-stop takes the controlling page and its confirmation;
 //! an oversized message, malformed and protocol-breaking frames and a flood are answered or
 //! closed while the controlling page goes on driving; a page of another origin in a real
 //! Chromium cannot open the socket at all.
@@ -29,12 +30,69 @@ async fn push_forward(driver: &Client) {
     driver.send(hand([0.12, 0.0, 0.0], false)).await;
 }
 
+/// The status code of the answer to `request` (its first line and headers) sent to the
+/// console at `port`.
+async fn answer(port: u16, request: &str) -> u16 {
+    answer_head(port, request).await.0
+}
+
+/// The status code and the head of the answer to `request`.
+async fn answer_head(port: u16, request: &str) -> (u16, String) {
+    let mut tcp = tokio::net::TcpStream::connect(("127.0.0.1", port))
+        .await
+        .expect("the console listens");
+    tcp.write_all(request.as_bytes()).await.expect("sent");
+    let mut head = vec![0u8; 512];
+    let n = tokio::time::timeout(PATIENCE, tcp.read(&mut head))
+        .await
+        .expect("an answer")
+        .expect("read");
+    let text = String::from_utf8_lossy(&head[..n]).into_owned();
+    let code = text
+        .split_whitespace()
+        .nth(1)
+        .and_then(|code| code.parse().ok())
+        .unwrap_or_else(|| panic!("no status line: {text:?}"));
+    (code, text)
+}
+
+/// A WebSocket upgrade of `/ws` with `extra` headers.
+fn upgrade(port: u16, extra: &str) -> String {
+    format!(
+        "GET /ws HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n{extra}\r\n"
+    )
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_socket_without_the_token_watches_but_moves_and_stops_nothing() {
+async fn without_a_token_nothing_is_served_and_the_watch_token_only_watches() {
     let mut rig = Rig::start("watch-only").await;
-    let mut watcher = Client::open(rig.port, None).await;
-    let mut forger = Client::open(rig.port, Some(&"0".repeat(64))).await;
-    for page in [&mut watcher, &mut forger] {
+    let port = rig.port;
+    // No token, a wrong one, or the token in the socket's address: refused before the
+    // upgrade, and no page slot taken.
+    let get = |path: &str| format!("GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\r\n");
+    assert_eq!(answer(port, &get("/")).await, 401);
+    assert_eq!(answer(port, &get("/status")).await, 401);
+    assert_eq!(
+        answer(port, &get(&format!("/?token={}", "0".repeat(64)))).await,
+        401
+    );
+    assert_eq!(answer(port, &upgrade(port, "")).await, 401);
+    let in_the_address = upgrade(port, "").replace("/ws ", &format!("/ws?token={} ", rig.token));
+    assert_eq!(answer(port, &in_the_address).await, 401);
+    let forged = format!("Authorization: Bearer {}\r\n", "0".repeat(64));
+    assert_eq!(answer(port, &upgrade(port, &forged)).await, 401);
+    // The printed address starts a session: a cookie only the console's own requests carry,
+    // and a redirect to an address without the token.
+    let opened = get(&format!("/?token={}", rig.watch));
+    let (code, head) = answer_head(port, &opened).await;
+    assert_eq!(code, 303, "{head}");
+    let head = head.to_ascii_lowercase();
+    assert!(head.contains("location: /\r\n"), "{head}");
+    for attribute in ["set-cookie: atmas_console=", "httponly", "samesite=strict"] {
+        assert!(head.contains(attribute), "{attribute} in {head}");
+    }
+    let mut watcher = Client::open(port, &rig.watch).await;
+    for page in [&mut watcher] {
         page.error("watch_only").await;
         let s = page
             .status("the robot's state, to watch", |s| !s["state"].is_null())
@@ -52,7 +110,7 @@ async fn a_socket_without_the_token_watches_but_moves_and_stops_nothing() {
         json!({ "type": "autonomy", "action": "clear_estop" }),
         json!({ "type": "confirm_clear_estop", "challenge": "00" }),
     ];
-    for page in [&mut watcher, &mut forger] {
+    for page in [&mut watcher] {
         for attempt in &attempts {
             page.send(attempt.clone()).await;
             let refused = page.error("watch_only").await;
@@ -81,20 +139,22 @@ async fn a_socket_without_the_token_watches_but_moves_and_stops_nothing() {
             NodeKind::Operator,
             "operator-1",
             "watch-only refusals",
-            |h| h.counter("console.refused.watch_only") >= 2 * attempts.len() as u64,
+            |h| h.counter("console.refused.watch_only") >= attempts.len() as u64,
         )
         .await;
     assert_eq!(h.counter("teleop.sent"), 0);
     assert_eq!(h.counter("autonomy.sent"), 0);
     assert!(h.counter("console.ws.token_invalid") >= 1);
+    assert!(h.counter("console.http.unauthenticated") >= 5);
+    assert_eq!(h.counter("console.ws.over_cap"), 0);
     rig.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn clearing_an_estop_takes_the_controlling_page_and_its_confirmation() {
     let mut rig = Rig::start("clear").await;
-    let mut driver = Client::open(rig.port, Some(&rig.token)).await;
-    let mut other = Client::open(rig.port, Some(&rig.token)).await;
+    let mut driver = Client::open(rig.port, &rig.token).await;
+    let mut other = Client::open(rig.port, &rig.token).await;
     driver.take_control().await;
 
     // Any page with the token stops the robot, whoever drives.
@@ -175,13 +235,14 @@ async fn clearing_an_estop_takes_the_controlling_page_and_its_confirmation() {
 
 /// Opens the console's socket by hand and sends `frame` as it is: what no WebSocket library
 /// would send. Returns once the console has closed the connection.
-async fn raw_frame(port: u16, frame: &[u8]) {
+async fn raw_frame(port: u16, token: &str, frame: &[u8]) {
     let mut tcp = tokio::net::TcpStream::connect(("127.0.0.1", port))
         .await
         .expect("connect");
     let request = format!(
         "GET /ws HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
-         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n"
+         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
+         Authorization: Bearer {token}\r\n\r\n"
     );
     tcp.write_all(request.as_bytes()).await.expect("send");
     let mut head = Vec::new();
@@ -213,14 +274,14 @@ async fn raw_frame(port: u16, frame: &[u8]) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_frames_and_a_flood_are_answered_or_closed_while_the_driver_drives() {
     let mut rig = Rig::start("hostile").await;
-    let mut driver = Client::open(rig.port, Some(&rig.token)).await;
+    let mut driver = Client::open(rig.port, &rig.token).await;
     driver.take_control().await;
     let x0 = settled(&mut rig.states).await.ee.position[0];
     let port = rig.port;
     let token = rig.token.clone();
     let attacks = async move {
         // Over the 16 KiB limit: the socket is closed as too big.
-        let mut big = Client::open(port, Some(&token)).await;
+        let mut big = Client::open(port, &token).await;
         big.send_raw(Message::Text("x".repeat(20 * 1024).into()))
             .await;
         // The server closes it with 1009; the code itself may be lost when the close meets
@@ -229,7 +290,7 @@ async fn bad_frames_and_a_flood_are_answered_or_closed_while_the_driver_drives()
         let code = big.closed().await;
         assert!(matches!(code, Some(1009) | None), "closed with {code:?}");
         // Malformed: answered, and the socket stays open and usable.
-        let mut odd = Client::open(port, Some(&token)).await;
+        let mut odd = Client::open(port, &token).await;
         odd.send_raw(Message::Text("{not json".into())).await;
         odd.error("malformed").await;
         odd.send(json!({ "type": "hand", "position": [0, 0] }))
@@ -244,10 +305,10 @@ async fn bad_frames_and_a_flood_are_answered_or_closed_while_the_driver_drives()
         odd.drain();
         odd.status("a status after all that", |_| true).await;
         // Unmasked, and of a reserved opcode: the connection is dropped.
-        raw_frame(port, &[0x81, 0x02, b'h', b'i']).await;
-        raw_frame(port, &[0x83, 0x80, 1, 2, 3, 4]).await;
+        raw_frame(port, &token, &[0x81, 0x02, b'h', b'i']).await;
+        raw_frame(port, &token, &[0x83, 0x80, 1, 2, 3, 4]).await;
         // A flood from one page: the excess is dropped and the page told.
-        let mut flood = Client::open(port, Some(&token)).await;
+        let mut flood = Client::open(port, &token).await;
         flood.beat(false).await;
         for _ in 0..2000 {
             flood
@@ -374,29 +435,46 @@ ws.onerror = () => {{ if (document.title === "waiting") document.title = "refuse
         )
         .await;
 
-    // The console's own page, opened at the printed address, keeps the token for the tab,
-    // takes it out of the address bar, and may drive.
+    // Tokenless connections, 32 of them, half asking for the socket and half saying nothing,
+    // held open: none takes a page slot, and the operator's page still opens and drives.
+    let mut idle = Vec::new();
+    for i in 0..32 {
+        let mut tcp = tokio::net::TcpStream::connect(("127.0.0.1", port))
+            .await
+            .expect("the console listens");
+        if i % 2 == 0 {
+            tcp.write_all(upgrade(port, "").as_bytes())
+                .await
+                .expect("sent");
+        }
+        idle.push(tcp);
+    }
+    // The console's own page, opened at the printed address: the console takes the token,
+    // sets the session's cookie (out of the page's reach) and sends the browser to an address
+    // without it.
     browser
         .goto(&format!(
             "http://127.0.0.1:{port}/?token={}",
             token.as_str()
         ))
         .await;
-    eventually("the page connected with the token", || async move {
+    eventually("the page connected with its session", || async move {
         (b.text("access").await == "drive").then_some(())
     })
     .await;
     let kept = b
-        .run(r#"return [location.href, sessionStorage.getItem("atmas.console.token")];"#)
+        .run(r#"return [location.href, document.cookie, sessionStorage.length];"#)
         .await;
     assert_eq!(kept[0], format!("http://127.0.0.1:{port}/"), "{kept}");
-    assert_eq!(kept[1], token.as_str(), "{kept}");
-    // Opened again in the tab without the token in the address, the page still has it.
+    assert_eq!(kept[1], "", "the session cookie is HttpOnly: {kept}");
+    assert_eq!(kept[2], 0, "{kept}");
+    // Opened again in the tab without the token in the address, the session still drives.
     browser.goto(&format!("http://127.0.0.1:{port}/")).await;
-    eventually("the page connected again with the token", || async move {
+    eventually("the page connected again with its session", || async move {
         (b.text("access").await == "drive").then_some(())
     })
     .await;
+    drop(idle);
     super::take_control(b).await;
     browser.quit().await;
     server.abort();

@@ -364,6 +364,8 @@ async fn the_console_draws_the_markers_over_a_ros2_camera_s_frames() {
     edge.ros2 = ros.machine.client();
     let console = free_port();
     operator.console.listen = format!("127.0.0.1:{console}");
+    let watch = atmas_operator::ConsoleToken::generate().expect("a token");
+    operator.console.watch_token = Some(watch.clone());
     operator.input = InputConfig::Participant(StudyConfig {
         methods: vec![Method::Ftm],
         trials: Some(1),
@@ -380,10 +382,18 @@ async fn the_console_draws_the_markers_over_a_ros2_camera_s_frames() {
     let edge = spawn(&s[1], |s, stop| atmas_edge::run(s, edge, stop));
     let camera = FakeStereo::start(&ros.node).await;
     let operator = spawn(&s[2], |s, stop| atmas_operator::run(s, operator, stop));
-    let url = format!("ws://127.0.0.1:{console}/ws");
     let (mut page, _) = eventually("the console accepting a page", || {
-        let url = url.clone();
-        async move { tokio_tungstenite::connect_async(url).await.ok() }
+        use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+        let mut request = format!("ws://127.0.0.1:{console}/ws")
+            .into_client_request()
+            .expect("a request");
+        request.headers_mut().insert(
+            "authorization",
+            format!("Bearer {}", watch.as_str())
+                .parse()
+                .expect("a header"),
+        );
+        async move { tokio_tungstenite::connect_async(request).await.ok() }
     })
     .await;
 
