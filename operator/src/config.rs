@@ -335,3 +335,35 @@ impl OperatorConfig {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_console_reachable_from_other_machines_needs_tls_or_says_plain_http_will_do() {
+        let open = ConsoleConfig {
+            listen: "0.0.0.0:8080".into(),
+            ..ConsoleConfig::default()
+        };
+        match open.validate() {
+            Err(Error::Config { field, reason }) => {
+                assert_eq!(field, "console.listen");
+                assert!(reason.contains("allow_plain_http"), "{reason}");
+            }
+            other => panic!("expected a refusal, got {other:?}"),
+        }
+        let plain = ConsoleConfig {
+            allow_plain_http: true,
+            ..open.clone()
+        };
+        assert!(plain.validate().is_ok());
+        let tls = ConsoleConfig {
+            tls_cert: Some("console.crt".into()),
+            tls_key: Some("console.key".into()),
+            ..open
+        };
+        assert!(tls.validate().is_ok());
+        assert!(ConsoleConfig::default().validate().is_ok(), "loopback");
+    }
+}

@@ -211,3 +211,20 @@ pub(crate) fn failing(args: &[&str]) -> String {
 pub(crate) fn start(args: &[&str], log_filter: &str, log: PathBuf) -> Process {
     Process::start(env!("CARGO_BIN_EXE_atmas"), args, log_filter, log)
 }
+
+/// A request for the socket of the console at `port`, with `token` (the station's or the
+/// watch token) as a bearer token, as a client that is not a browser presents it.
+pub(crate) fn console_socket(
+    port: u16,
+    token: &str,
+) -> tokio_tungstenite::tungstenite::handshake::client::Request {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut request = format!("ws://127.0.0.1:{port}/ws")
+        .into_client_request()
+        .expect("a request");
+    request.headers_mut().insert(
+        "authorization",
+        format!("Bearer {token}").parse().expect("a header"),
+    );
+    request
+}

@@ -61,6 +61,8 @@ async fn markers_appear_in_both_eyes_with_the_first_plan() {
     edge.camera.enabled = true;
     let port = free_port();
     operator.console.listen = format!("127.0.0.1:{port}");
+    let watch = atmas_operator::ConsoleToken::generate().expect("a token");
+    operator.console.watch_token = Some(watch.clone());
     operator.input = InputConfig::Participant(StudyConfig {
         methods: vec![Method::Ftm],
         trials: Some(1),
@@ -85,10 +87,9 @@ async fn markers_appear_in_both_eyes_with_the_first_plan() {
         first_raw = raw_left.recv().await;
     }
     let operator = spawn(&s[2], |s, stop| atmas_operator::run(s, operator, stop));
-    let url = format!("ws://127.0.0.1:{port}/ws");
     let (mut page, _) = eventually("the console accepting a page", || {
-        let url = url.clone();
-        async move { tokio_tungstenite::connect_async(url).await.ok() }
+        let request = console_socket(port, watch.as_str());
+        async move { tokio_tungstenite::connect_async(request).await.ok() }
     })
     .await;
 

@@ -402,13 +402,7 @@ async fn a_ros2_edge_whose_control_thread_hangs_has_its_arm_stopped_held_and_gon
     let tmp = tempfile::tempdir().expect("temp dir");
     let ros = crate::ros2::RosMachine::start().await;
     let topic = "/forward_position_controller/commands";
-    let ready = EdgeConfig::default()
-        .build_driver()
-        .expect("a simulator")
-        .arm()
-        .expect("an arm")
-        .joints()
-        .to_vec();
+    let ready = crate::ros2::ready_joints(&EdgeConfig::default());
     let arm = FakeRobot::panda(ready, Controller::Position(topic.into()))
         .start(&ros.node)
         .await

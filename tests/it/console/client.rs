@@ -34,17 +34,11 @@ impl Client {
     /// Opens a page's socket on the console at `port` with `token` (the station's, or the
     /// watch token) as a bearer token, as a client that is not a browser does; it beats.
     pub(crate) async fn open(port: u16, token: &str) -> Self {
-        use tokio_tungstenite::tungstenite::client::IntoClientRequest;
         let deadline = tokio::time::Instant::now() + PATIENCE;
         let socket = loop {
-            let mut request = format!("ws://127.0.0.1:{port}/ws")
-                .into_client_request()
-                .expect("a request");
-            request.headers_mut().insert(
-                "authorization",
-                format!("Bearer {token}").parse().expect("a header"),
-            );
-            match tokio_tungstenite::connect_async(request).await {
+            match tokio_tungstenite::connect_async(crate::harness::console_socket(port, token))
+                .await
+            {
                 Ok((socket, _)) => break socket,
                 Err(e) => {
                     assert!(

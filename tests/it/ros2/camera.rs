@@ -383,16 +383,7 @@ async fn the_console_draws_the_markers_over_a_ros2_camera_s_frames() {
     let camera = FakeStereo::start(&ros.node).await;
     let operator = spawn(&s[2], |s, stop| atmas_operator::run(s, operator, stop));
     let (mut page, _) = eventually("the console accepting a page", || {
-        use tokio_tungstenite::tungstenite::client::IntoClientRequest;
-        let mut request = format!("ws://127.0.0.1:{console}/ws")
-            .into_client_request()
-            .expect("a request");
-        request.headers_mut().insert(
-            "authorization",
-            format!("Bearer {}", watch.as_str())
-                .parse()
-                .expect("a header"),
-        );
+        let request = console_socket(console, watch.as_str());
         async move { tokio_tungstenite::connect_async(request).await.ok() }
     })
     .await;

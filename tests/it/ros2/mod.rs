@@ -2,8 +2,9 @@
 //! rmw_zenohd's settings on loopback, its ROS nodes peers of it; the edge and the operator are
 //! its clients, through a ROS 2 session apart from the ATMAS one. Here the edge drives a fake
 //! ros2_control robot that publishes joint states at 500 Hz and follows position commands with
-//! a first-order lag: teleop moves it, a VA pick runs on it, stale joint states hold it and an
-//! e-stop stops the command stream; with a joint trajectory controller, teleop moves it too.
+//! second-order joints: teleop moves it, a VA pick runs on it, stale joint states hold it and an
+//! e-stop at full speed is a controlled stop and then a hold; with a joint trajectory
+//! controller, teleop moves it too.
 //! The operator tracks a hand through ROS 2, and `camera` gives the edge a ROS 2 stereo camera.
 
 mod camera;
@@ -74,14 +75,7 @@ impl Rig {
         let sessions = mesh(3).await;
         let ros = RosMachine::start().await;
         let (mut edge, cloud, _) = configs(&site, dir.path());
-        // Where the simulator would start: the tool at the layout's start point.
-        let ready = edge
-            .build_driver()
-            .expect("a simulator")
-            .arm()
-            .expect("an arm")
-            .joints()
-            .to_vec();
+        let ready = ready_joints(&edge);
         let controller = match &command {
             Ros2Command::Position { topic, .. } => Controller::Position(topic.clone()),
             Ros2Command::Trajectory { topic, .. } => Controller::Trajectory(topic.clone()),
@@ -257,6 +251,16 @@ async fn teleop_moves_a_ros2_control_arm_and_stale_joint_states_hold_it() {
 }
 
 /// The largest joint difference between `a` and `b`.
+/// Where the simulator of `edge` would start: the tool at the layout's start point.
+pub(crate) fn ready_joints(edge: &atmas_edge::EdgeConfig) -> Vec<f64> {
+    edge.build_driver()
+        .expect("a simulator")
+        .arm()
+        .expect("an arm")
+        .joints()
+        .to_vec()
+}
+
 fn furthest(a: &[f64], b: &[f64]) -> f64 {
     a.iter()
         .zip(b)
