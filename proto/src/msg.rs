@@ -1572,3 +1572,71 @@ pub const MAX_PAYLOAD_BYTES: usize = {
     }
     largest
 };
+
+/// The name ([`Message::NAME`]) of the message type whose kind byte is `kind`, for every
+/// message type there is: what a recording names a channel's schema by.
+pub fn kind_name(kind: u8) -> Option<&'static str> {
+    macro_rules! names {
+        ($($t:ident),* $(,)?) => {
+            match kind {
+                $(k if k == <$t as Message>::KIND => Some(<$t as Message>::NAME),)*
+                _ => None,
+            }
+        };
+    }
+    names!(
+        RobotState,
+        TeleopCommand,
+        AutonomyRequest,
+        Heartbeat,
+        EdgePath,
+        IntentUpdate,
+        Plan,
+        Scene,
+        CameraFrame,
+        Demonstration,
+        MotionLibrary,
+        NodeHealth,
+        Refusal,
+        RegistryRequest,
+        RegistrySnapshot,
+        DemoReceipt,
+        LibraryRequest,
+        SceneRequest,
+        VersionsRequest,
+        LibraryVersions,
+        ExportRequest,
+        DemoSet,
+        ResetRequest,
+        ResetDone,
+        TrialResult,
+        TrialStart,
+        TrialTrace,
+    )
+}
+
+#[cfg(test)]
+mod kind_names {
+    use super::*;
+
+    #[test]
+    fn every_message_kind_in_this_file_has_its_name_and_no_two_share_one() {
+        // Read from the source, so that a type added without a name here fails.
+        let kinds: Vec<u8> = include_str!("msg.rs")
+            .lines()
+            .filter_map(|l| l.trim().strip_prefix("const KIND: u8 = "))
+            .map(|k| k.trim_end_matches(';').parse().expect("a kind byte"))
+            .collect();
+        assert!(kinds.len() >= 27, "{kinds:?}");
+        let mut names: Vec<&str> = kinds
+            .iter()
+            .map(|&k| kind_name(k).unwrap_or_else(|| panic!("kind {k} has no name")))
+            .collect();
+        assert_eq!(kind_name(TrialStart::KIND), Some("TrialStart"));
+        assert_eq!(kind_name(TrialTrace::KIND), Some("TrialTrace"));
+        assert_eq!(kind_name(0), None);
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), kinds.len(), "two kinds share a name");
+    }
+}

@@ -9,10 +9,11 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
+use atmas_proto::msg::kind_name;
 use atmas_proto::wire::WIRE_VERSION;
 
 use crate::recorder::{RAW_ENCODING, Raw};
-use crate::translate::{Out, kind_name};
+use crate::translate::Out;
 use crate::{Error, Result};
 
 /// The MCAP file being written.

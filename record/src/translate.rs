@@ -501,33 +501,6 @@ fn color(r: f64, g: f64, b: f64, a: f64) -> fg::Color {
     fg::Color { r, g, b, a }
 }
 
-/// The name of a message kind, for the raw channels' schemas.
-pub(crate) fn kind_name(kind: u8) -> Option<&'static str> {
-    macro_rules! names {
-        ($($t:ident),* $(,)?) => {
-            match kind {
-                $(k if k == <atmas_proto::msg::$t as Message>::KIND => Some(<atmas_proto::msg::$t as Message>::NAME),)*
-                _ => None,
-            }
-        };
-    }
-    names!(
-        RobotState,
-        TeleopCommand,
-        AutonomyRequest,
-        IntentUpdate,
-        Plan,
-        Scene,
-        CameraFrame,
-        Demonstration,
-        MotionLibrary,
-        NodeHealth,
-        TrialResult,
-        Heartbeat,
-        EdgePath,
-    )
-}
-
 #[cfg(test)]
 mod tests {
     use atmas_proto::minjerk::MinJerk;
