@@ -26,10 +26,18 @@ pub(crate) struct McapFile {
 
 impl McapFile {
     pub(crate) fn create(path: &Path) -> Result<Self> {
-        let file = File::create(path).map_err(|source| Error::Create {
-            path: path.to_owned(),
-            source,
-        })?;
+        use std::os::unix::fs::OpenOptionsExt;
+        // The camera's frames and the trials' results: its owner's alone.
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .mode(0o600)
+            .open(path)
+            .map_err(|source| Error::Create {
+                path: path.to_owned(),
+                source,
+            })?;
         // JPEG frames are most of the bytes and do not compress: chunks stay uncompressed.
         let writer = mcap::WriteOptions::new()
             .compression(None)
@@ -191,6 +199,14 @@ mod tests {
         }
         file.foxglove(&out, 40).expect("written");
         file.finish().expect("finished");
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(&path)
+                .expect("there")
+                .permissions()
+                .mode();
+            assert_eq!(mode & 0o777, 0o600, "a recording is its owner's alone");
+        }
 
         // Playback reads the raw channels alone, in log-time order, bytes as they came.
         let samples = playback::read(&path).expect("readable");

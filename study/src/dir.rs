@@ -5,6 +5,7 @@
 use std::collections::HashMap;
 use std::collections::hash_map::Entry;
 use std::io::Write as _;
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 
 use atmas_operator::HumanModel;
@@ -150,9 +151,9 @@ impl StudyDir {
             }
             return Ok(dir);
         }
-        std::fs::create_dir_all(dir.path.join(TRACES)).map_err(|e| io(&dir.path, e))?;
+        private_dir(&dir.path.join(TRACES)).map_err(|e| io(&dir.path, e))?;
         let text = serde_json::to_string_pretty(info).map_err(|e| format(&file, None, e))?;
-        std::fs::write(&file, text + "\n").map_err(|e| io(&file, e))?;
+        write_private(&file, &(text + "\n")).map_err(|e| io(&file, e))?;
         Ok(dir)
     }
 
@@ -211,7 +212,7 @@ impl StudyDir {
         // Written aside and renamed over: an interrupted write leaves the study as it was.
         let text = serde_json::to_string_pretty(&held).map_err(|e| format(&file, None, e))?;
         let aside = path.join(format!("{STUDY}.new"));
-        std::fs::write(&aside, text + "\n").map_err(|e| io(&aside, e))?;
+        write_private(&aside, &(text + "\n")).map_err(|e| io(&aside, e))?;
         std::fs::rename(&aside, &file).map_err(|e| io(&file, e))?;
         Ok(dir)
     }
@@ -244,6 +245,7 @@ impl StudyDir {
         let mut out = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
+            .mode(PRIVATE_FILE)
             .open(&file)
             .map_err(|e| io(&file, e))?;
         writeln!(out, "{line}").map_err(|e| io(&file, e))?;
@@ -297,7 +299,7 @@ impl StudyDir {
     pub fn write_trace(&self, participant: &str, trace: &TrialTrace) -> Result<(), Error> {
         let file = self.trace_path(participant, trace.trial);
         let text = serde_json::to_string(trace).map_err(|e| format(&file, None, e))?;
-        std::fs::write(&file, text).map_err(|e| io(&file, e))
+        write_private(&file, &text).map_err(|e| io(&file, e))
     }
 
     /// A trial's trace, if one was kept.
@@ -334,6 +336,30 @@ fn format(path: &Path, line: Option<usize>, reason: impl ToString) -> Error {
         line,
         reason: reason.to_string(),
     }
+}
+
+/// A study holds human subjects' data: its files are its owner's alone.
+const PRIVATE_FILE: u32 = 0o600;
+const PRIVATE_DIR: u32 = 0o700;
+
+/// Makes `path` and the directories above it that are missing, each its owner's alone.
+fn private_dir(path: &Path) -> std::io::Result<()> {
+    use std::os::unix::fs::DirBuilderExt;
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(PRIVATE_DIR)
+        .create(path)
+}
+
+/// Writes `text` to `path`, a file its owner's alone if it is made here.
+fn write_private(path: &Path, text: &str) -> std::io::Result<()> {
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(PRIVATE_FILE)
+        .open(path)?;
+    file.write_all(text.as_bytes())
 }
 
 #[cfg(test)]
@@ -380,6 +406,14 @@ mod tests {
         let dir = StudyDir::create(&path, &info(StudyKind::People)).expect("made");
         dir.append(&row(1)).expect("kept");
         dir.append(&row(2)).expect("kept");
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = |p: &Path| std::fs::metadata(p).expect("there").permissions().mode() & 0o777;
+            assert_eq!(mode(&path), 0o700, "the study's directory");
+            assert_eq!(mode(&path.join(TRACES)), 0o700);
+            assert_eq!(mode(&path.join(STUDY)), 0o600);
+            assert_eq!(mode(&path.join(TRIALS)), 0o600);
+        }
         let again = StudyDir::create(&path, &info(StudyKind::People)).expect("resumed");
         assert_eq!(again.trials().expect("read"), [row(1), row(2)]);
         let err = StudyDir::create(&path, &info(StudyKind::Simulated)).expect_err("another study");
