@@ -1573,6 +1573,44 @@ pub const MAX_PAYLOAD_BYTES: usize = {
     largest
 };
 
+/// Calls macro `$m` with every message type, in kind order: the one list of them, for code
+/// that must handle each (their names, their bounds). The types must be in scope where it is
+/// called (`use atmas_proto::msg::*`).
+#[macro_export]
+macro_rules! every_message {
+    ($m:ident) => {
+        $m!(
+            RobotState,
+            TeleopCommand,
+            AutonomyRequest,
+            Heartbeat,
+            EdgePath,
+            IntentUpdate,
+            Plan,
+            Scene,
+            CameraFrame,
+            Demonstration,
+            MotionLibrary,
+            NodeHealth,
+            Refusal,
+            RegistryRequest,
+            RegistrySnapshot,
+            DemoReceipt,
+            LibraryRequest,
+            SceneRequest,
+            VersionsRequest,
+            LibraryVersions,
+            ExportRequest,
+            DemoSet,
+            ResetRequest,
+            ResetDone,
+            TrialResult,
+            TrialStart,
+            TrialTrace
+        )
+    };
+}
+
 /// The name ([`Message::NAME`]) of the message type whose kind byte is `kind`, for every
 /// message type there is: what a recording names a channel's schema by.
 pub fn kind_name(kind: u8) -> Option<&'static str> {
@@ -1584,35 +1622,7 @@ pub fn kind_name(kind: u8) -> Option<&'static str> {
             }
         };
     }
-    names!(
-        RobotState,
-        TeleopCommand,
-        AutonomyRequest,
-        Heartbeat,
-        EdgePath,
-        IntentUpdate,
-        Plan,
-        Scene,
-        CameraFrame,
-        Demonstration,
-        MotionLibrary,
-        NodeHealth,
-        Refusal,
-        RegistryRequest,
-        RegistrySnapshot,
-        DemoReceipt,
-        LibraryRequest,
-        SceneRequest,
-        VersionsRequest,
-        LibraryVersions,
-        ExportRequest,
-        DemoSet,
-        ResetRequest,
-        ResetDone,
-        TrialResult,
-        TrialStart,
-        TrialTrace,
-    )
+    crate::every_message!(names)
 }
 
 #[cfg(test)]

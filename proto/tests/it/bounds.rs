@@ -413,35 +413,7 @@ fn every_kind_has_a_bound_below_the_session_limit() {
     macro_rules! all {
         ($($t:ty),*) => {[$((<$t>::NAME, <$t>::MAX_BYTES)),*]};
     }
-    let bounds = all!(
-        RobotState,
-        TeleopCommand,
-        AutonomyRequest,
-        Heartbeat,
-        EdgePath,
-        IntentUpdate,
-        Plan,
-        Scene,
-        CameraFrame,
-        Demonstration,
-        MotionLibrary,
-        NodeHealth,
-        Refusal,
-        RegistryRequest,
-        RegistrySnapshot,
-        DemoReceipt,
-        LibraryRequest,
-        SceneRequest,
-        VersionsRequest,
-        LibraryVersions,
-        ExportRequest,
-        DemoSet,
-        ResetRequest,
-        ResetDone,
-        TrialResult,
-        TrialStart,
-        TrialTrace
-    );
+    let bounds = atmas_proto::every_message!(all);
     for (name, max) in bounds {
         assert!(max <= MAX_PAYLOAD_BYTES, "{name}: {max}");
         assert!(
