@@ -36,8 +36,8 @@ enum Command {
     Operator(OperatorArgs),
     /// Run the cloud node (motion library and inference).
     Cloud(NodeArgs),
-    /// Run the whole system in one process: cloud, edge (simulator), operator with its
-    /// console, and the simulated participant running trials.
+    /// Run the whole system in one process: cloud, edge (the simulator, or the driver its
+    /// config names), operator with its console, and the simulated participant running trials.
     Up(up::UpArgs),
     /// The motion library: import, export, versions, rollback; learn and roll out offline.
     Motion {
