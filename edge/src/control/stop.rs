@@ -133,6 +133,35 @@ impl Stop {
         }
     }
 
+    /// How fast the joints move `t` seconds into the stop (at rest from its end), into `out`.
+    pub fn velocity_at(&self, t: f64, out: &mut [f64]) {
+        let tau = if t.is_finite() && self.duration > 0.0 {
+            (t / self.duration).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        let share = self.speed(tau);
+        for (i, o) in out.iter_mut().enumerate().take(self.n) {
+            *o = self.v0[i] * share;
+        }
+    }
+
+    /// The share of its starting speed a joint keeps at `tau` (`0..=1`) of the stop.
+    fn speed(&self, tau: f64) -> f64 {
+        let r = self.ramp;
+        if r <= 0.0 {
+            return 1.0 - tau;
+        }
+        let d = 1.0 / (1.0 - r);
+        if tau <= r {
+            1.0 - d * tau * tau / (2.0 * r)
+        } else if tau <= 1.0 - r {
+            1.0 - d * (r / 2.0 + (tau - r))
+        } else {
+            d * (1.0 - tau).powi(2) / (2.0 * r)
+        }
+    }
+
     /// How far a joint starting at unit speed has gone at `tau` (`0..=1`) of the stop, in
     /// units of the stop's duration: 1/2 at its end.
     fn profile(&self, tau: f64) -> f64 {
@@ -284,5 +313,27 @@ mod tests {
         assert!((stop.duration_s() - 2.0 * (0.01_f64 / 20.0).sqrt()).abs() < 1e-6);
         let (peak_a, _) = peaks(&stop, 1, 1e-5);
         assert!(peak_a[0] < 2.0 * 0.5, "{}", peak_a[0]);
+    }
+
+    #[test]
+    fn the_velocity_is_the_positions_rate_all_through_the_stop() {
+        for j in [f64::INFINITY, 20.0] {
+            let stop = Stop::plan(&[0.0, 1.0], &[1.0, -0.5], &[2.0, 4.0], &[j, j]);
+            let dt = 1e-6;
+            for k in 0..=70 {
+                let t = stop.duration_s() * f64::from(k) / 64.0;
+                let (mut a, mut b, mut v) = ([0.0; 2], [0.0; 2], [0.0; 2]);
+                stop.at(t, &mut a);
+                stop.at(t + dt, &mut b);
+                stop.velocity_at(t, &mut v);
+                for i in 0..2 {
+                    let rate = (b[i] - a[i]) / dt;
+                    assert!((rate - v[i]).abs() < 1e-4, "{j} {k} {i}: {rate} {}", v[i]);
+                }
+            }
+            let mut start = [0.0; 2];
+            stop.velocity_at(0.0, &mut start);
+            assert_eq!(start, [1.0, -0.5]);
+        }
     }
 }

@@ -534,6 +534,10 @@ impl Ros2Arm {
             close: self.close,
             measured_at: Some(self.measured_at),
         };
+        if let Some((stop, since)) = &self.stopping {
+            // The stop's own speed: a command thread taking over mid-stop carries it on.
+            stop.velocity_at(since.elapsed().as_secs_f64(), &mut command.v[..self.n]);
+        }
         command.q[..self.n].copy_from_slice(&self.target);
         self.link.post(&command);
     }
