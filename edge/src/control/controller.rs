@@ -719,6 +719,9 @@ impl Controller {
             self.held_at_ns = now_ns;
             self.authority.require_press();
             self.per_trial.mapping.release();
+            // A grant still waiting for the arm, or for its check, goes with the operator.
+            self.per_trial.settling = None;
+            self.per_trial.checking = None;
         }
     }
 

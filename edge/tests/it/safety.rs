@@ -578,7 +578,8 @@ fn a_grant_on_an_arm_that_never_comes_to_rest_is_refused_with_the_reason() {
     predict(&mut c, 2);
     op.request(&mut c, AutonomyAction::Grant);
     for _ in 0..600 {
-        op.beat(&mut c);
+        // The operator is there, hand up, as the grant waits.
+        op.hand(&mut c, 0.1, false).expect("admitted");
         c.tick(DT, 0);
         assert!(c.take_check().is_none());
     }
@@ -592,4 +593,25 @@ fn a_grant_on_an_arm_that_never_comes_to_rest_is_refused_with_the_reason() {
         c.grant_refusal(),
         Some(atmas_edge::GrantRefusal::StillMoving { .. })
     ));
+}
+
+#[test]
+fn a_grant_waiting_for_the_arm_goes_with_an_operator_gone_silent() {
+    // The arm coasts for longer than the deadman waits.
+    let mut c = controller(Box::new(Coasting::new(300)));
+    let mut op = Station { seq: 0, beats: 0 };
+    drive_then_let_go(&mut c, &mut op);
+    predict(&mut c, 2);
+    op.request(&mut c, AutonomyAction::Grant);
+    // No input for longer than the deadman while the arm comes to rest, and on after.
+    for _ in 0..400 {
+        // The cloud's prediction stays fresh: only the operator's silence stops the grant.
+        predict(&mut c, 2);
+        c.tick(DT, 0);
+        assert!(c.take_check().is_none(), "a pick planned for nobody");
+    }
+    assert_eq!(
+        c.tick(DT, 0).mode,
+        ControlMode::Hold(atmas_proto::msg::HoldReason::Deadman)
+    );
 }
