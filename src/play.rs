@@ -7,7 +7,8 @@
 //!
 //! Safe by default: the commands of a recording (teleop, autonomy, heartbeats, resets) are left
 //! out, since an edge that hears them acts on them, and nothing is played onto a site where a
-//! robot is live. `--include-commands` and `--force` lift each.
+//! robot is live, or whose registry does not answer to say. `--include-commands` and `--force`
+//! lift each.
 
 use std::collections::HashSet;
 use std::path::PathBuf;
@@ -33,8 +34,8 @@ pub(crate) struct PlayArgs {
     /// listening on their robot's keys would execute.
     #[arg(long)]
     include_commands: bool,
-    /// Play even though a robot of the recording's site is live, or no router or peer answered
-    /// to tell.
+    /// Play even though a robot of the recording's site is live, or no router, peer or registry
+    /// answered to tell.
     #[arg(long)]
     force: bool,
 }

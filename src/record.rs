@@ -26,6 +26,10 @@ pub(crate) struct RecordArgs {
     /// Also serve the Foxglove channels live on this loopback port (0: any free port).
     #[arg(long)]
     foxglove: Option<u16>,
+    /// A web origin (`https://host[:port]`) whose pages may open the live view, besides
+    /// Foxglove's own app; repeatable.
+    #[arg(long = "foxglove-origin", value_name = "ORIGIN", requires = "foxglove")]
+    foxglove_origins: Vec<String>,
 }
 
 /// Runs `atmas record`: one JSON line of counts a second, and the totals at the end.
@@ -37,6 +41,7 @@ pub(crate) async fn run(args: RecordArgs) -> anyhow::Result<()> {
     let options = RecordOptions {
         out: args.out,
         foxglove: args.foxglove,
+        foxglove_origins: args.foxglove_origins,
     };
     let recorder = Recorder::start(&session, &file.operator.site, &options).await?;
     if let Some(port) = recorder.foxglove_port() {

@@ -50,6 +50,10 @@ pub(crate) struct UpArgs {
     /// Serve the Foxglove channels live on this loopback port (0: any free port).
     #[arg(long, value_name = "PORT")]
     foxglove: Option<u16>,
+    /// A web origin (`https://host[:port]`) whose pages may open the live view, besides
+    /// Foxglove's own app; repeatable.
+    #[arg(long = "foxglove-origin", value_name = "ORIGIN", requires = "foxglove")]
+    foxglove_origins: Vec<String>,
     /// Print the console's address with a watch token too: it shows the view and the status
     /// and drives nothing.
     #[arg(long)]
@@ -84,6 +88,7 @@ pub(crate) async fn run(args: UpArgs) -> anyhow::Result<()> {
     let recording = RecordOptions {
         out: args.record.clone(),
         foxglove: args.foxglove,
+        foxglove_origins: args.foxglove_origins.clone(),
     };
     let recorder = Recorder::start_if(&session, &site, &recording).await?;
     if let Some(port) = recorder.as_ref().and_then(Recorder::foxglove_port) {

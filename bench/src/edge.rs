@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use atmas_edge::{Controller, EdgeConfig};
 use atmas_proto::bus::{Publisher, Subscription};
-use atmas_proto::keys::{Keys, port};
+use atmas_proto::keys::{Keys, port, station_port};
 use atmas_proto::msg::{NodeHealth, NodeKind, Origin, Pose, TeleopCommand};
 use atmas_proto::time::now_ns;
 use tokio::time::MissedTickBehavior;
@@ -15,6 +15,9 @@ use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 
 use crate::Error;
+
+/// The station the benches' commands come from.
+pub(crate) const STATION: &str = "bench";
 
 /// Streams the hand at 100 Hz for `total`: it circles 10 cm wide, forward of where the clutch
 /// engaged (the start pose has the elbow folded to its limit, so the arm can reach forwards
@@ -24,7 +27,7 @@ async fn hand(
     robot: String,
     total: Duration,
 ) -> Result<(), Error> {
-    let origin = Origin::new("bench");
+    let origin = Origin::new(STATION);
     let started = tokio::time::Instant::now();
     let mut tick = tokio::time::interval(Duration::from_millis(10));
     let mut seq = 0;
@@ -297,7 +300,11 @@ async fn drive(
         64,
     )
     .await?;
-    let teleop = Publisher::declare(operator_session, keys.port(&robot, port::TELEOP)).await?;
+    let teleop = Publisher::declare(
+        operator_session,
+        keys.from_station(&robot, STATION, station_port::TELEOP),
+    )
+    .await?;
     let stop = CancellationToken::new();
     let edge = tokio::spawn({
         let (stop, config) = (stop.clone(), config.clone());
@@ -337,10 +344,18 @@ async fn tokio_timer_loop(
     let mut controller = Controller::new(robot.clone(), config.build_driver()?, config.control);
     let period = Duration::from_secs_f64(1.0 / config.rate_hz);
     controller.set_period(period.as_secs_f64());
-    let mut commands =
-        Subscription::declare(edge_session, keys.port(&robot, port::TELEOP), 1024).await?;
+    let mut commands = Subscription::declare(
+        edge_session,
+        keys.to_robot(&robot, station_port::TELEOP),
+        1024,
+    )
+    .await?;
     let state = Publisher::declare(edge_session, keys.port(&robot, port::STATE)).await?;
-    let teleop = Publisher::declare(operator_session, keys.port(&robot, port::TELEOP)).await?;
+    let teleop = Publisher::declare(
+        operator_session,
+        keys.from_station(&robot, STATION, station_port::TELEOP),
+    )
+    .await?;
     teleop.wait_matched(Duration::from_secs(10)).await?;
     let warmup = Duration::from_secs(1);
     let total = warmup + Duration::from_secs_f64(seconds);

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use atmas_edge::EdgeConfig;
 use atmas_proto::bus::{Publisher, Subscription};
-use atmas_proto::keys::{Keys, port};
+use atmas_proto::keys::{Keys, port, station_port};
 use atmas_proto::msg::{
     AutonomyAction, AutonomyRequest, ControlMode, NodeHealth, NodeKind, Origin, Pose, RobotState,
     TeleopCommand,
@@ -21,7 +21,7 @@ use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 
 use crate::Error;
-use crate::edge::FakePanda;
+use crate::edge::{FakePanda, STATION};
 
 /// Tool speed, m/s, at which the stop is asked for.
 const STOP_AT: f64 = 0.45;
@@ -99,9 +99,16 @@ async fn once(
         64,
     )
     .await?;
-    let teleop = Publisher::declare(operator_session, keys.port(&robot, port::TELEOP)).await?;
-    let requests =
-        Publisher::declare_urgent(operator_session, keys.port(&robot, port::AUTONOMY)).await?;
+    let teleop = Publisher::declare(
+        operator_session,
+        keys.from_station(&robot, STATION, station_port::TELEOP),
+    )
+    .await?;
+    let requests = Publisher::declare_urgent(
+        operator_session,
+        keys.from_station(&robot, STATION, station_port::AUTONOMY),
+    )
+    .await?;
     let stop = CancellationToken::new();
     let edge = tokio::spawn({
         let (stop, config) = (stop.clone(), config.clone());
@@ -109,7 +116,7 @@ async fn once(
         async move { atmas_edge::run(session, config, stop.cancelled_owned()).await }
     });
     teleop.wait_matched(Duration::from_secs(10)).await?;
-    let origin = Origin::new("bench");
+    let origin = Origin::new(STATION);
     // The clutch pressed at the start, then the hand 0.3 m ahead, held there at 100 Hz.
     let hand = tokio::spawn({
         let (robot, origin) = (robot.clone(), origin.clone());

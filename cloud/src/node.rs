@@ -50,6 +50,9 @@ atmas_proto::counts! {
         trials_started => "trial.started",
         trial_key_mismatch => "trial.rejected.key_mismatch",
         trial_no_robot => "trial.rejected.no_robot",
+        trial_stamp_ahead => "trial.rejected.stamp_ahead",
+        trial_stamp_behind => "trial.rejected.stamp_behind",
+        trial_replayed => "trial.rejected.replayed",
         traces => "trace.published",
         trace_failed => "trace.publish_failed",
     }
@@ -251,16 +254,34 @@ impl Cloud {
     }
 
     /// A study trial starts on a robot: its predictor starts afresh, so that nothing of the
-    /// trial before leaks into this one's window, and its trace opens.
+    /// trial before leaks into this one's window, and its trace opens. A start must be
+    /// stamped now, as a state is, and after the robot's last one: replayed, it would empty a
+    /// live trial's window.
     fn trial_started(&mut self, clock: Clock, d: Delivery<TrialStart>) {
         if self.keys.robot_of(d.key.as_str()) != Some(d.msg.robot.as_str()) {
             self.counts.trial_key_mismatch += 1;
             return;
         }
+        match stamp_refusal(&self.config, d.msg.stamp_ns, clock.wall_ns) {
+            Some(Skew::Ahead) => {
+                self.counts.trial_stamp_ahead += 1;
+                return;
+            }
+            Some(Skew::Behind) => {
+                self.counts.trial_stamp_behind += 1;
+                return;
+            }
+            None => {}
+        }
         let Some(robot) = self.registry.get_mut(&d.msg.robot) else {
             self.counts.trial_no_robot += 1;
             return;
         };
+        if d.msg.stamp_ns <= robot.trial_stamp_ns {
+            self.counts.trial_replayed += 1;
+            return;
+        }
+        robot.trial_stamp_ns = d.msg.stamp_ns;
         if let Some(tracker) = robot.tracker.as_mut() {
             tracker.reset();
         }
@@ -446,6 +467,7 @@ pub async fn run(
         background,
         outlets: HashMap::new(),
         failed: Failed::default(),
+        exports: tokio::task::JoinSet::new(),
     };
     pump.run(shutdown, report).await;
     pump.background.stop().await;
@@ -462,6 +484,8 @@ struct Pump {
     background: Background,
     outlets: HashMap<String, Outlets>,
     failed: Failed,
+    /// The export being read and sent, off the loop: at most one at a time.
+    exports: tokio::task::JoinSet<Result<(), atmas_proto::Error>>,
 }
 
 impl Pump {
@@ -495,6 +519,11 @@ impl Pump {
                 }
                 Some(request) = p.versions.recv() => self.versions_query(request).await,
                 Some(request) = p.export.recv() => self.export_query(request).await,
+                Some(done) = self.exports.join_next() => match done {
+                    Ok(Ok(())) => {}
+                    Ok(Err(e)) => self.failed.reply.note(&e),
+                    Err(e) => tracing::warn!("an export's task failed: {e}"),
+                },
                 Some(l) = self.background.learned.recv() => self.learned(l).await,
                 _ = report.tick() => self.report().await,
             }
@@ -594,22 +623,35 @@ impl Pump {
         reply(request, answer, &mut self.failed.reply).await;
     }
 
+    /// Reads and sends every demonstration off the loop, which goes on serving states: an
+    /// export holds up to [`MAX_EXPORT_SAMPLES`] samples. A second while one is under way is
+    /// refused as busy.
     async fn export_query(&mut self, request: Request<ExportRequest, DemoSet>) {
+        if !self.exports.is_empty() {
+            let busy = Err(Error::Busy("an export is under way; ask again".into()));
+            reply(request, busy, &mut self.failed.reply).await;
+            return;
+        }
         let s = Arc::clone(&self.store);
-        let answer = blocking(move || {
-            let demos = s.demos()?;
-            let samples: usize = demos.iter().map(|d| d.samples.len()).sum();
-            if demos.len() > MAX_EXPORT || samples > MAX_EXPORT_SAMPLES {
-                return Err(Error::Store(format!(
-                    "{} demonstrations of {samples} samples are more than one export carries \
+        self.exports.spawn(async move {
+            let answer = blocking(move || {
+                let demos = s.demos()?;
+                let samples: usize = demos.iter().map(|d| d.samples.len()).sum();
+                if demos.len() > MAX_EXPORT || samples > MAX_EXPORT_SAMPLES {
+                    return Err(Error::Store(format!(
+                        "{} demonstrations of {samples} samples are more than one export carries \
                      ({MAX_EXPORT} of {MAX_EXPORT_SAMPLES})",
-                    demos.len()
-                )));
+                        demos.len()
+                    )));
+                }
+                Ok(DemoSet { demos })
+            })
+            .await;
+            match answer {
+                Ok(set) => request.reply(&set).await,
+                Err(e) => request.refuse(e.to_string()).await,
             }
-            Ok(DemoSet { demos })
-        })
-        .await;
-        reply(request, answer, &mut self.failed.reply).await;
+        });
     }
 
     async fn learned(&mut self, l: Learned) {
@@ -947,18 +989,33 @@ mod tests {
             stamp_ns: wall_ns,
         };
         let key = |k: String| zenoh::key_expr::KeyExpr::try_from(k).expect("a key");
-        let on = |robot: &str, msg: TrialStart| Delivery {
-            key: key(c.keys.robot(robot, Topic::Trial)),
+        let keys = c.keys.clone();
+        let on = move |robot: &str, msg: TrialStart| Delivery {
+            key: key(keys.robot(robot, Topic::Trial)),
             msg,
         };
         let forged = on("r2", start.clone());
-        let real = on("r1", start);
         c.trial_started(c.clock(), forged);
         assert_eq!(
             c.counts.trial_key_mismatch, 1,
             "a start names its own robot"
         );
-        c.trial_started(c.clock(), real);
+        // The test's clock allows 60 ms behind and 5 ms ahead.
+        let stamped = |stamp_ns| TrialStart {
+            stamp_ns,
+            ..start.clone()
+        };
+        c.trial_started(c.clock(), on("r1", stamped(now_ns() - 1_000_000_000)));
+        c.trial_started(c.clock(), on("r1", stamped(now_ns() + 1_000_000_000)));
+        assert_eq!(
+            (c.counts.trial_stamp_behind, c.counts.trial_stamp_ahead),
+            (1, 1)
+        );
+        let real = stamped(now_ns());
+        c.trial_started(c.clock(), on("r1", real.clone()));
+        // Played again, the same start would empty the window of the trial under way.
+        c.trial_started(c.clock(), on("r1", real));
+        assert_eq!(c.counts.trial_replayed, 1);
         // Half a window was left from before: without the reset it would decide sooner.
         assert_eq!(feed(&mut c, window - 1), 0, "the window starts empty");
         assert_eq!(feed(&mut c, 1), 1);

@@ -18,6 +18,9 @@ pub struct Robot {
     pub tracker: Option<Tracker>,
     /// The study trial under way on it, if one is.
     pub trial: Option<Trace>,
+    /// The stamp of the latest trial start taken for it, Unix ns: a start is taken only
+    /// after it, so a replayed one cannot restart a live predictor.
+    pub trial_stamp_ns: u64,
 }
 
 /// Robots by id. Membership is the liveliness token: a robot is registered while its token is

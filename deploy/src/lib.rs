@@ -566,6 +566,7 @@ impl Site {
         }
         let k = &self.keys;
         let robot = |t| vec![k.robot("*", t)];
+        let station = |t| vec![k.every_station("*", t)];
         let cameras = self.robot_keys("*", &[Topic::CameraLeft, Topic::CameraRight]);
         let scene = limit(
             "scene",
@@ -576,7 +577,7 @@ impl Site {
         let reset = limit(
             "reset reply",
             &["reply"],
-            robot(Topic::Reset),
+            station(Topic::Reset),
             answer::<ResetDone>(),
         );
         let demos = limit(
@@ -587,16 +588,16 @@ impl Site {
         );
         Value::Array(vec![
             put::<RobotState>("state", robot(Topic::State)),
-            put::<TeleopCommand>("teleop", robot(Topic::Teleop)),
-            put::<AutonomyRequest>("autonomy", robot(Topic::Autonomy)),
-            put::<Heartbeat>("heartbeat", robot(Topic::Heartbeat)),
+            put::<TeleopCommand>("teleop", station(Topic::Teleop)),
+            put::<AutonomyRequest>("autonomy", station(Topic::Autonomy)),
+            put::<Heartbeat>("heartbeat", station(Topic::Heartbeat)),
             put::<EdgePath>("path", robot(Topic::Path)),
             put::<IntentUpdate>("intent", robot(Topic::Intent)),
             put::<Plan>("plan", robot(Topic::Plan)),
             put::<CameraFrame>("camera", cameras),
             scene,
             query::<SceneRequest>("scene query", robot(Topic::Scene)),
-            query::<ResetRequest>("reset query", robot(Topic::Reset)),
+            query::<ResetRequest>("reset query", station(Topic::Reset)),
             reset,
             put::<NodeHealth>("health", vec![k.every_health()]),
             put::<TrialResult>("trial", vec![k.every_trial()]),
@@ -644,13 +645,15 @@ impl Site {
         topics.iter().map(|&t| self.keys.robot(r, t)).collect()
     }
 
-    /// A robot publishes its own, hears its commands and answers its queries.
+    /// A robot publishes its own, hears every station's commands and answers its queries.
     fn robot_grants(&self, r: &str) -> Vec<Grant> {
         let k = &self.keys;
-        let commands = self.robot_keys(r, &[Topic::Teleop, Topic::Autonomy, Topic::Heartbeat]);
-        let mut heard = commands.clone();
+        let mut heard: Vec<String> = [Topic::Teleop, Topic::Autonomy, Topic::Heartbeat]
+            .into_iter()
+            .map(|t| k.every_station(r, t))
+            .collect();
         heard.push(k.robot(r, Topic::Intent));
-        let queried = self.robot_keys(r, &[Topic::Scene, Topic::Reset]);
+        let queried = vec![k.robot(r, Topic::Scene), k.every_station(r, Topic::Reset)];
         let mut published = self.robot_keys(
             r,
             &[
@@ -684,7 +687,9 @@ impl Site {
         ]
     }
 
-    /// Station `id` commands and watches robot `r`, and nothing else.
+    /// Station `id` commands and watches robot `r`, and nothing else: its commands go on keys
+    /// ending in its own id, which no other certificate may write, so the key is what says
+    /// who sent one.
     fn station_grants(&self, id: &str, r: &str) -> Vec<Grant> {
         const WATCHED: [Topic; 7] = [
             Topic::State,
@@ -696,18 +701,14 @@ impl Site {
             Topic::CameraRight,
         ];
         let k = &self.keys;
-        let mut sent = self.robot_keys(
-            r,
-            &[
-                Topic::Teleop,
-                Topic::Autonomy,
-                Topic::Heartbeat,
-                Topic::Trial,
-            ],
-        );
+        let mut sent: Vec<String> = [Topic::Teleop, Topic::Autonomy, Topic::Heartbeat]
+            .into_iter()
+            .map(|t| k.station(r, t, id))
+            .collect();
+        sent.push(k.robot(r, Topic::Trial));
         sent.push(k.trials(id));
         sent.push(k.health(NodeKind::Operator, id));
-        let mut queried = self.robot_keys(r, &[Topic::Scene, Topic::Reset]);
+        let mut queried = vec![k.robot(r, Topic::Scene), k.station(r, Topic::Reset, id)];
         queried.push(k.registry());
         let alive = vec![k.robot(r, Topic::Alive)];
         let mut watched = self.robot_keys(r, &WATCHED);
@@ -1130,6 +1131,7 @@ mod tests {
     #[test]
     fn no_grant_reaches_past_its_machines_own_keys() {
         let site = example();
+        let mut own_commands = 0;
         for m in &site.machines {
             for grant in site.grants(&m.role) {
                 for key in &grant.keys {
@@ -1151,9 +1153,28 @@ mod tests {
                     {
                         assert!(key.contains(&format!("/robot/{r}/")), "{}: {key}", m.dir);
                     }
+                    // A station may speak only as itself: every command key it may write
+                    // ends in its own id, and none of its writes is a wildcard.
+                    if let Role::Station { id, .. } = &m.role
+                        && grant.flow == "ingress"
+                        && !reads_only
+                    {
+                        assert!(!key.contains('*'), "{}: {key}", m.dir);
+                        if let Some(station) = site.keys.station_of(key) {
+                            assert_eq!(station, id, "{}: {key}", m.dir);
+                            own_commands += 1;
+                        }
+                    }
                 }
             }
         }
+        let stations = site
+            .machines
+            .iter()
+            .filter(|m| matches!(m.role, Role::Station { .. }))
+            .count();
+        // Teleop, autonomy, heartbeat and reset, each station's own.
+        assert_eq!(own_commands, 4 * stations);
     }
 
     fn ros2(connect: &[&str]) -> Result<Site, Error> {

@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use atmas_proto::bus::{Listener, Publisher, Queryable, Request};
 use atmas_proto::health::{Failures, HealthReporter, counter};
-use atmas_proto::keys::{Keys, Topic, port};
+use atmas_proto::keys::{Keys, Topic, port, station_port};
 use atmas_proto::msg::{
     AutonomyAction, AutonomyRequest, CameraFrame, ControlMode, Counter, EdgePath, Heartbeat,
     IntentUpdate, LatchState, NodeKind, RefusalReason, ResetDone, ResetRequest, RobotState, Scene,
@@ -205,13 +205,13 @@ impl Ports {
         let robot = config.robot.as_str();
         let mut health = HealthReporter::declare(session, keys, NodeKind::Edge, robot).await?;
         let scene_queries = Queryable::declare(session, keys.scene_service(robot), 16).await?;
-        let resets = Queryable::declare(session, keys.reset_service(robot), 16).await?;
-        let teleop = Listener::declare(session, keys.port(robot, port::TELEOP), {
+        let resets = Queryable::declare(session, keys.every_reset_service(robot), 16).await?;
+        let teleop = Listener::declare(session, keys.to_robot(robot, station_port::TELEOP), {
             let inbox = Arc::clone(inbox);
             move |cmd| inbox.teleop.push(cmd).is_ok()
         })
         .await?;
-        let requests = Listener::declare(session, keys.port(robot, port::AUTONOMY), {
+        let requests = Listener::declare(session, keys.to_robot(robot, station_port::AUTONOMY), {
             let inbox = Arc::clone(inbox);
             move |req: AutonomyRequest| {
                 if req.action == AutonomyAction::EStop {
@@ -223,11 +223,12 @@ impl Ports {
             }
         })
         .await?;
-        let heartbeats = Listener::declare(session, keys.port(robot, port::HEARTBEAT), {
-            let inbox = Arc::clone(inbox);
-            move |beat| inbox.heartbeats.push(beat).is_ok()
-        })
-        .await?;
+        let heartbeats =
+            Listener::declare(session, keys.to_robot(robot, station_port::HEARTBEAT), {
+                let inbox = Arc::clone(inbox);
+                move |beat| inbox.heartbeats.push(beat).is_ok()
+            })
+            .await?;
         let intents = Listener::declare(session, keys.port(robot, port::INTENT), {
             let inbox = Arc::clone(inbox);
             move |update| {

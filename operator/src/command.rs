@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use atmas_proto::bus::Publisher;
-use atmas_proto::keys::{Keys, port};
+use atmas_proto::keys::{Keys, station_port};
 use atmas_proto::msg::{AutonomyAction, AutonomyRequest, Heartbeat, Origin, Pose, TeleopCommand};
 use atmas_proto::time::now_ns;
 use tokio::time::MissedTickBehavior;
@@ -70,10 +70,21 @@ impl Commands {
         robot: &str,
         station: &str,
     ) -> Result<Self, Error> {
-        let teleop = Publisher::declare(session, keys.port(robot, port::TELEOP)).await?;
-        let autonomy = Publisher::declare_urgent(session, keys.port(robot, port::AUTONOMY)).await?;
-        let heartbeat =
-            Publisher::declare_urgent(session, keys.port(robot, port::HEARTBEAT)).await?;
+        let teleop = Publisher::declare(
+            session,
+            keys.from_station(robot, station, station_port::TELEOP),
+        )
+        .await?;
+        let autonomy = Publisher::declare_urgent(
+            session,
+            keys.from_station(robot, station, station_port::AUTONOMY),
+        )
+        .await?;
+        let heartbeat = Publisher::declare_urgent(
+            session,
+            keys.from_station(robot, station, station_port::HEARTBEAT),
+        )
+        .await?;
         Ok(Self {
             robot: robot.to_owned(),
             // A new session starts a new sequence at the edge: a restarted station needs no
@@ -91,6 +102,11 @@ impl Commands {
     /// The robot commanded.
     pub(crate) fn robot(&self) -> &str {
         &self.robot
+    }
+
+    /// The station the commands come from.
+    pub(crate) fn station(&self) -> &str {
+        &self.origin.station
     }
 
     fn next(&self) -> u64 {

@@ -397,6 +397,7 @@ pub struct SubscriptionStats {
     version: AtomicU64,
     invalid: AtomicU64,
     oversized: AtomicU64,
+    impostor: AtomicU64,
     overflow: AtomicU64,
 }
 
@@ -413,6 +414,7 @@ impl SubscriptionStats {
             Rejection::Version => &self.version,
             Rejection::Invalid => &self.invalid,
             Rejection::Oversized => &self.oversized,
+            Rejection::Impostor => &self.impostor,
         }
         .load(Ordering::Relaxed)
     }
@@ -431,7 +433,7 @@ impl SubscriptionStats {
     }
 
     /// Counters named `<prefix>.received`, `<prefix>.rejected.malformed`, ...,
-    /// `<prefix>.rejected.oversized` and `<prefix>.overflow`.
+    /// `<prefix>.rejected.impostor` and `<prefix>.overflow`.
     pub fn counters(&self, prefix: &str) -> Vec<crate::msg::Counter> {
         let counter = |name: &str, value| crate::msg::Counter {
             name: format!("{prefix}.{name}"),
@@ -448,10 +450,18 @@ impl SubscriptionStats {
     }
 
     /// Decodes `payload`, counting the outcome: its length is checked before its bytes are
-    /// gathered. Logs refusals sparsely so a flood of garbage cannot flood the log.
+    /// gathered, and a station's message must come on its own station's key. Logs refusals
+    /// sparsely so a flood of garbage cannot flood the log.
     fn decode<M: Message>(&self, key: &str, payload: &ZBytes) -> Result<M, Error> {
-        let decoded =
-            wire::check_len::<M>(payload.len()).and_then(|()| wire::decode(&payload.to_bytes()));
+        let decoded = wire::check_len::<M>(payload.len())
+            .and_then(|()| wire::decode(&payload.to_bytes()))
+            .and_then(|msg: M| match msg.station() {
+                Some(claimed) if key.rsplit('/').next() != Some(claimed) => Err(Error::Impostor {
+                    key: key.to_owned(),
+                    claimed: claimed.to_owned(),
+                }),
+                _ => Ok(msg),
+            });
         match &decoded {
             Ok(_) => {
                 self.received.fetch_add(1, Ordering::Relaxed);
@@ -461,6 +471,7 @@ impl SubscriptionStats {
                     Some(Rejection::Version) => &self.version,
                     Some(Rejection::Invalid) => &self.invalid,
                     Some(Rejection::Oversized) => &self.oversized,
+                    Some(Rejection::Impostor) => &self.impostor,
                     _ => &self.malformed,
                 };
                 let n = counter.fetch_add(1, Ordering::Relaxed) + 1;

@@ -118,6 +118,15 @@ pub enum Error {
         /// The reason the replier gave.
         reason: String,
     },
+    /// A valid message from a station names another station than the key it came on: the
+    /// router vouches for the key's, so the payload's is a lie or a bug.
+    #[error("sent on `{key}` but claims to be from station `{claimed}`")]
+    Impostor {
+        /// The key it came on, which ends in the sending station.
+        key: String,
+        /// The station its payload names.
+        claimed: String,
+    },
 }
 
 /// What class of rejection an error is, for counters.
@@ -132,15 +141,18 @@ pub enum Rejection {
     Invalid,
     /// Longer than any valid message of its kind; never copied nor decoded.
     Oversized,
+    /// Valid, but from a station other than the one its key names.
+    Impostor,
 }
 
 impl Rejection {
     /// Every class, for counters.
-    pub const ALL: [Rejection; 4] = [
+    pub const ALL: [Rejection; 5] = [
         Rejection::Malformed,
         Rejection::Version,
         Rejection::Invalid,
         Rejection::Oversized,
+        Rejection::Impostor,
     ];
 
     /// Snake-case name, as in counters (`<prefix>.rejected.<name>`).
@@ -150,6 +162,7 @@ impl Rejection {
             Rejection::Version => "version",
             Rejection::Invalid => "invalid",
             Rejection::Oversized => "oversized",
+            Rejection::Impostor => "impostor",
         }
     }
 }
@@ -164,6 +177,7 @@ impl Error {
             | Error::Malformed { .. }
             | Error::TrailingBytes { .. } => Some(Rejection::Malformed),
             Error::Version { .. } => Some(Rejection::Version),
+            Error::Impostor { .. } => Some(Rejection::Impostor),
             Error::Oversized { .. } => Some(Rejection::Oversized),
             Error::NonFinite { .. } | Error::TooLong { .. } | Error::Invalid { .. } => {
                 Some(Rejection::Invalid)

@@ -3,15 +3,15 @@
 //! | key | message |
 //! |---|---|
 //! | `atmas/<site>/robot/<robot>/state` | [`RobotState`](crate::msg::RobotState) |
-//! | `atmas/<site>/robot/<robot>/teleop` | [`TeleopCommand`](crate::msg::TeleopCommand) |
-//! | `atmas/<site>/robot/<robot>/autonomy` | [`AutonomyRequest`](crate::msg::AutonomyRequest) |
+//! | `atmas/<site>/robot/<robot>/teleop/<station>` | [`TeleopCommand`](crate::msg::TeleopCommand) |
+//! | `atmas/<site>/robot/<robot>/autonomy/<station>` | [`AutonomyRequest`](crate::msg::AutonomyRequest) |
 //! | `atmas/<site>/robot/<robot>/intent` | [`IntentUpdate`](crate::msg::IntentUpdate) |
 //! | `atmas/<site>/robot/<robot>/plan` | [`Plan`](crate::msg::Plan) |
-//! | `atmas/<site>/robot/<robot>/heartbeat` | [`Heartbeat`](crate::msg::Heartbeat) |
+//! | `atmas/<site>/robot/<robot>/heartbeat/<station>` | [`Heartbeat`](crate::msg::Heartbeat) |
 //! | `atmas/<site>/robot/<robot>/path` | [`EdgePath`](crate::msg::EdgePath) |
 //! | `atmas/<site>/robot/<robot>/scene` | [`Scene`](crate::msg::Scene) (also a queryable) |
 //! | `atmas/<site>/robot/<robot>/camera/left`, `.../camera/right` | [`CameraFrame`](crate::msg::CameraFrame) |
-//! | `atmas/<site>/robot/<robot>/reset` | [`ResetRequest`](crate::msg::ResetRequest) in, [`ResetDone`](crate::msg::ResetDone) out (queryable) |
+//! | `atmas/<site>/robot/<robot>/reset/<station>` | [`ResetRequest`](crate::msg::ResetRequest) in, [`ResetDone`](crate::msg::ResetDone) out (queryable) |
 //! | `atmas/<site>/robot/<robot>/alive` | liveliness token of the robot's edge |
 //! | `atmas/<site>/library/<task>` | [`MotionLibrary`](crate::msg::MotionLibrary) (also a queryable) |
 //! | `atmas/<site>/library/<task>/demos` | [`Demonstration`](crate::msg::Demonstration) in, [`DemoReceipt`](crate::msg::DemoReceipt) out (queryable) |
@@ -21,7 +21,12 @@
 //! | `atmas/<site>/health/<node>/<id>` | [`NodeHealth`](crate::msg::NodeHealth) |
 //! | `atmas/<site>/trial/<operator>` | [`TrialResult`](crate::msg::TrialResult) |
 //!
-//! The table is also code: [`port`] holds each per-robot topic with its message type, and
+//! What a station sends its robot (the [`Topic::COMMANDS`]) lives under a key ending in the
+//! station: the site's router grants each station's certificate only its own, and the edge
+//! takes the sender from the key ([`Keys::station_of`]), so no station can speak for another.
+//!
+//! The table is also code: [`port`] and [`station_port`] hold each per-robot topic with its
+//! message type, and
 //! [`Keys`] hands out typed [`Key`]s and [`Service`]s, which the [`bus`](crate::bus) declares
 //! take, so a key and the type published or queried on it cannot disagree. The plain `String`
 //! methods ([`Keys::robot`], [`Keys::library`], ...) remain for what needs the raw key (access
@@ -95,8 +100,9 @@ impl Topic {
         Topic::Alive,
     ];
 
-    /// The per-robot topics an edge acts on: what a replay must not put back on a live site.
-    /// Reset is a queryable, but a recording may still hold puts on its key.
+    /// The per-robot topics an edge acts on, each station's under a key of its own: what a
+    /// replay must not put back on a live site. Reset is a queryable, but a recording may
+    /// still hold puts on its key.
     pub const COMMANDS: [Topic; 4] = [
         Topic::Teleop,
         Topic::Autonomy,
@@ -155,12 +161,15 @@ impl<M> Port<M> {
 }
 
 macro_rules! ports {
-    ($($(#[$doc:meta])* $name:ident: $msg:ty = $topic:ident;)*) => {
-        /// The `Topic → message type` table of the per-robot topics published on.
-        pub mod port {
+    (
+        $(#[$mdoc:meta])* mod $module:ident: $port:ident;
+        $($(#[$doc:meta])* $name:ident: $msg:ty = $topic:ident;)*
+    ) => {
+        $(#[$mdoc])*
+        pub mod $module {
             use super::*;
 
-            $($(#[$doc])* pub const $name: Port<$msg> = Port::new(Topic::$topic);)*
+            $($(#[$doc])* pub const $name: $port<$msg> = $port::new(Topic::$topic);)*
 
             /// Each entry's topic and message type name, for checks over the whole table.
             pub const ALL: &[(Topic, &str)] = &[$((Topic::$topic, <$msg as Message>::NAME)),*];
@@ -169,18 +178,14 @@ macro_rules! ports {
 }
 
 ports! {
+    /// The `Topic → message type` table of the per-robot topics published on.
+    mod port: Port;
     /// Robot state, edge → all.
     STATE: RobotState = State;
-    /// Teleop commands, operator → edge.
-    TELEOP: TeleopCommand = Teleop;
-    /// Autonomy requests, operator → edge.
-    AUTONOMY: AutonomyRequest = Autonomy;
     /// Intent updates, cloud → all.
     INTENT: IntentUpdate = Intent;
     /// Plans, cloud → all.
     PLAN: Plan = Plan;
-    /// Operator heartbeats, operator → edge.
-    HEARTBEAT: Heartbeat = Heartbeat;
     /// The path the edge executes, edge → all.
     PATH: EdgePath = Path;
     /// The scene, edge → all (also answered to [`Keys::scene_service`] queries).
@@ -193,6 +198,49 @@ ports! {
     TRIAL: TrialStart = Trial;
     /// Each trial's belief over time, cloud → recorders.
     TRACE: TrialTrace = Trace;
+}
+
+ports! {
+    /// The `Topic → message type` table of what stations send their robot: each station on a
+    /// key of its own ([`Keys::from_station`]), so the router's access control, which grants
+    /// each station's certificate only its own, is what vouches for who sent a command.
+    mod station_port: StationPort;
+    /// Teleop commands, operator → edge.
+    TELEOP: TeleopCommand = Teleop;
+    /// Autonomy requests, operator → edge.
+    AUTONOMY: AutonomyRequest = Autonomy;
+    /// Operator heartbeats, operator → edge.
+    HEARTBEAT: Heartbeat = Heartbeat;
+}
+
+/// A per-robot topic stations send on, and its message type: an entry of the
+/// [`station_port`] table. Its keys end in the sending station.
+#[derive(Debug)]
+pub struct StationPort<M> {
+    topic: Topic,
+    _message: PhantomData<fn() -> M>,
+}
+
+impl<M> Clone for StationPort<M> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<M> Copy for StationPort<M> {}
+
+impl<M> StationPort<M> {
+    const fn new(topic: Topic) -> Self {
+        Self {
+            topic,
+            _message: PhantomData,
+        }
+    }
+
+    /// The topic.
+    pub const fn topic(self) -> Topic {
+        self.topic
+    }
 }
 
 /// A key expression on which messages of type `M` are published.
@@ -325,6 +373,33 @@ impl Keys {
         self.robot("*", topic)
     }
 
+    /// `atmas/<site>/robot/<robot>/<topic>/<station>`: what `station` sends `robot` on one
+    /// of the [`Topic::COMMANDS`].
+    pub fn station(&self, robot: &str, topic: Topic, station: &str) -> String {
+        format!("{}/{station}", self.robot(robot, topic))
+    }
+
+    /// `atmas/<site>/robot/<robot>/<topic>/*`: what every station sends `robot` on `topic`.
+    pub fn every_station(&self, robot: &str, topic: Topic) -> String {
+        self.station(robot, topic, "*")
+    }
+
+    /// The sending station in a key of one of the [`Topic::COMMANDS`] of this site, if `key`
+    /// is one: the chunk after the topic, and the last.
+    pub fn station_of<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let robot = self.robot_of(key)?;
+        let rest = key
+            .strip_prefix(ROOT)?
+            .strip_prefix('/')?
+            .strip_prefix(self.site.as_str())?
+            .strip_prefix("/robot/")?
+            .strip_prefix(robot)?
+            .strip_prefix('/')?;
+        let (topic, station) = rest.split_once('/')?;
+        let commands = Topic::COMMANDS.iter().any(|t| t.suffix() == topic);
+        (commands && !station.is_empty() && !station.contains('/')).then_some(station)
+    }
+
     /// The robot id in a per-robot key of this site, if `key` is one.
     pub fn robot_of<'k>(&self, key: &'k str) -> Option<&'k str> {
         let rest = key
@@ -391,14 +466,29 @@ impl Keys {
         Key::raw(self.every_robot(port.topic()))
     }
 
+    /// The typed key `station` sends `robot` messages of `port` on.
+    pub fn from_station<M>(&self, robot: &str, station: &str, port: StationPort<M>) -> Key<M> {
+        Key::raw(self.station(robot, port.topic(), station))
+    }
+
+    /// The typed key of every station's messages of `port` to `robot`: what the edge hears.
+    pub fn to_robot<M>(&self, robot: &str, port: StationPort<M>) -> Key<M> {
+        Key::raw(self.every_station(robot, port.topic()))
+    }
+
     /// The scene of `robot`, on query.
     pub fn scene_service(&self, robot: &str) -> Service<SceneRequest, Scene> {
         Service::raw(self.robot(robot, Topic::Scene))
     }
 
-    /// Trial resets of `robot`.
-    pub fn reset_service(&self, robot: &str) -> Service<ResetRequest, ResetDone> {
-        Service::raw(self.robot(robot, Topic::Reset))
+    /// Trial resets of `robot` asked by `station`.
+    pub fn reset_service(&self, robot: &str, station: &str) -> Service<ResetRequest, ResetDone> {
+        Service::raw(self.station(robot, Topic::Reset, station))
+    }
+
+    /// Trial resets of `robot` asked by any station: what the edge answers.
+    pub fn every_reset_service(&self, robot: &str) -> Service<ResetRequest, ResetDone> {
+        Service::raw(self.every_station(robot, Topic::Reset))
     }
 
     /// The motion library of `task` as published on each new version.
@@ -490,9 +580,36 @@ mod tests {
     }
 
     #[test]
+    fn station_keys_name_the_sender_and_only_on_commands() {
+        let k = Keys::new("lab").expect("valid site");
+        for topic in Topic::COMMANDS {
+            let key = k.station("r7", topic, "s1");
+            assert_eq!(key, format!("atmas/lab/robot/r7/{}/s1", topic.suffix()));
+            assert_eq!(k.station_of(&key), Some("s1"));
+            assert_eq!(k.robot_of(&key), Some("r7"));
+            assert_eq!(k.station_of(&k.robot("r7", topic)), None, "{topic:?}");
+            assert_eq!(k.station_of(&format!("{key}/more")), None);
+        }
+        assert_eq!(k.station_of("atmas/lab/robot/r7/state/s1"), None);
+        assert_eq!(k.station_of("atmas/lab/robot/r7/camera/left"), None);
+        assert_eq!(k.station_of("atmas/other/robot/r7/teleop/s1"), None);
+        assert_eq!(
+            k.every_station("r7", Topic::Teleop),
+            "atmas/lab/robot/r7/teleop/*"
+        );
+        // The router's rule for the edge, `teleop/*`, must include every station's key.
+        let edge = zenoh::key_expr::KeyExpr::new(k.every_station("r7", Topic::Teleop))
+            .expect("a key expression");
+        let sent = zenoh::key_expr::KeyExpr::new(k.station("r7", Topic::Teleop, "s1"))
+            .expect("a key expression");
+        assert!(edge.includes(&sent));
+    }
+
+    #[test]
     fn every_published_topic_has_one_type() {
+        let both: Vec<(Topic, &str)> = port::ALL.iter().chain(station_port::ALL).copied().collect();
         for topic in Topic::ALL {
-            let entries: Vec<&str> = port::ALL
+            let entries: Vec<&str> = both
                 .iter()
                 .filter(|(t, _)| *t == topic)
                 .map(|(_, name)| *name)
@@ -516,6 +633,17 @@ mod tests {
             assert_eq!(k.robot_of(&raw), Some("r7"));
             assert_eq!(raw, format!("atmas/lab/robot/r7/{}", topic.suffix()));
         }
+        for &(topic, _) in station_port::ALL {
+            assert!(Topic::COMMANDS.contains(&topic), "{topic:?}");
+        }
+        assert_eq!(
+            k.from_station("r7", "s1", station_port::TELEOP).as_str(),
+            k.station("r7", Topic::Teleop, "s1")
+        );
+        assert_eq!(
+            k.to_robot("r7", station_port::HEARTBEAT).as_str(),
+            k.every_station("r7", Topic::Heartbeat)
+        );
         assert_eq!(
             k.port("r7", port::STATE).as_str(),
             k.robot("r7", Topic::State)
@@ -525,7 +653,14 @@ mod tests {
             k.every_robot(Topic::Plan)
         );
         assert_eq!(k.scene_service("r7").as_str(), k.robot("r7", Topic::Scene));
-        assert_eq!(k.reset_service("r7").as_str(), k.robot("r7", Topic::Reset));
+        assert_eq!(
+            k.reset_service("r7", "s1").as_str(),
+            k.station("r7", Topic::Reset, "s1")
+        );
+        assert_eq!(
+            k.every_reset_service("r7").as_str(),
+            k.every_station("r7", Topic::Reset)
+        );
         assert_eq!(k.library_port("pick").as_str(), k.library("pick"));
         assert_eq!(k.library_service("pick").as_str(), k.library("pick"));
         assert_eq!(k.demos_port("pick").as_str(), k.demos("pick"));

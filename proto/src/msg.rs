@@ -468,6 +468,10 @@ impl Message for TeleopCommand {
         id("origin.station", &self.origin.station)?;
         self.hand.validate("hand")
     }
+
+    fn station(&self) -> Option<&str> {
+        Some(&self.origin.station)
+    }
 }
 
 /// What the operator asks of the autonomy switch.
@@ -513,6 +517,10 @@ impl Message for AutonomyRequest {
         id("robot", &self.robot)?;
         id("origin.station", &self.origin.station)
     }
+
+    fn station(&self) -> Option<&str> {
+        Some(&self.origin.station)
+    }
 }
 
 /// A station's sign that its operator is there, sent a few times a second whether or not
@@ -537,6 +545,10 @@ impl Message for Heartbeat {
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
         id("origin.station", &self.origin.station)
+    }
+
+    fn station(&self) -> Option<&str> {
+        Some(&self.origin.station)
     }
 }
 

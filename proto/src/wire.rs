@@ -27,6 +27,13 @@ pub trait Message: Serialize + DeserializeOwned + Send + 'static {
     const MAX_BYTES: usize;
     /// Checks every number is finite and every length is bounded.
     fn validate(&self) -> Result<(), Error>;
+    /// The station a message a station sends its robot names as its sender; `None` for the
+    /// rest. Such messages travel on keys ending in their station
+    /// ([`Keys::from_station`](crate::keys::Keys::from_station)), and every receiver refuses
+    /// one whose key names another.
+    fn station(&self) -> Option<&str> {
+        None
+    }
 }
 
 /// Validates `msg` and encodes it, header included.

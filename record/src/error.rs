@@ -37,6 +37,15 @@ pub enum Error {
         #[source]
         source: foxglove::FoxgloveError,
     },
+    /// The live view's loopback port could not be listened on.
+    #[error("listening on 127.0.0.1:{port} for the Foxglove live view: {source}")]
+    Listen {
+        /// The port asked for.
+        port: u16,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
     /// A live view channel could not be made.
     #[error("Foxglove channel {topic}: {source}")]
     Channel {
@@ -83,6 +92,18 @@ pub enum Error {
         within: Duration,
         /// The recording's sites.
         sites: String,
+    },
+    /// The site's registry did not answer, so whether its robots are live is unknown.
+    #[error(
+        "the registry of site {site} did not answer ({source}), so whether its robots are live \
+         is unknown; start its cloud, or pass --force to play anyway"
+    )]
+    NoRegistry {
+        /// The site asked.
+        site: String,
+        /// Why no answer came.
+        #[source]
+        source: atmas_proto::Error,
     },
     /// Robots of the recording's site are live and would hear it.
     #[error(

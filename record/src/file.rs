@@ -172,7 +172,7 @@ mod tests {
                 log_ns: 20,
             },
             Raw {
-                key: "atmas/lab/robot/panda-1/heartbeat".into(),
+                key: "atmas/lab/robot/panda-1/heartbeat/s1".into(),
                 bytes: wire::encode(&beat).expect("encodes"),
                 log_ns: 10,
             },
@@ -248,7 +248,7 @@ mod tests {
             "the first sample names the channel; publish time is the message's own"
         );
         assert_eq!(
-            channel("atmas/lab/robot/panda-1/heartbeat"),
+            channel("atmas/lab/robot/panda-1/heartbeat/s1"),
             (
                 format!("atmas.wire.v{v}.Heartbeat"),
                 RAW_ENCODING.into(),

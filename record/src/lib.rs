@@ -10,7 +10,10 @@
 //! # async fn example(session: &zenoh::Session) -> Result<(), atmas_record::Error> {
 //! use atmas_record::{RecordOptions, Recorder, playback};
 //!
-//! let options = RecordOptions { out: Some("site.mcap".into()), foxglove: None };
+//! let options = RecordOptions {
+//!     out: Some("site.mcap".into()),
+//!     ..RecordOptions::default()
+//! };
 //! let recorder = Recorder::start(session, "lab", &options).await?;
 //! // … the site runs …
 //! let stats = recorder.finish().await?;
@@ -23,6 +26,7 @@
 //! # }
 //! ```
 
+mod door;
 mod error;
 mod file;
 mod live;
@@ -31,6 +35,7 @@ pub mod playback;
 mod recorder;
 mod translate;
 
+pub use door::FOXGLOVE_APP;
 pub use error::Error;
 
 /// What this crate's fallible functions return.

@@ -3,13 +3,15 @@
 //!
 //! Safe by default is the caller's to choose, with what is here: [`leave_out_commands`] takes
 //! out what an edge would act on (teleop, autonomy, heartbeats, resets), and
-//! [`refuse_live_sites`] fails while a robot of the recording's site is live.
+//! [`refuse_live_sites`] fails while a robot of the recording's site is live, or while its
+//! registry does not answer to say.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::path::Path;
 use std::time::Duration;
 
 use atmas_proto::keys::{Keys, Topic};
+use atmas_proto::msg::{RegistryRequest, RegistrySnapshot};
 
 use crate::Error;
 use crate::recorder::RAW_ENCODING;
@@ -17,8 +19,8 @@ use crate::recorder::RAW_ENCODING;
 /// How long the session may take to reach a router or peer before the live-robot check: with
 /// nobody reached, no token can be seen, and an empty answer would prove nothing.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
-/// How long the site has to answer the liveliness query.
-const LIVE_TIMEOUT: Duration = Duration::from_secs(1);
+/// How long the site has to answer the registry and liveliness queries.
+const LIVE_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// One raw message of the recording.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -44,13 +46,16 @@ fn site_of(key: &str) -> Option<Keys> {
     Keys::new(site).ok()
 }
 
-/// The command topic `key` is, for any robot of any site.
+/// The command topic `key` is, for any robot and station of any site; also as recordings
+/// made before commands carried their station spell it.
 fn command_topic(key: &str) -> Option<Topic> {
     let keys = site_of(key)?;
     let robot = keys.robot_of(key)?;
-    Topic::COMMANDS
-        .into_iter()
-        .find(|&topic| keys.robot(robot, topic) == key)
+    let station = keys.station_of(key);
+    Topic::COMMANDS.into_iter().find(|&topic| match station {
+        Some(station) => keys.station(robot, topic, station) == key,
+        None => keys.robot(robot, topic) == key,
+    })
 }
 
 /// The raw channels of the MCAP file at `path`, in log-time order.
@@ -126,8 +131,12 @@ pub fn leave_out_commands(samples: &mut Vec<Sample>) -> LeftOut {
     left_out
 }
 
-/// Fails, naming them, if any robot of `sites` holds its liveliness token, or if the bus is
-/// out of reach so that nobody could say.
+/// Fails, naming them, if any robot of `sites` is live, or if nobody could say: the bus is out
+/// of reach, or a site's registry does not answer.
+///
+/// A site's registry (its cloud's) is the authority, and a query any station may make; the
+/// liveliness tokens the session can see are added to it. A deployed site's access control
+/// drops a wildcard liveliness query, so that alone would see no robot and play.
 pub async fn refuse_live_sites(
     session: &zenoh::Session,
     sites: impl Iterator<Item = &Keys>,
@@ -177,8 +186,19 @@ async fn connected(session: &zenoh::Session) -> bool {
     }
 }
 
-/// The robots of `keys`'s site whose edge holds its liveliness token now.
+/// The robots of `keys`'s site its registry lists or whose liveliness token this session sees.
 async fn live_robots(session: &zenoh::Session, keys: &Keys) -> Result<BTreeSet<String>, Error> {
+    let registry: RegistrySnapshot = atmas_proto::bus::query(
+        session,
+        &keys.registry_service(),
+        &RegistryRequest {},
+        LIVE_TIMEOUT,
+    )
+    .await
+    .map_err(|source| Error::NoRegistry {
+        site: keys.site().to_owned(),
+        source,
+    })?;
     let key = keys.every_robot(Topic::Alive);
     let replies = session
         .liveliness()
@@ -186,7 +206,7 @@ async fn live_robots(session: &zenoh::Session, keys: &Keys) -> Result<BTreeSet<S
         .timeout(LIVE_TIMEOUT)
         .await
         .map_err(|source| Error::Liveliness { key, source })?;
-    let mut robots = BTreeSet::new();
+    let mut robots: BTreeSet<String> = registry.robots.into_iter().map(|e| e.robot).collect();
     while let Ok(reply) = replies.recv_async().await {
         // An error reply says nothing about a token: only tokens count.
         if let Ok(sample) = reply.result()
@@ -260,6 +280,10 @@ mod tests {
         let keys = Keys::new("lab").expect("valid site");
         for topic in Topic::COMMANDS {
             assert_eq!(command_topic(&keys.robot("panda-1", topic)), Some(topic));
+            assert_eq!(
+                command_topic(&keys.station("panda-1", topic, "s1")),
+                Some(topic)
+            );
         }
         let other = Keys::new("recorded-elsewhere").expect("valid site");
         assert_eq!(
@@ -282,7 +306,8 @@ mod tests {
             );
         }
         for key in [
-            "atmas/lab/robot/panda-1/teleop/more",
+            "atmas/lab/robot/panda-1/teleop/s1/more",
+            "atmas/lab/robot/panda-1/teleop/",
             "atmas/lab/robot//teleop",
             "atmas/lab/library/teleop",
             "elsewhere/lab/robot/panda-1/teleop",

@@ -43,6 +43,10 @@ pub struct RecordOptions {
     pub out: Option<PathBuf>,
     /// Serve the Foxglove channels live on this loopback port (0: any free port).
     pub foxglove: Option<u16>,
+    /// The web origins whose pages may open the live view besides Foxglove's own app
+    /// ([`FOXGLOVE_APP`](crate::FOXGLOVE_APP)); clients that are not browsers send none and
+    /// are let in.
+    pub foxglove_origins: Vec<String>,
 }
 
 impl RecordOptions {
@@ -195,7 +199,11 @@ impl Recorder {
             None => None,
         };
         let live = match options.foxglove {
-            Some(port) => Some(Live::start(port).await?),
+            Some(port) => {
+                let mut origins = vec![crate::FOXGLOVE_APP.to_owned()];
+                origins.extend(options.foxglove_origins.iter().cloned());
+                Some(Live::start(port, &origins).await?)
+            }
             None => None,
         };
         let port = live.as_ref().map(|l| l.port);

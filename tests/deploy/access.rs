@@ -7,7 +7,8 @@ use std::time::Duration;
 use atmas_proto::bus;
 use atmas_proto::keys::{Keys, Topic};
 use atmas_proto::msg::{
-    DemoReceipt, LibraryVersions, NodeKind, Scene, SceneRequest, VersionsRequest,
+    DemoReceipt, LibraryVersions, NodeKind, ResetDone, ResetRequest, Scene, SceneRequest,
+    VersionsRequest,
 };
 use atmas_proto::wire::Message as _;
 use zenoh::Session;
@@ -33,6 +34,8 @@ async fn put(session: &Session, key: &str, bytes: Vec<u8>) {
 fn forgeries(k: &Keys) -> Vec<(&'static str, String, Vec<String>)> {
     let a = |t| k.robot(ROBOT_A, t);
     let b = |t| k.robot(ROBOT_B, t);
+    // What `station` sends `robot` on `t`.
+    let from = |robot, t, station| k.station(robot, t, station);
     vec![
         (
             EDGE_A,
@@ -41,7 +44,7 @@ fn forgeries(k: &Keys) -> Vec<(&'static str, String, Vec<String>)> {
                 b(Topic::State),
                 b(Topic::Scene),
                 b(Topic::CameraLeft),
-                a(Topic::Teleop),
+                from(ROBOT_A, Topic::Teleop, STATION),
                 a(Topic::Intent),
                 a(Topic::Plan),
                 k.health(NodeKind::Edge, ROBOT_B),
@@ -61,9 +64,14 @@ fn forgeries(k: &Keys) -> Vec<(&'static str, String, Vec<String>)> {
                 k.health(NodeKind::Edge, ROBOT_A),
                 k.health(NodeKind::Cloud, "cloud"),
                 k.health(NodeKind::Operator, STATION_B),
-                b(Topic::Teleop),
-                b(Topic::Autonomy),
-                b(Topic::Heartbeat),
+                from(ROBOT_B, Topic::Teleop, STATION_B),
+                from(ROBOT_B, Topic::Autonomy, STATION),
+                from(ROBOT_B, Topic::Heartbeat, STATION_B),
+                // Its own robot, as another station: the key is the sender's name.
+                from(ROBOT_A, Topic::Teleop, STATION_B),
+                from(ROBOT_A, Topic::Autonomy, STATION_B),
+                from(ROBOT_A, Topic::Heartbeat, STATION_B),
+                a(Topic::Teleop),
                 k.demos(TASK),
                 k.library(TASK),
             ],
@@ -71,7 +79,11 @@ fn forgeries(k: &Keys) -> Vec<(&'static str, String, Vec<String>)> {
         (
             ADMIN,
             k.demos(TASK),
-            vec![a(Topic::Teleop), a(Topic::State), k.library(TASK)],
+            vec![
+                from(ROBOT_A, Topic::Teleop, STATION),
+                a(Topic::State),
+                k.library(TASK),
+            ],
         ),
     ]
 }
@@ -84,7 +96,7 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
         let k = site.keys.clone();
         let watcher = site.session(RECORDER).await;
         let mut tap = Tap::new(&watcher, &format!("atmas/{SITE}/**")).await;
-        let teleop_a = k.robot(ROBOT_A, Topic::Teleop);
+        let teleop_a = k.station(ROBOT_A, Topic::Teleop, STATION);
         let state_b = k.robot(ROBOT_B, Topic::State);
         eventually("the station driving panda-1 and panda-2 reporting", || {
             tap.count(&teleop_a) > 0 && tap.count(&state_b) > 0
@@ -120,7 +132,7 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
         let recorder = site.session(RECORDER).await;
         let station = site.session(OPERATOR).await;
         tap.clear();
-        let heartbeat_a = k.robot(ROBOT_A, Topic::Heartbeat);
+        let heartbeat_a = k.station(ROBOT_A, Topic::Heartbeat, STATION);
         let health_s1 = k.health(NodeKind::Operator, STATION);
         for key in [&teleop_a, &heartbeat_a, &health_s1, &k.demos(TASK)] {
             put(&recorder, key, marked(RECORDER, key)).await;
@@ -156,7 +168,7 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
         // panda-2's own certificate hears.
         let spy = site.session(EDGE_A).await;
         let owner = site.session(EDGE_B).await;
-        let teleop_b = k.robot(ROBOT_B, Topic::Teleop);
+        let teleop_b = k.station(ROBOT_B, Topic::Teleop, STATION_B);
         let mut spied = Tap::new(&spy, &teleop_b).await;
         let mut spied_all = Tap::new(&spy, &format!("atmas/{SITE}/**")).await;
         let mut heard = Tap::new(&owner, &teleop_b).await;
@@ -201,6 +213,28 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
         let scene_b: Result<Scene, _> =
             bus::query(&station, &k.scene_service(ROBOT_B), &SceneRequest {}, ask).await;
         assert!(scene_b.is_err(), "the station asked panda-2: {scene_b:?}");
+        // A reset as itself is answered (done, or refused with a reason); as another station
+        // the router drops it, so nothing answers.
+        let reset = ResetRequest {
+            robot: ROBOT_A.into(),
+        };
+        let own: Result<ResetDone, _> = bus::query(
+            &station,
+            &k.reset_service(ROBOT_A, STATION),
+            &reset,
+            ask * 3,
+        )
+        .await;
+        assert!(
+            matches!(own, Ok(_) | Err(atmas_proto::Error::Refused { .. })),
+            "the station's own reset: {own:?}"
+        );
+        let forged: Result<ResetDone, _> =
+            bus::query(&station, &k.reset_service(ROBOT_A, STATION_B), &reset, ask).await;
+        assert!(
+            matches!(forged, Err(atmas_proto::Error::NoReply { .. })),
+            "the station reset panda-1 as s2: {forged:?}"
+        );
         let rollback = VersionsRequest { rollback: Some(1) };
         let by_station: Result<LibraryVersions, _> =
             bus::query(&station, &k.versions_service(TASK), &rollback, ask).await;
@@ -237,7 +271,7 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
 
         crate::report(
             "access",
-            serde_json::json!({ "forged_keys_refused": checked + 4, "reads_refused": 3 }),
+            serde_json::json!({ "forged_keys_refused": checked + 5, "reads_refused": 3 }),
         );
     });
 }

@@ -1,4 +1,5 @@
-//! A study trial end to end across the hosts, with the recorder's certificate recording it.
+//! A study trial end to end across the hosts, with the recorder's certificate recording it,
+//! and the recording refused when a station plays it back onto the live site.
 
 use std::process::Stdio;
 use std::time::Duration;
@@ -65,6 +66,23 @@ fn a_va_trial_runs_across_the_hosts_and_the_recorder_records_it() {
             );
         }
         assert_eq!(done["dropped"].as_u64(), Some(0), "{done}");
+        // Played back from a station onto the live site it recorded: the registry, which the
+        // station may ask, names the live robots, so nothing is played.
+        let played = site
+            .host(OPERATOR)
+            .command(env!("CARGO_BIN_EXE_atmas"))
+            .arg("play")
+            .arg(&recording)
+            .arg("--config")
+            .arg(site.machine(OPERATOR).join("atmas.toml"))
+            .output()
+            .expect("atmas play");
+        let said = String::from_utf8_lossy(&played.stderr);
+        assert!(!played.status.success(), "played onto a live site: {said}");
+        assert!(
+            said.contains("live robot(s)") && said.contains(ROBOT_A) && said.contains("--force"),
+            "{said}"
+        );
         crate::report(
             "va_trial",
             serde_json::json!({ "first_va_trial_s": took.as_secs_f64(), "recorded": done }),

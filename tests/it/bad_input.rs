@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use atmas_proto::bus;
-use atmas_proto::keys::{Keys, Topic, port};
+use atmas_proto::keys::{Keys, Topic, port, station_port};
 use atmas_proto::msg::*;
 use atmas_proto::wire::{self, Message, WIRE_VERSION};
 use atmas_proto::{Error, Rejection};
@@ -91,7 +91,7 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     })
     .await;
 
-    let teleop_key = keys.robot("panda-1", Topic::Teleop);
+    let teleop_key = keys.station("panda-1", Topic::Teleop, "tester");
     let hand = Pose {
         position: [0.0, f64::NAN, 0.0],
         orientation: [0.0, 0.0, 0.0, 1.0],
@@ -134,7 +134,7 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     });
     publish_raw(
         observer,
-        &keys.robot("panda-1", Topic::Autonomy),
+        &keys.station("panda-1", Topic::Autonomy, "tester"),
         &[garbage, old, invalid],
     )
     .await;
@@ -242,7 +242,7 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     // A reset for another robot is refused with the reason, and nothing is reset.
     match bus::query::<ResetRequest, ResetDone>(
         observer,
-        &keys.reset_service("panda-1"),
+        &keys.reset_service("panda-1", "tester"),
         &ResetRequest {
             robot: "ghost".into(),
         },
@@ -257,9 +257,12 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
     }
 
     // Still working: good teleop is accepted, a wrong robot and an old sequence are refused.
-    let teleop = bus::Publisher::declare(observer, keys.port("panda-1", port::TELEOP))
-        .await
-        .expect("publisher");
+    let teleop = bus::Publisher::declare(
+        observer,
+        keys.from_station("panda-1", "tester", station_port::TELEOP),
+    )
+    .await
+    .expect("publisher");
     assert!(teleop.wait_matched(PATIENCE).await.expect("matching"));
     let good = TeleopCommand {
         hand: Pose::at([0.1, 0.2, 0.3]),
@@ -299,12 +302,26 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
             .await,
         Err(Error::NonFinite { .. })
     ));
+    // A valid command on another station's key: the router vouches for the key, so the
+    // payload's claim to be "tester" is refused, however valid and timely.
+    let impostor = TeleopCommand {
+        seq: 14,
+        stamp_ns: atmas_proto::time::now_ns(),
+        ..good.clone()
+    };
+    publish_raw(
+        observer,
+        &keys.station("panda-1", Topic::Teleop, "someone-else"),
+        &[wire::encode(&impostor).expect("a valid command")],
+    )
+    .await;
     health
         .until(NodeKind::Edge, "panda-1", "good teleop after bad", |h| {
             h.counter("teleop.accepted") == 1
                 && h.counter("teleop.rejected.wrong_robot") == 1
                 && h.counter("teleop.rejected.stale_seq") == 1
                 && h.counter("teleop.rejected.outside_workspace") == 1
+                && h.counter("teleop.rejected.impostor") == 1
         })
         .await;
     let before = registry(observer, &keys)
@@ -581,7 +598,8 @@ async fn hostile_payloads_on_every_key_are_counted_and_the_nodes_keep_running() 
     // One payload past the sessions' Zenoh limit: Zenoh drops it before any node sees it,
     // so it shows in no count, and the link carries on.
     let beyond = vec![0x5a; bus::MAX_MESSAGE_SIZE + 1];
-    put_all(observer, &keys.robot("panda-1", Topic::Teleop), &[beyond]).await;
+    let sent = |topic| keys.station("panda-1", topic, "hostile");
+    put_all(observer, &sent(Topic::Teleop), &[beyond]).await;
 
     // The edge's command keys; the intent key reaches the operator too.
     let mut edge_wants = Vec::new();
@@ -591,7 +609,12 @@ async fn hostile_payloads_on_every_key_are_counted_and_the_nodes_keep_running() 
         ($t:ty, $valid:expr, $topic:expr, $seed:expr, $($wants:ident = $prefix:expr),+) => {{
             let payloads = hostile::<$t>(&$valid, $seed);
             let classes = classes::<$t>(&payloads);
-            put_all(observer, &keys.robot("panda-1", $topic), &payloads).await;
+            let key = if Topic::COMMANDS.contains(&$topic) {
+                sent($topic)
+            } else {
+                keys.robot("panda-1", $topic)
+            };
+            put_all(observer, &key, &payloads).await;
             $($wants.extend(expect($prefix, &classes));)+
         }};
     }
@@ -706,7 +729,7 @@ async fn hostile_payloads_on_every_key_are_counted_and_the_nodes_keep_running() 
     ask!(
         ResetRequest,
         ResetRequest { robot: robot() },
-        keys.robot("panda-1", Topic::Reset),
+        sent(Topic::Reset),
         17
     );
 

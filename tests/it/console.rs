@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use atmas_operator::{ConsoleToken, InputConfig, OperatorConfig};
 use atmas_proto::bus::Subscription;
-use atmas_proto::keys::{Keys, port};
+use atmas_proto::keys::{Keys, port, station_port};
 use atmas_proto::msg::{
     Autonomy, ControlMode, Heartbeat, HoldReason, Method, NodeKind, RobotState,
 };
@@ -389,9 +389,13 @@ async fn the_heartbeats_live_as_long_as_the_page_holding_control() {
     operator.console.listen = format!("127.0.0.1:{port}");
     let token = ConsoleToken::generate().expect("a token");
     operator.console.token = Some(token.clone());
-    let mut beats = Subscription::declare(&s[1], keys.port("panda-1", port::HEARTBEAT), 1024)
-        .await
-        .expect("subscribe");
+    let mut beats = Subscription::declare(
+        &s[1],
+        keys.to_robot("panda-1", station_port::HEARTBEAT),
+        1024,
+    )
+    .await
+    .expect("subscribe");
     let operator = spawn(&s[0], |s, stop| atmas_operator::run(s, operator, stop));
     let browser = Browser::start().await;
     browser

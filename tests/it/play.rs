@@ -17,6 +17,8 @@ use zenoh::Session;
 use crate::harness::*;
 
 const ROBOT: &str = "panda-1";
+/// The station that sent the recorded commands.
+const STATION: &str = "station-1";
 /// The message encoding of a recording's raw channels.
 const RAW: &str = "atmas-postcard";
 /// Every per-robot command topic: an edge acts on what arrives there.
@@ -83,7 +85,7 @@ fn write_recording(path: &Path, messages: &[Recorded]) {
 
 /// Three states of one robot with every kind of command among them, the last message a state.
 fn session_with_commands(keys: &Keys) -> Vec<Recorded> {
-    let origin = Origin::new("station-1");
+    let origin = Origin::new(STATION);
     let teleop = |seq| TeleopCommand {
         robot: ROBOT.into(),
         origin: origin.clone(),
@@ -101,12 +103,13 @@ fn session_with_commands(keys: &Keys) -> Vec<Recorded> {
         stamp_ns: seq * 1_000_000,
     };
     let key = |topic| keys.robot(ROBOT, topic);
+    let sent = |topic| keys.station(ROBOT, topic, STATION);
     vec![
         raw(key(Topic::State), &state(1)),
-        raw(key(Topic::Teleop), &teleop(1)),
-        raw(key(Topic::Heartbeat), &heartbeat(1)),
+        raw(sent(Topic::Teleop), &teleop(1)),
+        raw(sent(Topic::Heartbeat), &heartbeat(1)),
         raw(
-            key(Topic::Autonomy),
+            sent(Topic::Autonomy),
             &AutonomyRequest {
                 robot: ROBOT.into(),
                 origin: origin.clone(),
@@ -118,30 +121,36 @@ fn session_with_commands(keys: &Keys) -> Vec<Recorded> {
         raw(key(Topic::State), &state(2)),
         // Reset is a queryable, but a recording can still hold a put on its key.
         raw(
-            key(Topic::Reset),
+            sent(Topic::Reset),
             &ResetRequest {
                 robot: ROBOT.into(),
             },
         ),
-        raw(key(Topic::Teleop), &teleop(3)),
-        raw(key(Topic::Heartbeat), &heartbeat(2)),
+        raw(sent(Topic::Teleop), &teleop(3)),
+        raw(sent(Topic::Heartbeat), &heartbeat(2)),
         raw(key(Topic::State), &state(3)),
     ]
 }
 
-/// A site to play onto: one listening session, a player config that connects to it, and
-/// every put under the site's root as it arrives.
+/// A site to play onto: one listening session with the site's cloud (whose registry the
+/// player asks), a player config that connects to it, and every put under the site's root
+/// as it arrives, but the cloud's own.
 struct Site {
     keys: Keys,
     dir: tempfile::TempDir,
     session: Session,
     config: PathBuf,
     heard: mpsc::UnboundedReceiver<(String, Vec<u8>)>,
+    cloud: Option<Running>,
     _subscriber: zenoh::pubsub::Subscriber<()>,
 }
 
 impl Site {
     async fn new() -> Self {
+        Self::open(true).await
+    }
+
+    async fn open(with_cloud: bool) -> Self {
         let keys = Keys::new(&unique_site("play")).expect("valid site");
         let dir = tempfile::tempdir().expect("temp dir");
         let port = free_port();
@@ -149,9 +158,22 @@ impl Site {
             .await
             .expect("session");
         let (tx, heard) = mpsc::unbounded_channel();
+        let cloud_keys = keys.clone();
+        // What the cloud writes itself: its health, and what it infers from played states.
+        let by_cloud = move |key: &str| {
+            key.starts_with(&format!("atmas/{}/health/", cloud_keys.site()))
+                || cloud_keys.robot_of(key).is_some_and(|robot| {
+                    [Topic::Intent, Topic::Plan, Topic::Trace]
+                        .into_iter()
+                        .any(|t| cloud_keys.robot(robot, t) == key)
+                })
+        };
         let subscriber = session
             .declare_subscriber(format!("atmas/{}/**", keys.site()))
             .callback(move |sample| {
+                if by_cloud(sample.key_expr().as_str()) {
+                    return;
+                }
                 let _ = tx.send((
                     sample.key_expr().as_str().to_owned(),
                     sample.payload().to_bytes().into_owned(),
@@ -165,12 +187,23 @@ impl Site {
             format!("[zenoh]\nconnect = [{:?}]\n", endpoint(port)),
         )
         .expect("config");
+        let cloud = with_cloud.then(|| {
+            let (_, cloud, _) = configs(keys.site(), dir.path());
+            spawn(&session, |s, stop| atmas_cloud::run(s, cloud, stop))
+        });
+        if with_cloud {
+            eventually("the cloud's registry answering", || {
+                registry(&session, &keys)
+            })
+            .await;
+        }
         Self {
             keys,
             dir,
             session,
             config,
             heard,
+            cloud,
             _subscriber: subscriber,
         }
     }
@@ -226,6 +259,9 @@ impl Site {
     }
 
     async fn close(self) {
+        if let Some(cloud) = self.cloud {
+            cloud.stop().await;
+        }
         bus::close(&self.session, Duration::from_secs(1)).await;
     }
 }
@@ -234,7 +270,11 @@ impl Site {
 fn without_commands(keys: &Keys, messages: &[Recorded]) -> Vec<(String, Vec<u8>)> {
     messages
         .iter()
-        .filter(|m| !COMMANDS.iter().any(|&t| keys.robot(ROBOT, t) == m.key))
+        .filter(|m| {
+            !COMMANDS
+                .iter()
+                .any(|&t| keys.station(ROBOT, t, STATION) == m.key)
+        })
         .map(|m| (m.key.clone(), m.bytes.clone()))
         .collect()
 }
@@ -359,6 +399,28 @@ async fn play_refuses_a_site_with_a_live_robot_unless_forced() {
     let states = without_commands(&site.keys, &messages);
     assert_eq!(site.next(states.len()).await, states);
     assert_eq!(site.rest(), Vec::<String>::new());
+    site.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn play_refuses_a_site_whose_registry_does_not_answer_unless_forced() {
+    // Reached, but with no cloud: a deployed site's access control would leave the
+    // liveliness query unanswered the same way, so silence must not read as "no robot".
+    let mut site = Site::open(false).await;
+    let key = site.keys.robot(ROBOT, Topic::State);
+    let recording = site.recording("run.mcap", &[raw(key.clone(), &state(1))]);
+    let (ok, printed) = site.play(&recording, &[]).await;
+    assert!(!ok, "no registry should stop the play: {printed}");
+    assert!(
+        printed.contains(&format!("the registry of site {}", site.keys.site()))
+            && printed.contains("--force"),
+        "{printed}"
+    );
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(site.rest(), Vec::<String>::new(), "nothing was played");
+    let (ok, printed) = site.play(&recording, &["--force"]).await;
+    assert!(ok, "{printed}");
+    assert_eq!(site.next(1).await[0].0, key);
     site.close().await;
 }
 

@@ -370,12 +370,31 @@ async fn up_serves_foxglove_live_and_finishes_its_recording_on_sigint() {
             line.strip_prefix("foxglove live view: ").map(str::to_owned)
         })
         .await;
-    let mut request = url.as_str().into_client_request().expect("a WebSocket URL");
-    request.headers_mut().insert(
-        "Sec-WebSocket-Protocol",
-        HeaderValue::from_static("foxglove.sdk.v1"),
-    );
-    let (mut ws, response) = tokio_tungstenite::connect_async(request)
+    let request = |origin: Option<&'static str>| {
+        let mut request = url.as_str().into_client_request().expect("a WebSocket URL");
+        let headers = request.headers_mut();
+        headers.insert(
+            "Sec-WebSocket-Protocol",
+            HeaderValue::from_static("foxglove.sdk.v1"),
+        );
+        if let Some(origin) = origin {
+            headers.insert("Origin", HeaderValue::from_static(origin));
+        }
+        request
+    };
+    // Any web page the machine's browser shows could open a loopback socket: only Foxglove's
+    // app may, and clients that are not browsers (no origin).
+    match tokio_tungstenite::connect_async(request(Some("https://evil.example"))).await {
+        Err(tokio_tungstenite::tungstenite::Error::Http(refused)) => {
+            assert_eq!(refused.status(), 403);
+        }
+        other => panic!("a page from another origin opened the live view: {other:?}"),
+    }
+    let (mut app, _) = tokio_tungstenite::connect_async(request(Some("https://app.foxglove.dev")))
+        .await
+        .expect("Foxglove's app opens the live view");
+    app.close(None).await.expect("closed");
+    let (mut ws, response) = tokio_tungstenite::connect_async(request(None))
         .await
         .expect("connect to the live view");
     assert_eq!(

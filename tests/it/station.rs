@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 use atmas_proto::bus::Publisher;
-use atmas_proto::keys::{Keys, port};
+use atmas_proto::keys::{Keys, station_port};
 use atmas_proto::msg::{AutonomyAction, AutonomyRequest, Heartbeat, Origin, Pose, TeleopCommand};
 use atmas_proto::time::now_ns;
 use tokio::sync::watch;
@@ -45,15 +45,24 @@ impl Station {
         name: &str,
         skew_ns: u64,
     ) -> Self {
-        let teleop = Publisher::declare(session, keys.port(robot, port::TELEOP))
-            .await
-            .expect("teleop publisher");
-        let requests = Publisher::declare_urgent(session, keys.port(robot, port::AUTONOMY))
-            .await
-            .expect("request publisher");
-        let heartbeat = Publisher::declare_urgent(session, keys.port(robot, port::HEARTBEAT))
-            .await
-            .expect("heartbeat publisher");
+        let teleop = Publisher::declare(
+            session,
+            keys.from_station(robot, name, station_port::TELEOP),
+        )
+        .await
+        .expect("teleop publisher");
+        let requests = Publisher::declare_urgent(
+            session,
+            keys.from_station(robot, name, station_port::AUTONOMY),
+        )
+        .await
+        .expect("request publisher");
+        let heartbeat = Publisher::declare_urgent(
+            session,
+            keys.from_station(robot, name, station_port::HEARTBEAT),
+        )
+        .await
+        .expect("heartbeat publisher");
         for matched in [
             teleop.wait_matched(PATIENCE).await,
             requests.wait_matched(PATIENCE).await,

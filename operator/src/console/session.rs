@@ -745,7 +745,7 @@ mod tests {
     use crate::console::access::{Access, ConsoleToken};
     use crate::seen::{Seen, SeenTx};
     use atmas_proto::bus::{self, Subscription, ZenohSettings};
-    use atmas_proto::keys::{Keys, port};
+    use atmas_proto::keys::{Keys, station_port};
     use atmas_proto::msg::{AutonomyRequest, TeleopCommand};
     use serde_json::Value;
     use tokio::sync::watch;
@@ -811,12 +811,14 @@ mod tests {
                 .await
                 .expect("a lone peer");
             let keys = Keys::new("unit").expect("a site");
-            let teleop = Subscription::declare(&session, keys.port("r1", port::TELEOP), 16)
-                .await
-                .expect("teleop subscription");
-            let autonomy = Subscription::declare(&session, keys.port("r1", port::AUTONOMY), 16)
-                .await
-                .expect("autonomy subscription");
+            let teleop =
+                Subscription::declare(&session, keys.to_robot("r1", station_port::TELEOP), 16)
+                    .await
+                    .expect("teleop subscription");
+            let autonomy =
+                Subscription::declare(&session, keys.to_robot("r1", station_port::AUTONOMY), 16)
+                    .await
+                    .expect("autonomy subscription");
             let commands = Commands::declare(&session, &keys, "r1", "s1")
                 .await
                 .expect("publishers");

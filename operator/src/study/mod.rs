@@ -153,13 +153,15 @@ async fn ready(seen: &mut SeenRx) -> Result<(), Error> {
     }
 }
 
-async fn reset(session: &Session, keys: &Keys, robot: &str) -> Result<ResetDone, Error> {
+/// Asks the robot `commands` drive for a new trial, as the station they come from.
+async fn reset(session: &Session, keys: &Keys, commands: &Commands) -> Result<ResetDone, Error> {
+    let robot = commands.robot();
     let request = &ResetRequest {
         robot: robot.to_owned(),
     };
     Ok(bus::query(
         session,
-        &keys.reset_service(robot),
+        &keys.reset_service(robot, commands.station()),
         request,
         Duration::from_secs(5),
     )

@@ -377,7 +377,7 @@ pub(crate) async fn run(
         desk.started(trial).await?;
         desk.phase(Phase::Resetting { trial });
         let reset = loop {
-            match reset(session, keys, &robot).await {
+            match reset(session, keys, commands).await {
                 Ok(done) => break done,
                 Err(e) => {
                     desk.note(format!("the robot did not reset ({e}); trying again"));

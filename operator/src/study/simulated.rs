@@ -98,7 +98,7 @@ pub(crate) async fn run(
         tracing::info!(trial, "resuming after the trials already run");
     }
     while config.trials.is_none_or(|n| trial < n) {
-        let reset = match reset(session, keys, &robot).await {
+        let reset = match reset(session, keys, commands).await {
             Ok(done) => done,
             Err(e) => {
                 let next = trial + 1;

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use atmas_operator::{ConsoleConfig, ConsoleToken, InputConfig, OperatorConfig};
 use atmas_proto::bus::{self, Subscription, ZenohSettings};
-use atmas_proto::keys::{Keys, port};
+use atmas_proto::keys::{Keys, station_port};
 use atmas_proto::msg::{NodeHealth, NodeKind};
 use futures_util::{SinkExt, StreamExt};
 use serde_json::Value;
@@ -327,7 +327,7 @@ async fn a_page_that_stops_answering_loses_control_and_its_socket() {
     let port = node.port;
     let mut beats = Subscription::declare(
         &node.observer,
-        node.keys.port("panda-1", port::HEARTBEAT),
+        node.keys.to_robot("panda-1", station_port::HEARTBEAT),
         1024,
     )
     .await

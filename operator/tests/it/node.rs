@@ -11,7 +11,7 @@ use atmas_operator::markers::{Image, MarkerStyle};
 use atmas_operator::{ConsoleConfig, ConsoleToken, InputConfig, OperatorConfig, StudyConfig};
 use atmas_proto::bus::{self, Publisher, Subscription, ZenohSettings};
 use atmas_proto::camera::project;
-use atmas_proto::keys::{Keys, port};
+use atmas_proto::keys::{Keys, port, station_port};
 use atmas_proto::layout::{READY, default_camera, shelf_goals};
 use atmas_proto::minjerk::MinJerk;
 use atmas_proto::msg::{
@@ -112,9 +112,13 @@ fn config(site: &str, input: InputConfig, console: Option<u16>) -> OperatorConfi
 }
 
 async fn heartbeats(observer: &Session, keys: &Keys) -> Subscription<Heartbeat> {
-    Subscription::declare(observer, keys.port(ROBOT, port::HEARTBEAT), 1024)
-        .await
-        .expect("subscribe to heartbeats")
+    Subscription::declare(
+        observer,
+        keys.to_robot(ROBOT, station_port::HEARTBEAT),
+        1024,
+    )
+    .await
+    .expect("subscribe to heartbeats")
 }
 
 async fn health(observer: &Session, keys: &Keys) -> Subscription<NodeHealth> {
