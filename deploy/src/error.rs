@@ -61,6 +61,43 @@ pub enum Error {
         #[source]
         source: rcgen::Error,
     },
+    /// A machine the site does not have.
+    #[error("{machine} is none of the site's machines: {}", .known.join(", "))]
+    UnknownMachine {
+        /// The machine named.
+        machine: String,
+        /// The site's machines, by directory.
+        known: Vec<String>,
+    },
+    /// A machine whose certificate was revoked, named for a new one: access control goes by
+    /// the certificate's name, so the revoked certificate would be let in again with it.
+    #[error(
+        "{0} was revoked: its name stays refused (the revoked certificate carries it too); \
+         give the machine a new name"
+    )]
+    Revoked(String),
+    /// A server's certificate, which access control cannot revoke.
+    #[error(
+        "{0} cannot be revoked: its clients check its certificate against the site's CA \
+         alone; replacing it takes a new CA (`atmas deploy certs` for a new site directory)"
+    )]
+    NotRevocable(String),
+    /// A site directory's `site.toml` that is not one.
+    #[error("parsing {path}: {reason}")]
+    SiteFile {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A certificate that cannot be read.
+    #[error("{path}: {reason}")]
+    BadCertificate {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// A node config file could not be read.
     #[error("reading {path}: {source}")]
     Read {

@@ -36,6 +36,7 @@
 //!     state_dir: "/var/lib/atmas".into(),
 //!     driver: atmas_deploy::RobotDriver::Sim,
 //!     ros2_connect: Vec::new(),
+//!     revoked: Vec::new(),
 //! };
 //! let out = std::path::Path::new("store-17");
 //! Site::new(&spec)?.write(out, 365)?;
@@ -45,9 +46,13 @@
 
 mod config;
 mod error;
+mod lifecycle;
+mod unit;
 
 pub use config::ConfigFile;
 pub use error::Error;
+pub use lifecycle::{CertificateStatus, EXPIRING_DAYS, Expiry, SiteDir};
+pub use unit::{INSTALL_DIR, INSTALLED_BINARY};
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -73,8 +78,9 @@ pub const ROUTER_PORT: u16 = 7450;
 /// A robot machine's router config, in its directory.
 const ROUTER_FILE: &str = "router.json5";
 
-/// What a site is made of, as `atmas deploy certs` is told it.
-#[derive(Debug, Clone)]
+/// What a site is made of, as `atmas deploy certs` is told it; kept in the site's directory
+/// (`site.toml`), from which the site grows and its machines are revoked.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Spec {
     /// The site's name (the first part of every key).
     pub site: String,
@@ -93,10 +99,16 @@ pub struct Spec {
     /// the first robot's): `quic/<robot machine>:7447` on another machine; a robot not named
     /// has it on its own machine, at `tcp/127.0.0.1:7447`.
     pub ros2_connect: Vec<String>,
+    /// The machines (by directory) whose certificates the site no longer lets in. A revoked
+    /// name stays revoked: access control goes by the certificate's name, so reissuing it
+    /// would let the lost certificate back in with the new one.
+    #[serde(default)]
+    pub revoked: Vec<String>,
 }
 
 /// What a site's robots drive.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum RobotDriver {
     /// The simulator.
     #[default]
@@ -198,6 +210,8 @@ impl Machine {
 /// A whole site's plan: its machines and where the cloud is.
 #[derive(Debug, Clone)]
 pub struct Site {
+    /// What it was made from, as `site.toml` keeps it.
+    spec: Spec,
     keys: Keys,
     machines: Vec<Machine>,
     cloud_addresses: Vec<String>,
@@ -269,13 +283,76 @@ impl Site {
         if args.cloud_addresses.is_empty() {
             return Err(Error::NoCloudAddress);
         }
+        let robot_pcs = robot_pcs(args)?;
+        for revoked in &args.revoked {
+            if !machines.iter().any(|m| &m.dir == revoked) {
+                return Err(Error::UnknownMachine {
+                    machine: revoked.clone(),
+                    known: machines.iter().map(|m| m.dir.clone()).collect(),
+                });
+            }
+            revocable(revoked)?;
+        }
         Ok(Self {
+            spec: spec.clone(),
             keys,
             machines,
             cloud_addresses: args.cloud_addresses.clone(),
             state_dir: args.state_dir.clone(),
-            robot_pcs: robot_pcs(args)?,
+            robot_pcs,
         })
+    }
+
+    /// What the site is made of.
+    pub fn spec(&self) -> &Spec {
+        &self.spec
+    }
+
+    /// Whether `dir`'s certificate is one the site no longer lets in.
+    fn is_revoked(&self, dir: &str) -> bool {
+        self.spec.revoked.iter().any(|r| r == dir)
+    }
+
+    /// Every machine that holds a key and certificate of the site's CA, by directory: each
+    /// node's machine, and each robot's ROS 2 machine that the edge reaches over QUIC.
+    fn identities(&self) -> Vec<Identity> {
+        let site = self.keys.site();
+        let nodes = self.machines.iter().map(|m| Identity {
+            dir: m.dir.clone(),
+            common_name: m.common_name(site),
+            addresses: match m.role {
+                Role::Cloud => ("--cloud-address", self.cloud_addresses.clone()),
+                _ => ("--cloud-address", Vec::new()),
+            },
+            server: m.role == Role::Cloud,
+        });
+        let pcs = self.robot_pcs.iter().filter_map(|pc| {
+            let (host, _) = pc.remote.as_ref()?;
+            Some(Identity {
+                dir: pc.dir(),
+                common_name: format!("{}.{site}", pc.dir()),
+                addresses: ("--ros2-connect", vec![host.clone()]),
+                server: true,
+            })
+        });
+        nodes.chain(pcs).collect()
+    }
+
+    /// Every config file the site's machines get, by its path in the site's directory.
+    fn files(&self) -> Vec<(PathBuf, String)> {
+        let mut files = Vec::new();
+        for m in &self.machines {
+            let dir = Path::new(&m.dir);
+            files.push((dir.join("zenoh.json5"), self.zenoh(m)));
+            files.push((dir.join("atmas.toml"), self.node_config(m)));
+            if let Some(unit) = self.unit(m) {
+                files.push((dir.join(unit::file_name(&m.dir)), unit));
+            }
+        }
+        for pc in &self.robot_pcs {
+            files.push((Path::new(&pc.dir()).join(ROUTER_FILE), self.ros2_router(pc)));
+        }
+        files
     }
 
     /// Each machine's directory name and the command that runs its node once the site is
@@ -301,12 +378,15 @@ impl Site {
         nodes.chain(routers).collect()
     }
 
-    /// Writes the CA and every machine's directory under `out`, which must not exist.
+    /// Writes the CA and every machine's directory under `out`, which must not exist, and
+    /// `out/site.toml`, from which [`SiteDir`] reissues, revokes and grows it. The machines'
+    /// certificates are valid for `days`, the CA for ten times as long, so that machines are
+    /// reissued many times over before the site needs a new CA (and every machine new trust).
     pub fn write(&self, out: &Path, days: u32) -> Result<(), Error> {
         if out.exists() {
             return Err(Error::Exists(out.to_owned()));
         }
-        let ca = Authority::new(self.keys.site(), days)?;
+        let ca = Authority::new(self.keys.site(), ca_days(days))?;
         let ca_dir = out.join("ca");
         create_dir(&ca_dir)?;
         write_file(&ca_dir.join("ca.pem"), &ca.cert_pem, false)?;
@@ -315,43 +395,17 @@ impl Site {
             &ca.issuer.key().serialize_pem(),
             true,
         )?;
-        for m in &self.machines {
-            let dir = out.join(&m.dir);
-            create_dir(&dir)?;
-            let sans = match m.role {
-                Role::Cloud => self.cloud_addresses.clone(),
-                _ => Vec::new(),
-            };
-            let (cert, key) = ca.sign(
-                &m.common_name(self.keys.site()),
-                ("--cloud-address", &sans),
-                days,
-                &m.role,
-            )?;
-            write_file(&dir.join("ca.pem"), &ca.cert_pem, false)?;
-            write_file(&dir.join("cert.pem"), &cert, false)?;
-            write_file(&dir.join("key.pem"), &key, true)?;
-            write_file(&dir.join("zenoh.json5"), &self.zenoh(m), false)?;
-            write_file(&dir.join("atmas.toml"), &self.node_config(m), false)?;
+        for id in self.identities() {
+            ca.issue(out, &id, days)?;
         }
-        for pc in &self.robot_pcs {
-            let dir = out.join(pc.dir());
-            create_dir(&dir)?;
-            if let Some((host, _)) = &pc.remote {
-                let name = format!("{}.{}", pc.dir(), self.keys.site());
-                let (cert, key) = ca.sign(
-                    &name,
-                    ("--ros2-connect", std::slice::from_ref(host)),
-                    days,
-                    &Role::Cloud,
-                )?;
-                write_file(&dir.join("ca.pem"), &ca.cert_pem, false)?;
-                write_file(&dir.join("cert.pem"), &cert, false)?;
-                write_file(&dir.join("key.pem"), &key, true)?;
+        for (path, text) in self.files() {
+            let path = out.join(path);
+            if let Some(dir) = path.parent() {
+                create_dir(dir)?;
             }
-            write_file(&dir.join(ROUTER_FILE), &self.ros2_router(pc), false)?;
+            write_file(&path, &text, false)?;
         }
-        Ok(())
+        lifecycle::save(out, &self.spec, days)
     }
 
     /// The router config of a robot's ROS 2 machine: rmw_zenohd's routing settings, listening
@@ -383,6 +437,7 @@ impl Site {
                     "listen_private_key": "key.pem",
                     "listen_certificate": "cert.pem",
                     "enable_mtls": true,
+                    "close_link_on_expiration": true,
                 },
             },
         });
@@ -415,7 +470,7 @@ impl Site {
         ];
         let services = ["query", "reply", "declare_queryable"];
         let all: Vec<&str> = topics.iter().chain(&services).copied().collect();
-        json!({
+        let mut acl = json!({
             "enabled": true,
             "default_permission": "deny",
             "rules": [
@@ -450,7 +505,16 @@ impl Site {
                 { "rules": ["everything"], "subjects": ["this machine's ROS nodes"] },
                 { "rules": ["topics and the graph"], "subjects": ["the robot's edge"] },
             ],
-        })
+        });
+        if self.is_revoked(&format!("robot-{}", pc.robot)) {
+            // Its ROS nodes keep the arm; the revoked certificate reaches it no more.
+            for list in ["rules", "subjects", "policies"] {
+                if let Some(entries) = acl[list].as_array_mut() {
+                    entries.truncate(1);
+                }
+            }
+        }
+        acl
     }
 
     /// The machine's Zenoh file: the router for the cloud, a client of it for the rest.
@@ -463,6 +527,9 @@ impl Site {
                     "tls": {
                         "root_ca_certificate": "ca.pem",
                         "enable_mtls": true,
+                        // A link outlives no certificate: one that expires (or is replaced
+                        // by its reissue) ends the link, and the next one is checked anew.
+                        "close_link_on_expiration": true,
                     },
                 },
             },
@@ -508,9 +575,9 @@ impl Site {
         let mut subjects = Vec::new();
         let mut policies = Vec::new();
         for m in &self.machines {
-            if m.role == Role::Cloud {
-                // The cloud's node is in the router's own session, which the rules do not
-                // filter.
+            // The cloud's node is in the router's own session, which the rules do not
+            // filter; a revoked machine's certificate is let in by no rule.
+            if m.role == Role::Cloud || self.is_revoked(&m.dir) {
                 continue;
             }
             let mut ids = Vec::new();
@@ -967,7 +1034,7 @@ impl Authority {
             .distinguished_name
             .push(DnType::CommonName, format!("ATMAS site {site} CA"));
         params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
-        validity(&mut params, days);
+        (params.not_before, params.not_after) = validity(days);
         let key = KeyPair::generate().map_err(|source| Error::Certificate {
             what: "generating the CA's key".into(),
             source,
@@ -984,20 +1051,53 @@ impl Authority {
         })
     }
 
-    /// A certificate and key for `common_name`, a server's for the cloud and a client's for
-    /// the rest.
+    /// The CA a site's directory keeps in `ca/`.
+    fn load(ca_dir: &Path) -> Result<Self, Error> {
+        let read = |file: &str| {
+            let path = ca_dir.join(file);
+            std::fs::read_to_string(&path).map_err(|source| Error::Read { path, source })
+        };
+        let cert_pem = read("ca.pem")?;
+        let key = KeyPair::from_pem(&read("ca.key")?).map_err(|source| Error::Certificate {
+            what: format!("reading {}", ca_dir.join("ca.key").display()),
+            source,
+        })?;
+        let issuer =
+            Issuer::from_ca_cert_pem(&cert_pem, key).map_err(|source| Error::Certificate {
+                what: format!("reading {}", ca_dir.join("ca.pem").display()),
+                source,
+            })?;
+        Ok(Self { cert_pem, issuer })
+    }
+
+    /// A new key and certificate for `id`, in its directory under `out`, which must not
+    /// exist yet, with the CA's certificate beside them.
+    fn issue(&self, out: &Path, id: &Identity, days: u32) -> Result<(), Error> {
+        let dir = out.join(&id.dir);
+        if dir.exists() {
+            return Err(Error::Exists(dir));
+        }
+        let (not_before, not_after) = validity(days);
+        let (cert, key) = self.sign(id, not_before, not_after)?;
+        create_dir(&dir)?;
+        write_file(&dir.join("ca.pem"), &self.cert_pem, false)?;
+        write_file(&dir.join("cert.pem"), &cert, false)?;
+        write_file(&dir.join("key.pem"), &key, true)
+    }
+
+    /// A certificate and key for `id`, a server's for the cloud (and a robot's ROS 2
+    /// machine) and a client's for the rest.
     fn sign(
         &self,
-        common_name: &str,
-        addresses: (&'static str, &[String]),
-        days: u32,
-        role: &Role,
+        id: &Identity,
+        not_before: time::OffsetDateTime,
+        not_after: time::OffsetDateTime,
     ) -> Result<(String, String), Error> {
-        let (flag, addresses) = addresses;
+        let (flag, addresses) = &id.addresses;
         let mut params = CertificateParams::default();
         params
             .distinguished_name
-            .push(DnType::CommonName, common_name);
+            .push(DnType::CommonName, id.common_name.as_str());
         for a in addresses {
             params.subject_alt_names.push(match a.parse() {
                 Ok(ip) => SanType::IpAddress(ip),
@@ -1014,12 +1114,14 @@ impl Authority {
             KeyUsagePurpose::DigitalSignature,
             KeyUsagePurpose::KeyEncipherment,
         ];
-        params.extended_key_usages = match role {
-            Role::Cloud => vec![ExtendedKeyUsagePurpose::ServerAuth],
-            _ => vec![ExtendedKeyUsagePurpose::ClientAuth],
+        params.extended_key_usages = if id.server {
+            vec![ExtendedKeyUsagePurpose::ServerAuth]
+        } else {
+            vec![ExtendedKeyUsagePurpose::ClientAuth]
         };
         params.use_authority_key_identifier_extension = true;
-        validity(&mut params, days);
+        params.not_before = not_before;
+        params.not_after = not_after;
         let key = KeyPair::generate().map_err(|source| Error::Certificate {
             what: "generating a key".into(),
             source,
@@ -1027,18 +1129,47 @@ impl Authority {
         let cert = params
             .signed_by(&key, &self.issuer)
             .map_err(|source| Error::Certificate {
-                what: format!("signing {common_name}"),
+                what: format!("signing {}", id.common_name),
                 source,
             })?;
         Ok((cert.pem(), key.serialize_pem()))
     }
 }
 
+/// A machine that holds a key and a certificate of the site's CA.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Identity {
+    /// Its directory's name.
+    dir: String,
+    common_name: String,
+    /// The names or addresses others reach it at, and the option that gave them.
+    addresses: (&'static str, Vec<String>),
+    /// Whether it is a server (the cloud's router, a robot's ROS 2 router) or a client.
+    server: bool,
+}
+
+/// The CA's days for machines' `days`: ten times theirs.
+fn ca_days(days: u32) -> u32 {
+    days.max(1).saturating_mul(10)
+}
+
+/// Whether the machine in `dir` can be revoked: a client's certificate can, by dropping its
+/// name from the access control that admits it. A server's cannot: its clients check it
+/// against the CA alone, so only a new CA (and every machine new trust) replaces it.
+fn revocable(dir: &str) -> Result<(), Error> {
+    if dir == "cloud" || dir.starts_with("ros2-") {
+        return Err(Error::NotRevocable(dir.to_owned()));
+    }
+    Ok(())
+}
+
 /// Valid from an hour ago (clocks differ a little) for `days`.
-fn validity(params: &mut CertificateParams, days: u32) {
+fn validity(days: u32) -> (time::OffsetDateTime, time::OffsetDateTime) {
     let now = time::OffsetDateTime::now_utc();
-    params.not_before = now - time::Duration::hours(1);
-    params.not_after = now + time::Duration::days(i64::from(days.max(1)));
+    (
+        now - time::Duration::hours(1),
+        now + time::Duration::days(i64::from(days.max(1))),
+    )
 }
 
 fn create_dir(dir: &Path) -> Result<(), Error> {
@@ -1064,6 +1195,21 @@ fn write_file(path: &Path, text: &str, secret: bool) -> Result<(), Error> {
         })
 }
 
+/// Replaces `path` with `text` whole: written beside it, then renamed over it, so a machine
+/// never reads half a key or config (and a key is never, even briefly, readable by others).
+fn replace_file(path: &Path, text: &str, secret: bool) -> Result<(), Error> {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".new");
+    let new = PathBuf::from(name);
+    // Left by a write that died: ours, and stale.
+    let _ = std::fs::remove_file(&new);
+    write_file(&new, text, secret)?;
+    std::fs::rename(&new, path).map_err(|source| Error::Io {
+        path: path.to_owned(),
+        source,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1077,6 +1223,7 @@ mod tests {
             state_dir: "/var/lib/atmas".into(),
             driver: RobotDriver::Sim,
             ros2_connect: Vec::new(),
+            revoked: Vec::new(),
         }
     }
 
@@ -1085,34 +1232,35 @@ mod tests {
     }
 
     /// `config/deploy/` is the generator's output for its example site, so the two cannot
-    /// drift apart.
+    /// drift apart: every config, unit and `site.toml` (keys and certificates are left out).
     #[test]
     fn the_checked_in_deployment_is_the_generators_output() {
         let site = example();
-        for m in &site.machines {
-            for (file, text) in [
-                ("zenoh.json5", site.zenoh(m)),
-                ("atmas.toml", site.node_config(m)),
-            ] {
-                let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-                    .join("../config/deploy")
-                    .join(&m.dir)
-                    .join(file);
-                if std::env::var_os("ATMAS_REGENERATE_DEPLOY").is_some() {
-                    std::fs::write(&path, &text)
-                        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-                    continue;
-                }
-                let on_disk = std::fs::read_to_string(&path)
-                    .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-                assert_eq!(
-                    on_disk,
-                    text,
-                    "{} differs from the generator's; regenerate it with \
-                     `ATMAS_REGENERATE_DEPLOY=1 cargo test --workspace --lib checked_in`",
-                    path.display()
-                );
+        let spec = lifecycle::site_toml(site.spec(), 365).expect("a site.toml");
+        let mut files = site.files();
+        files.push((PathBuf::from("site.toml"), spec));
+        assert!(
+            files
+                .iter()
+                .any(|(p, _)| p.ends_with("atmas-robot-panda-1.service"))
+        );
+        for (file, text) in files {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../config/deploy")
+                .join(file);
+            if std::env::var_os("ATMAS_REGENERATE_DEPLOY").is_some() {
+                std::fs::write(&path, &text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                continue;
             }
+            let on_disk = std::fs::read_to_string(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert_eq!(
+                on_disk,
+                text,
+                "{} differs from the generator's; regenerate it with \
+                 `ATMAS_REGENERATE_DEPLOY=1 cargo test -p atmas-deploy checked_in`",
+                path.display()
+            );
         }
     }
 
@@ -1123,8 +1271,88 @@ mod tests {
         for m in &site.machines {
             let config = zenoh::Config::from_json5(&site.zenoh(m))
                 .unwrap_or_else(|e| panic!("{}: {e}", m.dir));
-            drop(config);
+            // No link outlives the certificate it was opened with.
+            let close = config
+                .get_json("transport/link/tls/close_link_on_expiration")
+                .unwrap_or_else(|e| panic!("{}: {e}", m.dir));
+            assert_eq!(close, "true", "{}", m.dir);
         }
+    }
+
+    /// Each node machine's unit runs exactly the command `commands` gives for it, from the
+    /// installed binary and directory, as the unprivileged `atmas` with the edge's real-time
+    /// limits; and systemd, where it is here, finds nothing wrong with it.
+    #[test]
+    fn each_nodes_unit_runs_its_command_confined() {
+        let site = example();
+        let commands = site.commands(Path::new(INSTALL_DIR));
+        let mut units = 0;
+        for m in &site.machines {
+            let Some(unit) = site.unit(m) else {
+                assert!(matches!(m.role, Role::Admin | Role::Recorder), "{}", m.dir);
+                continue;
+            };
+            units += 1;
+            let lines: Vec<&str> = unit.lines().collect();
+            let value = |key: &str| -> Vec<&str> {
+                lines
+                    .iter()
+                    .filter_map(|l| l.strip_prefix(key)?.strip_prefix('='))
+                    .collect()
+            };
+            let (_, command) = commands.iter().find(|(d, _)| d == &m.dir).expect("listed");
+            let installed = command.replacen("atmas", INSTALLED_BINARY, 1);
+            assert_eq!(value("ExecStart"), [installed.as_str()], "{}", m.dir);
+            assert!(
+                installed.ends_with(&format!("--config /etc/atmas/{}/atmas.toml", m.dir)),
+                "{installed}"
+            );
+            for (key, want) in [
+                ("User", "atmas"),
+                ("Restart", "on-failure"),
+                ("NoNewPrivileges", "yes"),
+                ("ProtectSystem", "strict"),
+            ] {
+                assert_eq!(value(key), [want], "{}: {key}", m.dir);
+            }
+            let robot = matches!(m.role, Role::Robot(_));
+            let rt = value("LimitRTPRIO");
+            assert_eq!(!rt.is_empty(), robot, "{}", m.dir);
+            if robot {
+                assert_eq!(value("LimitMEMLOCK"), ["infinity"]);
+                let priority: i32 = rt[0].parse().expect("a number");
+                assert!(priority >= atmas_edge::EdgeConfig::default().realtime_priority);
+            }
+            if matches!(m.role, Role::Cloud | Role::Robot(_)) {
+                assert_eq!(value("StateDirectory"), ["atmas"], "{}", m.dir);
+                assert_eq!(value("ReadWritePaths"), ["/var/lib/atmas"], "{}", m.dir);
+            }
+            verify_unit(&unit::file_name(&m.dir), &unit);
+        }
+        assert_eq!(units, 4, "the cloud, two robots, a station");
+    }
+
+    /// `systemd-analyze verify` on `unit`, when systemd is on this machine; a machine
+    /// without it (a container) checks the rest alone.
+    fn verify_unit(name: &str, unit: &str) {
+        let dir = tempfile::tempdir().expect("a directory");
+        let path = dir.path().join(name);
+        // systemd checks that ExecStart's program exists: this test's own binary stands in
+        // for the one not installed here.
+        let me = std::env::current_exe().expect("this test's binary");
+        let text = unit.replace(INSTALLED_BINARY, &me.display().to_string());
+        std::fs::write(&path, text).expect("written");
+        let Ok(out) = std::process::Command::new("systemd-analyze")
+            .arg("verify")
+            .arg(&path)
+            .output()
+        else {
+            return;
+        };
+        let said = String::from_utf8_lossy(&out.stderr);
+        // Its own complaints about the host (no running systemd, other units) are not ours.
+        let ours: Vec<&str> = said.lines().filter(|l| l.contains(name)).collect();
+        assert!(out.status.success() && ours.is_empty(), "{name}: {said}");
     }
 
     #[test]
@@ -1279,6 +1507,7 @@ mod tests {
             state_dir: "/tmp".into(),
             driver: RobotDriver::Sim,
             ros2_connect: Vec::new(),
+            revoked: Vec::new(),
         };
         let err = Site::new(&spec).expect_err("b is no robot");
         assert!(
