@@ -7,6 +7,7 @@
 
 mod access;
 mod faults;
+mod lifecycle;
 mod net;
 mod ros2;
 mod site;

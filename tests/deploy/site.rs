@@ -193,6 +193,51 @@ impl Site {
         self.procs.insert(machine, child);
     }
 
+    /// Adds a machine to the network, for one the site grows by.
+    pub(crate) fn add_host(&mut self, machine: &'static str) {
+        let host = self.net.host(machine);
+        self.hosts.insert(machine, host);
+    }
+
+    /// Runs `atmas deploy <verb> --site-dir <the site> <args>` as the README gives it, and
+    /// returns what it printed, or what it said when it failed.
+    pub(crate) fn deploy(&self, verb: &str, args: &[&str]) -> Result<String, String> {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_atmas"))
+            .args(["deploy", verb, "--site-dir"])
+            .arg(self.dir.path().join("site"))
+            .args(args)
+            .output()
+            .expect("running atmas deploy");
+        let said = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+        if out.status.success() {
+            Ok(said(&out.stdout))
+        } else {
+            Err(format!("{}{}", said(&out.stdout), said(&out.stderr)))
+        }
+    }
+
+    /// Starts `machine`'s node as its systemd unit does: its `ExecStart`, with the installed
+    /// binary this build's and the installed directory the site's.
+    pub(crate) fn start_unit(&mut self, machine: &'static str) {
+        let unit = self
+            .machine(machine)
+            .join(format!("atmas-{machine}.service"));
+        let text = std::fs::read_to_string(&unit).expect("the machine's unit");
+        let exec = text
+            .lines()
+            .find_map(|l| l.strip_prefix("ExecStart="))
+            .expect("an ExecStart");
+        let mut words = exec.split_whitespace();
+        assert_eq!(words.next(), Some(atmas_deploy::INSTALLED_BINARY), "{exec}");
+        let site = self.dir.path().join("site").display().to_string();
+        let args: Vec<String> = words
+            .map(|w| w.replacen(atmas_deploy::INSTALL_DIR, &site, 1))
+            .collect();
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let child = self.atmas(machine, &args, None);
+        self.procs.insert(machine, child);
+    }
+
     /// Where the fake robot on the robot's machine prints what reaches it.
     pub(crate) fn fake_robot_out(&self) -> PathBuf {
         self.dir.path().join("logs").join("fake-robot.jsonl")
