@@ -127,8 +127,8 @@ pub(crate) fn run(what: Deploy) -> anyhow::Result<()> {
             let dir = SiteDir::open(&site.dir)?;
             dir.reissue(&machine, days)?;
             println!(
-                "{machine}: new key.pem and cert.pem in {}; copy both to the machine and \
-                 restart its node",
+                "{machine}: new key.pem and cert.pem in {}; copy both to the machine (key.pem \
+                 owned by the user atmas) and restart its node",
                 site.dir.join(&machine).display()
             );
             Ok(())

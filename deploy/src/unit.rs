@@ -36,8 +36,8 @@ impl Site {
         let _ = writeln!(
             t,
             "# {file}: made by `atmas deploy certs`. Install the machine's directory as\n\
-             # {INSTALL_DIR}/{dir}/ (owned by the user atmas, key.pem readable by it alone) and\n\
-             # atmas as {INSTALLED_BINARY}, then link this file into /etc/systemd/system.",
+             # {INSTALL_DIR}/{dir}/ (root's, but key.pem the user atmas's) and atmas as\n\
+             # {INSTALLED_BINARY}, then copy this file into /etc/systemd/system.",
             file = file_name(&m.dir),
             dir = m.dir,
         );

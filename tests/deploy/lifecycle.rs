@@ -189,3 +189,99 @@ fn an_added_robot_started_as_its_unit_reaches_the_cloud() {
         assert!(site.running(EDGE_C));
     });
 }
+
+/// The README's "Deploying across machines", from its heading to the next.
+fn readme_deployment() -> &'static str {
+    let readme = include_str!("../../README.md");
+    let start = readme
+        .find("## Deploying across machines")
+        .expect("the README deploys");
+    let len = readme[start + 3..].find("\n## ").expect("a next section") + 3;
+    &readme[start..start + len]
+}
+
+/// The section's shell lines, continuations joined, comments dropped.
+fn readme_commands() -> Vec<String> {
+    let mut lines = Vec::new();
+    let mut pending = String::new();
+    for line in readme_deployment().lines() {
+        let line = line.split("  #").next().unwrap_or_default().trim();
+        match line.strip_suffix('\\') {
+            Some(part) => pending.push_str(part),
+            None => {
+                pending.push_str(line);
+                lines.push(std::mem::take(&mut pending));
+            }
+        }
+    }
+    lines
+}
+
+/// Every `atmas deploy` command the README's deployment gives runs, in its order, as it is
+/// written, on the site it makes; and the files its install steps name are those made.
+/// Needs no network, so no root.
+#[test]
+fn the_readmes_deployment_commands_run_as_written() {
+    let dir = tempfile::tempdir().expect("a directory");
+    let mut ran = Vec::new();
+    for line in readme_commands() {
+        let Some(args) = line.strip_prefix("atmas deploy ") else {
+            continue;
+        };
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_atmas"))
+            .arg("deploy")
+            .args(args.split_whitespace())
+            .current_dir(dir.path())
+            .output()
+            .expect("running atmas");
+        assert!(
+            out.status.success(),
+            "{line}: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        ran.push(
+            args.split_whitespace()
+                .next()
+                .unwrap_or_default()
+                .to_owned(),
+        );
+    }
+    assert_eq!(
+        ran,
+        [
+            "certs",
+            "check",
+            "reissue",
+            "revoke",
+            "add-robot",
+            "add-station"
+        ]
+    );
+    let site = dir.path().join("site");
+    let spec = std::fs::read_to_string(site.join("site.toml")).expect("site.toml");
+    assert!(spec.contains("revoked = [\"station-s1\"]"), "{spec}");
+    // The install steps name files the site has, at their installed paths.
+    let mut named = 0;
+    for line in readme_commands() {
+        let installed = line
+            .split_whitespace()
+            .filter_map(|w| w.strip_prefix(atmas_deploy::INSTALL_DIR))
+            .filter(|rest| rest.contains('.'));
+        for rest in installed {
+            let path = site.join(rest.trim_start_matches('/'));
+            assert!(path.is_file(), "{line}: {} is not made", path.display());
+            named += 1;
+        }
+        if let Some(unit) = line.strip_prefix("systemctl enable --now ") {
+            let machine = unit.trim().trim_start_matches("atmas-");
+            let file = site.join(machine).join(format!("{unit}.service"));
+            assert!(file.is_file(), "{line}: no {}", file.display());
+            named += 1;
+        }
+    }
+    assert!(
+        named >= 4,
+        "the install steps name the key, the unit and the config"
+    );
+}
