@@ -464,6 +464,11 @@ mod tests {
         let (_tmp, out) = written(&spec(), 365);
         let before = snapshot(&out);
         let site = SiteDir::open(&out).expect("the site");
+        assert_eq!(
+            site.site().spec(),
+            &spec(),
+            "site.toml keeps the spec whole"
+        );
         site.reissue("robot-panda-1", None).expect("reissued");
         let after = snapshot(&out);
         assert_eq!(
@@ -647,6 +652,57 @@ mod tests {
         let err = site.add_station("s4=panda-9").expect_err("no such robot");
         assert!(matches!(err, Error::UnknownRobot { .. }), "{err}");
         assert!(snapshot(&out) == after, "refusals write nothing");
+    }
+
+    #[test]
+    fn a_robot_added_to_a_ros2_site_gets_its_ros2_machine_too() {
+        let ros2 = Spec {
+            driver: RobotDriver::Ros2,
+            ..spec()
+        };
+        let (_tmp, out) = written(&ros2, 365);
+        let mut site = SiteDir::open(&out).expect("the site");
+        let written = site
+            .add_robot("panda-3", Some("quic/10.0.0.7:7447"))
+            .expect("added");
+        let pc = out.join("ros2-panda-3");
+        for file in ["cert.pem", "key.pem", "router.json5"] {
+            assert!(written.contains(&pc.join(file)), "{file}: {written:?}");
+        }
+        assert!(signed_by(&pc.join("cert.pem"), &out.join("ca/ca.pem")));
+        let der = cert(&pc.join("cert.pem"));
+        let c = parse(&pc.join("cert.pem"), &der).expect("a certificate");
+        let sans = c
+            .subject_alternative_name()
+            .expect("parses")
+            .expect("has names")
+            .value
+            .general_names
+            .iter()
+            .map(|n| n.to_string())
+            .collect::<Vec<_>>();
+        assert_eq!(
+            sans,
+            ["IPAddress(0a:00:00:07)"],
+            "10.0.0.7, the address its robot dials"
+        );
+        let acl = json(&pc.join("router.json5"))["access_control"].to_string();
+        assert!(acl.contains("robot-panda-3.store-17"), "{acl}");
+        let toml = std::fs::read_to_string(out.join("robot-panda-3/atmas.toml")).expect("a file");
+        assert!(
+            toml.contains("connect = [\"quic/10.0.0.7:7447\"]"),
+            "{toml}"
+        );
+        // The other robots' ROS 2 machines are as they were.
+        assert!(
+            !written
+                .iter()
+                .any(|p| p.starts_with(out.join("ros2-panda-1")))
+        );
+        let err = site
+            .add_robot("panda-4", Some("tcp/10.0.0.8:7447"))
+            .expect_err("in the clear");
+        assert!(matches!(err, Error::Ros2Connect { .. }), "{err}");
     }
 
     #[test]
