@@ -147,12 +147,14 @@ pub(crate) fn run(what: Deploy) -> anyhow::Result<()> {
         } => {
             let mut dir = SiteDir::open(&site.dir)?;
             let written = dir.add_robot(&robot, ros2_connect.as_deref())?;
+            println!("robot {robot} added; copy to their machines and restart their nodes:");
             print_files(&site.dir, &written);
             Ok(())
         }
         Deploy::AddStation { site, station } => {
             let mut dir = SiteDir::open(&site.dir)?;
             let written = dir.add_station(&station)?;
+            println!("station {station} added; copy to their machines and restart their nodes:");
             print_files(&site.dir, &written);
             Ok(())
         }

@@ -19,6 +19,10 @@
 //! mutual TLS, its access control letting in nothing but those and the robot's certificate
 //! (and that for topics only, no services), so no other machine reaches the arm's controller.
 //!
+//! The directory also keeps the site's spec (`site.toml`), from which [`SiteDir`] changes the
+//! site over its life: a machine's certificate reissued or revoked, robots and stations added,
+//! every certificate's expiry checked. Each node machine gets its systemd unit too.
+//!
 //! Links are QUIC, which carries the same mutual TLS: Zenoh 1.10's TLS-over-TCP link lets its
 //! reader and writer share one rustls connection unsynchronised, and under traffic both ways
 //! a node died of it about one site start in ten (RELIABILITY.md). QUIC keeps each direction
