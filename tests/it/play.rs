@@ -159,9 +159,12 @@ impl Site {
             .expect("session");
         let (tx, heard) = mpsc::unbounded_channel();
         let cloud_keys = keys.clone();
-        // What the cloud writes itself: its health, and what it infers from played states.
+        // What the cloud writes itself: its health, its library, and what it infers from
+        // played states.
         let by_cloud = move |key: &str| {
-            key.starts_with(&format!("atmas/{}/health/", cloud_keys.site()))
+            let site = cloud_keys.site();
+            key.starts_with(&format!("atmas/{site}/health/"))
+                || key.starts_with(&format!("atmas/{site}/library/"))
                 || cloud_keys.robot_of(key).is_some_and(|robot| {
                     [Topic::Intent, Topic::Plan, Topic::Trace]
                         .into_iter()
