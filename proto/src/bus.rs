@@ -399,9 +399,19 @@ pub struct SubscriptionStats {
     oversized: AtomicU64,
     impostor: AtomicU64,
     overflow: AtomicU64,
+    /// Whether the port carries stations' messages, the only ones that can be impostors.
+    from_stations: bool,
 }
 
 impl SubscriptionStats {
+    /// Counts for a port of `M`.
+    fn of<M: Message>() -> Self {
+        Self {
+            from_stations: M::FROM_STATION,
+            ..Self::default()
+        }
+    }
+
     /// Payloads that decoded and validated.
     pub fn received(&self) -> u64 {
         self.received.load(Ordering::Relaxed)
@@ -433,7 +443,8 @@ impl SubscriptionStats {
     }
 
     /// Counters named `<prefix>.received`, `<prefix>.rejected.malformed`, ...,
-    /// `<prefix>.rejected.impostor` and `<prefix>.overflow`.
+    /// `<prefix>.rejected.oversized`, `<prefix>.rejected.impostor` (for stations' messages
+    /// only: a health report has room for a bounded number) and `<prefix>.overflow`.
     pub fn counters(&self, prefix: &str) -> Vec<crate::msg::Counter> {
         let counter = |name: &str, value| crate::msg::Counter {
             name: format!("{prefix}.{name}"),
@@ -443,6 +454,7 @@ impl SubscriptionStats {
         out.extend(
             Rejection::ALL
                 .into_iter()
+                .filter(|&c| c != Rejection::Impostor || self.from_stations)
                 .map(|c| counter(&format!("rejected.{}", c.as_str()), self.rejected_as(c))),
         );
         out.push(counter("overflow", self.overflow()));
@@ -506,7 +518,7 @@ impl<M: Message> Subscription<M> {
     /// messages beyond that are dropped and counted as overflow.
     pub async fn declare(session: &Session, key: Key<M>, capacity: usize) -> Result<Self, Error> {
         let (tx, rx) = mpsc::channel(capacity.max(1));
-        let stats = Arc::new(SubscriptionStats::default());
+        let stats = Arc::new(SubscriptionStats::of::<M>());
         let counting = Arc::clone(&stats);
         let inner = session
             .declare_subscriber(key.into_string())
@@ -559,7 +571,7 @@ impl<M: Message> Listener<M> {
         key: Key<M>,
         take: impl Fn(M) -> bool + Send + Sync + 'static,
     ) -> Result<Self, Error> {
-        let stats = Arc::new(SubscriptionStats::default());
+        let stats = Arc::new(SubscriptionStats::of::<M>());
         let counting = Arc::clone(&stats);
         let inner = session
             .declare_subscriber(key.into_string())
@@ -633,7 +645,7 @@ impl<Req: Message, Rep: Message> Queryable<Req, Rep> {
         capacity: usize,
     ) -> Result<Self, Error> {
         let (tx, rx) = mpsc::channel(capacity.max(1));
-        let stats = Arc::new(SubscriptionStats::default());
+        let stats = Arc::new(SubscriptionStats::of::<Req>());
         let counting = Arc::clone(&stats);
         let inner = session
             .declare_queryable(service.as_str().to_owned())

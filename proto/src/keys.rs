@@ -131,33 +131,48 @@ impl Topic {
     }
 }
 
-/// A per-robot topic and the message type published on it: an entry of the [`port`] table.
-#[derive(Debug)]
-pub struct Port<M> {
-    topic: Topic,
-    _message: PhantomData<fn() -> M>,
-}
-
-impl<M> Clone for Port<M> {
-    fn clone(&self) -> Self {
-        *self
-    }
-}
-
-impl<M> Copy for Port<M> {}
-
-impl<M> Port<M> {
-    const fn new(topic: Topic) -> Self {
-        Self {
-            topic,
-            _message: PhantomData,
+macro_rules! typed_topic {
+    ($(#[$doc:meta])* $name:ident) => {
+        $(#[$doc])*
+        #[derive(Debug)]
+        pub struct $name<M> {
+            topic: Topic,
+            _message: PhantomData<fn() -> M>,
         }
-    }
 
-    /// The topic.
-    pub const fn topic(self) -> Topic {
-        self.topic
-    }
+        impl<M> Clone for $name<M> {
+            fn clone(&self) -> Self {
+                *self
+            }
+        }
+
+        impl<M> Copy for $name<M> {}
+
+        impl<M> $name<M> {
+            const fn new(topic: Topic) -> Self {
+                Self {
+                    topic,
+                    _message: PhantomData,
+                }
+            }
+
+            /// The topic.
+            pub const fn topic(self) -> Topic {
+                self.topic
+            }
+        }
+    };
+}
+
+typed_topic! {
+    /// A per-robot topic and the message type published on it: an entry of the [`port`] table.
+    Port
+}
+
+typed_topic! {
+    /// A per-robot topic stations send on, and its message type: an entry of the
+    /// [`station_port`] table. Its keys end in the sending station.
+    StationPort
 }
 
 macro_rules! ports {
@@ -211,36 +226,6 @@ ports! {
     AUTONOMY: AutonomyRequest = Autonomy;
     /// Operator heartbeats, operator → edge.
     HEARTBEAT: Heartbeat = Heartbeat;
-}
-
-/// A per-robot topic stations send on, and its message type: an entry of the
-/// [`station_port`] table. Its keys end in the sending station.
-#[derive(Debug)]
-pub struct StationPort<M> {
-    topic: Topic,
-    _message: PhantomData<fn() -> M>,
-}
-
-impl<M> Clone for StationPort<M> {
-    fn clone(&self) -> Self {
-        *self
-    }
-}
-
-impl<M> Copy for StationPort<M> {}
-
-impl<M> StationPort<M> {
-    const fn new(topic: Topic) -> Self {
-        Self {
-            topic,
-            _message: PhantomData,
-        }
-    }
-
-    /// The topic.
-    pub const fn topic(self) -> Topic {
-        self.topic
-    }
 }
 
 /// A key expression on which messages of type `M` are published.

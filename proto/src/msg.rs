@@ -462,6 +462,7 @@ pub struct TeleopCommand {
 impl Message for TeleopCommand {
     const KIND: u8 = 2;
     const NAME: &'static str = "TeleopCommand";
+    const FROM_STATION: bool = true;
     const MAX_BYTES: usize = HEADER + ID + ORIGIN + 2 * U64 + POSE + 2 * TAG + U32;
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
@@ -512,6 +513,7 @@ pub struct AutonomyRequest {
 impl Message for AutonomyRequest {
     const KIND: u8 = 3;
     const NAME: &'static str = "AutonomyRequest";
+    const FROM_STATION: bool = true;
     const MAX_BYTES: usize = HEADER + ID + ORIGIN + 2 * U64 + TAG + U64;
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;
@@ -541,6 +543,7 @@ pub struct Heartbeat {
 impl Message for Heartbeat {
     const KIND: u8 = 24;
     const NAME: &'static str = "Heartbeat";
+    const FROM_STATION: bool = true;
     const MAX_BYTES: usize = HEADER + ID + ORIGIN + 2 * U64;
     fn validate(&self) -> Result<(), Error> {
         id("robot", &self.robot)?;

@@ -27,6 +27,8 @@ pub trait Message: Serialize + DeserializeOwned + Send + 'static {
     const MAX_BYTES: usize;
     /// Checks every number is finite and every length is bounded.
     fn validate(&self) -> Result<(), Error>;
+    /// Whether this is a message a station sends its robot, which [`Message::station`] names.
+    const FROM_STATION: bool = false;
     /// The station a message a station sends its robot names as its sender; `None` for the
     /// rest. Such messages travel on keys ending in their station
     /// ([`Keys::from_station`](crate::keys::Keys::from_station)), and every receiver refuses
