@@ -177,7 +177,7 @@ typed_topic! {
 
 macro_rules! ports {
     (
-        $(#[$mdoc:meta])* mod $module:ident: $port:ident;
+        $(#[$mdoc:meta])* mod $module:ident: $port:ident, from_station = $from_station:literal;
         $($(#[$doc:meta])* $name:ident: $msg:ty = $topic:ident;)*
     ) => {
         $(#[$mdoc])*
@@ -185,6 +185,10 @@ macro_rules! ports {
             use super::*;
 
             $($(#[$doc])* pub const $name: $port<$msg> = $port::new(Topic::$topic);)*
+
+            // A table's messages are stations' exactly when the receivers check their
+            // sender against the key ([`Message::FROM_STATION`]).
+            const _: () = assert!($(<$msg as Message>::FROM_STATION == $from_station &&)* true);
 
             /// Each entry's topic and message type name, for checks over the whole table.
             pub const ALL: &[(Topic, &str)] = &[$((Topic::$topic, <$msg as Message>::NAME)),*];
@@ -194,7 +198,7 @@ macro_rules! ports {
 
 ports! {
     /// The `Topic → message type` table of the per-robot topics published on.
-    mod port: Port;
+    mod port: Port, from_station = false;
     /// Robot state, edge → all.
     STATE: RobotState = State;
     /// Intent updates, cloud → all.
@@ -219,7 +223,7 @@ ports! {
     /// The `Topic → message type` table of what stations send their robot: each station on a
     /// key of its own ([`Keys::from_station`]), so the router's access control, which grants
     /// each station's certificate only its own, is what vouches for who sent a command.
-    mod station_port: StationPort;
+    mod station_port: StationPort, from_station = true;
     /// Teleop commands, operator → edge.
     TELEOP: TeleopCommand = Teleop;
     /// Autonomy requests, operator → edge.
@@ -372,14 +376,7 @@ impl Keys {
     /// The sending station in a key of one of the [`Topic::COMMANDS`] of this site, if `key`
     /// is one: the chunk after the topic, and the last.
     pub fn station_of<'k>(&self, key: &'k str) -> Option<&'k str> {
-        let robot = self.robot_of(key)?;
-        let rest = key
-            .strip_prefix(ROOT)?
-            .strip_prefix('/')?
-            .strip_prefix(self.site.as_str())?
-            .strip_prefix("/robot/")?
-            .strip_prefix(robot)?
-            .strip_prefix('/')?;
+        let (_, rest) = self.split_robot(key)?;
         let (topic, station) = rest.split_once('/')?;
         let commands = Topic::COMMANDS.iter().any(|t| t.suffix() == topic);
         (commands && !station.is_empty() && !station.contains('/')).then_some(station)
@@ -387,13 +384,18 @@ impl Keys {
 
     /// The robot id in a per-robot key of this site, if `key` is one.
     pub fn robot_of<'k>(&self, key: &'k str) -> Option<&'k str> {
+        self.split_robot(key).map(|(robot, _)| robot)
+    }
+
+    /// A per-robot key of this site as its robot id and what follows it (empty if nothing).
+    fn split_robot<'k>(&self, key: &'k str) -> Option<(&'k str, &'k str)> {
         let rest = key
             .strip_prefix(ROOT)?
             .strip_prefix('/')?
             .strip_prefix(self.site.as_str())?
             .strip_prefix("/robot/")?;
-        let robot = rest.split('/').next()?;
-        (!robot.is_empty()).then_some(robot)
+        let (robot, tail) = rest.split_once('/').unwrap_or((rest, ""));
+        (!robot.is_empty()).then_some((robot, tail))
     }
 
     /// `atmas/<site>/library/<task>`.

@@ -11,7 +11,6 @@ use atmas_proto::msg::{
     VersionsRequest,
 };
 use atmas_proto::wire::Message as _;
-use zenoh::Session;
 
 use crate::site::*;
 
@@ -20,13 +19,6 @@ const TASK: &str = "pick";
 /// Bytes no node sends: whoever sees them saw the test's message.
 fn marked(who: &str, key: &str) -> Vec<u8> {
     format!("sent by the test as {who} on {key}").into_bytes()
-}
-
-async fn put(session: &Session, key: &str, bytes: Vec<u8>) {
-    session
-        .put(key.to_owned(), bytes)
-        .await
-        .expect("a put is sent (the router decides)");
 }
 
 /// Every key a machine must not publish on, with the key it may (a control: the test only

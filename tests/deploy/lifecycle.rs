@@ -8,7 +8,6 @@ use std::time::Duration;
 use atmas_proto::bus;
 use atmas_proto::keys::Topic;
 use atmas_proto::msg::{NodeKind, RegistryRequest, RegistrySnapshot};
-use zenoh::Session;
 
 use crate::site::*;
 
@@ -18,13 +17,6 @@ const EDGE_C: &str = "robot-panda-3";
 /// Bytes no node sends.
 fn marked(who: &str) -> Vec<u8> {
     format!("sent by the test as {who}").into_bytes()
-}
-
-async fn put(session: &Session, key: &str, bytes: Vec<u8>) {
-    session
-        .put(key.to_owned(), bytes)
-        .await
-        .expect("a put is sent (the router decides)");
 }
 
 #[test]

@@ -467,6 +467,14 @@ pub(crate) fn mode_changes(log: &str) -> Vec<(String, u64)> {
 }
 
 /// Polls `probe` until it holds, or panics after [`PATIENCE`] naming `what`.
+/// Puts `bytes` on `key` as raw Zenoh, for the router's access control to judge.
+pub(crate) async fn put(session: &Session, key: &str, bytes: Vec<u8>) {
+    session
+        .put(key.to_owned(), bytes)
+        .await
+        .expect("a put is sent (the router decides)");
+}
+
 pub(crate) async fn eventually(what: &str, mut probe: impl FnMut() -> bool) {
     let deadline = Instant::now() + PATIENCE;
     while !probe() {
