@@ -361,6 +361,8 @@ async fn up_serves_foxglove_live_and_finishes_its_recording_on_sigint() {
             &out_arg,
             "--foxglove",
             "0",
+            "--foxglove-origin",
+            "https://lichtblick.example:8443",
         ],
         "info,zenoh=warn",
         dir.join("up.log"),
@@ -394,6 +396,11 @@ async fn up_serves_foxglove_live_and_finishes_its_recording_on_sigint() {
         .await
         .expect("Foxglove's app opens the live view");
     app.close(None).await.expect("closed");
+    let (mut extra, _) =
+        tokio_tungstenite::connect_async(request(Some("https://lichtblick.example:8443")))
+            .await
+            .expect("the origin let in with --foxglove-origin opens the live view");
+    extra.close(None).await.expect("closed");
     let (mut ws, response) = tokio_tungstenite::connect_async(request(None))
         .await
         .expect("connect to the live view");
