@@ -31,7 +31,9 @@ use zenoh::sample::SampleKind;
 use crate::Error;
 use crate::config::CloudConfig;
 use crate::inference::{Tracker, Update};
+use crate::intake::Intake;
 use crate::intent::GoalSet;
+use crate::presence::Presence;
 use crate::quota::{self, Quotas};
 use crate::registry::Registry;
 use crate::service::{self, DemoCounts, Job, Learned, blocking};
@@ -101,11 +103,10 @@ impl Default for Failed {
 /// The site-wide ports of the node, each registered with the health report as it is
 /// declared.
 struct Ports {
-    states: Subscription<RobotState>,
+    states: Intake,
     trial_starts: Subscription<TrialStart>,
     trial_ends: Subscription<TrialResult>,
-    presence: mpsc::UnboundedReceiver<(String, SampleKind)>,
-    _presence: zenoh::pubsub::Subscriber<()>,
+    presence: Presence,
     registry: Queryable<RegistryRequest, RegistrySnapshot>,
     library_pub: Publisher<MotionLibrary>,
     library: Queryable<LibraryRequest, MotionLibrary>,
@@ -121,24 +122,11 @@ impl Ports {
         let task = config.task.as_str();
         let mut health =
             HealthReporter::declare(session, keys, NodeKind::Cloud, &config.id).await?;
-        let states = Subscription::declare(session, keys.every_port(port::STATE), 8192).await?;
+        let states = Intake::declare(session, keys).await?;
         let trial_starts =
             Subscription::declare(session, keys.every_port(port::TRIAL), 256).await?;
         let trial_ends = Subscription::declare(session, keys.every_trial_port(), 256).await?;
-        // History delivers the tokens of robots that were up before this node, all at once
-        // while the subscriber is being declared: a bounded channel nobody drains yet would
-        // stall that declaration once a site has more robots than the channel holds. Presence
-        // changes are as many as robots come and go, so an unbounded channel is safe.
-        let (presence_tx, presence) = mpsc::unbounded_channel::<(String, SampleKind)>();
-        let presence_sub = session
-            .liveliness()
-            .declare_subscriber(keys.every_robot(Topic::Alive))
-            .history(true)
-            .callback(move |sample| {
-                let _ = presence_tx.send((sample.key_expr().as_str().to_owned(), sample.kind()));
-            })
-            .await
-            .map_err(atmas_proto::Error::from)?;
+        let presence = Presence::declare(session, keys).await?;
         let registry = Queryable::declare(session, keys.registry_service(), 64).await?;
         let library = Queryable::declare(session, keys.library_service(task), 64).await?;
         let demos = Queryable::declare(session, keys.demos_service(task), 256).await?;
@@ -150,7 +138,6 @@ impl Ports {
             trial_starts: health.track("trial.start", trial_starts),
             trial_ends: health.track("trial.end", trial_ends),
             presence,
-            _presence: presence_sub,
             registry: health.track("registry", registry),
             library_pub: Publisher::declare(session, keys.library_port(task)).await?,
             library: health.track("library.query", library),
@@ -466,6 +453,8 @@ pub async fn run(
         store,
         background,
         outlets: HashMap::new(),
+        retired: HashMap::new(),
+        batch: Vec::with_capacity(STATE_BATCH),
         failed: Failed::default(),
         exports: tokio::task::JoinSet::new(),
     };
@@ -483,6 +472,11 @@ struct Pump {
     store: Arc<Store>,
     background: Background,
     outlets: HashMap<String, Outlets>,
+    /// The outlets of robots that left, kept a while: a token that comes back soon, as a
+    /// flapping one does, costs no declarations.
+    retired: HashMap<String, (Outlets, Instant)>,
+    /// The states of one wake-up, reused.
+    batch: Vec<Delivery<RobotState>>,
     failed: Failed,
     /// The export being read and sent, off the loop: at most one at a time.
     exports: tokio::task::JoinSet<Result<(), atmas_proto::Error>>,
@@ -495,8 +489,8 @@ impl Pump {
             let p = &mut self.ports;
             tokio::select! {
                 () = &mut shutdown => break,
-                Some((key, kind)) = p.presence.recv() => self.presence(&key, kind).await,
-                Some(first) = p.states.recv() => self.states(first).await,
+                (robot, kind) = p.presence.next() => self.presence(&robot, kind).await,
+                () = p.states.waiting() => self.states().await,
                 Some(d) = p.trial_starts.recv() => {
                     let clock = self.cloud.clock();
                     self.cloud.trial_started(clock, d);
@@ -531,15 +525,21 @@ impl Pump {
     }
 
     /// A robot's liveliness token came or went.
-    async fn presence(&mut self, key: &str, kind: SampleKind) {
-        let Some(robot) = self.cloud.keys.robot_of(key) else {
-            tracing::warn!("liveliness token on unexpected key {key}");
-            return;
-        };
+    async fn presence(&mut self, robot: &str, kind: SampleKind) {
         match kind {
             SampleKind::Put => {
-                tracing::info!(%robot, "robot joined");
+                if self.cloud.registry.get(robot).is_none() {
+                    tracing::info!(%robot, "robot joined");
+                }
                 self.cloud.registry.joined(robot);
+                self.ports.states.open(robot);
+                if self.outlets.contains_key(robot) {
+                    return;
+                }
+                if let Some((out, _)) = self.retired.remove(robot) {
+                    self.outlets.insert(robot.to_owned(), out);
+                    return;
+                }
                 match Outlets::declare(&self.session, &self.cloud.keys, robot).await {
                     Ok(out) => {
                         self.outlets.insert(robot.to_owned(), out);
@@ -550,18 +550,22 @@ impl Pump {
             SampleKind::Delete => {
                 tracing::info!(%robot, "robot left; its state is freed");
                 self.cloud.registry.left(robot);
-                self.outlets.remove(robot);
+                self.ports.states.close(robot);
+                if let Some(out) = self.outlets.remove(robot) {
+                    self.retired.insert(robot.to_owned(), (out, Instant::now()));
+                }
             }
         }
     }
 
-    /// Handles `first` and what has queued up behind it before going back to select: at a
-    /// thousand robots the per-wake-up cost, not the inference, is what falls behind.
-    async fn states(&mut self, first: Delivery<RobotState>) {
+    /// Handles a batch of waiting states, a robot at a time in turn, before going back to
+    /// select: at a thousand robots the per-wake-up cost, not the inference, is what falls
+    /// behind.
+    async fn states(&mut self) {
+        let mut batch = std::mem::take(&mut self.batch);
+        self.ports.states.take(&mut batch, STATE_BATCH);
         let clock = self.cloud.clock();
-        let mut next = Some(first);
-        for _ in 0..STATE_BATCH {
-            let Some(d) = next.take() else { break };
+        for d in batch.drain(..) {
             if let Some(update) = self.cloud.infer(clock, d)
                 && let Some(out) = self.outlets.get(&update.intent.robot)
             {
@@ -569,8 +573,8 @@ impl Pump {
                 let planned = out.plan.put(&update.plan).await;
                 self.cloud.published(sent.is_ok() && planned.is_ok());
             }
-            next = self.ports.states.try_recv();
         }
+        self.batch = batch;
     }
 
     async fn trial_ended(&mut self, d: &Delivery<TrialResult>) {
@@ -689,8 +693,12 @@ impl Pump {
     }
 
     async fn report(&mut self) {
+        self.retired
+            .retain(|_, (_, left)| left.elapsed() < RETIRED_FOR);
+        self.cloud.counts.no_token += self.ports.states.take_unregistered();
         let b = &self.background;
         let mut counters = self.cloud.counters();
+        counters.push(counter("presence.dropped", self.ports.presence.dropped()));
         counters.push(counter(
             "library.learning_superseded",
             b.superseded.load(Ordering::Relaxed),
@@ -706,6 +714,9 @@ impl Pump {
 
 /// Most states handled per wake-up of the loop.
 const STATE_BATCH: usize = 256;
+
+/// How long the outlets of a robot that left are kept for its return.
+const RETIRED_FOR: Duration = Duration::from_secs(10);
 
 /// When a batch of states is handled.
 #[derive(Debug, Clone, Copy)]

@@ -82,6 +82,16 @@ pub const ROUTER_PORT: u16 = 7450;
 /// A robot machine's router config, in its directory.
 const ROUTER_FILE: &str = "router.json5";
 
+/// The control-loop rate of every robot the site's configs run, Hz: each tick publishes a
+/// state.
+const ROBOT_RATE_HZ: f64 = 500.0;
+
+/// How far over its node's own rate the router lets a stream run. Zenoh's downsampling
+/// passes a message only if the last one it passed on the same rule and link came at least
+/// 1/freq before: a strict minimum interval, not a budget, so a stream at its nominal rate
+/// needs room for jitter, and twice the rate keeps every message of a steady stream.
+const RATE_MARGIN: f64 = 2.0;
+
 /// What a site is made of, as `atmas deploy certs` is told it; kept in the site's directory
 /// (`site.toml`), from which the site grows and its machines are revoked.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -546,6 +556,7 @@ impl Site {
             config["listen"] = json!({ "endpoints": [format!("quic/0.0.0.0:{ROUTER_PORT}")] });
             config["access_control"] = self.access_control();
             config["low_pass_filter"] = self.low_pass_filter();
+            config["downsampling"] = self.downsampling();
             format!(
                 "// The cloud server's Zenoh session, the router of site {site}: robots and \
                  stations connect to it\n// over QUIC with mutual TLS, and its access control gives \
@@ -680,6 +691,54 @@ impl Site {
             query::<VersionsRequest>("versions query", vec![k.versions("*")]),
             query::<ExportRequest>("export query", vec![k.export("*")]),
         ])
+    }
+
+    /// The router's rate limits on what each machine streams, a rule per machine's key: a
+    /// machine flooding a stream is cut down to its node's rate, with a margin, before the
+    /// router forwards it or the cloud reads it, so no other machine's traffic waits behind
+    /// it. Only streams whose next message supersedes the last are limited; events (a path's
+    /// change, a scene, a trial's start or end, an autonomy request and with it the e-stop,
+    /// demonstrations and queries) are never dropped for coming close behind another.
+    fn downsampling(&self) -> Value {
+        let k = &self.keys;
+        // The rates the nodes run at with the configs made here.
+        let (edge, station) = (
+            atmas_edge::EdgeConfig::default(),
+            atmas_operator::OperatorConfig::default(),
+        );
+        let camera_hz = edge.camera.rate_hz;
+        let teleop_hz = f64::from(station.console.max_inputs_per_s);
+        let heartbeat_hz = 1.0 / atmas_operator::HEARTBEAT_PERIOD.as_secs_f64();
+        let rule = |key: String, hz: f64| json!({ "key_expr": key, "freq": hz * RATE_MARGIN });
+        let items = self.machines.iter().filter_map(|m| {
+            if self.is_revoked(&m.dir) {
+                return None;
+            }
+            let rules = match &m.role {
+                Role::Robot(r) => vec![
+                    rule(k.robot(r, Topic::State), ROBOT_RATE_HZ),
+                    rule(k.robot(r, Topic::CameraLeft), camera_hz),
+                    rule(k.robot(r, Topic::CameraRight), camera_hz),
+                    rule(k.health(NodeKind::Edge, r), 1.0 / edge.health_period_s),
+                ],
+                Role::Station { id, robot } => vec![
+                    rule(k.station(robot, Topic::Teleop, id), teleop_hz),
+                    rule(k.station(robot, Topic::Heartbeat, id), heartbeat_hz),
+                    rule(
+                        k.health(NodeKind::Operator, id),
+                        1.0 / station.health_period_s,
+                    ),
+                ],
+                Role::Cloud | Role::Admin | Role::Recorder => return None,
+            };
+            Some(json!({
+                "id": m.dir,
+                "flows": ["ingress"],
+                "messages": ["put"],
+                "rules": rules,
+            }))
+        });
+        Value::Array(items.collect())
     }
 
     /// What a machine of `role` may send (ingress) and be sent (egress).
@@ -861,7 +920,7 @@ impl Site {
             }
             Role::Robot(r) => {
                 let _ = writeln!(t, "[edge]\nsite = \"{site}\"\nrobot = \"{r}\"");
-                let _ = writeln!(t, "rate_hz = 500.0");
+                let _ = writeln!(t, "rate_hz = {ROBOT_RATE_HZ:?}");
                 let _ = writeln!(
                     t,
                     "# A restarted edge stays stopped if it was stopped: the latch outlives the process."
@@ -1407,6 +1466,73 @@ mod tests {
             .count();
         // Teleop, autonomy, heartbeat and reset, each station's own.
         assert_eq!(own_commands, 4 * stations);
+    }
+
+    #[test]
+    fn every_machines_streams_are_rate_limited_at_its_own_rate_and_no_event_is() {
+        let site = example();
+        let config = json5_body(&site.zenoh(&site.machines[0]));
+        assert_eq!(site.machines[0].role, Role::Cloud);
+        let items = config["downsampling"]
+            .as_array()
+            .expect("downsampling rules");
+        let k = &site.keys;
+        for m in &site.machines {
+            let item = items.iter().find(|i| i["id"] == m.dir.as_str());
+            let (Role::Robot(_) | Role::Station { .. }) = &m.role else {
+                assert!(item.is_none(), "{} streams nothing", m.dir);
+                continue;
+            };
+            let item = item.expect("a machine's rules");
+            assert_eq!(item["flows"], json!(["ingress"]));
+            assert_eq!(item["messages"], json!(["put"]));
+            let rules: Vec<(&str, f64)> = item["rules"]
+                .as_array()
+                .expect("rules")
+                .iter()
+                .map(|r| {
+                    (
+                        r["key_expr"].as_str().expect("a key"),
+                        r["freq"].as_f64().expect("Hz"),
+                    )
+                })
+                .collect();
+            let written: Vec<String> = site
+                .grants(&m.role)
+                .into_iter()
+                .filter(|g| g.flow == "ingress" && g.messages.contains(&"put"))
+                .flat_map(|g| g.keys)
+                .collect();
+            for (key, _) in &rules {
+                assert!(
+                    written.iter().any(|w| w == key),
+                    "{}: a rule on {key}, which it does not write",
+                    m.dir
+                );
+            }
+            let expected: Vec<(String, f64)> = match &m.role {
+                Role::Robot(r) => vec![
+                    (k.robot(r, Topic::State), 2.0 * ROBOT_RATE_HZ),
+                    (k.robot(r, Topic::CameraLeft), 60.0),
+                    (k.robot(r, Topic::CameraRight), 60.0),
+                    (k.health(NodeKind::Edge, r), 2.0),
+                ],
+                Role::Station { id, robot } => vec![
+                    (k.station(robot, Topic::Teleop, id), 400.0),
+                    (k.station(robot, Topic::Heartbeat, id), 20.0),
+                    (k.health(NodeKind::Operator, id), 2.0),
+                ],
+                _ => unreachable!("streams only from robots and stations"),
+            };
+            let got: Vec<(String, f64)> = rules.iter().map(|&(k, f)| (k.to_owned(), f)).collect();
+            assert_eq!(got, expected, "{}", m.dir);
+            // The e-stop travels as an autonomy request: nothing may drop it.
+            if let Role::Station { id, robot } = &m.role {
+                let autonomy = k.station(robot, Topic::Autonomy, id);
+                assert!(written.contains(&autonomy));
+                assert!(rules.iter().all(|(key, _)| *key != autonomy));
+            }
+        }
     }
 
     fn ros2(connect: &[&str]) -> Result<Site, Error> {

@@ -16,7 +16,7 @@ use crate::Error;
 
 /// Time between heartbeats: ten a second, so that the edge's 200 ms supervision deadline
 /// survives a lost or late one.
-pub(crate) const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
+pub const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
 
 /// A failing heartbeat is logged at most this often: at 10 Hz a lost bus would otherwise
 /// flood the log with one line per beat.

@@ -38,6 +38,7 @@ mod snapshot;
 mod study;
 mod tracker;
 
+pub use command::HEARTBEAT_PERIOD;
 pub use config::{ConsoleConfig, InputConfig, OperatorConfig};
 pub use console::access::{BadToken, ConsoleToken};
 pub use error::Error;

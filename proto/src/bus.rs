@@ -571,13 +571,24 @@ impl<M: Message> Listener<M> {
         key: Key<M>,
         take: impl Fn(M) -> bool + Send + Sync + 'static,
     ) -> Result<Self, Error> {
+        Self::declare_keyed(session, key, move |_, msg| take(msg)).await
+    }
+
+    /// As [`Listener::declare`], with the key each message arrived on, for a consumer that
+    /// sorts messages by their sender's key.
+    pub async fn declare_keyed(
+        session: &Session,
+        key: Key<M>,
+        take: impl Fn(&KeyExpr<'static>, M) -> bool + Send + Sync + 'static,
+    ) -> Result<Self, Error> {
         let stats = Arc::new(SubscriptionStats::of::<M>());
         let counting = Arc::clone(&stats);
         let inner = session
             .declare_subscriber(key.into_string())
             .callback(move |sample| {
-                if let Ok(msg) = counting.decode::<M>(sample.key_expr().as_str(), sample.payload())
-                    && !take(msg)
+                let key = sample.key_expr();
+                if let Ok(msg) = counting.decode::<M>(key.as_str(), sample.payload())
+                    && !take(key, msg)
                 {
                     counting.overflow.fetch_add(1, Ordering::Relaxed);
                 }

@@ -7,6 +7,7 @@
 
 mod access;
 mod faults;
+mod flood;
 mod lifecycle;
 mod net;
 mod ros2;
