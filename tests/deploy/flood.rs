@@ -1,6 +1,14 @@
-//! A fair share for every machine: a stolen robot computer flooding its state at fifty times
-//! its rate and flapping its liveliness token, with its own certificate, while the other
-//! robot's intents keep their rate and the router (the cloud's process) stays bounded.
+//! A fair share for every machine: a stolen robot computer, with its own certificate,
+//! flooding its state at fifty times its rate and flapping its liveliness token as fast as it
+//! can, while the other robot's intents keep their rate and the router (the cloud's process)
+//! stays bounded.
+//!
+//! Against the cloud and router of before (commit 65a8fc9: one queue for every robot's
+//! states, an unbounded queue of presence changes, three declarations a flap, no rate rules)
+//! the same attack (25,000 states and 8,200 flaps a second) left the other robot 0.13 intents
+//! a second of its 10 and grew the router from 43 to 58 MB in 15 s. A hundred flaps a second
+//! did not: that is why the token flaps unpaced. The states are paced, so the thief, on the
+//! same two cores as the site here, does not starve the site of CPU instead.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -12,7 +20,8 @@ use atmas_proto::time::now_ns;
 
 use crate::site::*;
 
-/// The deployed robots' state rate (`rate_hz` in their `atmas.toml`), and the flood's.
+/// The deployed robots' state rate (`rate_hz` in their `atmas.toml`), and the least the
+/// flood must reach.
 const ROBOT_RATE_HZ: f64 = 500.0;
 const FLOOD_HZ: f64 = 50.0 * ROBOT_RATE_HZ;
 /// Each span intents are counted over.
@@ -59,7 +68,7 @@ fn a_robot_flooding_its_state_and_flapping_its_token_starves_no_other_robot() {
         let rss_before = rss(cloud);
 
         // The stolen computer of panda-1, its real node stopped: states as valid as a real
-        // robot's, fifty times too many, and a token that comes and goes.
+        // robot's, fifty times too many, and a token that comes and goes as fast as it can.
         let thief = Arc::new(site.session(EDGE_A).await);
         let publisher = Publisher::declare(&thief, site.keys.port(ROBOT_A, port::STATE))
             .await
@@ -98,10 +107,10 @@ fn a_robot_flooding_its_state_and_flapping_its_token_starves_no_other_robot() {
                         .declare_token(alive.clone())
                         .await
                         .expect("panda-1's token");
-                    tokio::time::sleep(Duration::from_millis(2)).await;
+                    tokio::task::yield_now().await;
                     token.undeclare().await.expect("the token undeclared");
                     flaps.fetch_add(1, Ordering::Relaxed);
-                    tokio::time::sleep(Duration::from_millis(2)).await;
+                    tokio::task::yield_now().await;
                 }
             }
         });
@@ -130,17 +139,17 @@ fn a_robot_flooding_its_state_and_flapping_its_token_starves_no_other_robot() {
             "the test flooded only {sent_hz:.0} states/s of {FLOOD_HZ}"
         );
         assert!(
-            flaps_hz >= 50.0,
+            flaps_hz >= 1_000.0,
             "the token flapped only {flaps_hz:.0} times a second"
         );
         assert!(
             flooded >= 0.95 * steady,
             "panda-2's intents fell from {steady:.1}/s to {flooded:.1}/s under panda-1's flood"
         );
-        // Fifteen seconds of the flood unbounded would be hundreds of megabytes.
+        // The cloud of before grew 15 MB in these 15 s; this one 1 MB.
         let growth = rss_after.saturating_sub(rss_filled);
         assert!(
-            growth < 32 << 20,
+            growth < 6 << 20,
             "the router grew {} MB in {SPAN:?} of flood",
             growth >> 20
         );
