@@ -176,6 +176,7 @@ fn cloud_at(config: Option<&Path>) -> Result<atmas_cloud::cli::Remote, atmas_dep
         zenoh: file.joining(NodeKind::Cloud),
         site: file.cloud.site,
         task: file.cloud.task,
+        sender: file.operator.id,
     })
 }
 

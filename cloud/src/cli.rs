@@ -176,6 +176,9 @@ pub struct Remote {
     pub site: String,
     /// The motion library's task.
     pub task: String,
+    /// Whom demonstrations are sent as (`library/<task>/demos/<sender>`): the quota they
+    /// count against.
+    pub sender: String,
 }
 
 /// Runs `what`; a command against the running cloud finds it with `locate`, given the node
@@ -323,7 +326,13 @@ where
     let remote = locate(args.config.as_deref()).map_err(|e| Error::Config(Box::new(e)))?;
     let keys = Keys::new(&remote.site)?;
     let session = bus::open(&remote.zenoh).await.map_err(Error::Open)?;
-    let result = call(&LibraryClient::new(&session, keys, &remote.task)).await;
+    let result = call(&LibraryClient::new(
+        &session,
+        keys,
+        &remote.task,
+        &remote.sender,
+    ))
+    .await;
     bus::close(&session, CLOSE_TIMEOUT).await;
     Ok(result?)
 }

@@ -22,6 +22,7 @@ pub struct LibraryClient<'a> {
     session: &'a Session,
     keys: Keys,
     task: String,
+    sender: String,
 }
 
 impl<'a> LibraryClient<'a> {
@@ -30,18 +31,22 @@ impl<'a> LibraryClient<'a> {
     /// How long one try waits for the reply.
     const TRY: Duration = Duration::from_secs(2);
 
-    /// The library of `task` at the site `keys` name, over `session`.
-    pub fn new(session: &'a Session, keys: Keys, task: &str) -> Self {
+    /// The library of `task` at the site `keys` name, over `session`, sending
+    /// demonstrations as `sender`: the quota they count against, and in a deployment the
+    /// name the session's certificate may send as.
+    pub fn new(session: &'a Session, keys: Keys, task: &str, sender: &str) -> Self {
         Self {
             session,
             keys,
             task: task.to_owned(),
+            sender: sender.to_owned(),
         }
     }
 
     /// Stores `demo`; the receipt says under which id and how many the goal now has.
     pub async fn store(&self, demo: &Demonstration) -> Result<DemoReceipt, Error> {
-        self.ask(&self.keys.demos_service(&self.task), demo).await
+        let key = self.keys.demos_service(&self.task, &self.sender);
+        self.ask(&key, demo).await
     }
 
     /// Every stored demonstration.

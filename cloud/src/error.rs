@@ -20,10 +20,10 @@ pub enum Error {
     #[error("busy: {0}")]
     Busy(String),
     /// The sender used up its quota.
-    #[error("quota: operator {operator:?} {limit}")]
+    #[error("quota: sender {sender:?} {limit}")]
     Quota {
-        /// The operator the demonstration names.
-        operator: String,
+        /// Who sent the demonstration, as its key names them.
+        sender: String,
         /// Which limit, and what it is.
         limit: String,
     },

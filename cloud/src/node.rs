@@ -129,8 +129,9 @@ impl Ports {
         let presence = Presence::declare(session, keys).await?;
         let registry = Queryable::declare(session, keys.registry_service(), 64).await?;
         let library = Queryable::declare(session, keys.library_service(task), 64).await?;
-        let demos = Queryable::declare(session, keys.demos_service(task), 256).await?;
-        let demo_puts = Subscription::declare(session, keys.demos_port(task), 256).await?;
+        // Every sender's, each counted against the sender its key names.
+        let demos = Queryable::declare(session, keys.demos_service(task, "*"), 256).await?;
+        let demo_puts = Subscription::declare(session, keys.demos_port(task, "*"), 256).await?;
         let versions = Queryable::declare(session, keys.versions_service(task), 16).await?;
         let export = Queryable::declare(session, keys.export_service(task), 16).await?;
         Ok(Self {
@@ -507,7 +508,7 @@ impl Pump {
                     }
                 }
                 Some(d) = p.demo_puts.recv() => {
-                    if let Some((job, e)) = self.enqueue(Job::Put(d.msg)) {
+                    if let Some((job, e)) = self.enqueue(Job::Put(d)) {
                         tracing::debug!("demonstration {} refused: {e}", job.demo().id);
                     }
                 }
@@ -763,7 +764,7 @@ async fn reply<Req, Rep: atmas_proto::wire::Message>(
     }
 }
 
-/// Queues `job` for the store writer if its operator's quota and the queue have room;
+/// Queues `job` for the store writer if its sender's quota and the queue have room;
 /// otherwise hands it back with the refusal, counted.
 fn enqueue(
     jobs: &mpsc::Sender<Job>,
@@ -772,14 +773,14 @@ fn enqueue(
     config: &CloudConfig,
     job: Job,
 ) -> Option<(Job, Error)> {
-    let operator = job.demo().operator.clone();
+    let sender = job.sender().to_owned();
     let mut q = quotas.lock().unwrap_or_else(|e| e.into_inner());
-    if let Err(why) = q.admit(&operator, Instant::now()) {
+    if let Err(why) = q.admit(&sender, Instant::now()) {
         let e = match why {
             quota::Refused::Rate => {
                 DemoCounts::bump(&counts.quota_rate);
                 Error::Quota {
-                    operator,
+                    sender,
                     limit: format!(
                         "sent its {} demonstrations of the minute already",
                         config.demos_per_minute
@@ -789,7 +790,7 @@ fn enqueue(
             quota::Refused::Pending => {
                 DemoCounts::bump(&counts.quota_pending);
                 Error::Quota {
-                    operator,
+                    sender,
                     limit: format!(
                         "has {} demonstrations waiting to be stored already",
                         config.demos_pending_per_operator
@@ -799,7 +800,7 @@ fn enqueue(
             quota::Refused::Operators => {
                 DemoCounts::bump(&counts.quota_operators);
                 Error::Busy(format!(
-                    "{} operators have demonstrations under way; try again later",
+                    "{} senders have demonstrations under way; try again later",
                     quota::MAX_OPERATORS
                 ))
             }
@@ -809,7 +810,7 @@ fn enqueue(
     match jobs.try_send(job) {
         Ok(()) => None,
         Err(TrySendError::Full(job) | TrySendError::Closed(job)) => {
-            q.release(&operator, true);
+            q.release(&sender, true);
             DemoCounts::bump(&counts.busy);
             Some((
                 job,

@@ -1,9 +1,12 @@
 //! Per-sender quotas on demonstrations.
 //!
-//! The only sender identity a demonstration carries is its `operator`; who may send at all is
-//! Zenoh's access control. So the quotas hold one operator to its share (a rate and a number
-//! waiting for the store writer), and a bound on how many operators are tracked keeps a sender
-//! that makes up a new name for every demonstration from growing the table.
+//! A sender is the last chunk of the key a demonstration came on
+//! (`library/<task>/demos/<sender>`), which the router's access control lets only that
+//! sender's certificate write: the `operator` a demonstration names is the person who showed
+//! it, any name at all, and counts for nothing here. The quotas hold one sender to its share
+//! (a rate and a number waiting for the store writer), and a bound on how many senders are
+//! tracked keeps a site without access control, where anyone can make up a new sender for
+//! every demonstration, from growing the table.
 
 use std::collections::HashMap;
 use std::time::Instant;

@@ -5,7 +5,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use atmas_proto::bus::Request;
+use atmas_proto::bus::{Delivery, Request};
 use atmas_proto::msg::{
     DemoReceipt, Demonstration, Goal, LibraryVersion, LibraryVersions, MotionLibrary,
 };
@@ -191,15 +191,25 @@ pub(crate) enum Job {
     /// Sent as a query: answered with the receipt or the refusal.
     Query(Request<Demonstration, DemoReceipt>),
     /// Sent as a plain put: nobody to answer.
-    Put(Demonstration),
+    Put(Delivery<Demonstration>),
 }
 
 impl Job {
     pub(crate) fn demo(&self) -> &Demonstration {
         match self {
             Job::Query(r) => &r.body,
-            Job::Put(d) => d,
+            Job::Put(d) => &d.msg,
         }
+    }
+
+    /// Who sent it, as its key says: the last chunk of `library/<task>/demos/<sender>`, the
+    /// only keys the node listens on for them.
+    pub(crate) fn sender(&self) -> &str {
+        let key = match self {
+            Job::Query(r) => r.key(),
+            Job::Put(d) => d.key.as_str(),
+        };
+        key.rsplit('/').next().unwrap_or(key)
     }
 
     /// Answers the query, if any, with `answer`.
@@ -265,14 +275,14 @@ pub(crate) async fn writer(
 ) {
     while let Some(job) = jobs.recv().await {
         let store = Arc::clone(&store);
-        let (id, operator) = (job.demo().id.clone(), job.demo().operator.clone());
+        let (id, sender) = (job.demo().id.clone(), job.sender().to_owned());
         // Released before the answer, so that a sender waiting for it and sending the next at
         // once finds its place free.
         let release = || {
             quotas
                 .lock()
                 .unwrap_or_else(|e| e.into_inner())
-                .release(&operator, false)
+                .release(&sender, false)
         };
         let checked = match refusal(&goals, job.demo()) {
             // The reason names the demonstration.

@@ -82,6 +82,9 @@ pub const ROUTER_PORT: u16 = 7450;
 /// A robot machine's router config, in its directory.
 const ROUTER_FILE: &str = "router.json5";
 
+/// The administrator's name as a sender of demonstrations.
+const ADMIN: &str = "admin";
+
 /// The control-loop rate of every robot the site's configs run, Hz: each tick publishes a
 /// state.
 const ROBOT_RATE_HZ: f64 = 500.0;
@@ -283,7 +286,7 @@ impl Site {
             });
         }
         machines.push(Machine {
-            dir: "admin".into(),
+            dir: ADMIN.into(),
             role: Role::Admin,
         });
         machines.push(Machine {
@@ -665,7 +668,7 @@ impl Site {
         let demos = limit(
             "demonstrations",
             &["put", "query"],
-            vec![k.demos("*")],
+            vec![k.demos("*", "*")],
             Demonstration::MAX_BYTES,
         );
         Value::Array(vec![
@@ -863,14 +866,21 @@ impl Site {
         ]
     }
 
-    /// The administrator teaches and reads the motion library.
+    /// The administrator teaches and reads the motion library. Its demonstrations go on
+    /// keys ending in its own name, the quota the cloud holds them to.
     fn admin_grants(&self) -> Vec<Grant> {
         let k = &self.keys;
         let library = format!("atmas/{}/library/**", k.site());
-        let mut queried = vec![library.clone(), k.registry()];
-        queried.sort();
+        let demos = k.demos("*", ADMIN);
+        let queried = vec![
+            k.library("*"),
+            demos.clone(),
+            k.versions("*"),
+            k.export("*"),
+            k.registry(),
+        ];
         vec![
-            Grant::ingress("sends demonstrations", &["put"], vec![k.demos("*")]),
+            Grant::ingress("sends demonstrations", &["put"], vec![demos]),
             Grant::ingress("asks", &["query"], queried.clone()),
             Grant::ingress(
                 "watches the library",
@@ -958,7 +968,13 @@ impl Site {
                 );
             }
             // `atmas motion` and `atmas record` read the site from the operator table.
-            Role::Admin | Role::Recorder => {
+            Role::Admin => {
+                let _ = writeln!(
+                    t,
+                    "[operator]\nsite = \"{site}\"\n# The sender its demonstrations go as, which its certificate may use alone.\nid = \"{ADMIN}\""
+                );
+            }
+            Role::Recorder => {
                 let _ = writeln!(t, "[operator]\nsite = \"{site}\"");
             }
         }

@@ -617,6 +617,11 @@ pub struct Request<Req, Rep> {
 }
 
 impl<Req, Rep: Message> Request<Req, Rep> {
+    /// The key the query was sent on.
+    pub fn key(&self) -> &str {
+        self.query.key_expr().as_str()
+    }
+
     /// Answers with `reply`.
     pub async fn reply(self, reply: &Rep) -> Result<(), Error> {
         let bytes = wire::encode(reply)?;

@@ -14,7 +14,7 @@
 //! | `atmas/<site>/robot/<robot>/reset/<station>` | [`ResetRequest`](crate::msg::ResetRequest) in, [`ResetDone`](crate::msg::ResetDone) out (queryable) |
 //! | `atmas/<site>/robot/<robot>/alive` | liveliness token of the robot's edge |
 //! | `atmas/<site>/library/<task>` | [`MotionLibrary`](crate::msg::MotionLibrary) (also a queryable) |
-//! | `atmas/<site>/library/<task>/demos` | [`Demonstration`](crate::msg::Demonstration) in, [`DemoReceipt`](crate::msg::DemoReceipt) out (queryable) |
+//! | `atmas/<site>/library/<task>/demos/<sender>` | [`Demonstration`](crate::msg::Demonstration) in, [`DemoReceipt`](crate::msg::DemoReceipt) out (queryable); `<sender>` is whose quota it counts against |
 //! | `atmas/<site>/library/<task>/versions` | [`VersionsRequest`](crate::msg::VersionsRequest) in, [`LibraryVersions`](crate::msg::LibraryVersions) out (queryable) |
 //! | `atmas/<site>/library/<task>/export` | [`ExportRequest`](crate::msg::ExportRequest) in, [`DemoSet`](crate::msg::DemoSet) out (queryable) |
 //! | `atmas/<site>/registry` | [`RegistrySnapshot`](crate::msg::RegistrySnapshot) (queryable) |
@@ -403,9 +403,17 @@ impl Keys {
         format!("{ROOT}/{}/library/{task}", self.site)
     }
 
-    /// `atmas/<site>/library/<task>/demos`.
-    pub fn demos(&self, task: &str) -> String {
-        format!("{}/demos", self.library(task))
+    /// `atmas/<site>/library/<task>/demos/<sender>`: demonstrations `sender` sends. The
+    /// cloud counts them against the sender the key names, which the router's access control
+    /// ties to a certificate, never against a name the payload gives.
+    pub fn demos(&self, task: &str, sender: &str) -> String {
+        format!("{}/demos/{sender}", self.library(task))
+    }
+
+    /// The sender of a demonstration that came on `key`, if `key` is one of `task`'s.
+    pub fn demos_sender<'k>(&self, task: &str, key: &'k str) -> Option<&'k str> {
+        let sender = key.strip_prefix(self.demos(task, "").as_str())?;
+        (!sender.is_empty() && !sender.contains('/')).then_some(sender)
     }
 
     /// `atmas/<site>/library/<task>/versions`.
@@ -488,14 +496,15 @@ impl Keys {
         Service::raw(self.library(task))
     }
 
-    /// Demonstrations of `task` put without asking for a receipt.
-    pub fn demos_port(&self, task: &str) -> Key<Demonstration> {
-        Key::raw(self.demos(task))
+    /// `sender`'s demonstrations of `task` (`*`: everyone's), put without asking for a
+    /// receipt.
+    pub fn demos_port(&self, task: &str, sender: &str) -> Key<Demonstration> {
+        Key::raw(self.demos(task, sender))
     }
 
-    /// Demonstrations of `task`, each answered with a receipt.
-    pub fn demos_service(&self, task: &str) -> Service<Demonstration, DemoReceipt> {
-        Service::raw(self.demos(task))
+    /// `sender`'s demonstrations of `task` (`*`: everyone's), each answered with a receipt.
+    pub fn demos_service(&self, task: &str, sender: &str) -> Service<Demonstration, DemoReceipt> {
+        Service::raw(self.demos(task, sender))
     }
 
     /// The version history of `task`'s library.
@@ -551,7 +560,18 @@ mod tests {
         );
         assert_eq!(k.every_robot(Topic::Alive), "atmas/lab/robot/*/alive");
         assert_eq!(k.library("pick"), "atmas/lab/library/pick");
-        assert_eq!(k.demos("pick"), "atmas/lab/library/pick/demos");
+        assert_eq!(
+            k.demos("pick", "admin"),
+            "atmas/lab/library/pick/demos/admin"
+        );
+        assert_eq!(
+            k.demos_sender("pick", &k.demos("pick", "admin")),
+            Some("admin")
+        );
+        assert_eq!(k.demos_sender("pick", &k.demos("pick", "*")), Some("*"));
+        assert_eq!(k.demos_sender("pick", &k.demos("place", "admin")), None);
+        assert_eq!(k.demos_sender("pick", "atmas/lab/library/pick/demos"), None);
+        assert_eq!(k.demos_sender("pick", &k.demos("pick", "a/b")), None);
         assert_eq!(k.registry(), "atmas/lab/registry");
         assert_eq!(k.health(NodeKind::Cloud, "c1"), "atmas/lab/health/cloud/c1");
     }
@@ -650,8 +670,8 @@ mod tests {
         );
         assert_eq!(k.library_port("pick").as_str(), k.library("pick"));
         assert_eq!(k.library_service("pick").as_str(), k.library("pick"));
-        assert_eq!(k.demos_port("pick").as_str(), k.demos("pick"));
-        assert_eq!(k.demos_service("pick").as_str(), k.demos("pick"));
+        assert_eq!(k.demos_port("pick", "a").as_str(), k.demos("pick", "a"));
+        assert_eq!(k.demos_service("pick", "a").as_str(), k.demos("pick", "a"));
         assert_eq!(k.versions_service("pick").as_str(), k.versions("pick"));
         assert_eq!(k.export_service("pick").as_str(), k.export("pick"));
         assert_eq!(k.registry_service().as_str(), k.registry());

@@ -64,14 +64,17 @@ fn forgeries(k: &Keys) -> Vec<(&'static str, String, Vec<String>)> {
                 from(ROBOT_A, Topic::Autonomy, STATION_B),
                 from(ROBOT_A, Topic::Heartbeat, STATION_B),
                 a(Topic::Teleop),
-                k.demos(TASK),
+                k.demos(TASK, STATION),
+                k.demos(TASK, ADMIN),
                 k.library(TASK),
             ],
         ),
         (
             ADMIN,
-            k.demos(TASK),
+            k.demos(TASK, ADMIN),
             vec![
+                // Demonstrations as another sender: the quota is the key's.
+                k.demos(TASK, STATION),
                 from(ROBOT_A, Topic::Teleop, STATION),
                 a(Topic::State),
                 k.library(TASK),
@@ -126,7 +129,8 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
         tap.clear();
         let heartbeat_a = k.station(ROBOT_A, Topic::Heartbeat, STATION);
         let health_s1 = k.health(NodeKind::Operator, STATION);
-        for key in [&teleop_a, &heartbeat_a, &health_s1, &k.demos(TASK)] {
+        let demos = k.demos(TASK, ADMIN);
+        for key in [&teleop_a, &heartbeat_a, &health_s1, &demos] {
             put(&recorder, key, marked(RECORDER, key)).await;
         }
         put(&station, &health_s1, marked(OPERATOR, &health_s1)).await;
@@ -135,7 +139,7 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
         })
         .await;
         tokio::time::sleep(Duration::from_millis(300)).await;
-        for key in [&teleop_a, &heartbeat_a, &health_s1, &k.demos(TASK)] {
+        for key in [&teleop_a, &heartbeat_a, &health_s1, &demos] {
             assert!(
                 !tap.saw(key, &marked(RECORDER, key)),
                 "the recorder's certificate published on {key}"
@@ -148,6 +152,8 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
         let fits = marked(OPERATOR, &teleop_a);
         tap.clear();
         put(&station, &teleop_a, too_long.clone()).await;
+        // Not sooner than a console sends: the router's rate rule would drop it too.
+        tokio::time::sleep(Duration::from_millis(50)).await;
         put(&station, &teleop_a, fits.clone()).await;
         eventually("the station's short payload", || tap.saw(&teleop_a, &fits)).await;
         tokio::time::sleep(Duration::from_millis(300)).await;
@@ -235,16 +241,22 @@ fn each_certificate_reaches_only_its_own_machines_keys() {
             "the station rolled back: {by_station:?}"
         );
         let stored: Result<DemoReceipt, _> =
-            bus::query(&station, &k.demos_service(TASK), &demo(1000), ask).await;
+            bus::query(&station, &k.demos_service(TASK, STATION), &demo(1000), ask).await;
         assert!(
             stored.is_err(),
             "the station sent a demonstration: {stored:?}"
         );
         let admin = site.session(ADMIN).await;
         let by_admin = demo(1001);
+        let as_station: Result<DemoReceipt, _> =
+            bus::query(&admin, &k.demos_service(TASK, STATION), &demo(1002), ask).await;
+        assert!(
+            matches!(as_station, Err(atmas_proto::Error::NoReply { .. })),
+            "the admin sent a demonstration as s1: {as_station:?}"
+        );
         let receipt: DemoReceipt = bus::query(
             &admin,
-            &k.demos_service(TASK),
+            &k.demos_service(TASK, ADMIN),
             &by_admin,
             Duration::from_secs(10),
         )

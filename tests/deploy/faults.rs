@@ -265,7 +265,7 @@ fn the_cloud_killed_during_library_updates_loses_no_acknowledged_demonstration()
         site.start(CLOUD);
         let admin = site.session(ADMIN).await;
         let k = site.keys.clone();
-        let key = k.demos_service("pick");
+        let key = k.demos_service("pick", ADMIN);
         const DEMOS: usize = 150;
         let acked = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
         let sending = Arc::new(AtomicBool::new(true));

@@ -163,7 +163,12 @@ async fn every_node_counts_bad_payloads_and_keeps_working() {
             },
         ],
     };
-    publish_raw(observer, &keys.demos("pick"), &bad_payloads(&bad_demo)).await;
+    publish_raw(
+        observer,
+        &keys.demos("pick", "tester"),
+        &bad_payloads(&bad_demo),
+    )
+    .await;
 
     // A camera frame that is a valid message but no JPEG: the console counts it and skips it.
     let frames = bus::Publisher::declare(observer, keys.port("panda-1", port::CAMERA_LEFT))
@@ -685,9 +690,9 @@ async fn hostile_payloads_on_every_key_are_counted_and_the_nodes_keep_running() 
     // The cloud's demonstrations come as puts and as queries.
     let payloads = hostile::<Demonstration>(&demo, 11);
     let demo_classes = classes::<Demonstration>(&payloads);
-    put_all(observer, &keys.demos("pick"), &payloads).await;
+    put_all(observer, &keys.demos("pick", "tester"), &payloads).await;
     cloud_wants.extend(expect("demos.put", &demo_classes));
-    refused_all::<Demonstration>(observer, &keys.demos("pick"), &payloads).await;
+    refused_all::<Demonstration>(observer, &keys.demos("pick", "tester"), &payloads).await;
     cloud_wants.extend(expect("demos.query", &demo_classes));
 
     // Every queryable refuses each with its reason.

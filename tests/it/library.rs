@@ -44,7 +44,7 @@ async fn submit(
 ) -> Result<DemoReceipt, Error> {
     bus::query(
         session,
-        &keys.demos_service(TASK),
+        &keys.demos_service(TASK, "tester"),
         demo,
         Duration::from_secs(10),
     )
@@ -54,7 +54,7 @@ async fn submit(
 /// Sends raw bytes as a demonstration query, for payloads a valid sender cannot encode.
 async fn submit_raw(session: &Session, keys: &Keys, bytes: Vec<u8>) -> String {
     let replies = session
-        .get(keys.demos(TASK))
+        .get(keys.demos(TASK, "tester"))
         .payload(bytes)
         .timeout(Duration::from_secs(10))
         .await

@@ -145,7 +145,7 @@ async fn a_killed_cloud_keeps_every_acknowledged_demonstration() {
     for i in 0..5 {
         let receipt: DemoReceipt = bus::query(
             &observer,
-            &keys.demos_service("pick"),
+            &keys.demos_service("pick", "tester"),
             &demo(i),
             Duration::from_secs(10),
         )

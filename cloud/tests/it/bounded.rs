@@ -133,7 +133,17 @@ async fn submit(
     keys: &Keys,
     demo: &Demonstration,
 ) -> Result<DemoReceipt, Error> {
-    bus::query(session, &keys.demos_service(TASK), demo, PATIENCE).await
+    submit_as(session, keys, "tester", demo).await
+}
+
+/// Sends `demo` on `sender`'s key: the quota it counts against.
+async fn submit_as(
+    session: &Session,
+    keys: &Keys,
+    sender: &str,
+    demo: &Demonstration,
+) -> Result<DemoReceipt, Error> {
+    bus::query(session, &keys.demos_service(TASK, sender), demo, PATIENCE).await
 }
 
 fn refusal(result: Result<DemoReceipt, Error>) -> String {
@@ -573,7 +583,7 @@ async fn a_rollback_while_learning_is_pending_is_not_undone_and_the_learner_goes
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn an_operator_over_its_quota_is_refused_and_others_are_not() {
+async fn a_sender_over_its_quota_is_refused_whatever_operator_it_names_and_others_are_not() {
     let site = unique_site("quota");
     let keys = Keys::new(&site).expect("valid site");
     let dir = tempfile::tempdir().expect("temp dir");
@@ -591,15 +601,17 @@ async fn an_operator_over_its_quota_is_refused_and_others_are_not() {
     );
     library_when(&observer, &keys, "the seeded library", |_| true).await;
     for i in 0..3 {
-        submit(
+        submit_as(
             &observer,
             &keys,
+            "alice",
             &reach(&format!("alice-{i}"), "alice", 1, 50),
         )
         .await
         .expect("within the quota");
     }
-    let reason = refusal(submit(&observer, &keys, &reach("alice-3", "alice", 1, 50)).await);
+    let over = submit_as(&observer, &keys, "alice", &reach("alice-3", "alice", 1, 50)).await;
+    let reason = refusal(over);
     assert!(
         reason.starts_with("quota:") && reason.contains("alice"),
         "{reason}"
@@ -608,13 +620,17 @@ async fn an_operator_over_its_quota_is_refused_and_others_are_not() {
         reason.contains("3 demonstrations of the minute"),
         "{reason}"
     );
-    submit(&observer, &keys, &reach("bob-0", "bob", 1, 50))
+    // The operator a demonstration names is anyone's to make up: the key is the sender.
+    let renamed = submit_as(&observer, &keys, "alice", &reach("carol-0", "carol", 1, 50)).await;
+    assert!(refusal(renamed).contains("alice"));
+    submit_as(&observer, &keys, "bob", &reach("bob-0", "alice", 1, 50))
         .await
         .expect("bob has a quota of his own");
     let ids = stored_ids(&observer, &keys).await;
     assert!(!ids.contains(&"alice-3".to_string()));
-    health_when(&mut health, "the quota refusal counted", |h| {
-        h.counter("demos.refused.quota_rate") == 1 && h.counter("demos.stored") == 4
+    assert!(!ids.contains(&"carol-0".to_string()));
+    health_when(&mut health, "the quota refusals counted", |h| {
+        h.counter("demos.refused.quota_rate") == 2 && h.counter("demos.stored") == 4
     })
     .await;
     cloud.stop().await;
