@@ -194,6 +194,9 @@ async fn run_node_with(
     let session = bus::open(&file.zenoh(kind))
         .await
         .context("opening the zenoh session")?;
+    // A client says when its router goes and comes back: how long a site was cut off and
+    // how long it took to find the router again are read off every machine's log.
+    tokio::spawn(bus::log_router_link(session.clone()));
     let stop = stop_signal();
     let result = match kind {
         NodeKind::Edge => atmas_edge::run(session.clone(), file.edge, stop)

@@ -284,6 +284,62 @@ pub async fn open(settings: &ZenohSettings) -> Result<Session, Error> {
     Ok(zenoh::open(settings.to_config()?).await?)
 }
 
+/// How often [`watch_routers`] looks at a session's routers: fine enough to time a
+/// reconnection to a few tens of ms, and a lock taken for a moment costs nothing at that rate.
+pub const ROUTER_POLL: Duration = Duration::from_millis(20);
+
+/// Calls `changed` with the routers `session` has a link to, sorted, each time that set
+/// changes (first with the set at the start), until the session is closed. Zenoh 1.x tells of
+/// a transport opening or closing only through its unstable API, and what it keeps, the
+/// routers a session is connected to, is read in the stable one: polled every
+/// [`ROUTER_POLL`].
+pub async fn watch_routers(session: Session, mut changed: impl FnMut(&[zenoh::session::ZenohId])) {
+    let mut tick = tokio::time::interval(ROUTER_POLL);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut known = None;
+    while !session.is_closed() {
+        tick.tick().await;
+        let mut now: Vec<_> = session.info().routers_zid().await.collect();
+        now.sort_unstable();
+        if known.as_ref() != Some(&now) {
+            changed(&now);
+            known = Some(now);
+        }
+    }
+}
+
+/// Logs each time `session` loses its link to its router and each time it has one again,
+/// with the stamp ([`crate::time::now_ns`]) and how long it was without one, until the
+/// session is closed. A session that never has a router (a peer, or the router itself) logs
+/// nothing.
+pub async fn log_router_link(session: Session) {
+    let mut had: Vec<zenoh::session::ZenohId> = Vec::new();
+    // Since when the session has been without a router, once it had one.
+    let mut lost: Option<(u64, std::time::Instant)> = None;
+    watch_routers(session, |routers| {
+        let stamp_ns = crate::time::now_ns();
+        if routers.is_empty() {
+            if !had.is_empty() {
+                tracing::warn!(stamp_ns, "the link to the router is lost");
+                lost = Some((stamp_ns, std::time::Instant::now()));
+            }
+        } else if let Some((lost_ns, since)) = lost.take() {
+            tracing::info!(
+                router = %routers[0], stamp_ns, lost_ns, down_s = since.elapsed().as_secs_f64(),
+                "the link to the router is back"
+            );
+        } else if !had.is_empty() && had != routers {
+            // Gone and back between two looks: a router that restarted at once.
+            tracing::info!(
+                router = %routers[0], stamp_ns, lost_ns = stamp_ns, down_s = 0.0,
+                "the link to the router is back"
+            );
+        }
+        had = routers.to_vec();
+    })
+    .await;
+}
+
 /// Closes `session`, giving up after `timeout` so a stuck peer cannot hold a shutdown.
 pub async fn close(session: &Session, timeout: Duration) {
     match tokio::time::timeout(timeout, session.close()).await {
