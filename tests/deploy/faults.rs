@@ -204,6 +204,16 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
         let watcher = site.session(RECORDER).await;
         let mut states = States::new(&watcher, &site.keys, ROBOT_A).await;
         let picking = |s: &RobotState| s.mode == ControlMode::Autonomous;
+        // The test's own session is a client of the router too: when it has its link back
+        // is when the states it waits for can reach it again.
+        let watched = Arc::new(std::sync::Mutex::new(Vec::<(u64, bool)>::new()));
+        tokio::spawn(bus::watch_routers(watcher.clone(), {
+            let watched = Arc::clone(&watched);
+            move |routers| {
+                let linked = !routers.is_empty();
+                watched.lock().expect("links").push((now_ns(), linked));
+            }
+        }));
         let (killed_ns, attempts) = kill_when(
             &mut site,
             &mut states,
@@ -234,6 +244,35 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
             )
             .await;
         let resume_s = restarted.elapsed().as_secs_f64();
+        // When each client lost its link to the router and had it back, by its own log: what
+        // of the time to drive again went to finding the router.
+        let mut links = serde_json::Map::new();
+        for m in [EDGE_A, EDGE_B, OPERATOR] {
+            let mut back = None;
+            eventually(&format!("{m} back on the router"), || {
+                back = router_link_back(&site, m, restarted_ns);
+                back.is_some()
+            })
+            .await;
+            let (lost_ns, back_ns) = back.expect("a link back");
+            links.insert(
+                m.into(),
+                link_figures(killed_ns, restarted_ns, lost_ns, back_ns),
+            );
+        }
+        let test_link = {
+            let watched = watched.lock().expect("links");
+            let lost = watched.iter().find(|(t, linked)| *t > killed_ns && !linked);
+            let back = watched
+                .iter()
+                .find(|(t, linked)| *t > restarted_ns && *linked);
+            lost.zip(back)
+                .map(|((lost_ns, _), (back_ns, _))| {
+                    link_figures(killed_ns, restarted_ns, *lost_ns, *back_ns)
+                })
+                .expect("the test's session lost its router and had it back")
+        };
+        links.insert("test".into(), test_link);
         let station = site.session(OPERATOR).await;
         let registry: RegistrySnapshot = bus::query(
             &station,
@@ -253,9 +292,25 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
             serde_json::json!({
                 "hold_ms": hold_ms, "hold": reason, "resume_s": resume_s,
                 "teleop_seq_after": back.teleop_seq, "attempts": attempts,
+                "router_down_s": (restarted_ns - killed_ns) as f64 / 1e9, "links": links,
             }),
         );
     });
+}
+
+/// One client's link through a router restart: lost how long after the kill, back how long
+/// after the restart, s.
+fn link_figures(
+    killed_ns: u64,
+    restarted_ns: u64,
+    lost_ns: u64,
+    back_ns: u64,
+) -> serde_json::Value {
+    let s = |from: u64, to: u64| (to as f64 - from as f64) / 1e9;
+    serde_json::json!({
+        "lost_after_kill_s": s(killed_ns, lost_ns),
+        "back_after_restart_s": s(restarted_ns, back_ns),
+    })
 }
 
 #[test]

@@ -466,7 +466,24 @@ pub(crate) fn mode_changes(log: &str) -> Vec<(String, u64)> {
         .collect()
 }
 
-/// Polls `probe` until it holds, or panics after [`PATIENCE`] naming `what`.
+/// When, by `machine`'s log, its link to the router was lost and when it was back, the first
+/// time it came back after `since_ns` (stamps, Unix ns), as `bus::log_router_link` logs it.
+pub(crate) fn router_link_back(site: &Site, machine: &str, since_ns: u64) -> Option<(u64, u64)> {
+    let field = |line: &str, name: &str| -> Option<u64> {
+        line.split(&format!("{name}="))
+            .nth(1)?
+            .split(|c: char| !c.is_ascii_digit())
+            .next()?
+            .parse()
+            .ok()
+    };
+    site.log(machine)
+        .lines()
+        .filter(|l| l.contains("the link to the router is back"))
+        .filter_map(|l| Some((field(l, "lost_ns")?, field(l, "stamp_ns")?)))
+        .find(|&(_, back_ns)| back_ns > since_ns)
+}
+
 /// Puts `bytes` on `key` as raw Zenoh, for the router's access control to judge.
 pub(crate) async fn put(session: &Session, key: &str, bytes: Vec<u8>) {
     session
@@ -475,6 +492,7 @@ pub(crate) async fn put(session: &Session, key: &str, bytes: Vec<u8>) {
         .expect("a put is sent (the router decides)");
 }
 
+/// Polls `probe` until it holds, or panics after [`PATIENCE`] naming `what`.
 pub(crate) async fn eventually(what: &str, mut probe: impl FnMut() -> bool) {
     let deadline = Instant::now() + PATIENCE;
     while !probe() {
