@@ -542,7 +542,12 @@ impl Participant {
     /// Whether to hand control over now: in a reach, with the view showing this item as the
     /// confident prediction long enough to react to, and not right after a refusal.
     fn may_grant(&mut self, view: &View<'_>) -> bool {
-        if !matches!(self.stage, Stage::PreGrasp | Stage::Insert) {
+        // Only an arm that follows the hand is handed over: one held after a stop or a lost
+        // supervisor has nobody in control until a clutch is pressed, and the edge refuses
+        // its grant without showing it in the state.
+        if !matches!(self.stage, Stage::PreGrasp | Stage::Insert)
+            || view.state.mode != ControlMode::Teleop
+        {
             return false;
         }
         let right = view
@@ -756,6 +761,82 @@ mod tests {
             guided < plain,
             "with markers {guided:.2} s, without {plain:.2} s"
         );
+    }
+
+    /// After a pick stopped by a hold (its supervisor lost through a router restart, say) the
+    /// arm follows nobody until a clutch is pressed: the participant presses it and hands the
+    /// arm over again only once it follows, not with a grant the edge refuses unseen (it is
+    /// not in control) and waits out, again and again, until the trial runs out.
+    #[test]
+    fn after_a_stopped_pick_the_arm_is_taken_before_it_is_handed_over_again() {
+        let never = HumanModel {
+            change_of_mind: 0.0,
+            ..HumanModel::default()
+        };
+        let (scene, target) = (scene(), 2);
+        let mut p =
+            Participant::new(never, 3, Method::Va, &scene, target, &state(READY)).expect("ok");
+        let plan = Plan {
+            robot: "r".into(),
+            seq: 1,
+            goal: target,
+            library_version: 1,
+            segment: MinJerk {
+                start: READY,
+                end: [0.6, 0.0, 0.4],
+                duration_s: 2.0,
+                start_ns: 0,
+            },
+        };
+        let intent = IntentUpdate {
+            robot: "r".into(),
+            seq: 1,
+            state_seq: 1,
+            state_stamp_ns: 0,
+            library_version: 1,
+            beliefs: Vec::new(),
+            predicted: Some(target),
+            confidence: 0.9,
+        };
+        let mut t = 0.0;
+        let mut step = |p: &mut Participant, s: &RobotState| {
+            t += 0.01;
+            p.step(&View {
+                t,
+                state: s,
+                intent: Some(&intent),
+                plan: Some(&plan),
+            })
+        };
+        let driving = state(READY);
+        let granted = (0..100).any(|_| step(&mut p, &driving).request.is_some());
+        assert!(granted, "a right prediction is handed over to");
+        let picking = RobotState {
+            mode: ControlMode::Autonomous,
+            autonomy: Autonomy::Executing {
+                goal: target,
+                phase: atmas_proto::msg::PickPhase::Approach,
+            },
+            ..state(READY)
+        };
+        for _ in 0..10 {
+            step(&mut p, &picking);
+        }
+        let held = RobotState {
+            mode: ControlMode::Hold(HoldReason::SupervisorLost),
+            ..state(READY)
+        };
+        for n in 0..200 {
+            let action = step(&mut p, &held);
+            assert_eq!(
+                action.request, None,
+                "step {n}: a grant while the arm is held"
+            );
+        }
+        let pressed = (0..100).any(|_| step(&mut p, &held).clutch);
+        assert!(pressed, "the clutch is pressed to take the arm");
+        let regranted = (0..100).any(|_| step(&mut p, &driving).request.is_some());
+        assert!(regranted, "once the arm follows, it is handed over again");
     }
 
     #[test]
