@@ -79,6 +79,26 @@ use serde_json::{Value, json};
 /// The port the cloud's router listens on (7447 is rmw_zenohd's).
 pub const ROUTER_PORT: u16 = 7450;
 
+/// How long a link may hear nothing from its other end before it is given up, ms, on every
+/// machine: with Zenoh's 10 s the clients of a restarted router waited that long before they
+/// looked for it (RELIABILITY.md). The arm does not wait for it: its own watchdogs hold it
+/// after 175 ms. Both ends alike, because a router still holding the link of a client cut
+/// off refuses that client's new one (one link per peer) until the old one expires: with the
+/// clients' 10 s, a robot partitioned 2 s drove again 10.5 s after the heal.
+const LEASE_MS: u64 = 1000;
+
+/// How long a client's one attempt to reach its router may take, ms. QUIC resends the first
+/// packet of an attempt made while the router was down after 1 s, then 3 s, 7 s (Zenoh's
+/// 10 s waited for all of them): a router back 4 s after its kill was reached 3.8-4.0 s
+/// later. Two seconds take the first resend and leave a slow WAN a few round trips.
+const OPEN_TIMEOUT_MS: u64 = 2000;
+
+/// A client's wait before its next attempt, the first and the longest, ms (doubling): kept
+/// short, so that with [`OPEN_TIMEOUT_MS`] a router that is back is reached within 1.5 s.
+const RETRY_INIT_MS: u64 = 250;
+/// See [`RETRY_INIT_MS`].
+const RETRY_MAX_MS: u64 = 500;
+
 /// A robot machine's router config, in its directory.
 const ROUTER_FILE: &str = "router.json5";
 
@@ -535,6 +555,7 @@ impl Site {
                         // by its reissue) ends the link, and the next one is checked anew.
                         "close_link_on_expiration": true,
                     },
+                    "tx": { "lease": LEASE_MS },
                 },
             },
         });
@@ -561,7 +582,13 @@ impl Site {
             config["connect"] = json!({
                 "endpoints": [format!("quic/{}:{ROUTER_PORT}", self.cloud_addresses[0])],
                 "timeout_ms": -1,
+                "retry": {
+                    "period_init_ms": RETRY_INIT_MS,
+                    "period_max_ms": RETRY_MAX_MS,
+                    "period_increase_factor": 2,
+                },
             });
+            config["transport"]["unicast"] = json!({ "open_timeout": OPEN_TIMEOUT_MS });
             format!(
                 "// {dir}'s Zenoh session: a client of the cloud's router over QUIC with \
                  mutual TLS, which it retries until the\n// router answers. Made by `atmas deploy certs`; \
