@@ -24,6 +24,13 @@ use crate::site::*;
 /// when it is in effect (the process gone, the link down): until then commands still arrive.
 const HOLD_BUDGET_MS: f64 = 200.0 + 2.0;
 
+/// What the issue asks of a router restart: every client back on it, and the station driving
+/// again, within 2 s of the restart. Measured 0.8-1.0 s and 1.0 s with a build running beside
+/// the test: the lease (1 s from the kill) and QUIC's resend of an attempt made before the
+/// router listened (1 s after that) are timers; what load lengthens (the handshakes, the
+/// participant's next step) took about 0.1 s of it. Zenoh's defaults took 9-16 s.
+const RESTART_BUDGET_S: f64 = 2.0;
+
 /// The mode the edge had at `at_ns`, by its log.
 fn mode_at(site: &Site, at_ns: u64) -> Option<String> {
     mode_changes(&site.log(EDGE_A))
@@ -247,6 +254,7 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
         // When each client lost its link to the router and had it back, by its own log: what
         // of the time to drive again went to finding the router.
         let mut links = serde_json::Map::new();
+        let mut backs = vec![("the station driving", resume_s)];
         for m in [EDGE_A, EDGE_B, OPERATOR] {
             let mut back = None;
             eventually(&format!("{m} back on the router"), || {
@@ -255,6 +263,7 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
             })
             .await;
             let (lost_ns, back_ns) = back.expect("a link back");
+            backs.push((m, (back_ns - restarted_ns) as f64 / 1e9));
             links.insert(
                 m.into(),
                 link_figures(killed_ns, restarted_ns, lost_ns, back_ns),
@@ -273,6 +282,13 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
                 .expect("the test's session lost its router and had it back")
         };
         links.insert("test".into(), test_link);
+        // Checked once every figure is in, so that a failure shows where the time went.
+        for (what, back_s) in backs {
+            assert!(
+                back_s <= RESTART_BUDGET_S,
+                "{what} back {back_s:.2} s after the router's restart: {links:?}"
+            );
+        }
         let station = site.session(OPERATOR).await;
         let registry: RegistrySnapshot = bus::query(
             &station,
