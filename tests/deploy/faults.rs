@@ -213,12 +213,12 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
         let picking = |s: &RobotState| s.mode == ControlMode::Autonomous;
         // The test's own session is a client of the router too: when it has its link back
         // is when the states it waits for can reach it again.
-        let watched = Arc::new(std::sync::Mutex::new(Vec::<(u64, bool)>::new()));
+        let watched = Arc::new(std::sync::Mutex::new(Vec::new()));
         tokio::spawn(bus::watch_routers(watcher.clone(), {
             let watched = Arc::clone(&watched);
             move |routers| {
-                let linked = !routers.is_empty();
-                watched.lock().expect("links").push((now_ns(), linked));
+                let mut watched = watched.lock().unwrap_or_else(|p| p.into_inner());
+                watched.push((now_ns(), routers.to_vec()));
             }
         }));
         let (killed_ns, attempts) = kill_when(
@@ -271,15 +271,26 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
         }
         let test_link = {
             let watched = watched.lock().expect("links");
-            let lost = watched.iter().find(|(t, linked)| *t > killed_ns && !linked);
-            let back = watched
+            // A link given up while the new router already listened may be replaced between
+            // two looks: lost is when the router the session had is gone.
+            let had = watched.iter().rev().find(|(t, _)| *t <= killed_ns);
+            let had = had.map(|(_, routers)| routers);
+            let lost = watched
                 .iter()
-                .find(|(t, linked)| *t > restarted_ns && *linked);
+                .find(|(t, routers)| *t > killed_ns && Some(routers) != had);
+            let back = watched.iter().find(|(t, routers)| {
+                *t > restarted_ns && !routers.is_empty() && Some(routers) != had
+            });
             lost.zip(back)
                 .map(|((lost_ns, _), (back_ns, _))| {
                     link_figures(killed_ns, restarted_ns, *lost_ns, *back_ns)
                 })
-                .expect("the test's session lost its router and had it back")
+                .unwrap_or_else(|| {
+                    panic!(
+                        "the test's session did not lose its router after the kill ({killed_ns}) \
+                         and have one back after the restart ({restarted_ns}): {watched:?}"
+                    )
+                })
         };
         links.insert("test".into(), test_link);
         // Checked once every figure is in, so that a failure shows where the time went.
