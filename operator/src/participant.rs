@@ -9,8 +9,8 @@
 //! gripper, lift, back out, carry over the bin, open. Sometimes they first reach for another
 //! item and change their mind part-way. With the AR markers shown and pointing at their item
 //! they aim and steer more closely (they follow the path drawn for them); in VA they hand
-//! control to the robot once the highlighted item is theirs, and take it back if the robot
-//! refuses or stops.
+//! control to the robot once the highlighted item is theirs and the arm follows their hand,
+//! and take it back if the robot refuses or stops.
 //!
 //! It drives the same teleop path as a person: its output is a hand pose, a clutch, a grip
 //! and autonomy requests, turned into messages by the node.
