@@ -24,6 +24,13 @@ use crate::site::*;
 /// when it is in effect (the process gone, the link down): until then commands still arrive.
 const HOLD_BUDGET_MS: f64 = 200.0 + 2.0;
 
+/// What the issue asks of a router restart: every client back on it, and the station driving
+/// again, within 2 s of the restart. Measured 0.8-1.0 s and 1.0 s with a build running beside
+/// the test: the lease (1 s from the kill) and QUIC's resend of an attempt made before the
+/// router listened (1 s after that) are timers; what load lengthens (the handshakes, the
+/// participant's next step) took about 0.1 s of it. Zenoh's defaults took 9-16 s.
+const RESTART_BUDGET_S: f64 = 2.0;
+
 /// The mode the edge had at `at_ns`, by its log.
 fn mode_at(site: &Site, at_ns: u64) -> Option<String> {
     mode_changes(&site.log(EDGE_A))
@@ -204,6 +211,16 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
         let watcher = site.session(RECORDER).await;
         let mut states = States::new(&watcher, &site.keys, ROBOT_A).await;
         let picking = |s: &RobotState| s.mode == ControlMode::Autonomous;
+        // The test's own session is a client of the router too: when it has its link back
+        // is when the states it waits for can reach it again.
+        let watched = Arc::new(std::sync::Mutex::new(Vec::new()));
+        tokio::spawn(bus::watch_routers(watcher.clone(), {
+            let watched = Arc::clone(&watched);
+            move |routers| {
+                let mut watched = watched.lock().unwrap_or_else(|p| p.into_inner());
+                watched.push((now_ns(), routers.to_vec()));
+            }
+        }));
         let (killed_ns, attempts) = kill_when(
             &mut site,
             &mut states,
@@ -234,6 +251,55 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
             )
             .await;
         let resume_s = restarted.elapsed().as_secs_f64();
+        // When each client lost its link to the router and had it back, by its own log: what
+        // of the time to drive again went to finding the router.
+        let mut links = serde_json::Map::new();
+        let mut backs = vec![("the station driving", resume_s)];
+        for m in [EDGE_A, EDGE_B, OPERATOR] {
+            let mut back = None;
+            eventually(&format!("{m} back on the router"), || {
+                back = router_link_back(&site, m, restarted_ns);
+                back.is_some()
+            })
+            .await;
+            let (lost_ns, back_ns) = back.expect("a link back");
+            backs.push((m, (back_ns - restarted_ns) as f64 / 1e9));
+            links.insert(
+                m.into(),
+                link_figures(killed_ns, restarted_ns, lost_ns, back_ns),
+            );
+        }
+        let test_link = {
+            let watched = watched.lock().expect("links");
+            // A link given up while the new router already listened may be replaced between
+            // two looks: lost is when the router the session had is gone.
+            let had = watched.iter().rev().find(|(t, _)| *t <= killed_ns);
+            let had = had.map(|(_, routers)| routers);
+            let lost = watched
+                .iter()
+                .find(|(t, routers)| *t > killed_ns && Some(routers) != had);
+            let back = watched.iter().find(|(t, routers)| {
+                *t > restarted_ns && !routers.is_empty() && Some(routers) != had
+            });
+            lost.zip(back)
+                .map(|((lost_ns, _), (back_ns, _))| {
+                    link_figures(killed_ns, restarted_ns, *lost_ns, *back_ns)
+                })
+                .unwrap_or_else(|| {
+                    panic!(
+                        "the test's session did not lose its router after the kill ({killed_ns}) \
+                         and have one back after the restart ({restarted_ns}): {watched:?}"
+                    )
+                })
+        };
+        links.insert("test".into(), test_link);
+        // Checked once every figure is in, so that a failure shows where the time went.
+        for (what, back_s) in backs {
+            assert!(
+                back_s <= RESTART_BUDGET_S,
+                "{what} back {back_s:.2} s after the router's restart: {links:?}"
+            );
+        }
         let station = site.session(OPERATOR).await;
         let registry: RegistrySnapshot = bus::query(
             &station,
@@ -253,9 +319,25 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
             serde_json::json!({
                 "hold_ms": hold_ms, "hold": reason, "resume_s": resume_s,
                 "teleop_seq_after": back.teleop_seq, "attempts": attempts,
+                "router_down_s": (restarted_ns - killed_ns) as f64 / 1e9, "links": links,
             }),
         );
     });
+}
+
+/// One client's link through a router restart: lost how long after the kill, back how long
+/// after the restart, s.
+fn link_figures(
+    killed_ns: u64,
+    restarted_ns: u64,
+    lost_ns: u64,
+    back_ns: u64,
+) -> serde_json::Value {
+    let s = |from: u64, to: u64| (to as f64 - from as f64) / 1e9;
+    serde_json::json!({
+        "lost_after_kill_s": s(killed_ns, lost_ns),
+        "back_after_restart_s": s(restarted_ns, back_ns),
+    })
 }
 
 #[test]
