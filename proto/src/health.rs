@@ -9,7 +9,7 @@ use zenoh::Session;
 use crate::Error;
 use crate::bus::{Listener, Publisher, Queryable, Subscription, SubscriptionStats};
 use crate::keys::Keys;
-use crate::msg::{Counter, NodeHealth, NodeKind};
+use crate::msg::{Counter, MAX_COUNTERS, NodeHealth, NodeKind};
 use crate::time::now_ns;
 use crate::wire::Message;
 
@@ -96,10 +96,11 @@ impl HealthReporter {
         self.publisher.put(&report).await
     }
 
-    /// Publishes `own` and the tracked ports' counters. A failed report is counted and
-    /// logged at a bounded rate: a node must not stop for want of a health report.
+    /// Publishes `own` and the tracked ports' counters, as many as a report holds. A failed
+    /// report is counted and logged at a bounded rate: a node must not stop for want of a
+    /// health report.
     pub async fn report(&mut self, own: Vec<Counter>) {
-        let counters = self.counters(own);
+        let counters = fit(self.counters(own));
         if let Err(e) = self.publish(counters).await {
             self.failed.note(&e);
         }
@@ -109,6 +110,19 @@ impl HealthReporter {
     pub fn failed(&self) -> u64 {
         self.failed.count()
     }
+}
+
+/// `counters`, cut to what one report holds: past [`MAX_COUNTERS`] the report would be refused
+/// whole and the node would report nothing at all, so the last ones make way for
+/// `health.truncated`, how many were left out. The node's own come first and are kept.
+fn fit(mut counters: Vec<Counter>) -> Vec<Counter> {
+    if counters.len() > MAX_COUNTERS {
+        let kept = MAX_COUNTERS - 1;
+        let dropped = counters.len() - kept;
+        counters.truncate(kept);
+        counters.push(counter("health.truncated", dropped as u64));
+    }
+    counters
 }
 
 /// The clock of a node's periodic health reports: every `period_s` seconds (validated by
@@ -245,6 +259,32 @@ pub fn counter(name: impl Into<String>, value: u64) -> Counter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_report_with_more_counters_than_it_holds_keeps_the_first_and_says_how_many_went() {
+        let many = |n: usize| {
+            (0..n)
+                .map(|i| counter(&format!("c{i}"), i as u64))
+                .collect()
+        };
+        let full: Vec<Counter> = many(MAX_COUNTERS);
+        assert_eq!(fit(full.clone()), full, "a full report is sent whole");
+        let over = fit(many(MAX_COUNTERS + 5));
+        assert_eq!(over.len(), MAX_COUNTERS);
+        assert_eq!(
+            over[MAX_COUNTERS - 2],
+            counter(&format!("c{}", MAX_COUNTERS - 2), (MAX_COUNTERS - 2) as u64)
+        );
+        assert_eq!(over[MAX_COUNTERS - 1], counter("health.truncated", 6));
+        let report = NodeHealth {
+            kind: NodeKind::Edge,
+            id: "r".into(),
+            stamp_ns: 1,
+            uptime_s: 1.0,
+            counters: over,
+        };
+        assert!(crate::wire::encode(&report).is_ok(), "it fits a report");
+    }
 
     #[test]
     fn failures_are_all_counted_but_logged_once_a_second() {
