@@ -8,6 +8,7 @@
 
 use std::collections::HashMap;
 use std::future::Future;
+use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -433,7 +434,16 @@ async fn open(config: &CloudConfig) -> Result<(Arc<Store>, MotionLibrary, bool, 
 pub async fn run(
     session: Session,
     config: CloudConfig,
-    shutdown: impl Future<Output = ()>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), Error> {
+    run_until(session, config, Box::pin(shutdown)).await
+}
+
+/// The node itself, not generic: compiled once here, not again in every crate that runs one.
+async fn run_until(
+    session: Session,
+    config: CloudConfig,
+    shutdown: Pin<Box<dyn Future<Output = ()> + Send>>,
 ) -> Result<(), Error> {
     config.validate()?;
     let keys = Keys::new(&config.site)?;

@@ -10,6 +10,7 @@
 //! liveliness token ([`Presence`]) is held only while the loop ticks.
 
 use std::future::Future;
+use std::pin::Pin;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -442,7 +443,16 @@ impl Presence {
 pub async fn run(
     session: Session,
     config: EdgeConfig,
-    shutdown: impl Future<Output = ()>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), Error> {
+    run_until(session, config, Box::pin(shutdown)).await
+}
+
+/// The node itself, not generic: compiled once here, not again in every crate that runs one.
+async fn run_until(
+    session: Session,
+    config: EdgeConfig,
+    shutdown: Pin<Box<dyn Future<Output = ()> + Send>>,
 ) -> Result<(), Error> {
     config.validate()?;
     let keys = Keys::new(&config.site)?;

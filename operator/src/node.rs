@@ -7,6 +7,7 @@
 
 use std::collections::BTreeSet;
 use std::future::Future;
+use std::pin::Pin;
 use std::time::Duration;
 
 use atmas_proto::bus::{self, Delivery, Subscription};
@@ -147,7 +148,16 @@ impl Operator {
 pub async fn run(
     session: Session,
     config: OperatorConfig,
-    shutdown: impl Future<Output = ()>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), Error> {
+    run_until(session, config, Box::pin(shutdown)).await
+}
+
+/// The node itself, not generic: compiled once here, not again in every crate that runs one.
+async fn run_until(
+    session: Session,
+    config: OperatorConfig,
+    shutdown: Pin<Box<dyn Future<Output = ()> + Send>>,
 ) -> Result<(), Error> {
     config.validate()?;
     let keys = Keys::new(&config.site)?;

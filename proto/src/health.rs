@@ -262,18 +262,14 @@ mod tests {
 
     #[test]
     fn a_report_with_more_counters_than_it_holds_keeps_the_first_and_says_how_many_went() {
-        let many = |n: usize| {
-            (0..n)
-                .map(|i| counter(&format!("c{i}"), i as u64))
-                .collect()
-        };
+        let many = |n: usize| (0..n).map(|i| counter(format!("c{i}"), i as u64)).collect();
         let full: Vec<Counter> = many(MAX_COUNTERS);
         assert_eq!(fit(full.clone()), full, "a full report is sent whole");
         let over = fit(many(MAX_COUNTERS + 5));
         assert_eq!(over.len(), MAX_COUNTERS);
         assert_eq!(
             over[MAX_COUNTERS - 2],
-            counter(&format!("c{}", MAX_COUNTERS - 2), (MAX_COUNTERS - 2) as u64)
+            counter(format!("c{}", MAX_COUNTERS - 2), (MAX_COUNTERS - 2) as u64)
         );
         assert_eq!(over[MAX_COUNTERS - 1], counter("health.truncated", 6));
         let report = NodeHealth {
