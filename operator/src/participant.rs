@@ -655,6 +655,22 @@ mod tests {
     use atmas_proto::minjerk::MinJerk;
     use atmas_proto::msg::{ControlMode, Gripper};
 
+    /// The cloud's plan from the ready pose towards `target`'s shelf.
+    fn plan_to(target: GoalId) -> Plan {
+        Plan {
+            robot: "r".into(),
+            seq: 1,
+            goal: target,
+            library_version: 1,
+            segment: MinJerk {
+                start: READY,
+                end: [0.6, 0.0, 0.4],
+                duration_s: 2.0,
+                start_ns: 0,
+            },
+        }
+    }
+
     fn scene() -> Scene {
         atmas_testkit::shelf_scene("r")
     }
@@ -687,18 +703,7 @@ mod tests {
         let scene = scene();
         let mut p = Participant::new(model, seed, method, &scene, target, &state(READY))
             .expect("a participant");
-        let plan = Plan {
-            robot: "r".into(),
-            seq: 1,
-            goal: target,
-            library_version: 1,
-            segment: MinJerk {
-                start: READY,
-                end: [0.6, 0.0, 0.4],
-                duration_s: 2.0,
-                start_ns: 0,
-            },
-        };
+        let plan = plan_to(target);
         let mut ee = READY;
         for step in 0..3000 {
             let t = f64::from(step) * 0.01;
@@ -776,18 +781,7 @@ mod tests {
         let (scene, target) = (scene(), 2);
         let mut p =
             Participant::new(never, 3, Method::Va, &scene, target, &state(READY)).expect("ok");
-        let plan = Plan {
-            robot: "r".into(),
-            seq: 1,
-            goal: target,
-            library_version: 1,
-            segment: MinJerk {
-                start: READY,
-                end: [0.6, 0.0, 0.4],
-                duration_s: 2.0,
-                start_ns: 0,
-            },
-        };
+        let plan = plan_to(target);
         let intent = IntentUpdate {
             robot: "r".into(),
             seq: 1,
