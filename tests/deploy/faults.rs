@@ -258,6 +258,17 @@ fn the_cloud_killed_during_a_pick_holds_the_arm_and_everyone_reconnects_when_it_
             )
             .await;
         let resume_s = restarted.elapsed().as_secs_f64();
+        if resume_s > RESTART_BUDGET_S {
+            // Slower than the links: what the participant and its robot did meanwhile.
+            for m in [OPERATOR, EDGE_A] {
+                let log = site.log(m);
+                let tail: Vec<&str> = log.lines().rev().take(40).collect();
+                eprintln!("--- {m}, last lines:");
+                for line in tail.into_iter().rev() {
+                    eprintln!("{line}");
+                }
+            }
+        }
         // When each client lost its link to the router and had it back, by its own log: what
         // of the time to drive again went to finding the router.
         let mut links = serde_json::Map::new();
