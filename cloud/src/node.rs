@@ -70,6 +70,9 @@ struct Outlets {
     /// The robot's state key: without it every state would be routed by matching it against
     /// every robot's keys, and at a thousand robots that, not inference, is what falls behind.
     _state: DeclaredKey,
+    /// Times the robot came back while its outlets were kept: a flapping token would
+    /// otherwise write two log lines a flap.
+    returns: u64,
 }
 
 impl Outlets {
@@ -79,6 +82,7 @@ impl Outlets {
             plan: Publisher::declare(session, keys.port(robot, port::PLAN)).await?,
             trace: Publisher::declare(session, keys.port(robot, port::TRACE)).await?,
             _state: DeclaredKey::declare(session, keys.robot(robot, Topic::State)).await?,
+            returns: 0,
         })
     }
 }
@@ -539,18 +543,20 @@ impl Pump {
     async fn presence(&mut self, robot: &str, kind: SampleKind) {
         match kind {
             SampleKind::Put => {
-                if self.cloud.registry.get(robot).is_none() {
-                    tracing::info!(%robot, "robot joined");
-                }
                 self.cloud.registry.joined(robot);
                 self.ports.states.open(robot);
                 if self.outlets.contains_key(robot) {
                     return;
                 }
-                if let Some((out, _)) = self.retired.remove(robot) {
+                if let Some((mut out, _)) = self.retired.remove(robot) {
+                    out.returns += 1;
+                    if out.returns.is_power_of_two() {
+                        tracing::info!(%robot, returns = out.returns, "robot back");
+                    }
                     self.outlets.insert(robot.to_owned(), out);
                     return;
                 }
+                tracing::info!(%robot, "robot joined");
                 match Outlets::declare(&self.session, &self.cloud.keys, robot).await {
                     Ok(out) => {
                         self.outlets.insert(robot.to_owned(), out);
@@ -559,10 +565,12 @@ impl Pump {
                 }
             }
             SampleKind::Delete => {
-                tracing::info!(%robot, "robot left; its state is freed");
                 self.cloud.registry.left(robot);
                 self.ports.states.close(robot);
                 if let Some(out) = self.outlets.remove(robot) {
+                    if out.returns == 0 || out.returns.is_power_of_two() {
+                        tracing::info!(%robot, "robot left; its state is freed");
+                    }
                     self.retired.insert(robot.to_owned(), (out, Instant::now()));
                 }
             }
