@@ -369,6 +369,39 @@ async fn skewed_stamps_are_refused_counted_and_do_not_stall_inference() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn states_of_a_robot_without_a_token_are_counted_and_never_inferred_from() {
+    let site = unique_site("tokenless");
+    let keys = Keys::new(&site).expect("valid site");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (cloud_session, observer) = pair().await;
+    let mut health = Subscription::declare(&observer, keys.every_health_port(), 1024)
+        .await
+        .expect("subscribe");
+    let mut intents = Subscription::declare(&observer, keys.port(ROBOT, port::INTENT), 4096)
+        .await
+        .expect("subscribe");
+    let cloud = Cloud::start(&cloud_session, config(&site, dir.path()));
+    library_when(&observer, &keys, "the seeded library", |_| true).await;
+    let states = Publisher::declare(&observer, keys.port(ROBOT, port::STATE))
+        .await
+        .expect("a state publisher");
+    // Enough for several intents, had it a token.
+    for seq in 1..=50 {
+        states.put(&state(seq, now_ns())).await.expect("put");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    health_when(&mut health, "the tokenless states counted", |h| {
+        h.counter("state.ignored.no_token") >= 40 && h.counter("robots.alive") == 0
+    })
+    .await;
+    assert!(
+        intents.try_recv().is_none(),
+        "an intent for a robot with no token"
+    );
+    cloud.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn with_stamp_limits_off_a_stamp_at_the_end_of_the_clock_neither_crashes_nor_stalls() {
     let site = unique_site("clockend");
     let keys = Keys::new(&site).expect("valid site");
