@@ -37,7 +37,7 @@ use crate::intent::GoalSet;
 use crate::presence::Presence;
 use crate::quota::{self, Quotas};
 use crate::registry::Registry;
-use crate::service::{self, DemoCounts, Job, Learned, blocking};
+use crate::service::{self, DemoCounts, Job, Learned, Sent, blocking};
 use crate::store::Store;
 use crate::trial::Trace;
 
@@ -294,6 +294,16 @@ impl Cloud {
         Some(trial.finish())
     }
 
+    /// Who sent the demonstration that came on `key`, as the key names them. The node hears
+    /// demonstrations on no other keys; should one come, its whole key stands for its sender,
+    /// a quota of its own.
+    fn sender_of(&self, key: &str) -> String {
+        self.keys
+            .demos_sender(&self.config.task, key)
+            .unwrap_or(key)
+            .to_owned()
+    }
+
     /// Counts the outcome of publishing one update.
     fn published(&mut self, ok: bool) {
         if ok {
@@ -517,12 +527,16 @@ impl Pump {
                 }
                 Some(request) = p.library.recv() => self.library_query(request).await,
                 Some(request) = p.demos.recv() => {
-                    if let Some((job, e)) = self.enqueue(Job::Query(request)) {
+                    let sender = self.cloud.sender_of(request.key());
+                    let job = Job { sender, sent: Sent::Query(request) };
+                    if let Some((job, e)) = self.enqueue(job) {
                         job.answer(Err(e)).await;
                     }
                 }
                 Some(d) = p.demo_puts.recv() => {
-                    if let Some((job, e)) = self.enqueue(Job::Put(d)) {
+                    let sender = self.cloud.sender_of(d.key.as_str());
+                    let job = Job { sender, sent: Sent::Put(d.msg) };
+                    if let Some((job, e)) = self.enqueue(job) {
                         tracing::debug!("demonstration {} refused: {e}", job.demo().id);
                     }
                 }
@@ -791,7 +805,7 @@ fn enqueue(
     config: &CloudConfig,
     job: Job,
 ) -> Option<(Job, Error)> {
-    let sender = job.sender().to_owned();
+    let sender = job.sender.clone();
     let mut q = quotas.lock().unwrap_or_else(|e| e.into_inner());
     if let Err(why) = q.admit(&sender, Instant::now()) {
         let e = match why {

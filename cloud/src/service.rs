@@ -5,7 +5,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use atmas_proto::bus::{Delivery, Request};
+use atmas_proto::bus::Request;
 use atmas_proto::msg::{
     DemoReceipt, Demonstration, Goal, LibraryVersion, LibraryVersions, MotionLibrary,
 };
@@ -187,34 +187,35 @@ pub(crate) async fn learner(
 
 /// One demonstration for the store writer, with the query to answer if it came as one.
 #[derive(Debug)]
-pub(crate) enum Job {
-    /// Sent as a query: answered with the receipt or the refusal.
+pub(crate) struct Job {
+    /// Who sent it, as its key names them ([`Keys::demos_sender`]): whose quota it counts
+    /// against.
+    ///
+    /// [`Keys::demos_sender`]: atmas_proto::keys::Keys::demos_sender
+    pub(crate) sender: String,
+    pub(crate) sent: Sent,
+}
+
+/// How a demonstration came.
+#[derive(Debug)]
+pub(crate) enum Sent {
+    /// As a query: answered with the receipt or the refusal.
     Query(Request<Demonstration, DemoReceipt>),
-    /// Sent as a plain put: nobody to answer.
-    Put(Delivery<Demonstration>),
+    /// As a plain put: nobody to answer.
+    Put(Demonstration),
 }
 
 impl Job {
     pub(crate) fn demo(&self) -> &Demonstration {
-        match self {
-            Job::Query(r) => &r.body,
-            Job::Put(d) => &d.msg,
+        match &self.sent {
+            Sent::Query(r) => &r.body,
+            Sent::Put(d) => d,
         }
-    }
-
-    /// Who sent it, as its key says: the last chunk of `library/<task>/demos/<sender>`, the
-    /// only keys the node listens on for them.
-    pub(crate) fn sender(&self) -> &str {
-        let key = match self {
-            Job::Query(r) => r.key(),
-            Job::Put(d) => d.key.as_str(),
-        };
-        key.rsplit('/').next().unwrap_or(key)
     }
 
     /// Answers the query, if any, with `answer`.
     pub(crate) async fn answer(self, answer: Result<DemoReceipt, Error>) {
-        if let Job::Query(request) = self {
+        if let Sent::Query(request) = self.sent {
             let sent = match answer {
                 Ok(receipt) => request.reply(&receipt).await,
                 Err(e) => request.refuse(e.to_string()).await,
@@ -275,7 +276,7 @@ pub(crate) async fn writer(
 ) {
     while let Some(job) = jobs.recv().await {
         let store = Arc::clone(&store);
-        let (id, sender) = (job.demo().id.clone(), job.sender().to_owned());
+        let (id, sender) = (job.demo().id.clone(), job.sender.clone());
         // Released before the answer, so that a sender waiting for it and sending the next at
         // once finds its place free.
         let release = || {
